@@ -1,0 +1,10 @@
+//! `furuta`: the facade over the workspace members.
+//!
+//! - [`model_spec`]: the symbolic engine (expression graph, spec files, Euler-Lagrange, emission);
+//! - [`generated`]: the Furuta models (and a cart-pole) generated at build time;
+//! - [`runtime`]: RK4 with sensitivities, the multiple-shooting Gauss-Newton NMPC, plant, estimator.
+#![warn(missing_docs)]
+
+pub use generated;
+pub use model_spec;
+pub use runtime;
