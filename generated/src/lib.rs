@@ -1,8 +1,17 @@
 //! Models generated at build time from Lagrangian spec files by `furuta-derive`.
 //!
-//! Every model offers the same interface through [`Model`]: `xdot = f(x, u, d)` and its exact
-//! Jacobians. State layout for a mechanism with coordinates `q`: `x = [q0, q0_dot, q1, q1_dot, ...]`.
-#![no_std]
+//! - [`furuta_full`]: the Furuta pendulum with full diagonal inertia tensors (the plant);
+//! - [`furuta_simplified`]: the simplified model of the seed's section 2.4 (the controller's);
+//! - [`cartpole`]: an unrelated mechanism, to show nothing is Furuta-specific.
+//!
+//! Each module has `dynamics`, `dynamics_jacobians`, `mass_matrix`, `energy` as free functions
+//! with the spec's parameters folded in (fastest), the same as methods of `Params` (parameters
+//! given at run time), and two zero-cost handles implementing [`Model`]: `Nominal` (folded) and
+//! `Params` itself. Editing a spec file and running `cargo build` regenerates the code.
+//!
+//! `no_std` with `libm` when the default `std` feature is off; with `std`, the platform's
+//! `sin`/`cos` are used (faster than libm's).
+#![cfg_attr(not(feature = "std"), no_std)]
 #![warn(missing_docs)]
 
 /// `xdot` with the exact Jacobians of `xdot = f(x, u, d)`, row-major:
@@ -32,3 +41,66 @@ pub trait Model<const NX: usize, const NU: usize, const ND: usize> {
     /// Total mechanical energy `T + V` (zero at the spec's rest configuration).
     fn energy(&self, x: &[f64; NX]) -> f64;
 }
+
+/// Declares a generated model module and its [`Model`] handles.
+macro_rules! generated_model {
+    ($(#[$doc:meta])* $name:ident, $path:literal) => {
+        $(#[$doc])*
+        #[allow(non_snake_case, clippy::excessive_precision, clippy::approx_constant)]
+        pub mod $name {
+            furuta_derive::model!($path);
+
+            /// The model with the spec's parameter values folded in as constants.
+            #[derive(Clone, Copy, Debug, Default, PartialEq)]
+            pub struct Nominal;
+
+            impl crate::Model<NX, NU, ND> for Nominal {
+                #[inline]
+                fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
+                    dynamics(x, u, d)
+                }
+                #[inline]
+                fn jacobians(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> crate::Jacobians<NX, NU, ND> {
+                    let j = dynamics_jacobians(x, u, d);
+                    crate::Jacobians { xdot: j.xdot, dfdx: j.dfdx, dfdu: j.dfdu, dfdd: j.dfdd }
+                }
+                #[inline]
+                fn energy(&self, x: &[f64; NX]) -> f64 {
+                    energy(x)
+                }
+            }
+
+            impl crate::Model<NX, NU, ND> for Params {
+                #[inline]
+                fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
+                    Params::dynamics(self, x, u, d)
+                }
+                #[inline]
+                fn jacobians(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> crate::Jacobians<NX, NU, ND> {
+                    let j = Params::dynamics_jacobians(self, x, u, d);
+                    crate::Jacobians { xdot: j.xdot, dfdx: j.dfdx, dfdu: j.dfdu, dfdd: j.dfdd }
+                }
+                #[inline]
+                fn energy(&self, x: &[f64; NX]) -> f64 {
+                    Params::energy(self, x)
+                }
+            }
+        }
+    };
+}
+
+generated_model!(
+    /// Furuta pendulum, full model: diagonal inertia tensors for both arms (the plant).
+    furuta_full,
+    "../model-spec/specs/furuta_full.toml"
+);
+generated_model!(
+    /// Furuta pendulum, simplified model (seed section 2.4): the controller's design model.
+    furuta_simplified,
+    "../model-spec/specs/furuta_simplified.toml"
+);
+generated_model!(
+    /// Cart-pole: a second, unrelated mechanism generated the same way.
+    cartpole,
+    "../model-spec/specs/cartpole.toml"
+);

@@ -1,0 +1,414 @@
+//! Euler-Lagrange derivation: from `T(q, q̇)` and `V(q)` to the mass matrix, the forward
+//! dynamics and their exact Jacobians, all as graph nodes.
+//!
+//! With `p = ∂T/∂q̇`:
+//!
+//! ```text
+//! M(q)      = ∂²T/∂q̇∂q̇
+//! h(q, q̇)   = (∂²T/∂q̇∂q) q̇ − ∂T/∂q + ∂V/∂q + b ∘ q̇
+//! M q̈       = B u + B_d d − h                       (solved by an unrolled LDLᵀ)
+//! ∂q̈/∂z     = M⁻¹ (∂(B u + B_d d − h)/∂z − (∂M/∂z) q̈)   for z in (q, q̇, u, d)
+//! ```
+//!
+//! The Jacobian reuses the factorisation of `M` and the accelerations `q̈` as shared nodes, so
+//! the combined function costs little more than the dynamics (the alternative, differentiating
+//! the symbolic `q̈` itself, produces quotient-rule terms with more operations).
+
+use crate::diff::diff_memo;
+use crate::graph::{ExprId, Graph, SymbolId};
+use crate::spec::{parse_located, Scope, Spec, SpecError, SpecErrors};
+use std::collections::HashMap;
+
+/// How parameters appear in the derived expressions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ParamMode {
+    /// The spec's values are folded in as constants (fastest code).
+    Folded,
+    /// Each base parameter is a symbol read at run time; derived parameters are expanded.
+    Symbolic,
+}
+
+/// The derived model: every output of the generated functions as a node of one graph.
+#[derive(Clone, Debug)]
+pub struct Derivation {
+    /// How parameters appear.
+    pub mode: ParamMode,
+    /// State symbols in state order (`q0, q0_dot, q1, ...`).
+    pub state: Vec<SymbolId>,
+    /// Input symbols.
+    pub inputs: Vec<SymbolId>,
+    /// Disturbance symbols.
+    pub disturbances: Vec<SymbolId>,
+    /// Base parameter symbols (empty when folded).
+    pub params: Vec<SymbolId>,
+    /// `xdot`, length `NX`.
+    pub xdot: Vec<ExprId>,
+    /// `d xdot / d x`, row-major `NX x NX`.
+    pub dfdx: Vec<Vec<ExprId>>,
+    /// `d xdot / d u`, `NX x NU`.
+    pub dfdu: Vec<Vec<ExprId>>,
+    /// `d xdot / d d`, `NX x ND`.
+    pub dfdd: Vec<Vec<ExprId>>,
+    /// `M(q)`, `NQ x NQ`.
+    pub mass: Vec<Vec<ExprId>>,
+    /// `T`.
+    pub kinetic: ExprId,
+    /// `V`.
+    pub potential: ExprId,
+    /// `T + V`.
+    pub energy: ExprId,
+}
+
+/// Both derivations of a spec in one graph, plus the spec.
+#[derive(Clone, Debug)]
+pub struct Model {
+    /// The checked spec.
+    pub spec: Spec,
+    /// The graph holding every expression.
+    pub graph: Graph,
+    /// Parameters folded to constants.
+    pub folded: Derivation,
+    /// Parameters as run-time symbols.
+    pub symbolic: Derivation,
+}
+
+impl Model {
+    /// Derives both forms of the model and checks it (masses, inertias, positive definiteness
+    /// of the mass matrix over a grid of configurations).
+    pub fn derive(spec: Spec) -> Result<Model, SpecErrors> {
+        let mut g = Graph::new();
+        let folded = derive(&spec, &mut g, ParamMode::Folded)?;
+        let symbolic = derive(&spec, &mut g, ParamMode::Symbolic)?;
+        let model = Model {
+            spec,
+            graph: g,
+            folded,
+            symbolic,
+        };
+        model.check_mass_matrix()?;
+        Ok(model)
+    }
+
+    /// Mass-matrix check: `M(q)` must be symmetric positive definite; tested by an LDLᵀ at the
+    /// points of a grid over `[-pi, pi]` per coordinate (5 values each, at most 625 points).
+    fn check_mass_matrix(&self) -> Result<(), SpecErrors> {
+        let n = self.spec.coordinates.len();
+        let steps = 5usize;
+        let total = steps.pow(n.min(4) as u32);
+        let flat: Vec<ExprId> = self.folded.mass.iter().flatten().copied().collect();
+        let ev = crate::eval::Evaluator::new(&self.graph, &flat);
+        let mut env = vec![0.0; self.graph.symbol_count()];
+        for k in 0..total {
+            let mut rest = k;
+            let mut q = vec![0.0; n];
+            for (i, qi) in q.iter_mut().enumerate().take(n.min(4)) {
+                let idx = rest % steps;
+                rest /= steps;
+                *qi = -std::f64::consts::PI + 2.0 * std::f64::consts::PI * idx as f64 / (steps - 1) as f64 + 0.1 * i as f64;
+            }
+            for (i, qi) in q.iter().enumerate() {
+                env[self.folded.state[2 * i].index()] = *qi;
+            }
+            let m = ev.run(&self.graph, &env);
+            if let Err(why) = ldl_check(&m, n) {
+                let at: Vec<String> = self
+                    .spec
+                    .coordinates
+                    .iter()
+                    .zip(&q)
+                    .map(|(c, v)| format!("{c} = {v:.3}"))
+                    .collect();
+                return Err(SpecErrors(vec![self.spec.error_at(
+                    &self.spec.kinetic,
+                    format!(
+                        "the mass matrix d2T/dqdot2 is not positive definite at {}: {why}",
+                        at.join(", ")
+                    ),
+                )]));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn ldl_check(m: &[f64], n: usize) -> Result<(), String> {
+    let a = |i: usize, j: usize| m[i * n + j];
+    for i in 0..n {
+        for j in 0..i {
+            let (x, y) = (a(i, j), a(j, i));
+            if (x - y).abs() > 1e-12 * (x.abs() + y.abs() + 1e-300) {
+                return Err(format!("not symmetric (M[{i}][{j}] = {x}, M[{j}][{i}] = {y})"));
+            }
+        }
+    }
+    let mut l = vec![0.0; n * n];
+    let mut dvals = vec![0.0; n];
+    for j in 0..n {
+        let mut dj = a(j, j);
+        for k in 0..j {
+            dj -= l[j * n + k] * l[j * n + k] * dvals[k];
+        }
+        let scale = a(j, j).abs().max(1e-300);
+        if !(dj > 1e-12 * scale) {
+            return Err(format!("pivot {j} of its LDL^T factorisation is {dj:e}"));
+        }
+        dvals[j] = dj;
+        for i in j + 1..n {
+            let mut v = a(i, j);
+            for k in 0..j {
+                v -= l[i * n + k] * l[j * n + k] * dvals[k];
+            }
+            l[i * n + j] = v / dj;
+        }
+    }
+    Ok(())
+}
+
+/// Symbolic unrolled LDLᵀ of a symmetric matrix: `L` (unit lower) and the reciprocals of `D`.
+struct Ldl {
+    l: Vec<Vec<ExprId>>,
+    dinv: Vec<ExprId>,
+}
+
+fn ldl(g: &mut Graph, m: &[Vec<ExprId>]) -> Ldl {
+    let n = m.len();
+    let zero = g.zero();
+    let mut l = vec![vec![zero; n]; n];
+    let mut d = vec![zero; n];
+    let mut dinv = vec![zero; n];
+    for j in 0..n {
+        let mut terms = vec![m[j][j]];
+        for k in 0..j {
+            let ljk2 = g.powi(l[j][k], 2);
+            let t = g.mul(ljk2, d[k]);
+            terms.push(g.neg(t));
+        }
+        d[j] = g.sum(&terms);
+        dinv[j] = g.powi(d[j], -1);
+        for i in j + 1..n {
+            let mut terms = vec![m[i][j]];
+            for k in 0..j {
+                let t = g.product(&[l[i][k], l[j][k], d[k]]);
+                terms.push(g.neg(t));
+            }
+            let s = g.sum(&terms);
+            l[i][j] = g.mul(s, dinv[j]);
+        }
+    }
+    Ldl { l, dinv }
+}
+
+fn ldl_solve(g: &mut Graph, f: &Ldl, rhs: &[ExprId]) -> Vec<ExprId> {
+    let n = rhs.len();
+    let mut y = rhs.to_vec();
+    for i in 0..n {
+        let mut terms = vec![rhs[i]];
+        for k in 0..i {
+            let t = g.mul(f.l[i][k], y[k]);
+            terms.push(g.neg(t));
+        }
+        y[i] = g.sum(&terms);
+    }
+    let z: Vec<ExprId> = (0..n).map(|i| g.mul(y[i], f.dinv[i])).collect();
+    let mut x = z.clone();
+    for i in (0..n).rev() {
+        let mut terms = vec![z[i]];
+        for k in i + 1..n {
+            let t = g.mul(f.l[k][i], x[k]);
+            terms.push(g.neg(t));
+        }
+        x[i] = g.sum(&terms);
+    }
+    x
+}
+
+/// Derives one form of the model into `g`.
+pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation, SpecErrors> {
+    let mut errors: Vec<SpecError> = Vec::new();
+    let n = spec.coordinates.len();
+
+    // Parameters: constants (folded) or symbols; derived ones expanded in terms of them.
+    let mut params: HashMap<String, ExprId> = HashMap::new();
+    let mut param_syms = Vec::new();
+    for p in &spec.parameters {
+        let e = match mode {
+            ParamMode::Folded => g.constant(p.value),
+            ParamMode::Symbolic => {
+                let s = g.symbol_id(&p.name);
+                param_syms.push(s);
+                g.sym_id(s)
+            }
+        };
+        params.insert(p.name.clone(), e);
+    }
+    for dp in &spec.derived {
+        if let Some(e) = parse_located(spec, g, &dp.expr, Scope::Parameters, &params, &mut errors) {
+            if mode == ParamMode::Folded {
+                let v = g.as_const(e);
+                let q = crate::spec::Quantity::of_unit(&dp.unit);
+                match v {
+                    Some(v) if !v.is_finite() => errors.push(spec.error_at(&dp.expr, "the value is not finite")),
+                    Some(v) if v <= 0.0 && q != crate::spec::Quantity::Other => errors.push(spec.error_at(
+                        &dp.expr,
+                        format!(
+                            "{} must be positive, but this evaluates to {v}",
+                            if q == crate::spec::Quantity::Mass { "a mass" } else { "an inertia" }
+                        ),
+                    )),
+                    _ => {}
+                }
+            }
+            params.insert(dp.name.clone(), e);
+        }
+    }
+    let kinetic = parse_located(spec, g, &spec.kinetic, Scope::State, &params, &mut errors);
+    let potential = parse_located(spec, g, &spec.potential, Scope::Configuration, &params, &mut errors);
+    let damping: Vec<Option<ExprId>> = spec
+        .damping
+        .iter()
+        .map(|d| d.as_ref().and_then(|loc| parse_located(spec, g, loc, Scope::Configuration, &params, &mut errors)))
+        .collect();
+    if !errors.is_empty() {
+        return Err(SpecErrors(errors));
+    }
+    let (kinetic, potential) = (kinetic.expect("checked"), potential.expect("checked"));
+
+    let q: Vec<SymbolId> = spec.coordinates.iter().map(|c| g.symbol_id(c)).collect();
+    let qd: Vec<SymbolId> = (0..n).map(|i| g.symbol_id(&spec.velocity(i))).collect();
+    let inputs: Vec<SymbolId> = spec.inputs.iter().map(|(name, _)| g.symbol_id(name)).collect();
+    let dists: Vec<SymbolId> = spec.disturbances.iter().map(|(name, _)| g.symbol_id(name)).collect();
+
+    let mut memo_by_sym: HashMap<SymbolId, HashMap<ExprId, ExprId>> = HashMap::new();
+    let mut d = |g: &mut Graph, e: ExprId, s: SymbolId| diff_memo(g, e, s, memo_by_sym.entry(s).or_default());
+
+    // Generalized momenta p_i = dT/dqd_i and mass matrix M_ij = dp_i/dqd_j.
+    let momenta: Vec<ExprId> = qd.iter().map(|&s| d(g, kinetic, s)).collect();
+    let mass: Vec<Vec<ExprId>> = (0..n)
+        .map(|i| (0..n).map(|j| d(g, momenta[i], qd[j])).collect())
+        .collect();
+    let qd_nodes: Vec<ExprId> = qd.iter().map(|&s| g.sym_id(s)).collect();
+    // h_i = sum_j dp_i/dq_j qd_j - dT/dq_i + dV/dq_i + b_i qd_i
+    let mut rhs = Vec::with_capacity(n);
+    for i in 0..n {
+        let mut terms = Vec::new();
+        for j in 0..n {
+            let dpdq = d(g, momenta[i], q[j]);
+            let t = g.mul(dpdq, qd_nodes[j]);
+            terms.push(g.neg(t));
+        }
+        terms.push(d(g, kinetic, q[i]));
+        let dv = d(g, potential, q[i]);
+        terms.push(g.neg(dv));
+        if let Some(b) = damping[i] {
+            let t = g.mul(b, qd_nodes[i]);
+            terms.push(g.neg(t));
+        }
+        for (k, (_, c)) in spec.inputs.iter().enumerate() {
+            if *c == i {
+                terms.push(g.sym_id(inputs[k]));
+            }
+        }
+        for (k, (_, c)) in spec.disturbances.iter().enumerate() {
+            if *c == i {
+                terms.push(g.sym_id(dists[k]));
+            }
+        }
+        rhs.push(g.sum(&terms));
+    }
+    let fac = ldl(g, &mass);
+    let qdd = ldl_solve(g, &fac, &rhs);
+
+    let nx = 2 * n;
+    let state: Vec<SymbolId> = (0..n).flat_map(|i| [q[i], qd[i]]).collect();
+    let mut xdot = Vec::with_capacity(nx);
+    for i in 0..n {
+        xdot.push(qd_nodes[i]);
+        xdot.push(qdd[i]);
+    }
+
+    // Column of d qdd / dz for one variable z.
+    let mut column = |g: &mut Graph, z: SymbolId| -> Vec<ExprId> {
+        let mut w = Vec::with_capacity(n);
+        for i in 0..n {
+            let mut terms = vec![d(g, rhs[i], z)];
+            for j in 0..n {
+                let dm = d(g, mass[i][j], z);
+                let t = g.mul(dm, qdd[j]);
+                terms.push(g.neg(t));
+            }
+            w.push(g.sum(&terms));
+        }
+        if w.iter().all(|&e| g.as_const(e) == Some(0.0)) {
+            return w;
+        }
+        ldl_solve(g, &fac, &w)
+    };
+    let zero = g.zero();
+    let one = g.one();
+    let mut dfdx = vec![vec![zero; nx]; nx];
+    for (j, &z) in state.iter().enumerate() {
+        let col = column(g, z);
+        for i in 0..n {
+            dfdx[2 * i][j] = if z == qd[i] { one } else { zero };
+            dfdx[2 * i + 1][j] = col[i];
+        }
+    }
+    let mut dfdu = vec![vec![zero; inputs.len()]; nx];
+    for (k, &z) in inputs.iter().enumerate() {
+        let col = column(g, z);
+        for i in 0..n {
+            dfdu[2 * i + 1][k] = col[i];
+        }
+    }
+    let mut dfdd = vec![vec![zero; dists.len()]; nx];
+    for (k, &z) in dists.iter().enumerate() {
+        let col = column(g, z);
+        for i in 0..n {
+            dfdd[2 * i + 1][k] = col[i];
+        }
+    }
+    let energy = g.add(kinetic, potential);
+    let mut der = Derivation {
+        mode,
+        state,
+        inputs,
+        disturbances: dists,
+        params: param_syms,
+        xdot,
+        dfdx,
+        dfdu,
+        dfdd,
+        mass,
+        kinetic,
+        potential,
+        energy,
+    };
+    crate::simplify::simplify_derivation(g, &mut der);
+    Ok(der)
+}
+
+impl Derivation {
+    /// Every output node, in a fixed order (xdot, dfdx, dfdu, dfdd, mass, T, V, E).
+    pub fn outputs_mut(&mut self) -> Vec<&mut ExprId> {
+        let mut v: Vec<&mut ExprId> = Vec::new();
+        v.extend(self.xdot.iter_mut());
+        for m in [&mut self.dfdx, &mut self.dfdu, &mut self.dfdd, &mut self.mass] {
+            for row in m.iter_mut() {
+                v.extend(row.iter_mut());
+            }
+        }
+        v.push(&mut self.kinetic);
+        v.push(&mut self.potential);
+        v.push(&mut self.energy);
+        v
+    }
+
+    /// `xdot` followed by the Jacobians, row-major: the outputs of `dynamics_jacobians`.
+    pub fn jacobian_outputs(&self) -> Vec<ExprId> {
+        let mut v = self.xdot.clone();
+        for m in [&self.dfdx, &self.dfdu, &self.dfdd] {
+            v.extend(m.iter().flatten().copied());
+        }
+        v
+    }
+}

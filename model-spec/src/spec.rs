@@ -1,0 +1,560 @@
+//! The spec file: a human-written TOML file that declares a mechanism by its energies.
+//!
+//! ```toml
+//! name = "pendulum"
+//! doc = "A point mass on a massless rod."
+//! coordinates = ["theta"]            # velocities are named theta_dot
+//!
+//! [parameters]
+//! m = { value = 0.1, unit = "kg", doc = "mass" }
+//! l = { value = 0.3, unit = "m" }
+//! g = { value = 9.81, unit = "m/s^2" }
+//! J = { expr = "m*l^2", unit = "kg m^2", doc = "derived: inertia about the pivot" }
+//!
+//! [energy]
+//! kinetic = "J*theta_dot^2/2"
+//! potential = "m*g*l*(1 - cos(theta))"
+//!
+//! [damping]                          # viscous, generalized force -b * q_dot
+//! theta = "0.001"
+//!
+//! [inputs]                           # each input is a generalized force on one coordinate
+//! tau = "theta"
+//!
+//! [disturbances]
+//! w = "theta"
+//! ```
+//!
+//! Every error names the file, the line and column, and the field, and all errors of a file
+//! are reported together.
+
+use crate::graph::{ExprId, Graph};
+use crate::parse::{parse_expr_with, ParseError};
+use serde::Deserialize;
+use std::collections::{BTreeMap, HashMap};
+use std::fmt;
+use std::ops::Range;
+use toml::Spanned;
+
+/// One error in a spec file, with its position.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SpecError {
+    /// The file as given (relative path or a label).
+    pub file: String,
+    /// 1-based line.
+    pub line: usize,
+    /// 1-based column (in characters).
+    pub column: usize,
+    /// The field the error belongs to, e.g. `energy.kinetic` or `parameters.m1`.
+    pub field: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl fmt::Display for SpecError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{}:{}:{}: {}: {}",
+            self.file, self.line, self.column, self.field, self.message
+        )
+    }
+}
+
+/// All errors found in one spec file (never empty).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SpecErrors(pub Vec<SpecError>);
+
+impl fmt::Display for SpecErrors {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for (i, e) in self.0.iter().enumerate() {
+            if i > 0 {
+                writeln!(f)?;
+            }
+            write!(f, "{e}")?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for SpecErrors {}
+
+/// Where a spec's text came from, to turn byte offsets into `line:column`.
+#[derive(Clone, Debug)]
+pub struct Source {
+    /// The file name used in messages.
+    pub file: String,
+    /// The whole text.
+    pub text: String,
+}
+
+impl Source {
+    /// 1-based `(line, column)` of a byte offset.
+    pub fn line_col(&self, offset: usize) -> (usize, usize) {
+        let offset = offset.min(self.text.len());
+        let before = &self.text[..offset];
+        let line = before.matches('\n').count() + 1;
+        let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+        let column = self.text[line_start..offset].chars().count() + 1;
+        (line, column)
+    }
+
+    fn error(&self, offset: usize, field: &str, message: impl Into<String>) -> SpecError {
+        let (line, column) = self.line_col(offset);
+        SpecError {
+            file: self.file.clone(),
+            line,
+            column,
+            field: field.to_string(),
+            message: message.into(),
+        }
+    }
+
+    /// Byte offset of the first character of a string value's contents, given the span of the
+    /// TOML string (which includes its quotes).
+    fn string_content_start(&self, span: &Range<usize>) -> usize {
+        let raw = &self.text[span.start..span.end.min(self.text.len())];
+        if raw.starts_with("\"\"\"") || raw.starts_with("'''") {
+            let after = span.start + 3;
+            let rest = &self.text[after..];
+            if rest.starts_with("\r\n") {
+                after + 2
+            } else if rest.starts_with('\n') {
+                after + 1
+            } else {
+                after
+            }
+        } else {
+            span.start + 1
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSpec {
+    name: Spanned<String>,
+    #[serde(default)]
+    doc: Option<String>,
+    coordinates: Spanned<Vec<Spanned<String>>>,
+    #[serde(default)]
+    parameters: BTreeMap<Spanned<String>, Spanned<RawParam>>,
+    energy: Spanned<RawEnergy>,
+    #[serde(default)]
+    damping: BTreeMap<Spanned<String>, Spanned<String>>,
+    #[serde(default)]
+    inputs: BTreeMap<Spanned<String>, Spanned<String>>,
+    #[serde(default)]
+    disturbances: BTreeMap<Spanned<String>, Spanned<String>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawParam {
+    #[serde(default)]
+    value: Option<Spanned<f64>>,
+    #[serde(default)]
+    expr: Option<Spanned<String>>,
+    #[serde(default)]
+    unit: Option<String>,
+    #[serde(default)]
+    doc: Option<String>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEnergy {
+    kinetic: Spanned<String>,
+    potential: Spanned<String>,
+}
+
+/// An expression string with the byte offset of its first character in the spec file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Located {
+    /// The expression text.
+    pub text: String,
+    /// Byte offset of `text` in the file.
+    pub offset: usize,
+    /// The field it was given in.
+    pub field: String,
+}
+
+/// What kind of physical quantity a parameter's unit says it is (used for sanity checks).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Quantity {
+    /// Unit `kg`: must be positive.
+    Mass,
+    /// Unit `kg m^2`: must be positive.
+    Inertia,
+    /// Anything else.
+    Other,
+}
+
+impl Quantity {
+    /// Classifies a unit string.
+    pub fn of_unit(unit: &str) -> Quantity {
+        let compact: String = unit.chars().filter(|c| !c.is_whitespace() && *c != '*' && *c != '.').collect();
+        match compact.as_str() {
+            "kg" => Quantity::Mass,
+            "kgm^2" | "kgm2" | "kgm²" => Quantity::Inertia,
+            _ => Quantity::Other,
+        }
+    }
+}
+
+/// A parameter given by value.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Parameter {
+    /// Its name (a Rust identifier).
+    pub name: String,
+    /// The value.
+    pub value: f64,
+    /// The unit as written.
+    pub unit: String,
+    /// Free text.
+    pub doc: String,
+    /// Byte offset of the declaration.
+    pub offset: usize,
+}
+
+/// A parameter defined by an expression of earlier parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Derived {
+    /// Its name.
+    pub name: String,
+    /// The defining expression.
+    pub expr: Located,
+    /// The unit as written.
+    pub unit: String,
+    /// Free text.
+    pub doc: String,
+}
+
+/// A checked spec: names resolved, in declaration order.
+#[derive(Clone, Debug)]
+pub struct Spec {
+    /// Where the text came from.
+    pub source: Source,
+    /// Model name (a Rust identifier).
+    pub name: String,
+    /// Free text.
+    pub doc: String,
+    /// Generalized coordinates `q`; the velocity of `q` is named `q_dot`.
+    pub coordinates: Vec<String>,
+    /// Parameters given by value.
+    pub parameters: Vec<Parameter>,
+    /// Parameters given by expressions, in dependency order.
+    pub derived: Vec<Derived>,
+    /// Kinetic energy `T(q, q_dot)`.
+    pub kinetic: Located,
+    /// Potential energy `V(q)`.
+    pub potential: Located,
+    /// Viscous damping coefficient per coordinate (`None`: undamped).
+    pub damping: Vec<Option<Located>>,
+    /// Inputs: name and the coordinate whose generalized force each one is.
+    pub inputs: Vec<(String, usize)>,
+    /// Disturbances: name and coordinate.
+    pub disturbances: Vec<(String, usize)>,
+}
+
+impl Spec {
+    /// The velocity symbol of coordinate `i`.
+    pub fn velocity(&self, i: usize) -> String {
+        format!("{}_dot", self.coordinates[i])
+    }
+
+    /// State names in state order: `q0, q0_dot, q1, q1_dot, ...`.
+    pub fn state_names(&self) -> Vec<String> {
+        (0..self.coordinates.len())
+            .flat_map(|i| [self.coordinates[i].clone(), self.velocity(i)])
+            .collect()
+    }
+
+    /// Reads and checks a spec file.
+    pub fn from_file(path: &std::path::Path) -> Result<Spec, SpecErrors> {
+        let file = path.display().to_string();
+        match std::fs::read_to_string(path) {
+            Ok(text) => Spec::parse(&file, &text),
+            Err(e) => Err(SpecErrors(vec![SpecError {
+                file,
+                line: 0,
+                column: 0,
+                field: "(file)".into(),
+                message: format!("cannot read the spec file: {e}"),
+            }])),
+        }
+    }
+
+    /// Parses and checks a spec's text; `file` names it in messages.
+    pub fn parse(file: &str, text: &str) -> Result<Spec, SpecErrors> {
+        let source = Source {
+            file: file.to_string(),
+            text: text.to_string(),
+        };
+        let raw: RawSpec = match toml::from_str(text) {
+            Ok(r) => r,
+            Err(e) => {
+                let offset = e.span().map_or(0, |s| s.start);
+                let message = e.message().trim().to_string();
+                let field = field_from_toml_message(&message);
+                return Err(SpecErrors(vec![source.error(offset, &field, message)]));
+            }
+        };
+        check(source, raw)
+    }
+}
+
+fn field_from_toml_message(message: &str) -> String {
+    // toml's messages look like "unknown field `foo`, expected one of ..." or
+    // "missing field `energy`": name the field when the message does.
+    match (message.find('`'), message[message.find('`').map_or(0, |i| i + 1)..].find('`')) {
+        (Some(a), Some(b)) => message[a + 1..a + 1 + b].to_string(),
+        _ => "(syntax)".to_string(),
+    }
+}
+
+fn is_identifier(s: &str) -> bool {
+    let mut cs = s.chars();
+    matches!(cs.next(), Some(c) if c.is_ascii_alphabetic() || c == '_')
+        && cs.all(|c| c.is_ascii_alphanumeric() || c == '_')
+        && !RESERVED.contains(&s)
+}
+
+/// Names a spec cannot use for its own symbols: function names, `pi`, and the identifiers the
+/// emitted code uses for its arguments.
+const RESERVED: &[&str] = &[
+    "sin", "cos", "tan", "exp", "ln", "log", "sqrt", "pi", "x", "u", "d", "q", "p", "self",
+    "Self", "fn", "let", "mod", "pub", "use", "type", "struct", "impl", "in", "as", "move",
+    "ref", "mut", "crate", "super", "const", "static", "match", "if", "else", "loop", "while",
+    "for", "return", "true", "false", "where", "trait", "enum", "unsafe", "dyn", "async",
+    "await", "box", "Params", "Jacobians", "NX", "NQ", "NU", "ND",
+];
+
+struct Ctxt {
+    source: Source,
+    errors: Vec<SpecError>,
+}
+
+impl Ctxt {
+    fn err(&mut self, offset: usize, field: &str, message: impl Into<String>) {
+        let e = self.source.error(offset, field, message);
+        self.errors.push(e);
+    }
+}
+
+fn sorted_by_position<K: Ord, V>(map: BTreeMap<Spanned<K>, Spanned<V>>) -> Vec<(Spanned<K>, Spanned<V>)> {
+    let mut v: Vec<_> = map.into_iter().collect();
+    v.sort_by_key(|(k, _)| k.span().start);
+    v
+}
+
+fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
+    let mut cx = Ctxt {
+        source,
+        errors: Vec::new(),
+    };
+    let mut taken: HashMap<String, &'static str> = HashMap::new();
+
+    let name = raw.name.get_ref().clone();
+    if !is_identifier(&name) {
+        cx.err(raw.name.span().start, "name", format!("`{name}` is not a valid Rust identifier"));
+    }
+
+    let mut coordinates = Vec::new();
+    if raw.coordinates.get_ref().is_empty() {
+        cx.err(raw.coordinates.span().start, "coordinates", "at least one generalized coordinate is needed");
+    }
+    for c in raw.coordinates.get_ref() {
+        let n = c.get_ref().clone();
+        if !is_identifier(&n) {
+            cx.err(c.span().start, "coordinates", format!("`{n}` is not a valid identifier"));
+        } else if taken.insert(n.clone(), "coordinate").is_some() {
+            cx.err(c.span().start, "coordinates", format!("coordinate `{n}` declared twice"));
+        } else {
+            taken.insert(format!("{n}_dot"), "velocity");
+        }
+        coordinates.push(n);
+    }
+
+    let mut parameters = Vec::new();
+    let mut derived = Vec::new();
+    for (key, def) in sorted_by_position(raw.parameters) {
+        let pname = key.get_ref().clone();
+        let field = format!("parameters.{pname}");
+        let at = key.span().start;
+        if !is_identifier(&pname) {
+            cx.err(at, &field, format!("`{pname}` is not a valid identifier"));
+            continue;
+        }
+        if let Some(kind) = taken.get(&pname) {
+            cx.err(at, &field, format!("`{pname}` is already a {kind}"));
+            continue;
+        }
+        let def_span = def.span();
+        let def = def.into_inner();
+        let unit = def.unit.unwrap_or_default();
+        let doc = def.doc.unwrap_or_default();
+        match (def.value, def.expr) {
+            (Some(v), None) => {
+                let value = *v.get_ref();
+                if !value.is_finite() {
+                    cx.err(v.span().start, &field, "the value must be finite");
+                }
+                if matches!(Quantity::of_unit(&unit), Quantity::Mass | Quantity::Inertia) && value <= 0.0 {
+                    let what = if Quantity::of_unit(&unit) == Quantity::Mass { "a mass" } else { "an inertia" };
+                    cx.err(v.span().start, &field, format!("{what} must be positive, got {value}"));
+                }
+                taken.insert(pname.clone(), "parameter");
+                parameters.push(Parameter { name: pname, value, unit, doc, offset: at });
+            }
+            (None, Some(e)) => {
+                let offset = cx.source.string_content_start(&e.span());
+                taken.insert(pname.clone(), "parameter");
+                derived.push(Derived {
+                    name: pname,
+                    expr: Located { text: e.into_inner(), offset, field: field.clone() },
+                    unit,
+                    doc,
+                });
+            }
+            (Some(_), Some(_)) => cx.err(def_span.start, &field, "give either `value` or `expr`, not both"),
+            (None, None) => cx.err(def_span.start, &field, "missing `value` (a number) or `expr` (an expression of other parameters)"),
+        }
+    }
+
+    let locate = |cx: &Ctxt, s: Spanned<String>, field: &str| Located {
+        offset: cx.source.string_content_start(&s.span()),
+        text: s.into_inner(),
+        field: field.to_string(),
+    };
+    let energy = raw.energy.into_inner();
+    let kinetic = locate(&cx, energy.kinetic, "energy.kinetic");
+    let potential = locate(&cx, energy.potential, "energy.potential");
+
+    let coord_index = |n: &str| coordinates.iter().position(|c| c == n);
+    let mut damping = vec![None; coordinates.len()];
+    for (key, val) in sorted_by_position(raw.damping) {
+        let field = format!("damping.{}", key.get_ref());
+        match coord_index(key.get_ref()) {
+            Some(i) => damping[i] = Some(locate(&cx, val, &field)),
+            None => cx.err(key.span().start, &field, format!("`{}` is not a coordinate (coordinates: {})", key.get_ref(), coordinates.join(", "))),
+        }
+    }
+    let forces = |cx: &mut Ctxt, taken: &mut HashMap<String, &'static str>, map: BTreeMap<Spanned<String>, Spanned<String>>, section: &str, kind: &'static str| {
+        let mut out = Vec::new();
+        for (key, val) in sorted_by_position(map) {
+            let n = key.get_ref().clone();
+            let field = format!("{section}.{n}");
+            if !is_identifier(&n) {
+                cx.err(key.span().start, &field, format!("`{n}` is not a valid identifier"));
+                continue;
+            }
+            if let Some(k) = taken.get(&n) {
+                cx.err(key.span().start, &field, format!("`{n}` is already a {k}"));
+                continue;
+            }
+            match coord_index(val.get_ref()) {
+                Some(i) => {
+                    taken.insert(n.clone(), kind);
+                    out.push((n, i));
+                }
+                None => cx.err(val.span().start, &field, format!("`{}` is not a coordinate (coordinates: {})", val.get_ref(), coordinates.join(", "))),
+            }
+        }
+        out
+    };
+    let inputs = forces(&mut cx, &mut taken, raw.inputs, "inputs", "input");
+    let disturbances = forces(&mut cx, &mut taken, raw.disturbances, "disturbances", "disturbance");
+
+    let spec = Spec {
+        source: cx.source.clone(),
+        name,
+        doc: raw.doc.unwrap_or_default(),
+        coordinates,
+        parameters,
+        derived,
+        kinetic,
+        potential,
+        damping,
+        inputs,
+        disturbances,
+    };
+    if cx.errors.is_empty() {
+        Ok(spec)
+    } else {
+        Err(SpecErrors(cx.errors))
+    }
+}
+
+/// Which symbols an expression may use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Scope {
+    /// Parameters only (derived parameters may use the ones declared before them).
+    Parameters,
+    /// Parameters and coordinates (potential energy, damping).
+    Configuration,
+    /// Parameters, coordinates and velocities (kinetic energy).
+    State,
+}
+
+/// Parses a located expression of the spec into `g`, resolving names in `scope`; each
+/// parameter name resolves to `params[name]` (a symbol, a constant, or an expansion).
+pub(crate) fn parse_located(
+    spec: &Spec,
+    g: &mut Graph,
+    loc: &Located,
+    scope: Scope,
+    params: &HashMap<String, ExprId>,
+    errors: &mut Vec<SpecError>,
+) -> Option<ExprId> {
+    let coords: Vec<String> = spec.coordinates.clone();
+    let vels: Vec<String> = (0..coords.len()).map(|i| spec.velocity(i)).collect();
+    let mut resolve = |g: &mut Graph, name: &str, at: usize| -> Result<ExprId, ParseError> {
+        if let Some(&e) = params.get(name) {
+            return Ok(e);
+        }
+        let is_coord = coords.iter().any(|c| c == name);
+        let is_vel = vels.iter().any(|c| c == name);
+        let allowed = match scope {
+            Scope::Parameters => false,
+            Scope::Configuration => is_coord,
+            Scope::State => is_coord || is_vel,
+        };
+        if allowed {
+            return Ok(g.sym(name));
+        }
+        let message = if is_coord || is_vel {
+            let what = if is_coord { "coordinate" } else { "velocity" };
+            let place = match scope {
+                Scope::Parameters => "a parameter's definition",
+                Scope::Configuration => "an expression of the configuration only",
+                Scope::State => unreachable!("every state symbol is allowed in State scope"),
+            };
+            format!("the {what} `{name}` cannot appear in {place}")
+        } else if spec.parameters.iter().any(|p| p.name == name) || spec.derived.iter().any(|p| p.name == name) {
+            format!("parameter `{name}` is used before it is defined")
+        } else {
+            format!("unknown symbol `{name}`")
+        };
+        Err(ParseError { offset: at, message })
+    };
+    match parse_expr_with(g, &loc.text, &mut resolve) {
+        Ok(e) => Some(e),
+        Err(pe) => {
+            errors.push(spec.source.error(loc.offset + pe.offset, &loc.field, pe.message));
+            None
+        }
+    }
+}
+
+impl Spec {
+    /// An error at a located expression (used by later stages, e.g. the mass-matrix check).
+    pub fn error_at(&self, loc: &Located, message: impl Into<String>) -> SpecError {
+        self.source.error(loc.offset, &loc.field, message)
+    }
+
+    /// An error at a byte offset.
+    pub fn error_at_offset(&self, offset: usize, field: &str, message: impl Into<String>) -> SpecError {
+        self.source.error(offset, field, message)
+    }
+}
