@@ -1,4 +1,4 @@
-//! `furuta`: the facade over the workspace members.
+//! `furuta`: the facade over the workspace members, and the command line.
 //!
 //! - [`model_spec`]: the symbolic engine (expression graph, spec files, Euler-Lagrange, emission);
 //! - [`generated`]: the Furuta models (and a cart-pole) generated at build time;
@@ -8,3 +8,6 @@
 pub use generated;
 pub use model_spec;
 pub use runtime;
+
+pub mod cli;
+pub mod eval;

@@ -1,3 +1,5 @@
+//! The `furuta` command line: see `furuta --help`.
+
 fn main() {
-    println!("furuta: work in progress");
+    std::process::exit(furuta::cli::main());
 }

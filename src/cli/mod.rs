@@ -1,0 +1,119 @@
+//! The `furuta` command line.
+
+use clap::{Parser, Subcommand};
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+
+mod eval_cmd;
+
+/// Lagrangian -> exact straight-line dynamics, and an NMPC that swings up a Furuta pendulum.
+#[derive(Parser, Debug)]
+#[command(name = "furuta", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Write a spec's generated model as one standalone Rust file (a library crate of its own).
+    Codegen {
+        /// The spec file (TOML).
+        spec: PathBuf,
+        /// Output file (default: standard output).
+        #[arg(short, long)]
+        out: Option<PathBuf>,
+        /// Emit `#![no_std]` code that uses the `libm` crate (its only dependency).
+        #[arg(long)]
+        no_std: bool,
+    },
+    /// Evaluate a model at points read as JSON lines on stdin: {"x":[..],"u":number,"d":number}.
+    Eval {
+        /// A built-in model: full, simplified or cartpole.
+        #[arg(long, default_value = "full", conflicts_with = "spec")]
+        model: String,
+        /// Any spec file, evaluated by the expression-graph interpreter (no rebuild needed).
+        #[arg(long)]
+        spec: Option<PathBuf>,
+    },
+}
+
+/// Runs the command line; returns the process exit code.
+pub fn main() -> i32 {
+    let cli = Cli::parse();
+    match cli.command {
+        Some(Command::Codegen { spec, out, no_std }) => codegen(&spec, out.as_deref(), no_std),
+        Some(Command::Eval { model, spec }) => {
+            let stdin = std::io::stdin();
+            let stdout = std::io::stdout();
+            let stderr = std::io::stderr();
+            eval_cmd::run(&model, spec.as_deref(), stdin.lock(), stdout.lock(), stderr.lock())
+        }
+        None => {
+            println!("{}", summary_of_models());
+            0
+        }
+    }
+}
+
+fn summary_of_models() -> String {
+    use generated::furuta_simplified as fs;
+    let x = [0.0, 0.0, std::f64::consts::PI, 0.0];
+    let j = fs::dynamics_jacobians(&x, &[0.0], &[0.0]);
+    format!(
+        "furuta: generated simplified model at the upright point x = {x:?}\n  xdot = {:?}\n  dfdx = {:?}\n  dfdu = {:?}",
+        j.xdot, j.dfdx, j.dfdu
+    )
+}
+
+/// Writes `contents` to `path` whole or not at all: a temporary file in the same directory,
+/// then a rename.
+pub fn write_atomically(path: &Path, contents: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "out".into());
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(contents)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+fn codegen(spec: &Path, out: Option<&Path>, no_std: bool) -> i32 {
+    let model = match model_spec::compile_file(spec) {
+        Ok(m) => m,
+        Err(errors) => {
+            eprintln!("{errors}");
+            return 1;
+        }
+    };
+    let label = spec.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let opts = model_spec::EmitOptions { math: model_spec::MathBackend::Std, spec_label: label };
+    let text = model_spec::standalone_file(&model, &opts, no_std);
+    match out {
+        Some(path) => match write_atomically(path, text.as_bytes()) {
+            Ok(()) => 0,
+            Err(e) => {
+                eprintln!("{}: cannot write: {e}", path.display());
+                1
+            }
+        },
+        None => {
+            let mut o = std::io::stdout().lock();
+            if o.write_all(text.as_bytes()).is_err() {
+                return 1;
+            }
+            0
+        }
+    }
+}
+
+/// Reads lines for `eval`; kept here so tests can drive it with in-memory buffers.
+pub fn lines<R: BufRead>(r: R) -> impl Iterator<Item = std::io::Result<String>> {
+    r.lines()
+}
