@@ -564,7 +564,7 @@ pub fn standalone_file(model: &Model, opts: &EmitOptions, no_std: bool) -> Strin
         #![doc = ""]
         #![doc = #doc]
         #nostd
-        #![#name(clippy::excessive_precision, clippy::approx_constant)]
+        #![#name(non_snake_case, clippy::excessive_precision, clippy::approx_constant)]
         #items
     };
     format_tokens(file)
