@@ -128,13 +128,21 @@ impl SpecEvaluator {
         }
         let f = &self.model.folded;
         let mut env = vec![0.0; self.model.graph.symbol_count()];
-        for (s, v) in f.state.iter().zip(x).chain(f.inputs.iter().zip(u)).chain(f.disturbances.iter().zip(d)) {
+        for (s, v) in f
+            .state
+            .iter()
+            .zip(x)
+            .chain(f.inputs.iter().zip(u))
+            .chain(f.disturbances.iter().zip(d))
+        {
             env[s.index()] = *v;
         }
         let v = self.plan.run(&self.model.graph, &env);
         let mut it = v.into_iter();
         let mut take = |r: usize, c: usize| -> Vec<Vec<f64>> {
-            (0..r).map(|_| (0..c).map(|_| it.next().unwrap_or(f64::NAN)).collect()).collect()
+            (0..r)
+                .map(|_| (0..c).map(|_| it.next().unwrap_or(f64::NAN)).collect())
+                .collect()
         };
         let xdot = take(1, nx).remove(0);
         let dfdx = take(nx, nx);
@@ -142,7 +150,14 @@ impl SpecEvaluator {
         let dfdd = take(nx, nd);
         let mass = take(nq, nq);
         let energy = take(1, 1)[0][0];
-        Some(Evaluation { xdot, dfdx, dfdu, dfdd, mass, energy })
+        Some(Evaluation {
+            xdot,
+            dfdx,
+            dfdu,
+            dfdd,
+            mass,
+            energy,
+        })
     }
 }
 
@@ -150,13 +165,21 @@ impl Evaluable {
     /// The model's dimensions.
     pub fn dims(&self) -> Dims {
         match self {
-            Evaluable::Builtin(Builtin::FurutaFull) => Dims { nq: furuta_full::NQ, nu: furuta_full::NU, nd: furuta_full::ND },
+            Evaluable::Builtin(Builtin::FurutaFull) => Dims {
+                nq: furuta_full::NQ,
+                nu: furuta_full::NU,
+                nd: furuta_full::ND,
+            },
             Evaluable::Builtin(Builtin::FurutaSimplified) => Dims {
                 nq: furuta_simplified::NQ,
                 nu: furuta_simplified::NU,
                 nd: furuta_simplified::ND,
             },
-            Evaluable::Builtin(Builtin::Cartpole) => Dims { nq: cartpole::NQ, nu: cartpole::NU, nd: cartpole::ND },
+            Evaluable::Builtin(Builtin::Cartpole) => Dims {
+                nq: cartpole::NQ,
+                nu: cartpole::NU,
+                nd: cartpole::ND,
+            },
             Evaluable::Spec(s) => s.dims,
         }
     }
@@ -165,7 +188,9 @@ impl Evaluable {
     pub fn eval(&self, x: &[f64], u: &[f64], d: &[f64]) -> Option<Evaluation> {
         match self {
             Evaluable::Builtin(Builtin::FurutaFull) => eval_builtin!(furuta_full, x, u, d),
-            Evaluable::Builtin(Builtin::FurutaSimplified) => eval_builtin!(furuta_simplified, x, u, d),
+            Evaluable::Builtin(Builtin::FurutaSimplified) => {
+                eval_builtin!(furuta_simplified, x, u, d)
+            }
             Evaluable::Builtin(Builtin::Cartpole) => eval_builtin!(cartpole, x, u, d),
             Evaluable::Spec(s) => s.eval(x, u, d),
         }

@@ -12,7 +12,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn spec_path(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("model-spec/specs").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("model-spec/specs")
+        .join(name)
 }
 
 fn spec_text(name: &str) -> String {
@@ -41,7 +43,13 @@ macro_rules! emitted_vs_interpreter {
             let x = rng.state(8.0);
             let (u, d) = ([rng.uniform(-0.5, 0.5)], [rng.uniform(-0.05, 0.05)]);
             let mut env = vec![0.0; model.graph.symbol_count()];
-            for (s, v) in f.state.iter().zip(&x).chain(f.inputs.iter().zip(&u)).chain(f.disturbances.iter().zip(&d)) {
+            for (s, v) in f
+                .state
+                .iter()
+                .zip(&x)
+                .chain(f.inputs.iter().zip(&u))
+                .chain(f.disturbances.iter().zip(&d))
+            {
                 env[s.index()] = *v;
             }
             let interp = plan.run(&model.graph, &env);
@@ -51,7 +59,12 @@ macro_rules! emitted_vs_interpreter {
             emitted.extend(j.dfdu.as_flattened());
             emitted.extend(j.dfdd.as_flattened());
             emitted.push($module::energy(&x));
-            assert_close_elementwise(&emitted, &interp, 1e-13, concat!(stringify!($module), " emitted vs interpreter"));
+            assert_close_elementwise(
+                &emitted,
+                &interp,
+                1e-13,
+                concat!(stringify!($module), " emitted vs interpreter"),
+            );
         }
     }};
 }
@@ -83,28 +96,44 @@ fn spec_errors_name_the_place_and_the_problem() {
     let base = spec_text("furuta_simplified.toml");
 
     // Syntax error: an unterminated string.
-    let text = base.replace("potential = \"g*m2*l2*(1 - cos(theta1))\"", "potential = \"g*m2*l2*(1 - cos(theta1))");
+    let text = base.replace(
+        "potential = \"g*m2*l2*(1 - cos(theta1))\"",
+        "potential = \"g*m2*l2*(1 - cos(theta1))",
+    );
     let e = first_error("bad.toml", &text);
     assert_eq!(e.file, "bad.toml");
     assert_eq!(e.line, position_of(&text, "potential = ").0, "{e}");
 
     // Syntax error inside an expression: position points at the offending character.
-    let text = base.replace("potential = \"g*m2*l2*(1 - cos(theta1))\"", "potential = \"g*m2*l2*(1 - cos(theta1)))\"");
+    let text = base.replace(
+        "potential = \"g*m2*l2*(1 - cos(theta1))\"",
+        "potential = \"g*m2*l2*(1 - cos(theta1)))\"",
+    );
     let e = first_error("bad.toml", &text);
     let (line, col) = position_of(&text, "g*m2*l2*(1 - cos(theta1)))");
-    assert_eq!((e.line, e.column), (line, col + "g*m2*l2*(1 - cos(theta1))".len()), "{e}");
+    assert_eq!(
+        (e.line, e.column),
+        (line, col + "g*m2*l2*(1 - cos(theta1))".len()),
+        "{e}"
+    );
     assert_eq!(e.field, "energy.potential");
     assert!(e.message.contains("unexpected `)`"), "{e}");
 
     // Unknown symbol in a multi-line kinetic energy: exact line and column of the name.
-    let text = base.replace("+ 1/2 * J2hat * theta1_dot^2", "+ 1/2 * J2hat * theta2_dot^2");
+    let text = base.replace(
+        "+ 1/2 * J2hat * theta1_dot^2",
+        "+ 1/2 * J2hat * theta2_dot^2",
+    );
     let e = first_error("bad.toml", &text);
     assert_eq!((e.line, e.column), position_of(&text, "theta2_dot"), "{e}");
     assert!(e.message.contains("unknown symbol `theta2_dot`"), "{e}");
     assert_eq!(e.field, "energy.kinetic");
 
     // Missing parameter: m2 used but no longer declared.
-    let text = base.replace("m2 = { value = 0.02195, unit = \"kg\", doc = \"mass of the pendulum\" }\n", "");
+    let text = base.replace(
+        "m2 = { value = 0.02195, unit = \"kg\", doc = \"mass of the pendulum\" }\n",
+        "",
+    );
     let e = first_error("bad.toml", &text);
     assert!(e.message.contains("unknown symbol `m2`"), "{e}");
     assert_eq!((e.line, e.column), position_of(&text, "m2*L1^2"), "{e}");
@@ -116,32 +145,60 @@ fn spec_errors_name_the_place_and_the_problem() {
     assert_eq!(e.field, "parameters.b1");
 
     // Non-positive mass and inertia, reported together.
-    let text = base.replace("m1 = { value = 0.05,", "m1 = { value = -0.05,").replace("J2 = { value = 0.00011462,", "J2 = { value = 0.0,");
+    let text = base
+        .replace("m1 = { value = 0.05,", "m1 = { value = -0.05,")
+        .replace("J2 = { value = 0.00011462,", "J2 = { value = 0.0,");
     let errors = compile_str("bad.toml", &text).unwrap_err().0;
     assert_eq!(errors.len(), 2, "{errors:?}");
-    assert!(errors[0].message.contains("a mass must be positive"), "{}", errors[0]);
+    assert!(
+        errors[0].message.contains("a mass must be positive"),
+        "{}",
+        errors[0]
+    );
     assert_eq!(errors[0].line, position_of(&text, "m1 = ").0);
-    assert!(errors[1].message.contains("an inertia must be positive"), "{}", errors[1]);
+    assert!(
+        errors[1].message.contains("an inertia must be positive"),
+        "{}",
+        errors[1]
+    );
 
     // A mass matrix that is not positive definite somewhere: a kinetic energy with a
     // cross term too large for its diagonal.
-    let text = base.replace("+ m2*L1*l2*cos(theta1)*theta0_dot*theta1_dot", "+ 10*m2*L1*l2*cos(theta1)*theta0_dot*theta1_dot");
+    let text = base.replace(
+        "+ m2*L1*l2*cos(theta1)*theta0_dot*theta1_dot",
+        "+ 10*m2*L1*l2*cos(theta1)*theta0_dot*theta1_dot",
+    );
     let e = first_error("bad.toml", &text);
     assert!(e.message.contains("not positive definite"), "{e}");
     assert_eq!(e.field, "energy.kinetic");
     assert_eq!(e.line, position_of(&text, "  1/2 * (J0hat").0, "{e}");
 
     // Unknown key, and a velocity in the potential energy.
-    let e = first_error("bad.toml", &base.replace("[damping]", "[damping]\ntheta9 = \"b1\""));
+    let e = first_error(
+        "bad.toml",
+        &base.replace("[damping]", "[damping]\ntheta9 = \"b1\""),
+    );
     assert!(e.message.contains("`theta9` is not a coordinate"), "{e}");
     let e = first_error("bad.toml", &format!("extra = 1\n{base}"));
     assert!(e.message.contains("unknown field `extra`"), "{e}");
-    let e = first_error("bad.toml", &base.replace("potential = \"g*m2*l2*(1 - cos(theta1))\"", "potential = \"theta1_dot^2\""));
-    assert!(e.message.contains("velocity `theta1_dot` cannot appear"), "{e}");
+    let e = first_error(
+        "bad.toml",
+        &base.replace(
+            "potential = \"g*m2*l2*(1 - cos(theta1))\"",
+            "potential = \"theta1_dot^2\"",
+        ),
+    );
+    assert!(
+        e.message.contains("velocity `theta1_dot` cannot appear"),
+        "{e}"
+    );
 
     // An unreadable file.
     let e = compile_file(Path::new("does/not/exist.toml")).unwrap_err();
-    assert!(e.to_string().contains("does/not/exist.toml") && e.to_string().contains("cannot read"), "{e}");
+    assert!(
+        e.to_string().contains("does/not/exist.toml") && e.to_string().contains("cannot read"),
+        "{e}"
+    );
 }
 
 fn furuta_bin() -> &'static str {
@@ -173,7 +230,11 @@ fn codegen_output_compiles_with_plain_rustc_std_and_no_std() {
     let dir = scratch("codegen");
     for spec in ["furuta_full.toml", "cartpole.toml"] {
         for no_std in [false, true] {
-            let out = dir.join(format!("{}{}.rs", spec.trim_end_matches(".toml"), if no_std { "_nostd" } else { "" }));
+            let out = dir.join(format!(
+                "{}{}.rs",
+                spec.trim_end_matches(".toml"),
+                if no_std { "_nostd" } else { "" }
+            ));
             let mut cmd = Command::new(furuta_bin());
             cmd.arg("codegen").arg(spec_path(spec)).arg("-o").arg(&out);
             if no_std {
@@ -183,23 +244,63 @@ fn codegen_output_compiles_with_plain_rustc_std_and_no_std() {
             assert!(status.success());
             let text = std::fs::read_to_string(&out).unwrap();
             assert_eq!(text.contains("#![no_std]"), no_std);
-            assert!(!text.contains(env!("CARGO_MANIFEST_DIR")), "no absolute paths in the output");
-            let code: Vec<&str> = text.lines().filter(|l| !l.trim_start().starts_with("//")).collect();
-            for bad in [" in ", "while ", "loop ", "if ", "match ", "Vec", "Box", "unsafe"] {
-                assert!(!code.iter().any(|l| l.contains(bad)), "straight-line, no heap: `{bad}` in {}", out.display());
+            assert!(
+                !text.contains(env!("CARGO_MANIFEST_DIR")),
+                "no absolute paths in the output"
+            );
+            let code: Vec<&str> = text
+                .lines()
+                .filter(|l| !l.trim_start().starts_with("//"))
+                .collect();
+            for bad in [
+                " in ", "while ", "loop ", "if ", "match ", "Vec", "Box", "unsafe",
+            ] {
+                assert!(
+                    !code.iter().any(|l| l.contains(bad)),
+                    "straight-line, no heap: `{bad}` in {}",
+                    out.display()
+                );
             }
             let mut rustc = Command::new(std::env::var("RUSTC").unwrap_or_else(|_| "rustc".into()));
-            rustc.args(["--crate-type", "lib", "--edition", "2021", "-D", "warnings", "--out-dir"]).arg(&dir).arg(&out);
+            rustc
+                .args([
+                    "--crate-type",
+                    "lib",
+                    "--edition",
+                    "2021",
+                    "-D",
+                    "warnings",
+                    "--out-dir",
+                ])
+                .arg(&dir)
+                .arg(&out);
             if no_std {
-                rustc.arg("--extern").arg(format!("libm={}", libm_rlib().display()));
+                rustc
+                    .arg("--extern")
+                    .arg(format!("libm={}", libm_rlib().display()));
             }
             let o = rustc.output().unwrap();
-            assert!(o.status.success(), "rustc failed on {}:\n{}", out.display(), String::from_utf8_lossy(&o.stderr));
+            assert!(
+                o.status.success(),
+                "rustc failed on {}:\n{}",
+                out.display(),
+                String::from_utf8_lossy(&o.stderr)
+            );
         }
     }
     // The same spec gives the same bytes.
-    let a = Command::new(furuta_bin()).arg("codegen").arg(spec_path("furuta_full.toml")).output().unwrap().stdout;
-    let b = Command::new(furuta_bin()).arg("codegen").arg(spec_path("furuta_full.toml")).output().unwrap().stdout;
+    let a = Command::new(furuta_bin())
+        .arg("codegen")
+        .arg(spec_path("furuta_full.toml"))
+        .output()
+        .unwrap()
+        .stdout;
+    let b = Command::new(furuta_bin())
+        .arg("codegen")
+        .arg(spec_path("furuta_full.toml"))
+        .output()
+        .unwrap()
+        .stdout;
     assert_eq!(a, b);
 }
 
@@ -207,11 +308,22 @@ fn codegen_output_compiles_with_plain_rustc_std_and_no_std() {
 fn codegen_reports_spec_errors_and_exits_nonzero() {
     let dir = scratch("codegen_err");
     let bad = dir.join("bad.toml");
-    std::fs::write(&bad, spec_text("cartpole.toml").replace("mp*g*l*(1 - cos(phi))", "mp*g*l*(1 - cos(psi))")).unwrap();
-    let o = Command::new(furuta_bin()).arg("codegen").arg(&bad).output().unwrap();
+    std::fs::write(
+        &bad,
+        spec_text("cartpole.toml").replace("mp*g*l*(1 - cos(phi))", "mp*g*l*(1 - cos(psi))"),
+    )
+    .unwrap();
+    let o = Command::new(furuta_bin())
+        .arg("codegen")
+        .arg(&bad)
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("bad.toml:") && err.contains("unknown symbol `psi`"), "{err}");
+    assert!(
+        err.contains("bad.toml:") && err.contains("unknown symbol `psi`"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -246,7 +358,12 @@ fn doubling_m2_in_a_copied_spec_changes_the_physics_as_expected() {
             m2 * l2 * l2,
         ];
         for k in 0..4 {
-            assert!((b[k] - a[k] - dm[k]).abs() < 1e-15, "M[{k}]: {} vs {}", b[k] - a[k], dm[k]);
+            assert!(
+                (b[k] - a[k] - dm[k]).abs() < 1e-15,
+                "M[{k}]: {} vs {}",
+                b[k] - a[k],
+                dm[k]
+            );
         }
         assert!((b[4] - 2.0 * a[4]).abs() < 1e-14, "V doubles");
     }
@@ -270,7 +387,12 @@ fn eval_command_answers_each_line_and_flags_bad_ones() {
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap();
-        child.stdin.take().unwrap().write_all(input.as_bytes()).unwrap();
+        child
+            .stdin
+            .take()
+            .unwrap()
+            .write_all(input.as_bytes())
+            .unwrap();
         child.wait_with_output().unwrap()
     };
     let spec = spec_path("furuta_full.toml").display().to_string();
@@ -279,10 +401,19 @@ fn eval_command_answers_each_line_and_flags_bad_ones() {
     for o in [&builtin, &interpreted] {
         assert_eq!(o.status.code(), Some(1));
         let err = String::from_utf8_lossy(&o.stderr);
-        assert!(err.contains("line 2:") && err.contains("line 3:") && !err.contains("line 1:") && !err.contains("line 4:"), "{err}");
+        assert!(
+            err.contains("line 2:")
+                && err.contains("line 3:")
+                && !err.contains("line 1:")
+                && !err.contains("line 4:"),
+            "{err}"
+        );
     }
     let parse = |o: &std::process::Output| -> Vec<serde_json::Value> {
-        String::from_utf8_lossy(&o.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+        String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
     };
     let (a, b) = (parse(&builtin), parse(&interpreted));
     assert_eq!(a.len(), 2);
@@ -307,6 +438,11 @@ fn eval_command_answers_each_line_and_flags_bad_ones() {
     }
     // And the first answer is the generated code's.
     let xdot = furuta_full::dynamics(&[0.1, 0.2, 3.0, -0.4], &[0.05], &[0.001]);
-    let got: Vec<f64> = a[0]["xdot"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let got: Vec<f64> = a[0]["xdot"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
     assert_eq!(got, xdot.to_vec(), "full double precision round-trips");
 }

@@ -15,7 +15,11 @@ fn inf_norm(v: &[f64]) -> f64 {
 fn assert_close(a: &[f64], b: &[f64], tol: f64, what: &str) {
     let diff: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y).collect();
     let scale = inf_norm(b).max(1e-300);
-    assert!(inf_norm(&diff) <= tol * scale, "{what}: {a:?} vs {b:?} (relative error {:e})", inf_norm(&diff) / scale);
+    assert!(
+        inf_norm(&diff) <= tol * scale,
+        "{what}: {a:?} vs {b:?} (relative error {:e})",
+        inf_norm(&diff) / scale
+    );
 }
 
 #[test]
@@ -26,10 +30,20 @@ fn simplified_model_matches_the_hand_solved_eq_18() {
         let x = rng.state(8.0);
         let (tau1, tau2) = (rng.uniform(-0.5, 0.5), rng.uniform(-0.05, 0.05));
         let want = reference.xdot(x, tau1, tau2);
-        assert_close(&furuta_simplified::dynamics(&x, &[tau1], &[tau2]), &want, 1e-12, "folded");
+        assert_close(
+            &furuta_simplified::dynamics(&x, &[tau1], &[tau2]),
+            &want,
+            1e-12,
+            "folded",
+        );
         let p = furuta_simplified::Params::default();
         assert_close(&p.dynamics(&x, &[tau1], &[tau2]), &want, 1e-12, "params");
-        assert_close(&[furuta_simplified::energy(&x)], &[reference.energy(x)], 1e-12, "energy");
+        assert_close(
+            &[furuta_simplified::energy(&x)],
+            &[reference.energy(x)],
+            1e-12,
+            "energy",
+        );
     }
 }
 
@@ -63,7 +77,12 @@ fn simplified_model_follows_runtime_parameters() {
         };
         let x = rng.state(8.0);
         let (tau1, tau2) = (rng.uniform(-0.5, 0.5), rng.uniform(-0.05, 0.05));
-        assert_close(&p.dynamics(&x, &[tau1], &[tau2]), &reference.xdot(x, tau1, tau2), 1e-12, "params");
+        assert_close(
+            &p.dynamics(&x, &[tau1], &[tau2]),
+            &reference.xdot(x, tau1, tau2),
+            1e-12,
+            "params",
+        );
     }
 }
 
@@ -84,9 +103,22 @@ fn full_model_reduces_to_the_simplified_one() {
     for _ in 0..200 {
         let x = rng.state(8.0);
         let (u, d) = ([rng.uniform(-0.5, 0.5)], [rng.uniform(-0.05, 0.05)]);
-        assert_close(&f.dynamics(&x, &u, &d), &s.dynamics(&x, &u, &d), 1e-12, "reduced dynamics");
-        let (jf, js) = (f.dynamics_jacobians(&x, &u, &d), s.dynamics_jacobians(&x, &u, &d));
-        assert_close(jf.dfdx.as_flattened(), js.dfdx.as_flattened(), 1e-12, "reduced dfdx");
+        assert_close(
+            &f.dynamics(&x, &u, &d),
+            &s.dynamics(&x, &u, &d),
+            1e-12,
+            "reduced dynamics",
+        );
+        let (jf, js) = (
+            f.dynamics_jacobians(&x, &u, &d),
+            s.dynamics_jacobians(&x, &u, &d),
+        );
+        assert_close(
+            jf.dfdx.as_flattened(),
+            js.dfdx.as_flattened(),
+            1e-12,
+            "reduced dfdx",
+        );
         assert_close(&[f.energy(&x)], &[s.energy(&x)], 1e-12, "reduced energy");
     }
     // With the real (tiny) axial inertias the two differ, but only a little.
@@ -108,16 +140,40 @@ fn rk4<M: Model<4, 1, 1>>(m: &M, x: [f64; 4], h: f64) -> [f64; 4] {
 
 #[test]
 fn energy_is_conserved_without_damping_and_decays_with_it() {
-    let starts = [[0.0, 0.0, 2.0, 0.0], [0.3, 4.0, 0.5, -3.0], [0.0, -2.0, 3.0, 6.0], [1.0, 1.0, -1.0, 1.0]];
-    let undamped_full = furuta_full::Params { b1: 0.0, b2: 0.0, ..Default::default() };
-    let undamped_simplified = furuta_simplified::Params { b1: 0.0, b2: 0.0, ..Default::default() };
-    let damped_full = furuta_full::Params { b1: 2e-4, b2: 2.5e-4, ..Default::default() };
+    let starts = [
+        [0.0, 0.0, 2.0, 0.0],
+        [0.3, 4.0, 0.5, -3.0],
+        [0.0, -2.0, 3.0, 6.0],
+        [1.0, 1.0, -1.0, 1.0],
+    ];
+    let undamped_full = furuta_full::Params {
+        b1: 0.0,
+        b2: 0.0,
+        ..Default::default()
+    };
+    let undamped_simplified = furuta_simplified::Params {
+        b1: 0.0,
+        b2: 0.0,
+        ..Default::default()
+    };
+    let damped_full = furuta_full::Params {
+        b1: 2e-4,
+        b2: 2.5e-4,
+        ..Default::default()
+    };
     for x0 in starts {
         for (name, e0, e_end) in [
             ("full", undamped_full.energy(&x0), run(&undamped_full, x0)),
-            ("simplified", undamped_simplified.energy(&x0), run(&undamped_simplified, x0)),
+            (
+                "simplified",
+                undamped_simplified.energy(&x0),
+                run(&undamped_simplified, x0),
+            ),
         ] {
-            assert!(((e_end - e0) / e0).abs() < 1e-9, "{name} from {x0:?}: energy {e0} -> {e_end}");
+            assert!(
+                ((e_end - e0) / e0).abs() < 1e-9,
+                "{name} from {x0:?}: energy {e0} -> {e_end}"
+            );
         }
         // Damped: energy never increases (up to the integrator's rounding).
         let mut x = x0;
@@ -125,7 +181,10 @@ fn energy_is_conserved_without_damping_and_decays_with_it() {
         for _ in 0..20_000 {
             x = rk4(&damped_full, x, 1e-4);
             let e_next = damped_full.energy(&x);
-            assert!(e_next <= e + 1e-13 * e.abs(), "damped energy rose from {e} to {e_next}");
+            assert!(
+                e_next <= e + 1e-13 * e.abs(),
+                "damped energy rose from {e} to {e_next}"
+            );
             e = e_next;
         }
         assert!(e < damped_full.energy(&x0));
@@ -139,7 +198,10 @@ fn energy_is_conserved_without_damping_and_decays_with_it() {
 }
 
 /// Central differences of `f` along each coordinate of `at` (step scaled to the value).
-fn central_columns<const N: usize>(at: [f64; N], f: impl Fn([f64; N]) -> Vec<f64>) -> Vec<Vec<f64>> {
+fn central_columns<const N: usize>(
+    at: [f64; N],
+    f: impl Fn([f64; N]) -> Vec<f64>,
+) -> Vec<Vec<f64>> {
     (0..N)
         .map(|j| {
             let h = 1e-6 * at[j].abs().max(1.0);
@@ -147,7 +209,10 @@ fn central_columns<const N: usize>(at: [f64; N], f: impl Fn([f64; N]) -> Vec<f64
             let mut m = at;
             p[j] += h;
             m[j] -= h;
-            f(p).iter().zip(f(m)).map(|(a, b)| (a - b) / (2.0 * h)).collect()
+            f(p).iter()
+                .zip(f(m))
+                .map(|(a, b)| (a - b) / (2.0 * h))
+                .collect()
         })
         .collect()
 }
@@ -162,16 +227,36 @@ fn check_jacobians<const NX: usize>(
         let x = state(rng);
         let (u, d) = ([rng.uniform(-0.5, 0.5)], [rng.uniform(-0.05, 0.05)]);
         let j = model.jacobians(&x, &u, &d);
-        assert_close(&j.xdot, &model.dynamics(&x, &u, &d), 1e-14, "xdot of jacobians()");
+        assert_close(
+            &j.xdot,
+            &model.dynamics(&x, &u, &d),
+            1e-14,
+            "xdot of jacobians()",
+        );
         let cols = central_columns(x, |x| model.dynamics(&x, &u, &d).to_vec());
         for (c, col) in cols.iter().enumerate() {
             let exact: Vec<f64> = (0..NX).map(|i| j.dfdx[i][c]).collect();
-            assert_close(&exact, col, 1e-6, &format!("{name} dfdx column {c} at {x:?}"));
+            assert_close(
+                &exact,
+                col,
+                1e-6,
+                &format!("{name} dfdx column {c} at {x:?}"),
+            );
         }
         let du = central_columns(u, |u| model.dynamics(&x, &u, &d).to_vec());
-        assert_close(&j.dfdu.iter().map(|r| r[0]).collect::<Vec<_>>(), &du[0], 1e-6, &format!("{name} dfdu"));
+        assert_close(
+            &j.dfdu.iter().map(|r| r[0]).collect::<Vec<_>>(),
+            &du[0],
+            1e-6,
+            &format!("{name} dfdu"),
+        );
         let dd = central_columns(d, |d| model.dynamics(&x, &u, &d).to_vec());
-        assert_close(&j.dfdd.iter().map(|r| r[0]).collect::<Vec<_>>(), &dd[0], 1e-6, &format!("{name} dfdd"));
+        assert_close(
+            &j.dfdd.iter().map(|r| r[0]).collect::<Vec<_>>(),
+            &dd[0],
+            1e-6,
+            &format!("{name} dfdd"),
+        );
     }
 }
 
@@ -180,10 +265,35 @@ fn every_jacobian_matches_central_differences() {
     let mut rng = Rng(4);
     let furuta_state = |r: &mut Rng| r.state(8.0);
     check_jacobians("full", &furuta_full::Nominal, &mut rng, furuta_state);
-    check_jacobians("full params", &furuta_full::Params { b1: 1e-4, ..Default::default() }, &mut rng, furuta_state);
-    check_jacobians("simplified", &furuta_simplified::Nominal, &mut rng, furuta_state);
-    check_jacobians("simplified params", &furuta_simplified::Params::default(), &mut rng, furuta_state);
-    check_jacobians("cartpole", &cartpole::Nominal, &mut rng, |r| [r.uniform(-1.0, 1.0), r.uniform(-2.0, 2.0), r.uniform(-4.0, 4.0), r.uniform(-8.0, 8.0)]);
+    check_jacobians(
+        "full params",
+        &furuta_full::Params {
+            b1: 1e-4,
+            ..Default::default()
+        },
+        &mut rng,
+        furuta_state,
+    );
+    check_jacobians(
+        "simplified",
+        &furuta_simplified::Nominal,
+        &mut rng,
+        furuta_state,
+    );
+    check_jacobians(
+        "simplified params",
+        &furuta_simplified::Params::default(),
+        &mut rng,
+        furuta_state,
+    );
+    check_jacobians("cartpole", &cartpole::Nominal, &mut rng, |r| {
+        [
+            r.uniform(-1.0, 1.0),
+            r.uniform(-2.0, 2.0),
+            r.uniform(-4.0, 4.0),
+            r.uniform(-8.0, 8.0),
+        ]
+    });
 }
 
 #[test]
@@ -196,7 +306,12 @@ fn mass_matrix_is_symmetric_positive_definite_and_matches_the_energy() {
         assert!(m[0][0] > 0.0 && m[0][0] * m[1][1] - m[0][1] * m[1][0] > 0.0);
         // T = qd' M qd / 2 for a kinetic energy quadratic in the velocities.
         let t = 0.5 * (m[0][0] * x[1] * x[1] + 2.0 * m[0][1] * x[1] * x[3] + m[1][1] * x[3] * x[3]);
-        assert_close(&[furuta_full::kinetic_energy(&x)], &[t], 1e-13, "T = qd'Mqd/2");
+        assert_close(
+            &[furuta_full::kinetic_energy(&x)],
+            &[t],
+            1e-13,
+            "T = qd'Mqd/2",
+        );
     }
 }
 
@@ -208,14 +323,30 @@ fn cartpole_matches_its_textbook_equations() {
     let p = cartpole::Params::default();
     let mut rng = Rng(6);
     for _ in 0..100 {
-        let x = [rng.uniform(-1.0, 1.0), rng.uniform(-2.0, 2.0), rng.uniform(-4.0, 4.0), rng.uniform(-8.0, 8.0)];
+        let x = [
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-2.0, 2.0),
+            rng.uniform(-4.0, 4.0),
+            rng.uniform(-8.0, 8.0),
+        ];
         let (f, w) = (rng.uniform(-5.0, 5.0), rng.uniform(-0.1, 0.1));
         let (s, c) = x[2].sin_cos();
-        let a = [[p.mc + p.mp, p.mp * p.l * c], [p.mp * p.l * c, p.Jp + p.mp * p.l * p.l]];
-        let r = [f + p.mp * p.l * s * x[3] * x[3] - p.bc * x[1], w - p.mp * p.g * p.l * s - p.bp * x[3]];
+        let a = [
+            [p.mc + p.mp, p.mp * p.l * c],
+            [p.mp * p.l * c, p.Jp + p.mp * p.l * p.l],
+        ];
+        let r = [
+            f + p.mp * p.l * s * x[3] * x[3] - p.bc * x[1],
+            w - p.mp * p.g * p.l * s - p.bp * x[3],
+        ];
         let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
         let sdd = (a[1][1] * r[0] - a[0][1] * r[1]) / det;
         let pdd = (a[0][0] * r[1] - a[1][0] * r[0]) / det;
-        assert_close(&cartpole::dynamics(&x, &[f], &[w]), &[x[1], sdd, x[3], pdd], 1e-12, "cartpole");
+        assert_close(
+            &cartpole::dynamics(&x, &[f], &[w]),
+            &[x[1], sdd, x[3], pdd],
+            1e-12,
+            "cartpole",
+        );
     }
 }

@@ -45,7 +45,9 @@ pub fn own_ops(g: &Graph, id: ExprId) -> usize {
         Node::Const(_) | Node::Sym(_) => 0,
         Node::Add(xs) | Node::Mul(xs) => xs.len() - 1,
         Node::Pow(_, e) => match g.as_const(*e) {
-            Some(n) if n.fract() == 0.0 => (n.abs() as usize).saturating_sub(1) + usize::from(n < 0.0),
+            Some(n) if n.fract() == 0.0 => {
+                (n.abs() as usize).saturating_sub(1) + usize::from(n < 0.0)
+            }
             _ => 1,
         },
         Node::Func(_, _) => 1,
@@ -70,12 +72,15 @@ pub fn op_count(g: &Graph, roots: &[ExprId]) -> OpCount {
     for &n in &order {
         let own = own_ops(g, n) as u128;
         let mut t = own;
-        g.node(n).for_each_child(|c| t = t.saturating_add(tree[c.index()]));
+        g.node(n)
+            .for_each_child(|c| t = t.saturating_add(tree[c.index()]));
         tree[n.index()] = t;
         dag += own;
     }
     OpCount {
-        tree: roots.iter().fold(0u128, |a, r| a.saturating_add(tree[r.index()])),
+        tree: roots
+            .iter()
+            .fold(0u128, |a, r| a.saturating_add(tree[r.index()])),
         dag,
     }
 }
@@ -94,7 +99,9 @@ fn spec_name(g: &Graph, id: ExprId) -> Option<String> {
             let n = g.as_const(*e)?;
             let base = match g.node(*b) {
                 Node::Sym(_) => sym_name(g, *b)?.to_string(),
-                Node::Func(f @ (Func::Sin | Func::Cos), a) => format!("{}_{}", f.name(), sym_name(g, *a)?),
+                Node::Func(f @ (Func::Sin | Func::Cos), a) => {
+                    format!("{}_{}", f.name(), sym_name(g, *a)?)
+                }
                 _ => return None,
             };
             match n {
@@ -122,8 +129,9 @@ pub fn schedule(g: &Graph, roots: &[ExprId]) -> Schedule {
     let mut size = vec![0usize; g.len()];
     let mut bound = Vec::new();
     let mut counter = 0usize;
-    let mut taken: std::collections::HashSet<String> =
-        (0..g.symbol_count()).map(|i| g.symbol_name(crate::graph::SymbolId(i as u32)).to_string()).collect();
+    let mut taken: std::collections::HashSet<String> = (0..g.symbol_count())
+        .map(|i| g.symbol_name(crate::graph::SymbolId(i as u32)).to_string())
+        .collect();
     for &n in &order {
         match g.node(n) {
             Node::Sym(s) => {

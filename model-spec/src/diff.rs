@@ -53,7 +53,12 @@ fn diff_node(g: &mut Graph, n: ExprId, sym: SymbolId, memo: &HashMap<ExprId, Exp
                     continue;
                 }
                 let mut fs: Vec<ExprId> = Vec::with_capacity(xs.len());
-                fs.extend(xs.iter().enumerate().filter(|(j, _)| *j != i).map(|(_, &x)| x));
+                fs.extend(
+                    xs.iter()
+                        .enumerate()
+                        .filter(|(j, _)| *j != i)
+                        .map(|(_, &x)| x),
+                );
                 fs.push(di);
                 terms.push(g.product(&fs));
             }

@@ -86,8 +86,12 @@ impl Printer<'_> {
             }
             match self.g.node(f) {
                 Node::Pow(b, e) => match self.g.as_const(*e) {
-                    Some(n) if n.fract() == 0.0 && n >= 2.0 && n <= 4.0 => num.push(self.repeated(*b, n as usize)),
-                    Some(n) if n.fract() == 0.0 && (-4.0..=-1.0).contains(&n) => den.push(self.repeated(*b, -n as usize)),
+                    Some(n) if n.fract() == 0.0 && (2.0..=4.0).contains(&n) => {
+                        num.push(self.repeated(*b, n as usize))
+                    }
+                    Some(n) if n.fract() == 0.0 && (-4.0..=-1.0).contains(&n) => {
+                        den.push(self.repeated(*b, -n as usize))
+                    }
                     _ => num.push(self.operand(f)),
                 },
                 _ => num.push(self.operand(f)),
@@ -163,7 +167,11 @@ impl Printer<'_> {
             Node::Add(xs) => {
                 let terms: Vec<(bool, TokenStream)> = xs.iter().map(|&x| self.term(x)).collect();
                 let mut t: Option<TokenStream> = None;
-                for (neg, x) in terms.iter().filter(|(n, _)| !n) .chain(terms.iter().filter(|(n, _)| *n)) {
+                for (neg, x) in terms
+                    .iter()
+                    .filter(|(n, _)| !n)
+                    .chain(terms.iter().filter(|(n, _)| *n))
+                {
                     t = Some(match (t, neg) {
                         (None, false) => x.clone(),
                         (None, true) => quote!(-#x),
@@ -178,7 +186,9 @@ impl Printer<'_> {
                 None => self.product(1.0, xs),
             },
             Node::Pow(b, e) => match self.g.as_const(*e) {
-                Some(n) if n.fract() == 0.0 && (2.0..=4.0).contains(&n) => self.repeated(*b, n as usize),
+                Some(n) if n.fract() == 0.0 && (2.0..=4.0).contains(&n) => {
+                    self.repeated(*b, n as usize)
+                }
                 Some(n) if n.fract() == 0.0 && (-4.0..=-1.0).contains(&n) => {
                     let d = self.repeated(*b, -n as usize);
                     if n == -1.0 {
@@ -288,7 +298,12 @@ impl Bindings {
     }
 }
 
-fn function_body(g: &Graph, bind: &Bindings, roots: &[ExprId], shape: impl FnOnce(&[TokenStream]) -> TokenStream) -> TokenStream {
+fn function_body(
+    g: &Graph,
+    bind: &Bindings,
+    roots: &[ExprId],
+    shape: impl FnOnce(&[TokenStream]) -> TokenStream,
+) -> TokenStream {
     let sched = schedule(g, roots);
     let p = Printer { g, s: &sched };
     let prelude = bind.prelude(g, roots);
@@ -328,7 +343,11 @@ fn functions(model: &Model, der: &Derivation, methods: bool) -> TokenStream {
         bind_x.fields(g, &der.params);
         bind_q.fields(g, &der.params);
     }
-    let src = if methods { "the parameters in `self`" } else { "the spec's parameter values folded in" };
+    let src = if methods {
+        "the parameters in `self`"
+    } else {
+        "the spec's parameter values folded in"
+    };
 
     let dyn_body = function_body(g, &bind_x, &der.xdot, |o| quote!([#(#o),*]));
     let jac_roots = der.jacobian_outputs();
@@ -396,8 +415,12 @@ fn math_module(backend: MathBackend) -> TokenStream {
             let std_body = quote!(x.#std_name());
             let libm_body = quote!(::libm::#libm_name(x));
             match backend {
-                MathBackend::Std => quote!(#[inline(always)] pub fn #name(x: f64) -> f64 { #std_body }),
-                MathBackend::Libm => quote!(#[inline(always)] pub fn #name(x: f64) -> f64 { #libm_body }),
+                MathBackend::Std => {
+                    quote!(#[inline(always)] pub fn #name(x: f64) -> f64 { #std_body })
+                }
+                MathBackend::Libm => {
+                    quote!(#[inline(always)] pub fn #name(x: f64) -> f64 { #libm_body })
+                }
                 MathBackend::StdFeature => quote! {
                     #[cfg(feature = "std")]
                     #[inline(always)] pub fn #name(x: f64) -> f64 { #std_body }
@@ -449,10 +472,23 @@ pub fn emit_items(model: &Model, opts: &EmitOptions) -> TokenStream {
     let spec = &model.spec;
     let g = &model.graph;
     let n = spec.coordinates.len();
-    let [nq, nx, nu, nd] = [n, 2 * n, spec.inputs.len(), spec.disturbances.len()].map(proc_macro2::Literal::usize_unsuffixed);
+    let [nq, nx, nu, nd] = [n, 2 * n, spec.inputs.len(), spec.disturbances.len()]
+        .map(proc_macro2::Literal::usize_unsuffixed);
     let state_names = str_array(&spec.state_names());
-    let input_names = str_array(&spec.inputs.iter().map(|(s, _)| s.clone()).collect::<Vec<_>>());
-    let dist_names = str_array(&spec.disturbances.iter().map(|(s, _)| s.clone()).collect::<Vec<_>>());
+    let input_names = str_array(
+        &spec
+            .inputs
+            .iter()
+            .map(|(s, _)| s.clone())
+            .collect::<Vec<_>>(),
+    );
+    let dist_names = str_array(
+        &spec
+            .disturbances
+            .iter()
+            .map(|(s, _)| s.clone())
+            .collect::<Vec<_>>(),
+    );
     let pnames: Vec<String> = spec.parameters.iter().map(|p| p.name.clone()).collect();
     let np = proc_macro2::Literal::usize_unsuffixed(pnames.len());
     let param_names = str_array(&pnames);
@@ -461,7 +497,12 @@ pub fn emit_items(model: &Model, opts: &EmitOptions) -> TokenStream {
         .iter()
         .map(|p| {
             let f = ident(&p.name);
-            let doc = format!(" {} [{}] (spec value {:?})", if p.doc.is_empty() { &p.name } else { &p.doc }, p.unit, p.value);
+            let doc = format!(
+                " {} [{}] (spec value {:?})",
+                if p.doc.is_empty() { &p.name } else { &p.doc },
+                p.unit,
+                p.value
+            );
             quote!(#[doc = #doc] pub #f: f64,)
         })
         .collect();
@@ -477,19 +518,38 @@ pub fn emit_items(model: &Model, opts: &EmitOptions) -> TokenStream {
     let derived_doc: Vec<String> = spec
         .derived
         .iter()
-        .map(|d| format!(" - `{} = {}` [{}]{}", d.name, d.expr.text.trim(), d.unit, if d.doc.is_empty() { String::new() } else { format!(": {}", d.doc) }))
+        .map(|d| {
+            format!(
+                " - `{} = {}` [{}]{}",
+                d.name,
+                d.expr.text.trim(),
+                d.unit,
+                if d.doc.is_empty() {
+                    String::new()
+                } else {
+                    format!(": {}", d.doc)
+                }
+            )
+        })
         .collect();
     let folded = functions(model, &model.folded, false);
     let symbolic = functions(model, &model.symbolic, true);
     let math = math_module(opts.math);
     let _ = g;
-    let params_doc = " Parameter values given at run time. `Default` and `NOMINAL` are the spec's values; \
+    let params_doc =
+        " Parameter values given at run time. `Default` and `NOMINAL` are the spec's values; \
 derived parameters are computed from these inside each function.";
     let mut derived_tokens = TokenStream::new();
     if !derived_doc.is_empty() {
-        derived_doc.iter().for_each(|d| derived_tokens.extend(quote!(#[doc = #d])));
+        derived_doc
+            .iter()
+            .for_each(|d| derived_tokens.extend(quote!(#[doc = #d])));
     }
-    let derived_header = if derived_doc.is_empty() { String::new() } else { " Derived parameters:".to_string() };
+    let derived_header = if derived_doc.is_empty() {
+        String::new()
+    } else {
+        " Derived parameters:".to_string()
+    };
     quote! {
         /// Number of generalized coordinates.
         pub const NQ: usize = #nq;
@@ -548,7 +608,11 @@ derived parameters are computed from these inside each function.";
 /// `libm` crate when `no_std` is set), formatted for reading.
 pub fn standalone_file(model: &Model, opts: &EmitOptions, no_std: bool) -> String {
     let opts = EmitOptions {
-        math: if no_std { MathBackend::Libm } else { MathBackend::Std },
+        math: if no_std {
+            MathBackend::Libm
+        } else {
+            MathBackend::Std
+        },
         spec_label: opts.spec_label.clone(),
     };
     let items = emit_items(model, &opts);
@@ -556,7 +620,11 @@ pub fn standalone_file(model: &Model, opts: &EmitOptions, no_std: bool) -> Strin
         " `{}`: generated by `furuta codegen` from `{}`. Do not edit: change the spec and regenerate.",
         model.spec.name, opts.spec_label
     );
-    let doc = if model.spec.doc.is_empty() { String::new() } else { format!(" {}", model.spec.doc) };
+    let doc = if model.spec.doc.is_empty() {
+        String::new()
+    } else {
+        format!(" {}", model.spec.doc)
+    };
     let nostd = if no_std { quote!(#![no_std]) } else { quote!() };
     let name = format_ident!("{}", "allow");
     let file = quote! {

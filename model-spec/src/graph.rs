@@ -52,7 +52,14 @@ pub enum Func {
 
 impl Func {
     /// All functions, for parsing and tests.
-    pub const ALL: [Func; 6] = [Func::Sin, Func::Cos, Func::Tan, Func::Exp, Func::Ln, Func::Sqrt];
+    pub const ALL: [Func; 6] = [
+        Func::Sin,
+        Func::Cos,
+        Func::Tan,
+        Func::Exp,
+        Func::Ln,
+        Func::Sqrt,
+    ];
 
     /// The name used in spec expressions and in the emitted code.
     pub fn name(self) -> &'static str {

@@ -6,7 +6,7 @@
 //! ```text
 //! M(q)      = ∂²T/∂q̇∂q̇
 //! h(q, q̇)   = (∂²T/∂q̇∂q) q̇ − ∂T/∂q + ∂V/∂q + b ∘ q̇
-//! M q̈       = B u + B_d d − h                       (solved by an unrolled LDLᵀ)
+//! M q̈       = B u + B_d d − h      (closed-form inverse for n <= 2, unrolled LDLᵀ beyond)
 //! ∂q̈/∂z     = M⁻¹ (∂(B u + B_d d − h)/∂z − (∂M/∂z) q̈)   for z in (q, q̇, u, d)
 //! ```
 //!
@@ -104,7 +104,9 @@ impl Model {
             for (i, qi) in q.iter_mut().enumerate().take(n.min(4)) {
                 let idx = rest % steps;
                 rest /= steps;
-                *qi = -std::f64::consts::PI + 2.0 * std::f64::consts::PI * idx as f64 / (steps - 1) as f64 + 0.1 * i as f64;
+                *qi = -std::f64::consts::PI
+                    + 2.0 * std::f64::consts::PI * idx as f64 / (steps - 1) as f64
+                    + 0.1 * i as f64;
             }
             for (i, qi) in q.iter().enumerate() {
                 env[self.folded.state[2 * i].index()] = *qi;
@@ -137,7 +139,9 @@ fn ldl_check(m: &[f64], n: usize) -> Result<(), String> {
         for j in 0..i {
             let (x, y) = (a(i, j), a(j, i));
             if (x - y).abs() > 1e-12 * (x.abs() + y.abs() + 1e-300) {
-                return Err(format!("not symmetric (M[{i}][{j}] = {x}, M[{j}][{i}] = {y})"));
+                return Err(format!(
+                    "not symmetric (M[{i}][{j}] = {x}, M[{j}][{i}] = {y})"
+                ));
             }
         }
     }
@@ -149,7 +153,7 @@ fn ldl_check(m: &[f64], n: usize) -> Result<(), String> {
             dj -= l[j * n + k] * l[j * n + k] * dvals[k];
         }
         let scale = a(j, j).abs().max(1e-300);
-        if !(dj > 1e-12 * scale) {
+        if dj.is_nan() || dj <= 1e-12 * scale {
             return Err(format!("pivot {j} of its LDL^T factorisation is {dj:e}"));
         }
         dvals[j] = dj;
@@ -164,14 +168,36 @@ fn ldl_check(m: &[f64], n: usize) -> Result<(), String> {
     Ok(())
 }
 
-/// Symbolic unrolled LDLᵀ of a symmetric matrix: `L` (unit lower) and the reciprocals of `D`.
-struct Ldl {
-    l: Vec<Vec<ExprId>>,
-    dinv: Vec<ExprId>,
+/// How `M x = w` is solved symbolically: a closed-form inverse (adjugate over determinant)
+/// for one or two coordinates, an unrolled LDLᵀ beyond. For two coordinates the closed form
+/// needs one division where LDLᵀ needs two in sequence, at the same count of multiplies and
+/// adds per right-hand side.
+enum Solver {
+    /// Entries of `M⁻¹` (symmetric, row-major), for `n <= 2`.
+    Inverse(Vec<Vec<ExprId>>),
+    /// `L` (unit lower) and the reciprocals of `D`.
+    Ldl {
+        l: Vec<Vec<ExprId>>,
+        dinv: Vec<ExprId>,
+    },
 }
 
-fn ldl(g: &mut Graph, m: &[Vec<ExprId>]) -> Ldl {
+fn factor(g: &mut Graph, m: &[Vec<ExprId>]) -> Solver {
     let n = m.len();
+    if n == 1 {
+        return Solver::Inverse(vec![vec![g.powi(m[0][0], -1)]]);
+    }
+    if n == 2 {
+        let a = g.mul(m[0][0], m[1][1]);
+        let b = g.mul(m[0][1], m[1][0]);
+        let det = g.sub(a, b);
+        let inv_det = g.powi(det, -1);
+        let i00 = g.mul(m[1][1], inv_det);
+        let i11 = g.mul(m[0][0], inv_det);
+        let off = g.mul(m[0][1], inv_det);
+        let i01 = g.neg(off);
+        return Solver::Inverse(vec![vec![i00, i01], vec![i01, i11]]);
+    }
     let zero = g.zero();
     let mut l = vec![vec![zero; n]; n];
     let mut d = vec![zero; n];
@@ -195,26 +221,37 @@ fn ldl(g: &mut Graph, m: &[Vec<ExprId>]) -> Ldl {
             l[i][j] = g.mul(s, dinv[j]);
         }
     }
-    Ldl { l, dinv }
+    Solver::Ldl { l, dinv }
 }
 
-fn ldl_solve(g: &mut Graph, f: &Ldl, rhs: &[ExprId]) -> Vec<ExprId> {
+fn solve(g: &mut Graph, f: &Solver, rhs: &[ExprId]) -> Vec<ExprId> {
     let n = rhs.len();
+    let (l, dinv) = match f {
+        Solver::Inverse(inv) => {
+            return (0..n)
+                .map(|i| {
+                    let terms: Vec<ExprId> = (0..n).map(|j| g.mul(inv[i][j], rhs[j])).collect();
+                    g.sum(&terms)
+                })
+                .collect()
+        }
+        Solver::Ldl { l, dinv } => (l, dinv),
+    };
     let mut y = rhs.to_vec();
     for i in 0..n {
         let mut terms = vec![rhs[i]];
         for k in 0..i {
-            let t = g.mul(f.l[i][k], y[k]);
+            let t = g.mul(l[i][k], y[k]);
             terms.push(g.neg(t));
         }
         y[i] = g.sum(&terms);
     }
-    let z: Vec<ExprId> = (0..n).map(|i| g.mul(y[i], f.dinv[i])).collect();
+    let z: Vec<ExprId> = (0..n).map(|i| g.mul(y[i], dinv[i])).collect();
     let mut x = z.clone();
     for i in (0..n).rev() {
         let mut terms = vec![z[i]];
         for k in i + 1..n {
-            let t = g.mul(f.l[k][i], x[k]);
+            let t = g.mul(l[k][i], x[k]);
             terms.push(g.neg(t));
         }
         x[i] = g.sum(&terms);
@@ -247,14 +284,22 @@ pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation,
                 let v = g.as_const(e);
                 let q = crate::spec::Quantity::of_unit(&dp.unit);
                 match v {
-                    Some(v) if !v.is_finite() => errors.push(spec.error_at(&dp.expr, "the value is not finite")),
-                    Some(v) if v <= 0.0 && q != crate::spec::Quantity::Other => errors.push(spec.error_at(
-                        &dp.expr,
-                        format!(
-                            "{} must be positive, but this evaluates to {v}",
-                            if q == crate::spec::Quantity::Mass { "a mass" } else { "an inertia" }
-                        ),
-                    )),
+                    Some(v) if !v.is_finite() => {
+                        errors.push(spec.error_at(&dp.expr, "the value is not finite"))
+                    }
+                    Some(v) if v <= 0.0 && q != crate::spec::Quantity::Other => {
+                        errors.push(spec.error_at(
+                            &dp.expr,
+                            format!(
+                                "{} must be positive, but this evaluates to {v}",
+                                if q == crate::spec::Quantity::Mass {
+                                    "a mass"
+                                } else {
+                                    "an inertia"
+                                }
+                            ),
+                        ))
+                    }
                     _ => {}
                 }
             }
@@ -262,11 +307,22 @@ pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation,
         }
     }
     let kinetic = parse_located(spec, g, &spec.kinetic, Scope::State, &params, &mut errors);
-    let potential = parse_located(spec, g, &spec.potential, Scope::Configuration, &params, &mut errors);
+    let potential = parse_located(
+        spec,
+        g,
+        &spec.potential,
+        Scope::Configuration,
+        &params,
+        &mut errors,
+    );
     let damping: Vec<Option<ExprId>> = spec
         .damping
         .iter()
-        .map(|d| d.as_ref().and_then(|loc| parse_located(spec, g, loc, Scope::Configuration, &params, &mut errors)))
+        .map(|d| {
+            d.as_ref().and_then(|loc| {
+                parse_located(spec, g, loc, Scope::Configuration, &params, &mut errors)
+            })
+        })
         .collect();
     if !errors.is_empty() {
         return Err(SpecErrors(errors));
@@ -275,11 +331,21 @@ pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation,
 
     let q: Vec<SymbolId> = spec.coordinates.iter().map(|c| g.symbol_id(c)).collect();
     let qd: Vec<SymbolId> = (0..n).map(|i| g.symbol_id(&spec.velocity(i))).collect();
-    let inputs: Vec<SymbolId> = spec.inputs.iter().map(|(name, _)| g.symbol_id(name)).collect();
-    let dists: Vec<SymbolId> = spec.disturbances.iter().map(|(name, _)| g.symbol_id(name)).collect();
+    let inputs: Vec<SymbolId> = spec
+        .inputs
+        .iter()
+        .map(|(name, _)| g.symbol_id(name))
+        .collect();
+    let dists: Vec<SymbolId> = spec
+        .disturbances
+        .iter()
+        .map(|(name, _)| g.symbol_id(name))
+        .collect();
 
     let mut memo_by_sym: HashMap<SymbolId, HashMap<ExprId, ExprId>> = HashMap::new();
-    let mut d = |g: &mut Graph, e: ExprId, s: SymbolId| diff_memo(g, e, s, memo_by_sym.entry(s).or_default());
+    let mut d = |g: &mut Graph, e: ExprId, s: SymbolId| {
+        diff_memo(g, e, s, memo_by_sym.entry(s).or_default())
+    };
 
     // Generalized momenta p_i = dT/dqd_i and mass matrix M_ij = dp_i/dqd_j.
     let momenta: Vec<ExprId> = qd.iter().map(|&s| d(g, kinetic, s)).collect();
@@ -315,8 +381,8 @@ pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation,
         }
         rhs.push(g.sum(&terms));
     }
-    let fac = ldl(g, &mass);
-    let qdd = ldl_solve(g, &fac, &rhs);
+    let fac = factor(g, &mass);
+    let qdd = solve(g, &fac, &rhs);
 
     let nx = 2 * n;
     let state: Vec<SymbolId> = (0..n).flat_map(|i| [q[i], qd[i]]).collect();
@@ -341,7 +407,7 @@ pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation,
         if w.iter().all(|&e| g.as_const(e) == Some(0.0)) {
             return w;
         }
-        ldl_solve(g, &fac, &w)
+        solve(g, &fac, &w)
     };
     let zero = g.zero();
     let one = g.one();
@@ -392,7 +458,12 @@ impl Derivation {
     pub fn outputs_mut(&mut self) -> Vec<&mut ExprId> {
         let mut v: Vec<&mut ExprId> = Vec::new();
         v.extend(self.xdot.iter_mut());
-        for m in [&mut self.dfdx, &mut self.dfdu, &mut self.dfdd, &mut self.mass] {
+        for m in [
+            &mut self.dfdx,
+            &mut self.dfdu,
+            &mut self.dfdd,
+            &mut self.mass,
+        ] {
             for row in m.iter_mut() {
                 v.extend(row.iter_mut());
             }

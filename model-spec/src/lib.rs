@@ -45,7 +45,13 @@ pub fn compile_str(file: &str, text: &str) -> Result<Model, SpecErrors> {
 
 /// The Furuta and cart-pole specs shipped with this crate, as `(file name, text)`.
 pub const BUILTIN_SPECS: &[(&str, &str)] = &[
-    ("furuta_full.toml", include_str!("../specs/furuta_full.toml")),
-    ("furuta_simplified.toml", include_str!("../specs/furuta_simplified.toml")),
+    (
+        "furuta_full.toml",
+        include_str!("../specs/furuta_full.toml"),
+    ),
+    (
+        "furuta_simplified.toml",
+        include_str!("../specs/furuta_simplified.toml"),
+    ),
     ("cartpole.toml", include_str!("../specs/cartpole.toml")),
 ];

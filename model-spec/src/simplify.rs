@@ -81,8 +81,15 @@ fn pythagorean(g: &mut Graph, id: ExprId) -> Option<ExprId> {
     let parts: Vec<(f64, Vec<ExprId>)> = terms.iter().map(|&t| factors_of(g, t)).collect();
     for (i, (ci, fi)) in parts.iter().enumerate() {
         for (k, &f) in fi.iter().enumerate() {
-            let Some(arg) = trig_square(g, f, Func::Sin) else { continue };
-            let rest_i: Vec<ExprId> = fi.iter().enumerate().filter(|(m, _)| *m != k).map(|(_, &x)| x).collect();
+            let Some(arg) = trig_square(g, f, Func::Sin) else {
+                continue;
+            };
+            let rest_i: Vec<ExprId> = fi
+                .iter()
+                .enumerate()
+                .filter(|(m, _)| *m != k)
+                .map(|(_, &x)| x)
+                .collect();
             let ri = g.product(&rest_i);
             for (j, (cj, fj)) in parts.iter().enumerate() {
                 if j == i {
@@ -92,7 +99,12 @@ fn pythagorean(g: &mut Graph, id: ExprId) -> Option<ExprId> {
                     if trig_square(g, h, Func::Cos) != Some(arg) {
                         continue;
                     }
-                    let rest_j: Vec<ExprId> = fj.iter().enumerate().filter(|(x, _)| *x != m).map(|(_, &x)| x).collect();
+                    let rest_j: Vec<ExprId> = fj
+                        .iter()
+                        .enumerate()
+                        .filter(|(x, _)| *x != m)
+                        .map(|(_, &x)| x)
+                        .collect();
                     let rj = g.product(&rest_j);
                     if ri != rj {
                         continue;

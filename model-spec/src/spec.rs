@@ -193,7 +193,10 @@ pub enum Quantity {
 impl Quantity {
     /// Classifies a unit string.
     pub fn of_unit(unit: &str) -> Quantity {
-        let compact: String = unit.chars().filter(|c| !c.is_whitespace() && *c != '*' && *c != '.').collect();
+        let compact: String = unit
+            .chars()
+            .filter(|c| !c.is_whitespace() && *c != '*' && *c != '.')
+            .collect();
         match compact.as_str() {
             "kg" => Quantity::Mass,
             "kgm^2" | "kgm2" | "kgm²" => Quantity::Inertia,
@@ -307,7 +310,10 @@ impl Spec {
 fn field_from_toml_message(message: &str) -> String {
     // toml's messages look like "unknown field `foo`, expected one of ..." or
     // "missing field `energy`": name the field when the message does.
-    match (message.find('`'), message[message.find('`').map_or(0, |i| i + 1)..].find('`')) {
+    match (
+        message.find('`'),
+        message[message.find('`').map_or(0, |i| i + 1)..].find('`'),
+    ) {
         (Some(a), Some(b)) => message[a + 1..a + 1 + b].to_string(),
         _ => "(syntax)".to_string(),
     }
@@ -323,11 +329,61 @@ fn is_identifier(s: &str) -> bool {
 /// Names a spec cannot use for its own symbols: function names, `pi`, and the identifiers the
 /// emitted code uses for its arguments.
 const RESERVED: &[&str] = &[
-    "sin", "cos", "tan", "exp", "ln", "log", "sqrt", "pi", "x", "u", "d", "q", "p", "self",
-    "Self", "fn", "let", "mod", "pub", "use", "type", "struct", "impl", "in", "as", "move",
-    "ref", "mut", "crate", "super", "const", "static", "match", "if", "else", "loop", "while",
-    "for", "return", "true", "false", "where", "trait", "enum", "unsafe", "dyn", "async",
-    "await", "box", "Params", "Jacobians", "NX", "NQ", "NU", "ND",
+    "sin",
+    "cos",
+    "tan",
+    "exp",
+    "ln",
+    "log",
+    "sqrt",
+    "pi",
+    "x",
+    "u",
+    "d",
+    "q",
+    "p",
+    "self",
+    "Self",
+    "fn",
+    "let",
+    "mod",
+    "pub",
+    "use",
+    "type",
+    "struct",
+    "impl",
+    "in",
+    "as",
+    "move",
+    "ref",
+    "mut",
+    "crate",
+    "super",
+    "const",
+    "static",
+    "match",
+    "if",
+    "else",
+    "loop",
+    "while",
+    "for",
+    "return",
+    "true",
+    "false",
+    "where",
+    "trait",
+    "enum",
+    "unsafe",
+    "dyn",
+    "async",
+    "await",
+    "box",
+    "Params",
+    "Jacobians",
+    "NX",
+    "NQ",
+    "NU",
+    "ND",
 ];
 
 struct Ctxt {
@@ -342,7 +398,9 @@ impl Ctxt {
     }
 }
 
-fn sorted_by_position<K: Ord, V>(map: BTreeMap<Spanned<K>, Spanned<V>>) -> Vec<(Spanned<K>, Spanned<V>)> {
+fn sorted_by_position<K: Ord, V>(
+    map: BTreeMap<Spanned<K>, Spanned<V>>,
+) -> Vec<(Spanned<K>, Spanned<V>)> {
     let mut v: Vec<_> = map.into_iter().collect();
     v.sort_by_key(|(k, _)| k.span().start);
     v
@@ -357,19 +415,35 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
 
     let name = raw.name.get_ref().clone();
     if !is_identifier(&name) {
-        cx.err(raw.name.span().start, "name", format!("`{name}` is not a valid Rust identifier"));
+        cx.err(
+            raw.name.span().start,
+            "name",
+            format!("`{name}` is not a valid Rust identifier"),
+        );
     }
 
     let mut coordinates = Vec::new();
     if raw.coordinates.get_ref().is_empty() {
-        cx.err(raw.coordinates.span().start, "coordinates", "at least one generalized coordinate is needed");
+        cx.err(
+            raw.coordinates.span().start,
+            "coordinates",
+            "at least one generalized coordinate is needed",
+        );
     }
     for c in raw.coordinates.get_ref() {
         let n = c.get_ref().clone();
         if !is_identifier(&n) {
-            cx.err(c.span().start, "coordinates", format!("`{n}` is not a valid identifier"));
+            cx.err(
+                c.span().start,
+                "coordinates",
+                format!("`{n}` is not a valid identifier"),
+            );
         } else if taken.insert(n.clone(), "coordinate").is_some() {
-            cx.err(c.span().start, "coordinates", format!("coordinate `{n}` declared twice"));
+            cx.err(
+                c.span().start,
+                "coordinates",
+                format!("coordinate `{n}` declared twice"),
+            );
         } else {
             taken.insert(format!("{n}_dot"), "velocity");
         }
@@ -400,25 +474,53 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
                 if !value.is_finite() {
                     cx.err(v.span().start, &field, "the value must be finite");
                 }
-                if matches!(Quantity::of_unit(&unit), Quantity::Mass | Quantity::Inertia) && value <= 0.0 {
-                    let what = if Quantity::of_unit(&unit) == Quantity::Mass { "a mass" } else { "an inertia" };
-                    cx.err(v.span().start, &field, format!("{what} must be positive, got {value}"));
+                if matches!(Quantity::of_unit(&unit), Quantity::Mass | Quantity::Inertia)
+                    && value <= 0.0
+                {
+                    let what = if Quantity::of_unit(&unit) == Quantity::Mass {
+                        "a mass"
+                    } else {
+                        "an inertia"
+                    };
+                    cx.err(
+                        v.span().start,
+                        &field,
+                        format!("{what} must be positive, got {value}"),
+                    );
                 }
                 taken.insert(pname.clone(), "parameter");
-                parameters.push(Parameter { name: pname, value, unit, doc, offset: at });
+                parameters.push(Parameter {
+                    name: pname,
+                    value,
+                    unit,
+                    doc,
+                    offset: at,
+                });
             }
             (None, Some(e)) => {
                 let offset = cx.source.string_content_start(&e.span());
                 taken.insert(pname.clone(), "parameter");
                 derived.push(Derived {
                     name: pname,
-                    expr: Located { text: e.into_inner(), offset, field: field.clone() },
+                    expr: Located {
+                        text: e.into_inner(),
+                        offset,
+                        field: field.clone(),
+                    },
                     unit,
                     doc,
                 });
             }
-            (Some(_), Some(_)) => cx.err(def_span.start, &field, "give either `value` or `expr`, not both"),
-            (None, None) => cx.err(def_span.start, &field, "missing `value` (a number) or `expr` (an expression of other parameters)"),
+            (Some(_), Some(_)) => cx.err(
+                def_span.start,
+                &field,
+                "give either `value` or `expr`, not both",
+            ),
+            (None, None) => cx.err(
+                def_span.start,
+                &field,
+                "missing `value` (a number) or `expr` (an expression of other parameters)",
+            ),
         }
     }
 
@@ -437,16 +539,32 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         let field = format!("damping.{}", key.get_ref());
         match coord_index(key.get_ref()) {
             Some(i) => damping[i] = Some(locate(&cx, val, &field)),
-            None => cx.err(key.span().start, &field, format!("`{}` is not a coordinate (coordinates: {})", key.get_ref(), coordinates.join(", "))),
+            None => cx.err(
+                key.span().start,
+                &field,
+                format!(
+                    "`{}` is not a coordinate (coordinates: {})",
+                    key.get_ref(),
+                    coordinates.join(", ")
+                ),
+            ),
         }
     }
-    let forces = |cx: &mut Ctxt, taken: &mut HashMap<String, &'static str>, map: BTreeMap<Spanned<String>, Spanned<String>>, section: &str, kind: &'static str| {
+    let forces = |cx: &mut Ctxt,
+                  taken: &mut HashMap<String, &'static str>,
+                  map: BTreeMap<Spanned<String>, Spanned<String>>,
+                  section: &str,
+                  kind: &'static str| {
         let mut out = Vec::new();
         for (key, val) in sorted_by_position(map) {
             let n = key.get_ref().clone();
             let field = format!("{section}.{n}");
             if !is_identifier(&n) {
-                cx.err(key.span().start, &field, format!("`{n}` is not a valid identifier"));
+                cx.err(
+                    key.span().start,
+                    &field,
+                    format!("`{n}` is not a valid identifier"),
+                );
                 continue;
             }
             if let Some(k) = taken.get(&n) {
@@ -458,13 +576,27 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
                     taken.insert(n.clone(), kind);
                     out.push((n, i));
                 }
-                None => cx.err(val.span().start, &field, format!("`{}` is not a coordinate (coordinates: {})", val.get_ref(), coordinates.join(", "))),
+                None => cx.err(
+                    val.span().start,
+                    &field,
+                    format!(
+                        "`{}` is not a coordinate (coordinates: {})",
+                        val.get_ref(),
+                        coordinates.join(", ")
+                    ),
+                ),
             }
         }
         out
     };
     let inputs = forces(&mut cx, &mut taken, raw.inputs, "inputs", "input");
-    let disturbances = forces(&mut cx, &mut taken, raw.disturbances, "disturbances", "disturbance");
+    let disturbances = forces(
+        &mut cx,
+        &mut taken,
+        raw.disturbances,
+        "disturbances",
+        "disturbance",
+    );
 
     let spec = Spec {
         source: cx.source.clone(),
@@ -531,17 +663,25 @@ pub(crate) fn parse_located(
                 Scope::State => unreachable!("every state symbol is allowed in State scope"),
             };
             format!("the {what} `{name}` cannot appear in {place}")
-        } else if spec.parameters.iter().any(|p| p.name == name) || spec.derived.iter().any(|p| p.name == name) {
+        } else if spec.parameters.iter().any(|p| p.name == name)
+            || spec.derived.iter().any(|p| p.name == name)
+        {
             format!("parameter `{name}` is used before it is defined")
         } else {
             format!("unknown symbol `{name}`")
         };
-        Err(ParseError { offset: at, message })
+        Err(ParseError {
+            offset: at,
+            message,
+        })
     };
     match parse_expr_with(g, &loc.text, &mut resolve) {
         Ok(e) => Some(e),
         Err(pe) => {
-            errors.push(spec.source.error(loc.offset + pe.offset, &loc.field, pe.message));
+            errors.push(
+                spec.source
+                    .error(loc.offset + pe.offset, &loc.field, pe.message),
+            );
             None
         }
     }
@@ -554,7 +694,12 @@ impl Spec {
     }
 
     /// An error at a byte offset.
-    pub fn error_at_offset(&self, offset: usize, field: &str, message: impl Into<String>) -> SpecError {
+    pub fn error_at_offset(
+        &self,
+        offset: usize,
+        field: &str,
+        message: impl Into<String>,
+    ) -> SpecError {
         self.source.error(offset, field, message)
     }
 }

@@ -113,7 +113,11 @@ impl Tree {
                 let a2 = g.powi(a, 2);
                 let one = g.one();
                 let s = g.add(one, a2);
-                let f = if matches!(self, Tree::SafeSqrt(_)) { model_spec::graph::Func::Sqrt } else { model_spec::graph::Func::Ln };
+                let f = if matches!(self, Tree::SafeSqrt(_)) {
+                    model_spec::graph::Func::Sqrt
+                } else {
+                    model_spec::graph::Func::Ln
+                };
                 g.func(f, s)
             }
         }

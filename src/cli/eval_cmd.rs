@@ -6,7 +6,13 @@ use std::io::{BufRead, Write};
 use std::path::Path;
 
 /// Runs `eval` over `input`; returns the exit code (1 if any line was bad).
-pub fn run<R: BufRead, W: Write, E: Write>(model: &str, spec: Option<&Path>, input: R, mut out: W, mut err: E) -> i32 {
+pub fn run<R: BufRead, W: Write, E: Write>(
+    model: &str,
+    spec: Option<&Path>,
+    input: R,
+    mut out: W,
+    mut err: E,
+) -> i32 {
     let evaluable = match spec {
         Some(path) => match model_spec::compile_file(path) {
             Ok(m) => Evaluable::Spec(Box::new(SpecEvaluator::new(m))),
@@ -18,7 +24,10 @@ pub fn run<R: BufRead, W: Write, E: Write>(model: &str, spec: Option<&Path>, inp
         None => match Builtin::from_name(model) {
             Some(b) => Evaluable::Builtin(b),
             None => {
-                let _ = writeln!(err, "--model: unknown model `{model}` (expected full, simplified or cartpole)");
+                let _ = writeln!(
+                    err,
+                    "--model: unknown model `{model}` (expected full, simplified or cartpole)"
+                );
                 return 1;
             }
         },
@@ -54,11 +63,16 @@ pub fn run<R: BufRead, W: Write, E: Write>(model: &str, spec: Option<&Path>, inp
 
 fn numbers(v: &Value, field: &str) -> Result<Vec<f64>, String> {
     match v {
-        Value::Number(n) => Ok(vec![n.as_f64().ok_or_else(|| format!("`{field}` is not a finite number"))?]),
+        Value::Number(n) => Ok(vec![n
+            .as_f64()
+            .ok_or_else(|| format!("`{field}` is not a finite number"))?]),
         Value::Array(a) => a
             .iter()
             .enumerate()
-            .map(|(k, e)| e.as_f64().ok_or_else(|| format!("`{field}[{k}]` is not a number")))
+            .map(|(k, e)| {
+                e.as_f64()
+                    .ok_or_else(|| format!("`{field}[{k}]` is not a number"))
+            })
             .collect(),
         _ => Err(format!("`{field}` must be a number or an array of numbers")),
     }
@@ -74,7 +88,9 @@ fn flat_or_matrix(m: &[Vec<f64>]) -> Value {
 
 fn answer(model: &Evaluable, line: &str) -> Result<Value, String> {
     let v: Value = serde_json::from_str(line).map_err(|e| format!("not valid JSON: {e}"))?;
-    let obj = v.as_object().ok_or("expected a JSON object like {\"x\":[...],\"u\":0,\"d\":0}")?;
+    let obj = v
+        .as_object()
+        .ok_or("expected a JSON object like {\"x\":[...],\"u\":0,\"d\":0}")?;
     for k in obj.keys() {
         if !matches!(k.as_str(), "x" | "u" | "d") {
             return Err(format!("unknown field `{k}` (expected x, u, d)"));
@@ -90,7 +106,11 @@ fn answer(model: &Evaluable, line: &str) -> Result<Value, String> {
         Some(v) => numbers(v, "d")?,
         None => vec![0.0; dims.nd],
     };
-    for (name, got, want) in [("x", x.len(), dims.nx()), ("u", u.len(), dims.nu), ("d", d.len(), dims.nd)] {
+    for (name, got, want) in [
+        ("x", x.len(), dims.nx()),
+        ("u", u.len(), dims.nu),
+        ("d", d.len(), dims.nd),
+    ] {
         if got != want {
             return Err(format!("`{name}` has {got} values, the model needs {want}"));
         }
@@ -98,8 +118,14 @@ fn answer(model: &Evaluable, line: &str) -> Result<Value, String> {
     if let Some(bad) = x.iter().chain(&u).chain(&d).find(|v| !v.is_finite()) {
         return Err(format!("non-finite value {bad}"));
     }
-    let Evaluation { xdot, dfdx, dfdu, dfdd, mass, energy } =
-        model.eval(&x, &u, &d).ok_or("dimension mismatch")?;
+    let Evaluation {
+        xdot,
+        dfdx,
+        dfdu,
+        dfdd,
+        mass,
+        energy,
+    } = model.eval(&x, &u, &d).ok_or("dimension mismatch")?;
     Ok(json!({
         "xdot": xdot,
         "dfdx": dfdx,

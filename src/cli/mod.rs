@@ -47,7 +47,13 @@ pub fn main() -> i32 {
             let stdin = std::io::stdin();
             let stdout = std::io::stdout();
             let stderr = std::io::stderr();
-            eval_cmd::run(&model, spec.as_deref(), stdin.lock(), stdout.lock(), stderr.lock())
+            eval_cmd::run(
+                &model,
+                spec.as_deref(),
+                stdin.lock(),
+                stdout.lock(),
+                stderr.lock(),
+            )
         }
         None => {
             println!("{}", summary_of_models());
@@ -69,8 +75,14 @@ fn summary_of_models() -> String {
 /// Writes `contents` to `path` whole or not at all: a temporary file in the same directory,
 /// then a rename.
 pub fn write_atomically(path: &Path, contents: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "out".into());
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| "out".into());
     let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
@@ -92,8 +104,14 @@ fn codegen(spec: &Path, out: Option<&Path>, no_std: bool) -> i32 {
             return 1;
         }
     };
-    let label = spec.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
-    let opts = model_spec::EmitOptions { math: model_spec::MathBackend::Std, spec_label: label };
+    let label = spec
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let opts = model_spec::EmitOptions {
+        math: model_spec::MathBackend::Std,
+        spec_label: label,
+    };
     let text = model_spec::standalone_file(&model, &opts, no_std);
     match out {
         Some(path) => match write_atomically(path, text.as_bytes()) {
