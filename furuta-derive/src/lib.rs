@@ -74,3 +74,61 @@ fn fallback() -> proc_macro2::TokenStream {
         pub fn energy(_x: &[f64; NX]) -> f64 { unimplemented!("the spec has errors") }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proc_macro2::Span;
+
+    fn expand_text(spec: &str, name: &str) -> String {
+        let dir = std::env::temp_dir().join(format!("furuta-derive-tests-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(name);
+        std::fs::write(&path, spec).unwrap();
+        // The macro resolves paths against CARGO_MANIFEST_DIR; an absolute path joins as itself.
+        let lit = LitStr::new(&path.display().to_string(), Span::call_site());
+        expand(&lit).to_string()
+    }
+
+    #[test]
+    fn a_spec_error_becomes_compile_errors_quoting_line_and_column() {
+        let good = include_str!("../../model-spec/specs/cartpole.toml");
+        let bad = good
+            .replace("mp*g*l*(1 - cos(phi))", "mp*g*l*(1 - cos(psi))")
+            .replace("mc = { value = 0.5,", "mc = { value = -0.5,");
+        let out = expand_text(&bad, "bad.toml");
+        assert!(out.contains("compile_error"), "{out}");
+        assert!(out.contains("unknown symbol `psi`"), "{out}");
+        assert!(out.contains("a mass must be positive"), "{out}");
+        let line = bad.lines().position(|l| l.contains("cos(psi)")).unwrap() + 1;
+        assert!(out.contains(&format!("bad.toml:{line}:")), "{out}");
+        // Stubs keep the rest of the crate compiling against the usual names.
+        assert!(out.contains("fn dynamics"));
+    }
+
+    #[test]
+    fn a_good_spec_expands_to_the_model_and_tracks_the_file() {
+        let out = expand_text(
+            include_str!("../../model-spec/specs/cartpole.toml"),
+            "good.toml",
+        );
+        assert!(!out.contains("compile_error"));
+        assert!(
+            out.contains("include_bytes"),
+            "cargo must see the spec as an input"
+        );
+        assert!(out.contains("fn dynamics_jacobians"));
+    }
+
+    #[test]
+    fn an_unreadable_file_is_a_compile_error() {
+        let lit = LitStr::new("no/such/spec.toml", Span::call_site());
+        let out = expand(&lit).to_string();
+        assert!(
+            out.contains("compile_error")
+                && out.contains("no/such/spec.toml")
+                && out.contains("cannot read"),
+            "{out}"
+        );
+    }
+}

@@ -612,10 +612,20 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         disturbances,
     };
     if cx.errors.is_empty() {
-        Ok(spec)
-    } else {
-        Err(SpecErrors(cx.errors))
+        return Ok(spec);
     }
+    // Report the expressions' errors (unknown symbols, syntax) together with the declarations'.
+    let mut errors = cx.errors;
+    if let Err(more) = crate::lagrange::derive(
+        &spec,
+        &mut Graph::new(),
+        crate::lagrange::ParamMode::Symbolic,
+    ) {
+        errors.extend(more.0);
+    }
+    errors.sort_by_key(|e| (e.line, e.column));
+    errors.dedup();
+    Err(SpecErrors(errors))
 }
 
 /// Which symbols an expression may use.
