@@ -157,11 +157,88 @@ pub fn simplify_all(g: &mut Graph, roots: &[ExprId], limits: &Limits) -> (Vec<Ex
     (current, StopReason::IterationLimit(limits.iterations))
 }
 
+/// `(base, exponent)` of a factor; the exponent is a positive number when the factor is a
+/// constant power, else the factor itself with exponent 1.
+fn base_exp(g: &Graph, f: ExprId) -> (ExprId, f64) {
+    match g.node(f) {
+        Node::Pow(b, e) => match g.as_const(*e) {
+            Some(n) if n > 0.0 && n.fract() == 0.0 => (*b, n),
+            _ => (f, 1.0),
+        },
+        _ => (f, 1.0),
+    }
+}
+
+/// `c1*F*R1 + c2*F*R2 + ... = F*(c1*R1 + c2*R2 + ...)`: pulls the factors common to every term
+/// of a sum out of it (one multiplication by `F` instead of one per term).
+fn factor_common(g: &mut Graph, id: ExprId) -> Option<ExprId> {
+    let Node::Add(terms) = g.node(id).clone() else {
+        return None;
+    };
+    let parts: Vec<(f64, Vec<ExprId>)> = terms.iter().map(|&t| factors_of(g, t)).collect();
+    let mut common: Vec<(ExprId, f64)> = parts[0].1.iter().map(|&f| base_exp(g, f)).collect();
+    for (_, fs) in &parts[1..] {
+        let here: Vec<(ExprId, f64)> = fs.iter().map(|&f| base_exp(g, f)).collect();
+        common = common
+            .into_iter()
+            .filter_map(|(b, e)| {
+                here.iter()
+                    .find(|(hb, _)| *hb == b)
+                    .map(|(_, he)| (b, e.min(*he)))
+            })
+            .collect();
+        if common.is_empty() {
+            return None;
+        }
+    }
+    let inv: Vec<ExprId> = common
+        .iter()
+        .map(|&(b, e)| {
+            let ne = g.constant(-e);
+            g.pow(b, ne)
+        })
+        .collect();
+    let reduced: Vec<ExprId> = terms
+        .iter()
+        .map(|&t| {
+            let mut fs = vec![t];
+            fs.extend(&inv);
+            g.product(&fs)
+        })
+        .collect();
+    let inner = g.sum(&reduced);
+    let mut fs: Vec<ExprId> = common
+        .iter()
+        .map(|&(b, e)| {
+            let ce = g.constant(e);
+            g.pow(b, ce)
+        })
+        .collect();
+    fs.push(inner);
+    Some(g.product(&fs))
+}
+
+/// Rebuilds `roots` pulling common factors out of every sum, bottom-up (the last stage of
+/// simplification: it trades canonical sums of products for fewer multiplications).
+pub fn factor_sums(g: &mut Graph, roots: &[ExprId]) -> Vec<ExprId> {
+    let mut memo: HashMap<ExprId, ExprId> = HashMap::new();
+    roots
+        .iter()
+        .map(|&r| {
+            g.rebuild(r, &mut memo, &mut |g, node, kids| {
+                let id = g.build(node, kids);
+                factor_common(g, id).unwrap_or(id)
+            })
+        })
+        .collect()
+}
+
 /// Simplifies every output of a derivation in place.
 pub fn simplify_derivation(g: &mut Graph, der: &mut Derivation) -> StopReason {
     let mut outs = der.outputs_mut();
     let roots: Vec<ExprId> = outs.iter().map(|r| **r).collect();
     let (new, stop) = simplify_all(g, &roots, &Limits::default());
+    let new = factor_sums(g, &new);
     for (slot, v) in outs.iter_mut().zip(new) {
         **slot = v;
     }
@@ -201,5 +278,15 @@ mod tests {
             "ln(exp(x + 1))" => "x + 1",
             "sin(2*x)" => "sin(2*x)",
         }
+    }
+
+    #[test]
+    fn common_factors_leave_sums() {
+        let mut g = Graph::new();
+        let a = parse_expr(&mut g, "2*x*y^2*z + 3*x*y*w").unwrap();
+        let want = parse_expr(&mut g, "x*y*(2*y*z + 3*w)").unwrap();
+        assert_eq!(factor_sums(&mut g, &[a])[0], want);
+        let b = parse_expr(&mut g, "x + y").unwrap();
+        assert_eq!(factor_sums(&mut g, &[b])[0], b);
     }
 }
