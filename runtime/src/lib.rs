@@ -1,1 +1,60 @@
-//! Runtime (in progress).
+//! Runtime of `furuta`: RK4 with exact sensitivities and a multiple-shooting Gauss-Newton NMPC
+//! on Clarabel.
+//!
+//! # The optimal control problem
+//!
+//! At each sample `k`, with measured state \\(\hat x\\) and last applied input \\(u_{-1}\\),
+//! the controller solves (seed eq. 22, with an optional terminal term)
+//!
+//! \\[
+//! \min_{x_0..x_{H_p},\, v_0..v_{H_c-1},\, s}\;
+//!   \sum_{i=1}^{H_p - 1} \lVert x_i - r_i \rVert_Q^2 + \ell_T(x_{H_p}, u_{H_p-1})
+//!   + \sum_{j=0}^{H_c-1} \lVert v_j - v_{j-1} \rVert_R^2
+//!   + \sum_{i=1}^{H_p} \sum_{b\ \mathrm{soft}} \left(\rho_b\, s_{i,b} + \sigma_b\, s_{i,b}^2\right)
+//! \\]
+//!
+//! subject to \\(x_0 = \hat x\\), \\(x_{i+1} = \Phi(x_i, u_i, d)\\) (RK4 over \\(T_s\\) with
+//! \\(N\\) substeps), \\(u_i = v_{\min(i, H_c-1)}\\) (move blocking), \\(v_{-1} = u_{-1}\\),
+//! \\(\underline u \le v_j \le \overline u\\), \\(\underline{\Delta u} \le v_j - v_{j-1} \le
+//! \overline{\Delta u}\\), and for each state bound on stages \\(1..H_p\\):
+//! hard \\(\underline x \le x_{i,k} \le \overline x\\) or soft
+//! \\(\underline x - s_{i,b} \le x_{i,k} \le \overline x + s_{i,b}\\), \\(s_{i,b} \ge 0\\).
+//! Without a terminal cost, \\(\ell_T = \lVert x_{H_p} - r_{H_p}\rVert_Q^2\\) (the seed);
+//! with one, \\(\ell_T = z^\top P z\\), \\(z = [x_{H_p} - r_{H_p};\ u_{H_p-1} - u_{\mathrm{ref}}]\\),
+//! where `P` is given or is the discrete LQR cost-to-go of the move-penalised problem at the
+//! reference ([`lqr`]).
+//!
+//! # Solution method
+//!
+//! Multiple shooting: states and moves are decision variables and continuity is an equality
+//! constraint. Gauss-Newton SQP: the cost is an exact quadratic, so the QP Hessian is the
+//! cost's (constant); only the dynamics are linearised, with exact RK4 sensitivities
+//! ([`discretisation`]). The sparse QP ([`qp`]) is built once and updated in place in Clarabel.
+//! Two modes ([`sqp`]): the real-time iteration (`prepare` before the measurement, `feedback`
+//! after it: one QP) and SQP to convergence with an L1-merit line search. The
+//! [`controller`] adds warm starts, angle-branch handling and a safe fallback.
+//!
+//! # Defaults
+//!
+//! [`OcpDefinition::furuta_default`]: `Ts = 0.05 s`, `Hp = Hc = 10`, `Q = Q3`, `R = 0.01`,
+//! `|u| <= 0.35 N m`, LQR terminal cost, 2 RK4 substeps per interval.
+//! [`OcpDefinition::seed_exact`]: the seed's `Hc = 2` without terminal cost.
+#![warn(missing_docs)]
+#![forbid(unsafe_code)]
+
+pub mod controller;
+pub mod discretisation;
+pub mod error;
+pub mod lqr;
+pub mod problem;
+pub mod qp;
+pub mod sqp;
+
+pub use controller::{
+    ControllerSettings, FallbackReason, NmpcController, SolveMode, StepOutcome, StepReport,
+};
+pub use discretisation::{rk4, rk4_with_sensitivities, Discretised};
+pub use error::{LqrError, NmpcError, OcpError};
+pub use problem::{Bounds, OcpDefinition, Softening, StateBound, TerminalCost};
+pub use qp::{QpSettings, QpStatus};
+pub use sqp::{SqpReport, SqpSettings, SqpSolver, SqpStatus};

@@ -1,0 +1,85 @@
+//! Errors, by layer.
+
+use thiserror::Error;
+
+/// An invalid [`crate::OcpDefinition`].
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum OcpError {
+    /// `ts` must be finite and positive.
+    #[error("sampling time must be finite and positive, found {0}")]
+    SamplingTime(f64),
+    /// At least one RK4 substep.
+    #[error("RK4 substeps must be at least 1")]
+    Substeps,
+    /// `1 <= Hc <= Hp`.
+    #[error("horizons must satisfy 1 <= Hc <= Hp, found Hp = {hp}, Hc = {hc}")]
+    Horizons {
+        /// Prediction horizon.
+        hp: usize,
+        /// Control horizon.
+        hc: usize,
+    },
+    /// A weight matrix is not finite, symmetric and (semi)definite on its diagonal.
+    #[error("{0} must be finite and symmetric with a nonnegative (R: positive) diagonal")]
+    Weight(&'static str),
+    /// The terminal matrix has the wrong size.
+    #[error("terminal cost matrix must have (NX+NU)^2 = {expected} entries, found {found}")]
+    TerminalSize {
+        /// `(NX+NU)^2`.
+        expected: usize,
+        /// Given length.
+        found: usize,
+    },
+    /// A bound with `lower > upper`, NaN, or an empty side.
+    #[error("{0}: each bound needs lower <= upper and no NaN")]
+    Bounds(&'static str),
+    /// A state bound on a state that does not exist.
+    #[error("state bound on index {index}, but the state has {nx} entries")]
+    StateIndex {
+        /// Given index.
+        index: usize,
+        /// State dimension.
+        nx: usize,
+    },
+    /// A non-finite value where a number is needed.
+    #[error("{0} must be finite")]
+    NonFinite(&'static str),
+    /// The LQR terminal cost could not be computed.
+    #[error("LQR terminal cost: {0}")]
+    Lqr(#[from] LqrError),
+}
+
+/// The discrete Riccati iteration failed.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum LqrError {
+    /// No convergence within the iteration cap (the pair is probably not stabilisable).
+    #[error("Riccati iteration did not converge in {0} iterations")]
+    NotConverged(usize),
+    /// `R + B' P B` is singular.
+    #[error("R + B'PB is singular")]
+    Singular,
+    /// NaN or infinity appeared.
+    #[error("non-finite value in the Riccati iteration")]
+    NonFinite,
+}
+
+/// Errors of the NMPC solver's construction.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum NmpcError {
+    /// The OCP is invalid.
+    #[error("invalid OCP: {0}")]
+    Ocp(#[from] OcpError),
+    /// Clarabel rejected the QP at setup.
+    #[error("QP setup failed: {0}")]
+    QpSetup(String),
+    /// A slice of the wrong length was given.
+    #[error("{what}: expected length {expected}, found {found}")]
+    Dimension {
+        /// Which argument.
+        what: &'static str,
+        /// Expected length.
+        expected: usize,
+        /// Given length.
+        found: usize,
+    },
+}

@@ -1,0 +1,109 @@
+//! Discrete LQR by Riccati iteration, and the NMPC's terminal cost-to-go.
+//!
+//! The OCP penalises input *moves* `du`, so its infinite-horizon tail is an LQ problem in the
+//! augmented state `z(i) = [x(i); u(i-1)]` with input `du(i)`:
+//! `z(i+1) = [[A, B], [0, I]] z(i) + [[B], [I]] du(i)`, stage cost
+//! `||x(i)||_Q^2 + ||du(i)||_R^2`. Its cost-to-go `V(z) = z' P z` (which includes the stage
+//! cost of `x` at the current time) is the terminal cost: the finite-horizon problem with
+//! `V(z(Hp))` in place of the stage cost at `Hp` equals the infinite-horizon one near the
+//! reference.
+
+use crate::discretisation::rk4_with_sensitivities;
+use crate::error::LqrError;
+use crate::problem::OcpDefinition;
+use generated::Model;
+use nalgebra::DMatrix;
+
+/// Solves `P = Q + A'PA - A'PB (R + B'PB)^{-1} B'PA` by fixed-point iteration from `P = Q`,
+/// until the largest change is below `tol * (1 + max|P|)`. Returns `P` and the gain `K` with
+/// `u = -K x`.
+pub fn discrete_riccati(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    tol: f64,
+    max_iterations: usize,
+) -> Result<(DMatrix<f64>, DMatrix<f64>), LqrError> {
+    let mut p = q.clone();
+    for _ in 0..max_iterations {
+        let (next, k) = riccati_step(a, b, q, r, &p)?;
+        let change = (&next - &p).amax();
+        let scale = 1.0 + next.amax();
+        p = next;
+        if !change.is_finite() {
+            return Err(LqrError::NonFinite);
+        }
+        if change <= tol * scale {
+            return Ok((p, k));
+        }
+    }
+    Err(LqrError::NotConverged(max_iterations))
+}
+
+fn riccati_step(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    p: &DMatrix<f64>,
+) -> Result<(DMatrix<f64>, DMatrix<f64>), LqrError> {
+    let pb = p * b;
+    let s = r + b.transpose() * &pb;
+    let chol = s.cholesky().ok_or(LqrError::Singular)?;
+    let k = chol.solve(&(pb.transpose() * a));
+    let next = q + a.transpose() * p * a - a.transpose() * &pb * &k;
+    // Symmetrise against round-off drift.
+    let next = (&next + next.transpose()) * 0.5;
+    Ok((next, k))
+}
+
+/// The LQR cost-to-go `P` ((NX+NU) x (NX+NU), row-major) on `z = [x - r; u - u_ref]` at the
+/// OCP's reference, for the OCP's `Q`, `R`, `Ts` and RK4 substeps: see the module docs.
+pub fn terminal_cost_to_go<M, const NX: usize, const NU: usize, const ND: usize>(
+    model: &M,
+    ocp: &OcpDefinition<NX, NU>,
+    disturbance: &[f64; ND],
+) -> Result<Vec<f64>, LqrError>
+where
+    M: Model<NX, NU, ND> + ?Sized,
+{
+    let lin = rk4_with_sensitivities(
+        model,
+        &ocp.reference,
+        &ocp.input_reference,
+        disturbance,
+        ocp.ts,
+        ocp.substeps,
+    );
+    let n = NX + NU;
+    let mut az = DMatrix::<f64>::zeros(n, n);
+    let mut bz = DMatrix::<f64>::zeros(n, NU);
+    let mut qz = DMatrix::<f64>::zeros(n, n);
+    let mut r = DMatrix::<f64>::zeros(NU, NU);
+    for i in 0..NX {
+        for j in 0..NX {
+            az[(i, j)] = lin.a[i][j];
+            qz[(i, j)] = ocp.state_weight[i][j];
+        }
+        for j in 0..NU {
+            az[(i, NX + j)] = lin.b[i][j];
+            bz[(i, j)] = lin.b[i][j];
+        }
+    }
+    for j in 0..NU {
+        az[(NX + j, NX + j)] = 1.0;
+        bz[(NX + j, j)] = 1.0;
+        for l in 0..NU {
+            r[(j, l)] = ocp.input_rate_weight[j][l];
+        }
+    }
+    let (p, _) = discrete_riccati(&az, &bz, &qz, &r, 1e-12, 200_000)?;
+    let mut out = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..n {
+            out[i * n + j] = p[(i, j)];
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,276 @@
+//! The optimal control problem: plain data plus [`OcpDefinition::validate`].
+
+use crate::error::OcpError;
+
+/// Lower and upper bounds on a vector (`-inf` / `+inf` for a missing side).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bounds<const N: usize> {
+    /// Lower bounds.
+    pub lower: [f64; N],
+    /// Upper bounds.
+    pub upper: [f64; N],
+}
+
+impl<const N: usize> Bounds<N> {
+    /// `-limit <= v <= limit` componentwise.
+    pub fn symmetric(limit: [f64; N]) -> Self {
+        let mut lower = limit;
+        for l in lower.iter_mut() {
+            *l = -*l;
+        }
+        Bounds {
+            lower,
+            upper: limit,
+        }
+    }
+}
+
+/// How a state bound is enforced.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Softening {
+    /// A hard constraint: the QP is infeasible if it cannot be met.
+    Hard,
+    /// A soft constraint with one slack `s >= 0` per stage, penalised in the cost by
+    /// `linear_weight * s + quadratic_weight * s^2`. With `linear_weight` larger than the
+    /// constraint's multiplier the penalty is exact: the slack stays zero whenever the hard
+    /// version is feasible (MATLAB's ECR idea).
+    Soft {
+        /// Weight of the L1 (exact) penalty.
+        linear_weight: f64,
+        /// Weight of the quadratic penalty (keeps the QP strictly convex in the slack).
+        quadratic_weight: f64,
+    },
+}
+
+/// A bound `lower <= x[index] <= upper` on stages `1..=Hp` (the initial state is measured, so
+/// it is not constrained).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StateBound {
+    /// Index into the state vector.
+    pub index: usize,
+    /// Lower bound (`f64::NEG_INFINITY` for none).
+    pub lower: f64,
+    /// Upper bound (`f64::INFINITY` for none).
+    pub upper: f64,
+    /// Hard or soft.
+    pub softening: Softening,
+}
+
+/// The terminal cost on `z = [x(Hp) - r(Hp); u(Hp-1) - u_ref]`.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TerminalCost {
+    /// None: stage `Hp` carries the stage weight `Q` like every other stage (the seed).
+    None,
+    /// The discrete LQR cost-to-go at the reference (computed by [`crate::lqr`] from the
+    /// model's linearisation there, for the same `Q`, `R`, `Ts` and substeps). It replaces
+    /// the stage cost at `Hp`.
+    Lqr,
+    /// A given symmetric `(NX+NU) x (NX+NU)` matrix, row-major. It replaces the stage cost at
+    /// `Hp`.
+    Matrix(Vec<f64>),
+}
+
+/// The OCP (seed eq. 22 with an optional terminal term):
+/// `J = sum_{i=1}^{Hp} ||x(i) - r(i)||_Q^2 + sum_{i=0}^{Hc-1} ||du(i)||_R^2`, `du(i) = u(i) -
+/// u(i-1)`, `u(-1)` the input applied last, `u(i) = u(Hc-1)` for `i >= Hc`, subject to the
+/// RK4-discretised dynamics and the bounds. See the crate docs for the full statement.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OcpDefinition<const NX: usize, const NU: usize> {
+    /// Sampling time `Ts` in seconds.
+    pub ts: f64,
+    /// RK4 substeps per sampling interval.
+    pub substeps: usize,
+    /// Prediction horizon `Hp` (samples).
+    pub prediction_horizon: usize,
+    /// Control horizon `Hc` (free input moves; `1 <= Hc <= Hp`).
+    pub control_horizon: usize,
+    /// `Q`, symmetric positive semidefinite, row-major.
+    pub state_weight: [[f64; NX]; NX],
+    /// `R` on `du`, symmetric positive definite.
+    pub input_rate_weight: [[f64; NU]; NU],
+    /// Terminal cost.
+    pub terminal_cost: TerminalCost,
+    /// Constant reference `r` (the controller can also be given a trajectory).
+    pub reference: [f64; NX],
+    /// Input at the reference equilibrium (used by the terminal cost only).
+    pub input_reference: [f64; NU],
+    /// Bounds on `u` (hard).
+    pub input_bounds: Option<Bounds<NU>>,
+    /// Bounds on `du` per sample (hard).
+    pub input_rate_bounds: Option<Bounds<NU>>,
+    /// Bounds on states, hard or soft.
+    pub state_bounds: Vec<StateBound>,
+}
+
+fn diag<const N: usize>(d: [f64; N]) -> [[f64; N]; N] {
+    let mut m = [[0.0; N]; N];
+    for i in 0..N {
+        m[i][i] = d[i];
+    }
+    m
+}
+
+impl OcpDefinition<4, 1> {
+    /// The seed's Q1 (section 6.1).
+    pub const Q1: [f64; 4] = [0.1, 0.9, 7.0, 1.0];
+    /// The seed's Q2 (section 6.3).
+    pub const Q2: [f64; 4] = [2.5, 0.9, 7.0, 1.0];
+    /// The seed's Q3 (section 6.3), used from 6.3 on.
+    pub const Q3: [f64; 4] = [4.0, 0.9, 9.0, 1.0];
+    /// Default RK4 substeps per 50 ms interval (chosen by closed-loop effect, see the crate
+    /// docs and BENCHMARKS-nmpc.md).
+    pub const DEFAULT_SUBSTEPS: usize = 2;
+
+    /// The default Furuta swing-up configuration: `Ts = 0.05`, `Hp = Hc = 10`, `Q = Q3`,
+    /// `R = 0.01` on `du`, `|u| <= 0.35`, `r = [0, 0, pi, 0]`, and the discrete LQR cost-to-go
+    /// at the upright point as terminal cost. The seed's `Hc = 2` without terminal cost never
+    /// swings up (see [`Self::seed_exact`]).
+    pub fn furuta_default() -> Self {
+        OcpDefinition {
+            ts: 0.05,
+            substeps: Self::DEFAULT_SUBSTEPS,
+            prediction_horizon: 10,
+            control_horizon: 10,
+            state_weight: diag(Self::Q3),
+            input_rate_weight: [[0.01]],
+            terminal_cost: TerminalCost::Lqr,
+            reference: [0.0, 0.0, core::f64::consts::PI, 0.0],
+            input_reference: [0.0],
+            input_bounds: Some(Bounds::symmetric([0.35])),
+            input_rate_bounds: None,
+            state_bounds: Vec::new(),
+        }
+    }
+
+    /// The seed's settings as written: `Hp = 10`, `Hc = 2`, no terminal cost, `Q3`, `R = 0.01`
+    /// on `du`, `|u| <= 0.35`. From hanging at rest it stays near the bottom.
+    pub fn seed_exact() -> Self {
+        OcpDefinition {
+            control_horizon: 2,
+            terminal_cost: TerminalCost::None,
+            ..Self::furuta_default()
+        }
+    }
+
+    /// The seed's section 6.6 output bound `|theta1_dot| <= 14.5 rad/s`, soft with an exact
+    /// penalty.
+    pub fn theta1_rate_bound_soft() -> StateBound {
+        StateBound {
+            index: 3,
+            lower: -14.5,
+            upper: 14.5,
+            softening: Softening::Soft {
+                linear_weight: 1.0e3,
+                quadratic_weight: 1.0,
+            },
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
+    /// Stage `i`'s free input index under move blocking: `min(i, Hc - 1)`.
+    #[inline]
+    pub fn block_of(&self, i: usize) -> usize {
+        i.min(self.control_horizon - 1)
+    }
+
+    /// Checks every field; the solver and controller constructors call it.
+    pub fn validate(&self) -> Result<(), OcpError> {
+        if !(self.ts.is_finite() && self.ts > 0.0) {
+            return Err(OcpError::SamplingTime(self.ts));
+        }
+        if self.substeps == 0 {
+            return Err(OcpError::Substeps);
+        }
+        let (hp, hc) = (self.prediction_horizon, self.control_horizon);
+        if hp == 0 || hc == 0 || hc > hp {
+            return Err(OcpError::Horizons { hp, hc });
+        }
+        check_weight(&self.state_weight, "state_weight Q", false)?;
+        check_weight(&self.input_rate_weight, "input_rate_weight R", true)?;
+        if let TerminalCost::Matrix(m) = &self.terminal_cost {
+            let n = NX + NU;
+            if m.len() != n * n {
+                return Err(OcpError::TerminalSize {
+                    expected: n * n,
+                    found: m.len(),
+                });
+            }
+            for i in 0..n {
+                for j in 0..n {
+                    let (a, b) = (m[i * n + j], m[j * n + i]);
+                    if !a.is_finite() || (a - b).abs() > 1e-12 * (1.0 + a.abs()) {
+                        return Err(OcpError::Weight("terminal_cost"));
+                    }
+                }
+                if m[i * n + i] < 0.0 {
+                    return Err(OcpError::Weight("terminal_cost"));
+                }
+            }
+        }
+        if self
+            .reference
+            .iter()
+            .chain(&self.input_reference)
+            .any(|v| !v.is_finite())
+        {
+            return Err(OcpError::NonFinite("reference"));
+        }
+        for (name, b) in [
+            ("input_bounds", &self.input_bounds),
+            ("input_rate_bounds", &self.input_rate_bounds),
+        ] {
+            if let Some(b) = b {
+                for k in 0..NU {
+                    check_interval(b.lower[k], b.upper[k], name)?;
+                }
+            }
+        }
+        for sb in &self.state_bounds {
+            if sb.index >= NX {
+                return Err(OcpError::StateIndex {
+                    index: sb.index,
+                    nx: NX,
+                });
+            }
+            check_interval(sb.lower, sb.upper, "state_bounds")?;
+            if let Softening::Soft {
+                linear_weight,
+                quadratic_weight,
+            } = sb.softening
+            {
+                if !(linear_weight.is_finite() && linear_weight >= 0.0)
+                    || !(quadratic_weight.is_finite() && quadratic_weight >= 0.0)
+                {
+                    return Err(OcpError::Weight("soft bound penalty"));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+fn check_interval(lo: f64, hi: f64, name: &'static str) -> Result<(), OcpError> {
+    if lo.is_nan() || hi.is_nan() || lo > hi || lo == f64::INFINITY || hi == f64::NEG_INFINITY {
+        return Err(OcpError::Bounds(name));
+    }
+    Ok(())
+}
+
+fn check_weight<const N: usize>(
+    w: &[[f64; N]; N],
+    name: &'static str,
+    definite: bool,
+) -> Result<(), OcpError> {
+    for i in 0..N {
+        for j in 0..N {
+            if !w[i][j].is_finite() || (w[i][j] - w[j][i]).abs() > 1e-12 * (1.0 + w[i][j].abs()) {
+                return Err(OcpError::Weight(name));
+            }
+        }
+        if w[i][i] < 0.0 || (definite && w[i][i] <= 0.0) {
+            return Err(OcpError::Weight(name));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,684 @@
+//! The sparse multiple-shooting Gauss-Newton QP, assembled once for Clarabel and then updated
+//! in place.
+//!
+//! Variables (all increments on the current iterate `w = (x(0..=Hp), v(0..Hc), s)`):
+//! `dx(0), ..., dx(Hp)`, the free moves `dv(0), ..., dv(Hc-1)` (stage `i` uses
+//! `v(min(i, Hc-1))`), then one slack per soft state bound and stage `1..=Hp`.
+//! Objective `1/2 d' P d + q' d` with `P` the Hessian of `J` (constant: `J` is an exact
+//! quadratic, the Gauss-Newton approximation only drops the constraints' curvature) and `q`
+//! the gradient of `J` at `w`. Constraints in Clarabel's form `A d + s = b`:
+//! a zero cone for `dx(0) = x_hat - x(0)` and the linearised continuity
+//! `dx(i+1) - A(i) dx(i) - B(i) dv(b(i)) = Phi(x(i), u(i)) - x(i+1)`; a nonnegative cone for the
+//! input, input-rate, hard and soft state bounds and `s >= 0`.
+//!
+//! The sparsity pattern is built once (every entry that can ever be nonzero is structural, so
+//! values change without changing the pattern); `P` never changes, and each update writes
+//! `q`, `b` and the `A(i)`, `B(i)` entries of `A` through precomputed indices. Clarabel is
+//! created on the first solve (so that its equilibration sees representative data) with
+//! presolve off and structural zeros kept, then updated with `update_q/A/b`.
+
+use crate::problem::{OcpDefinition, Softening};
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+
+/// Settings of the QP solver (Clarabel).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct QpSettings {
+    /// Interior-point iteration cap.
+    pub max_iterations: u32,
+    /// Absolute and relative duality-gap and feasibility tolerance.
+    pub tolerance: f64,
+}
+
+impl Default for QpSettings {
+    fn default() -> Self {
+        QpSettings {
+            max_iterations: 100,
+            tolerance: 1e-9,
+        }
+    }
+}
+
+/// The outcome of one QP solve.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QpStatus {
+    /// Solved to tolerance.
+    Solved,
+    /// Solved to Clarabel's reduced tolerance.
+    AlmostSolved,
+    /// The QP is primal infeasible (a hard bound cannot be met).
+    Infeasible,
+    /// Dual infeasible (unbounded): cannot happen with a positive definite `R`.
+    Unbounded,
+    /// Iteration (or time) limit.
+    MaxIterations,
+    /// Numerical trouble or insufficient progress.
+    NumericalError,
+    /// Clarabel rejected the data (setup or update error).
+    SetupFailed,
+}
+
+impl QpStatus {
+    /// Whether the solution can be used.
+    pub fn is_usable(self) -> bool {
+        matches!(self, QpStatus::Solved | QpStatus::AlmostSolved)
+    }
+
+    fn from_clarabel(s: SolverStatus) -> Self {
+        match s {
+            SolverStatus::Solved => QpStatus::Solved,
+            SolverStatus::AlmostSolved => QpStatus::AlmostSolved,
+            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                QpStatus::Infeasible
+            }
+            SolverStatus::DualInfeasible | SolverStatus::AlmostDualInfeasible => {
+                QpStatus::Unbounded
+            }
+            SolverStatus::MaxIterations | SolverStatus::MaxTime => QpStatus::MaxIterations,
+            _ => QpStatus::NumericalError,
+        }
+    }
+}
+
+/// What a row of the nonnegative cone bounds; `b` is recomputed from it at every update.
+#[derive(Clone, Copy, Debug)]
+enum IneqRow {
+    /// `dv(j)[m] <= hi - v(j)[m]`.
+    InputUpper { j: usize, m: usize, hi: f64 },
+    /// `-dv(j)[m] <= v(j)[m] - lo`.
+    InputLower { j: usize, m: usize, lo: f64 },
+    /// `dv(j) - dv(j-1) <= hi - (v(j) - v(j-1))` (`v(-1)` the previous input).
+    RateUpper { j: usize, m: usize, hi: f64 },
+    /// `-(dv(j) - dv(j-1)) <= (v(j) - v(j-1)) - lo`.
+    RateLower { j: usize, m: usize, lo: f64 },
+    /// `dx(i)[k] (- ds) <= hi - x(i)[k] (+ s)`.
+    StateUpper {
+        i: usize,
+        k: usize,
+        hi: f64,
+        slack: Option<usize>,
+    },
+    /// `-dx(i)[k] (- ds) <= x(i)[k] - lo (+ s)`.
+    StateLower {
+        i: usize,
+        k: usize,
+        lo: f64,
+        slack: Option<usize>,
+    },
+    /// `-ds <= s`.
+    SlackNonnegative { slack: usize },
+}
+
+/// One entry of a matrix in triplet form, before compression.
+#[derive(Clone, Copy)]
+enum Value {
+    Const(f64),
+    /// `-A(i)[k][l]`.
+    DynA(usize, usize, usize),
+    /// `-B(i)[k][m]`.
+    DynB(usize, usize, usize),
+}
+
+/// Compresses triplets to CSC (duplicates summed). Returns the matrix and, per triplet, its
+/// index into `nzval`.
+fn compress(m: usize, n: usize, triplets: &[(usize, usize, f64)]) -> (CscMatrix<f64>, Vec<usize>) {
+    let mut order: Vec<usize> = (0..triplets.len()).collect();
+    order.sort_by_key(|&t| (triplets[t].1, triplets[t].0));
+    let mut colptr = vec![0usize; n + 1];
+    let mut rowval = Vec::with_capacity(triplets.len());
+    let mut nzval: Vec<f64> = Vec::with_capacity(triplets.len());
+    let mut map = vec![0usize; triplets.len()];
+    let mut last: Option<(usize, usize)> = None;
+    for &t in &order {
+        let (r, c, v) = triplets[t];
+        if last == Some((r, c)) {
+            *nzval.last_mut().expect("duplicate follows an entry") += v;
+        } else {
+            rowval.push(r);
+            nzval.push(v);
+            colptr[c + 1] += 1;
+            last = Some((r, c));
+        }
+        map[t] = nzval.len() - 1;
+    }
+    for c in 0..n {
+        colptr[c + 1] += colptr[c];
+    }
+    (CscMatrix::new(m, n, colptr, rowval, nzval), map)
+}
+
+/// Variable offsets of the sparse QP.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Layout<const NX: usize, const NU: usize> {
+    pub hp: usize,
+    pub hc: usize,
+    pub n_soft: usize,
+}
+
+impl<const NX: usize, const NU: usize> Layout<NX, NU> {
+    #[inline]
+    pub fn x(&self, i: usize) -> usize {
+        i * NX
+    }
+    #[inline]
+    pub fn v(&self, j: usize) -> usize {
+        (self.hp + 1) * NX + j * NU
+    }
+    /// Slack of soft bound `b` at stage `i` (`1..=Hp`), as an index among the slacks.
+    #[inline]
+    pub fn slack_index(&self, i: usize, b: usize) -> usize {
+        (i - 1) * self.n_soft + b
+    }
+    #[inline]
+    pub fn s(&self, slack: usize) -> usize {
+        (self.hp + 1) * NX + self.hc * NU + slack
+    }
+    pub fn n_slack(&self) -> usize {
+        self.hp * self.n_soft
+    }
+    pub fn n_var(&self) -> usize {
+        self.s(self.n_slack())
+    }
+}
+
+/// The linearisation point and data the QP needs (borrowed from the SQP workspace).
+pub(crate) struct QpData<'a, const NX: usize, const NU: usize> {
+    pub xs: &'a [[f64; NX]],
+    pub vs: &'a [[f64; NU]],
+    pub slacks: &'a [f64],
+    pub phi: &'a [[f64; NX]],
+    pub a: &'a [[[f64; NX]; NX]],
+    pub b: &'a [[[f64; NU]; NX]],
+    pub reference: &'a [[f64; NX]],
+    pub u_prev: &'a [f64; NU],
+}
+
+/// The sparse QP with its Clarabel solver.
+pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
+    pub layout: Layout<NX, NU>,
+    p: CscMatrix<f64>,
+    a: CscMatrix<f64>,
+    pub q: Vec<f64>,
+    pub b: Vec<f64>,
+    cones: Vec<SupportedConeT<f64>>,
+    n_eq: usize,
+    rows: Vec<IneqRow>,
+    /// `nzval` index of `A(i)[k][l]`, flat `(i * NX + k) * NX + l`.
+    idx_a: Vec<usize>,
+    /// `nzval` index of `B(i)[k][m]`, flat `(i * NX + k) * NU + m`.
+    idx_b: Vec<usize>,
+    /// Per-stage cost weights used by `q`.
+    q_weight: [[f64; NX]; NX],
+    r_weight: [[f64; NU]; NU],
+    terminal: Option<Vec<f64>>,
+    input_reference: [f64; NU],
+    soft_weights: Vec<(f64, f64)>,
+    settings: DefaultSettings<f64>,
+    solver: Option<DefaultSolver<f64>>,
+    /// Whether the last solve gave a usable solution.
+    pub status: QpStatus,
+    /// Interior-point iterations of the last solve.
+    pub iterations: u32,
+}
+
+impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
+    /// Builds the pattern for `ocp` (validated) and the resolved terminal matrix.
+    pub fn new(ocp: &OcpDefinition<NX, NU>, terminal: Option<Vec<f64>>, qp: &QpSettings) -> Self {
+        let hp = ocp.prediction_horizon;
+        let hc = ocp.control_horizon;
+        let soft: Vec<_> = ocp
+            .state_bounds
+            .iter()
+            .filter_map(|sb| match sb.softening {
+                Softening::Soft {
+                    linear_weight,
+                    quadratic_weight,
+                } => Some((linear_weight, quadratic_weight)),
+                Softening::Hard => None,
+            })
+            .collect();
+        let layout = Layout::<NX, NU> {
+            hp,
+            hc,
+            n_soft: soft.len(),
+        };
+        let n = layout.n_var();
+
+        // P: the constant Hessian of J, upper triangle.
+        let mut pt: Vec<(usize, usize, f64)> = Vec::new();
+        let add_block = |pt: &mut Vec<(usize, usize, f64)>,
+                         r0: usize,
+                         c0: usize,
+                         rows: usize,
+                         cols: usize,
+                         w: &dyn Fn(usize, usize) -> f64| {
+            for r in 0..rows {
+                for c in 0..cols {
+                    let (row, col) = (r0 + r, c0 + c);
+                    let val = w(r, c);
+                    if row <= col && val != 0.0 {
+                        pt.push((row, col, 2.0 * val));
+                    }
+                }
+            }
+        };
+        let q_w = ocp.state_weight;
+        let r_w = ocp.input_rate_weight;
+        for i in 1..=hp {
+            if i == hp && terminal.is_some() {
+                continue;
+            }
+            add_block(&mut pt, layout.x(i), layout.x(i), NX, NX, &|r, c| q_w[r][c]);
+        }
+        if let Some(t) = &terminal {
+            let nz = NX + NU;
+            let (xh, vl) = (layout.x(hp), layout.v(hc - 1));
+            add_block(&mut pt, xh, xh, NX, NX, &|r, c| t[r * nz + c]);
+            add_block(&mut pt, xh, vl, NX, NU, &|r, c| t[r * nz + NX + c]);
+            add_block(&mut pt, vl, vl, NU, NU, &|r, c| t[(NX + r) * nz + NX + c]);
+        }
+        for j in 0..hc {
+            add_block(&mut pt, layout.v(j), layout.v(j), NU, NU, &|r, c| r_w[r][c]);
+            if j >= 1 {
+                add_block(
+                    &mut pt,
+                    layout.v(j - 1),
+                    layout.v(j - 1),
+                    NU,
+                    NU,
+                    &|r, c| r_w[r][c],
+                );
+                add_block(&mut pt, layout.v(j - 1), layout.v(j), NU, NU, &|r, c| {
+                    -r_w[r][c]
+                });
+            }
+        }
+        for i in 1..=hp {
+            for (bi, &(_, l2)) in soft.iter().enumerate() {
+                let s = layout.s(layout.slack_index(i, bi));
+                // Always structural (even for a zero weight) so that P has the slack's column.
+                pt.push((s, s, 2.0 * l2));
+            }
+        }
+        let (p, _) = compress(n, n, &pt);
+
+        // A: equalities, then inequalities.
+        let mut at: Vec<(usize, usize, Value)> = Vec::new();
+        for k in 0..NX {
+            at.push((k, layout.x(0) + k, Value::Const(1.0)));
+        }
+        for i in 0..hp {
+            let base = NX + i * NX;
+            let bj = ocp.block_of(i);
+            for k in 0..NX {
+                at.push((base + k, layout.x(i + 1) + k, Value::Const(1.0)));
+                for l in 0..NX {
+                    at.push((base + k, layout.x(i) + l, Value::DynA(i, k, l)));
+                }
+                for m in 0..NU {
+                    at.push((base + k, layout.v(bj) + m, Value::DynB(i, k, m)));
+                }
+            }
+        }
+        let n_eq = NX * (hp + 1);
+        let mut rows = Vec::new();
+        if let Some(bounds) = &ocp.input_bounds {
+            for j in 0..hc {
+                for m in 0..NU {
+                    if bounds.upper[m].is_finite() {
+                        rows.push(IneqRow::InputUpper {
+                            j,
+                            m,
+                            hi: bounds.upper[m],
+                        });
+                    }
+                    if bounds.lower[m].is_finite() {
+                        rows.push(IneqRow::InputLower {
+                            j,
+                            m,
+                            lo: bounds.lower[m],
+                        });
+                    }
+                }
+            }
+        }
+        if let Some(bounds) = &ocp.input_rate_bounds {
+            for j in 0..hc {
+                for m in 0..NU {
+                    if bounds.upper[m].is_finite() {
+                        rows.push(IneqRow::RateUpper {
+                            j,
+                            m,
+                            hi: bounds.upper[m],
+                        });
+                    }
+                    if bounds.lower[m].is_finite() {
+                        rows.push(IneqRow::RateLower {
+                            j,
+                            m,
+                            lo: bounds.lower[m],
+                        });
+                    }
+                }
+            }
+        }
+        for i in 1..=hp {
+            let mut soft_idx = 0;
+            for sb in &ocp.state_bounds {
+                let slack = match sb.softening {
+                    Softening::Hard => None,
+                    Softening::Soft { .. } => {
+                        soft_idx += 1;
+                        Some(layout.slack_index(i, soft_idx - 1))
+                    }
+                };
+                if sb.upper.is_finite() {
+                    rows.push(IneqRow::StateUpper {
+                        i,
+                        k: sb.index,
+                        hi: sb.upper,
+                        slack,
+                    });
+                }
+                if sb.lower.is_finite() {
+                    rows.push(IneqRow::StateLower {
+                        i,
+                        k: sb.index,
+                        lo: sb.lower,
+                        slack,
+                    });
+                }
+                if let Some(s) = slack {
+                    rows.push(IneqRow::SlackNonnegative { slack: s });
+                }
+            }
+        }
+        for (r, row) in rows.iter().enumerate() {
+            let r = n_eq + r;
+            match *row {
+                IneqRow::InputUpper { j, m, .. } => {
+                    at.push((r, layout.v(j) + m, Value::Const(1.0)))
+                }
+                IneqRow::InputLower { j, m, .. } => {
+                    at.push((r, layout.v(j) + m, Value::Const(-1.0)))
+                }
+                IneqRow::RateUpper { j, m, .. } | IneqRow::RateLower { j, m, .. } => {
+                    let sign = if matches!(row, IneqRow::RateUpper { .. }) {
+                        1.0
+                    } else {
+                        -1.0
+                    };
+                    at.push((r, layout.v(j) + m, Value::Const(sign)));
+                    if j >= 1 {
+                        at.push((r, layout.v(j - 1) + m, Value::Const(-sign)));
+                    }
+                }
+                IneqRow::StateUpper { i, k, slack, .. }
+                | IneqRow::StateLower { i, k, slack, .. } => {
+                    let sign = if matches!(row, IneqRow::StateUpper { .. }) {
+                        1.0
+                    } else {
+                        -1.0
+                    };
+                    at.push((r, layout.x(i) + k, Value::Const(sign)));
+                    if let Some(s) = slack {
+                        at.push((r, layout.s(s), Value::Const(-1.0)));
+                    }
+                }
+                IneqRow::SlackNonnegative { slack } => {
+                    at.push((r, layout.s(slack), Value::Const(-1.0)))
+                }
+            }
+        }
+        let m_rows = n_eq + rows.len();
+        let numeric: Vec<(usize, usize, f64)> = at
+            .iter()
+            .map(|&(r, c, v)| (r, c, if let Value::Const(x) = v { x } else { 0.0 }))
+            .collect();
+        let (a, map) = compress(m_rows, n, &numeric);
+        let mut idx_a = vec![0usize; hp * NX * NX];
+        let mut idx_b = vec![0usize; hp * NX * NU];
+        for (t, &(_, _, v)) in at.iter().enumerate() {
+            match v {
+                Value::DynA(i, k, l) => idx_a[(i * NX + k) * NX + l] = map[t],
+                Value::DynB(i, k, m) => idx_b[(i * NX + k) * NU + m] = map[t],
+                Value::Const(_) => {}
+            }
+        }
+        let mut cones = vec![SupportedConeT::ZeroConeT(n_eq)];
+        if !rows.is_empty() {
+            cones.push(SupportedConeT::NonnegativeConeT(rows.len()));
+        }
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .presolve_enable(false)
+            .input_sparse_dropzeros(false)
+            .max_iter(qp.max_iterations)
+            .tol_gap_abs(qp.tolerance)
+            .tol_gap_rel(qp.tolerance)
+            .tol_feas(qp.tolerance)
+            .build()
+            .expect("static Clarabel settings are valid");
+        SparseQp {
+            layout,
+            p,
+            a,
+            q: vec![0.0; n],
+            b: vec![0.0; m_rows],
+            cones,
+            n_eq,
+            rows,
+            idx_a,
+            idx_b,
+            q_weight: q_w,
+            r_weight: r_w,
+            terminal,
+            input_reference: ocp.input_reference,
+            soft_weights: soft,
+            settings,
+            solver: None,
+            status: QpStatus::SetupFailed,
+            iterations: 0,
+        }
+    }
+
+    /// Number of variables and constraints.
+    pub fn dims(&self) -> (usize, usize) {
+        (self.layout.n_var(), self.b.len())
+    }
+
+    /// Writes `q`, `b` (with `x_hat = x(0)`, i.e. a zero initial increment: call
+    /// [`Self::set_initial_state`] for the feedback) and the dynamic entries of `A`.
+    pub fn linearise(&mut self, data: &QpData<'_, NX, NU>) {
+        let l = self.layout;
+        let (hp, hc) = (l.hp, l.hc);
+        // A(i), B(i).
+        for i in 0..hp {
+            for k in 0..NX {
+                for j in 0..NX {
+                    self.a.nzval[self.idx_a[(i * NX + k) * NX + j]] = -data.a[i][k][j];
+                }
+                for m in 0..NU {
+                    self.a.nzval[self.idx_b[(i * NX + k) * NU + m]] = -data.b[i][k][m];
+                }
+            }
+        }
+        // q: gradient of J at the iterate.
+        self.q.iter_mut().for_each(|v| *v = 0.0);
+        for i in 1..=hp {
+            if i == hp && self.terminal.is_some() {
+                continue;
+            }
+            let off = l.x(i);
+            for r in 0..NX {
+                let mut g = 0.0;
+                for c in 0..NX {
+                    g += self.q_weight[r][c] * (data.xs[i][c] - data.reference[i][c]);
+                }
+                self.q[off + r] += 2.0 * g;
+            }
+        }
+        if let Some(t) = &self.terminal {
+            let nz = NX + NU;
+            let (xh, vl) = (&data.xs[hp], &data.vs[hc - 1]);
+            for r in 0..nz {
+                let mut g = 0.0;
+                for c in 0..NX {
+                    g += t[r * nz + c] * (xh[c] - data.reference[hp][c]);
+                }
+                for c in 0..NU {
+                    g += t[r * nz + NX + c] * (vl[c] - self.input_reference[c]);
+                }
+                let col = if r < NX {
+                    l.x(hp) + r
+                } else {
+                    l.v(hc - 1) + r - NX
+                };
+                self.q[col] += 2.0 * g;
+            }
+        }
+        for j in 0..hc {
+            let prev = if j == 0 { *data.u_prev } else { data.vs[j - 1] };
+            for r in 0..NU {
+                let mut g = 0.0;
+                for c in 0..NU {
+                    g += self.r_weight[r][c] * (data.vs[j][c] - prev[c]);
+                }
+                self.q[l.v(j) + r] += 2.0 * g;
+                if j >= 1 {
+                    self.q[l.v(j - 1) + r] -= 2.0 * g;
+                }
+            }
+        }
+        for i in 1..=hp {
+            for (bi, &(l1, l2)) in self.soft_weights.iter().enumerate() {
+                let s = l.slack_index(i, bi);
+                self.q[l.s(s)] += l1 + 2.0 * l2 * data.slacks[s];
+            }
+        }
+        // b: equalities.
+        for k in 0..NX {
+            self.b[k] = 0.0;
+        }
+        for i in 0..hp {
+            for k in 0..NX {
+                self.b[NX + i * NX + k] = data.phi[i][k] - data.xs[i + 1][k];
+            }
+        }
+        // b: inequalities.
+        for (r, row) in self.rows.iter().enumerate() {
+            let prev_of = |j: usize, m: usize| {
+                if j == 0 {
+                    data.u_prev[m]
+                } else {
+                    data.vs[j - 1][m]
+                }
+            };
+            self.b[self.n_eq + r] = match *row {
+                IneqRow::InputUpper { j, m, hi } => hi - data.vs[j][m],
+                IneqRow::InputLower { j, m, lo } => data.vs[j][m] - lo,
+                IneqRow::RateUpper { j, m, hi } => hi - (data.vs[j][m] - prev_of(j, m)),
+                IneqRow::RateLower { j, m, lo } => (data.vs[j][m] - prev_of(j, m)) - lo,
+                IneqRow::StateUpper { i, k, hi, slack } => {
+                    hi - data.xs[i][k] + slack.map_or(0.0, |s| data.slacks[s])
+                }
+                IneqRow::StateLower { i, k, lo, slack } => {
+                    data.xs[i][k] - lo + slack.map_or(0.0, |s| data.slacks[s])
+                }
+                IneqRow::SlackNonnegative { slack } => data.slacks[slack],
+            };
+        }
+    }
+
+    /// Sets the initial-condition rows: `dx(0) = x_hat - x(0)`.
+    pub fn set_initial_state(&mut self, x_hat: &[f64; NX], x0: &[f64; NX]) {
+        for k in 0..NX {
+            self.b[k] = x_hat[k] - x0[k];
+        }
+    }
+
+    /// Solves the QP (creating Clarabel on the first call, updating it in place after).
+    pub fn solve(&mut self) -> QpStatus {
+        let status = match &mut self.solver {
+            Some(solver) => {
+                let ok = solver.update_q(&self.q).is_ok()
+                    && solver.update_A(&self.a.nzval).is_ok()
+                    && solver.update_b(&self.b).is_ok();
+                if ok {
+                    solver.solve();
+                    self.iterations = solver.solution.iterations;
+                    QpStatus::from_clarabel(solver.solution.status)
+                } else {
+                    QpStatus::SetupFailed
+                }
+            }
+            None => match DefaultSolver::new(
+                &self.p,
+                &self.q,
+                &self.a,
+                &self.b,
+                &self.cones,
+                self.settings.clone(),
+            ) {
+                Ok(mut solver) => {
+                    solver.solve();
+                    self.iterations = solver.solution.iterations;
+                    let status = QpStatus::from_clarabel(solver.solution.status);
+                    self.solver = Some(solver);
+                    status
+                }
+                Err(_) => QpStatus::SetupFailed,
+            },
+        };
+        let finite = self.solver.as_ref().is_some_and(|s| {
+            s.solution
+                .x
+                .iter()
+                .chain(&s.solution.z)
+                .all(|v| v.is_finite())
+        });
+        self.status = if status.is_usable() && !finite {
+            QpStatus::NumericalError
+        } else {
+            status
+        };
+        self.status
+    }
+
+    /// The primal step of the last solve.
+    pub fn step(&self) -> &[f64] {
+        self.solver.as_ref().map_or(&[], |s| &s.solution.x)
+    }
+
+    /// The multipliers of the last solve (Clarabel's `z`: `P d + q + A' z = 0`).
+    pub fn multipliers(&self) -> &[f64] {
+        self.solver.as_ref().map_or(&[], |s| &s.solution.z)
+    }
+
+    /// KKT residual (infinity norm) of the NLP at the linearisation point with the last QP's
+    /// multipliers: stationarity `grad J + A' z`, equality defects, bound violations and
+    /// complementarity `z_i b_i`.
+    pub fn kkt_residual(&self, stationarity: &mut [f64]) -> f64 {
+        let z = self.multipliers();
+        if z.len() != self.b.len() {
+            return f64::INFINITY;
+        }
+        stationarity.copy_from_slice(&self.q);
+        for c in 0..self.a.n {
+            for idx in self.a.colptr[c]..self.a.colptr[c + 1] {
+                stationarity[c] += self.a.nzval[idx] * z[self.a.rowval[idx]];
+            }
+        }
+        let mut res = stationarity.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for r in 0..self.n_eq {
+            res = res.max(self.b[r].abs());
+        }
+        for r in self.n_eq..self.b.len() {
+            res = res.max((-self.b[r]).max(0.0));
+            res = res.max((z[r] * self.b[r]).abs());
+        }
+        res
+    }
+}

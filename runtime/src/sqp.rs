@@ -1,0 +1,658 @@
+//! Multiple-shooting Gauss-Newton SQP: real-time iteration (`prepare` / `feedback`) and SQP to
+//! convergence with a merit-function line search.
+//!
+//! The solver owns its workspace: the iterate `w = (x(0..=Hp), v(0..Hc), s)`, the
+//! linearisation (`Phi(i)`, `A(i)`, `B(i)`), the reference, trial buffers for the line search
+//! and the QP. Everything is allocated in [`SqpSolver::new`]; the per-step calls only overwrite.
+
+use crate::discretisation::{rk4, rk4_with_sensitivities};
+use crate::error::NmpcError;
+use crate::lqr;
+use crate::problem::{OcpDefinition, Softening, TerminalCost};
+use crate::qp::{QpData, QpSettings, QpStatus, SparseQp};
+use generated::Model;
+
+/// Settings of the SQP loop.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SqpSettings {
+    /// Iteration cap of [`SqpSolver::solve`].
+    pub max_iterations: usize,
+    /// Stop when the KKT residual (infinity norm) is below this.
+    pub kkt_tolerance: f64,
+    /// Stop when the step's infinity norm is below this (progress has stalled).
+    pub min_step_norm: f64,
+    /// Backtracking on the L1 merit function in [`SqpSolver::solve`]; RTI always takes full
+    /// steps.
+    pub line_search: bool,
+    /// Armijo sufficient-decrease constant.
+    pub armijo: f64,
+    /// Smallest step fraction the line search tries (it takes it if nothing larger passes).
+    pub min_step_fraction: f64,
+    /// QP solver settings.
+    pub qp: QpSettings,
+}
+
+impl Default for SqpSettings {
+    fn default() -> Self {
+        SqpSettings {
+            max_iterations: 50,
+            kkt_tolerance: 1e-8,
+            min_step_norm: 1e-13,
+            line_search: true,
+            armijo: 1e-4,
+            min_step_fraction: 1.0 / 64.0,
+            qp: QpSettings::default(),
+        }
+    }
+}
+
+/// How a solve (one RTI step or an SQP run) ended. Checked in acados's order: non-finite,
+/// QP failure, tolerance, small step, iteration limit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SqpStatus {
+    /// KKT residual below tolerance.
+    Converged,
+    /// One real-time iteration was taken (a full Gauss-Newton step, not a converged solve).
+    RtiStep,
+    /// The iteration cap was reached; the iterate is the last accepted one (usable).
+    MaxIterations,
+    /// The step became negligible before the tolerance was met (usable).
+    SmallStep,
+    /// The QP failed; the iterate is unchanged.
+    QpFailed(QpStatus),
+    /// A NaN or infinity appeared in the linearisation or the step; the iterate is unchanged.
+    NonFinite,
+}
+
+impl SqpStatus {
+    /// Whether the iterate after this solve is a plan that can be applied.
+    pub fn is_usable(self) -> bool {
+        matches!(
+            self,
+            SqpStatus::Converged
+                | SqpStatus::RtiStep
+                | SqpStatus::MaxIterations
+                | SqpStatus::SmallStep
+        )
+    }
+}
+
+/// What a solve reports.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SqpReport {
+    /// Outcome.
+    pub status: SqpStatus,
+    /// SQP iterations (QPs solved).
+    pub sqp_iterations: usize,
+    /// Interior-point iterations summed over the QPs.
+    pub qp_iterations: u32,
+    /// KKT residual (infinity norm) at the last linearisation point with that QP's multipliers.
+    pub kkt_residual: f64,
+    /// Cost `J` of the iterate after the solve.
+    pub cost: f64,
+}
+
+/// The multiple-shooting Gauss-Newton NMPC solver for a model `M`.
+pub struct SqpSolver<M, const NX: usize, const NU: usize, const ND: usize> {
+    model: M,
+    ocp: OcpDefinition<NX, NU>,
+    terminal: Option<Vec<f64>>,
+    /// Settings (may be changed between calls).
+    pub settings: SqpSettings,
+    xs: Vec<[f64; NX]>,
+    vs: Vec<[f64; NU]>,
+    slacks: Vec<f64>,
+    phi: Vec<[f64; NX]>,
+    a: Vec<[[f64; NX]; NX]>,
+    b: Vec<[[f64; NU]; NX]>,
+    reference: Vec<[f64; NX]>,
+    u_prev: [f64; NU],
+    disturbance: [f64; ND],
+    trial_xs: Vec<[f64; NX]>,
+    trial_vs: Vec<[f64; NU]>,
+    trial_slacks: Vec<f64>,
+    stationarity: Vec<f64>,
+    qp: SparseQp<NX, NU>,
+    prepared: bool,
+    merit_weight: f64,
+}
+
+impl<M, const NX: usize, const NU: usize, const ND: usize> SqpSolver<M, NX, NU, ND>
+where
+    M: Model<NX, NU, ND>,
+{
+    /// Validates `ocp`, computes the LQR terminal cost if asked, builds the QP pattern and
+    /// allocates the workspace. The initial iterate is zero; call [`Self::initialise`].
+    pub fn new(
+        model: M,
+        ocp: OcpDefinition<NX, NU>,
+        settings: SqpSettings,
+    ) -> Result<Self, NmpcError> {
+        ocp.validate()?;
+        let terminal = match &ocp.terminal_cost {
+            TerminalCost::None => None,
+            TerminalCost::Matrix(m) => Some(m.clone()),
+            TerminalCost::Lqr => Some(
+                lqr::terminal_cost_to_go(&model, &ocp, &[0.0; ND])
+                    .map_err(crate::error::OcpError::from)?,
+            ),
+        };
+        let qp = SparseQp::new(&ocp, terminal.clone(), &settings.qp);
+        let (hp, hc) = (ocp.prediction_horizon, ocp.control_horizon);
+        let n_slack = qp.layout.n_slack();
+        let n_var = qp.layout.n_var();
+        Ok(SqpSolver {
+            model,
+            terminal,
+            settings,
+            xs: vec![[0.0; NX]; hp + 1],
+            vs: vec![[0.0; NU]; hc],
+            slacks: vec![0.0; n_slack],
+            phi: vec![[0.0; NX]; hp],
+            a: vec![[[0.0; NX]; NX]; hp],
+            b: vec![[[0.0; NU]; NX]; hp],
+            reference: vec![ocp.reference; hp + 1],
+            u_prev: [0.0; NU],
+            disturbance: [0.0; ND],
+            trial_xs: vec![[0.0; NX]; hp + 1],
+            trial_vs: vec![[0.0; NU]; hc],
+            trial_slacks: vec![0.0; n_slack],
+            stationarity: vec![0.0; n_var],
+            qp,
+            prepared: false,
+            merit_weight: 0.0,
+            ocp,
+        })
+    }
+
+    /// The OCP.
+    pub fn ocp(&self) -> &OcpDefinition<NX, NU> {
+        &self.ocp
+    }
+
+    /// The model.
+    pub fn model(&self) -> &M {
+        &self.model
+    }
+
+    /// The resolved terminal matrix on `[x - r; u - u_ref]` ((NX+NU)^2, row-major), if any.
+    pub fn terminal_matrix(&self) -> Option<&[f64]> {
+        self.terminal.as_deref()
+    }
+
+    /// QP size: (variables, constraints).
+    pub fn qp_dims(&self) -> (usize, usize) {
+        self.qp.dims()
+    }
+
+    /// Predicted states `x(0..=Hp)` of the current iterate.
+    pub fn states(&self) -> &[[f64; NX]] {
+        &self.xs
+    }
+
+    /// Free input moves `v(0..Hc)` of the current iterate.
+    pub fn moves(&self) -> &[[f64; NU]] {
+        &self.vs
+    }
+
+    /// Input at stage `i` (`0..Hp`) under move blocking.
+    pub fn input(&self, i: usize) -> [f64; NU] {
+        self.vs[self.ocp.block_of(i)]
+    }
+
+    /// Slacks of the soft bounds, per stage `1..=Hp` then per soft bound.
+    pub fn slacks(&self) -> &[f64] {
+        &self.slacks
+    }
+
+    /// The reference `r(0..=Hp)` in use.
+    pub fn reference(&self) -> &[[f64; NX]] {
+        &self.reference
+    }
+
+    /// Sets a reference trajectory `r(0..=Hp)`, or a constant one when `r` has length 1.
+    pub fn set_reference(&mut self, r: &[[f64; NX]]) -> Result<(), NmpcError> {
+        let n = self.reference.len();
+        match r.len() {
+            1 => self.reference.iter_mut().for_each(|x| *x = r[0]),
+            len if len == n => self.reference.copy_from_slice(r),
+            len => {
+                return Err(NmpcError::Dimension {
+                    what: "reference",
+                    expected: n,
+                    found: len,
+                })
+            }
+        }
+        self.prepared = false;
+        Ok(())
+    }
+
+    /// Adds `delta` to state component `k` of the reference (angle branch changes).
+    pub fn shift_reference_component(&mut self, k: usize, delta: f64) {
+        self.reference.iter_mut().for_each(|r| r[k] += delta);
+        self.prepared = false;
+    }
+
+    /// Adds `delta` to state component `k` of the whole predicted trajectory.
+    pub fn shift_state_component(&mut self, k: usize, delta: f64) {
+        self.xs.iter_mut().for_each(|x| x[k] += delta);
+        self.prepared = false;
+    }
+
+    /// The input applied last, `u(-1)` in the cost's first move.
+    pub fn set_previous_input(&mut self, u: &[f64; NU]) {
+        self.u_prev = *u;
+        self.prepared = false;
+    }
+
+    /// The (estimated) disturbance used in the prediction, constant over the horizon.
+    pub fn set_disturbance(&mut self, d: &[f64; ND]) {
+        self.disturbance = *d;
+        self.prepared = false;
+    }
+
+    /// Sets the iterate to a forward rollout from `x0` with every move equal to `u`, slacks at
+    /// the smallest value that satisfies the soft bounds.
+    pub fn initialise(&mut self, x0: &[f64; NX], u: &[f64; NU]) {
+        self.xs[0] = *x0;
+        self.vs.iter_mut().for_each(|v| *v = *u);
+        for i in 0..self.ocp.prediction_horizon {
+            self.xs[i + 1] = rk4(
+                &self.model,
+                &self.xs[i],
+                u,
+                &self.disturbance,
+                self.ocp.ts,
+                self.ocp.substeps,
+            );
+        }
+        self.reset_slacks();
+        self.prepared = false;
+    }
+
+    fn reset_slacks(&mut self) {
+        let n_soft = self.qp.layout.n_soft;
+        for i in 1..=self.ocp.prediction_horizon {
+            let mut bi = 0;
+            for sb in &self.ocp.state_bounds {
+                if let Softening::Soft { .. } = sb.softening {
+                    let x = self.xs[i][sb.index];
+                    self.slacks[(i - 1) * n_soft + bi] = (x - sb.upper).max(sb.lower - x).max(0.0);
+                    bi += 1;
+                }
+            }
+        }
+    }
+
+    /// Warm start for the next sample: drops stage 0, appends a rollout of the last stage with
+    /// the last move, and shifts the moves (the last one is repeated).
+    pub fn shift(&mut self) {
+        let hp = self.ocp.prediction_horizon;
+        self.xs.copy_within(1.., 0);
+        let last_u = self.input(hp - 1);
+        self.xs[hp] = rk4(
+            &self.model,
+            &self.xs[hp - 1],
+            &last_u,
+            &self.disturbance,
+            self.ocp.ts,
+            self.ocp.substeps,
+        );
+        self.vs.copy_within(1.., 0);
+        let n_soft = self.qp.layout.n_soft;
+        if n_soft > 0 {
+            self.slacks.copy_within(n_soft.., 0);
+            self.reset_last_slacks();
+        }
+        self.prepared = false;
+    }
+
+    fn reset_last_slacks(&mut self) {
+        let hp = self.ocp.prediction_horizon;
+        let n_soft = self.qp.layout.n_soft;
+        let mut bi = 0;
+        for sb in &self.ocp.state_bounds {
+            if let Softening::Soft { .. } = sb.softening {
+                let x = self.xs[hp][sb.index];
+                self.slacks[(hp - 1) * n_soft + bi] = (x - sb.upper).max(sb.lower - x).max(0.0);
+                bi += 1;
+            }
+        }
+    }
+
+    /// Whether every entry of the iterate is finite.
+    pub fn iterate_is_finite(&self) -> bool {
+        self.xs
+            .iter()
+            .flatten()
+            .chain(self.vs.iter().flatten())
+            .chain(&self.slacks)
+            .all(|v| v.is_finite())
+    }
+
+    /// Linearises at the iterate (RK4 with sensitivities on every interval) and writes the QP.
+    fn linearise(&mut self) {
+        for i in 0..self.ocp.prediction_horizon {
+            let u = self.vs[self.ocp.block_of(i)];
+            let lin = rk4_with_sensitivities(
+                &self.model,
+                &self.xs[i],
+                &u,
+                &self.disturbance,
+                self.ocp.ts,
+                self.ocp.substeps,
+            );
+            self.phi[i] = lin.x_next;
+            self.a[i] = lin.a;
+            self.b[i] = lin.b;
+        }
+        self.qp.linearise(&QpData {
+            xs: &self.xs,
+            vs: &self.vs,
+            slacks: &self.slacks,
+            phi: &self.phi,
+            a: &self.a,
+            b: &self.b,
+            reference: &self.reference,
+            u_prev: &self.u_prev,
+        });
+    }
+
+    /// RTI preparation: everything that does not need the new measurement (linearisation and
+    /// QP assembly at the current, usually shifted, iterate).
+    pub fn prepare(&mut self) {
+        self.linearise();
+        self.prepared = true;
+    }
+
+    /// Whether [`Self::prepare`] has run since the last change.
+    pub fn is_prepared(&self) -> bool {
+        self.prepared
+    }
+
+    /// RTI feedback: sets `dx(0) = x_hat - x(0)`, solves the prepared QP and takes the full
+    /// step. Prepares first if needed. On failure the iterate is unchanged.
+    pub fn feedback(&mut self, x_hat: &[f64; NX]) -> SqpReport {
+        if !self.prepared {
+            self.prepare();
+        }
+        self.prepared = false;
+        self.qp.set_initial_state(x_hat, &self.xs[0]);
+        let status = self.qp.solve();
+        let qp_iterations = self.qp.iterations;
+        if !status.is_usable() {
+            return SqpReport {
+                status: SqpStatus::QpFailed(status),
+                sqp_iterations: 1,
+                qp_iterations,
+                kkt_residual: f64::INFINITY,
+                cost: self.cost_of_iterate(),
+            };
+        }
+        let kkt = self.qp.kkt_residual(&mut self.stationarity);
+        if !kkt.is_finite() {
+            return SqpReport {
+                status: SqpStatus::NonFinite,
+                sqp_iterations: 1,
+                qp_iterations,
+                kkt_residual: kkt,
+                cost: self.cost_of_iterate(),
+            };
+        }
+        self.apply_step(1.0);
+        SqpReport {
+            status: SqpStatus::RtiStep,
+            sqp_iterations: 1,
+            qp_iterations,
+            kkt_residual: kkt,
+            cost: self.cost_of_iterate(),
+        }
+    }
+
+    /// SQP to convergence from the current iterate, for the measured `x_hat` (which becomes
+    /// `x(0)`): linearise, solve the QP, stop on a KKT residual below tolerance, otherwise take
+    /// a step chosen by backtracking on the L1 merit function `J + mu (||c||_1 + bound
+    /// violation)`.
+    pub fn solve(&mut self, x_hat: &[f64; NX]) -> SqpReport {
+        self.xs[0] = *x_hat;
+        self.merit_weight = 0.0;
+        let mut qp_iterations = 0;
+        let mut kkt = f64::INFINITY;
+        let mut iterations = 0;
+        loop {
+            self.linearise();
+            self.prepared = false;
+            let status = self.qp.solve();
+            iterations += 1;
+            qp_iterations += self.qp.iterations;
+            let report = |status, kkt, cost| SqpReport {
+                status,
+                sqp_iterations: iterations,
+                qp_iterations,
+                kkt_residual: kkt,
+                cost,
+            };
+            if !status.is_usable() {
+                return report(SqpStatus::QpFailed(status), kkt, self.cost_of_iterate());
+            }
+            kkt = self.qp.kkt_residual(&mut self.stationarity);
+            let step_norm = self.qp.step().iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            if !kkt.is_finite() || !step_norm.is_finite() {
+                return report(SqpStatus::NonFinite, kkt, self.cost_of_iterate());
+            }
+            if kkt <= self.settings.kkt_tolerance {
+                return report(SqpStatus::Converged, kkt, self.cost_of_iterate());
+            }
+            if step_norm <= self.settings.min_step_norm {
+                return report(SqpStatus::SmallStep, kkt, self.cost_of_iterate());
+            }
+            let alpha = if self.settings.line_search {
+                self.line_search()
+            } else {
+                1.0
+            };
+            self.apply_step(alpha);
+            if iterations >= self.settings.max_iterations {
+                return report(SqpStatus::MaxIterations, kkt, self.cost_of_iterate());
+            }
+        }
+    }
+
+    /// Backtracking on `phi(w) = J(w) + mu * infeasibility(w)`; returns the step fraction.
+    fn line_search(&mut self) -> f64 {
+        let z_max = self
+            .qp
+            .multipliers()
+            .iter()
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        self.merit_weight = self.merit_weight.max(1.1 * z_max + 1e-6);
+        let mu = self.merit_weight;
+        // Current merit from the linearisation (phi(i) is Phi at the iterate).
+        let infeas0 = self.infeasibility_linearised();
+        let phi0 = self.cost_of_iterate() + mu * infeas0;
+        let grad_dot_step: f64 = self
+            .qp
+            .q
+            .iter()
+            .zip(self.qp.step())
+            .map(|(g, d)| g * d)
+            .sum();
+        let slope = grad_dot_step - mu * infeas0;
+        let mut alpha = 1.0;
+        loop {
+            self.fill_trial(alpha);
+            let phi = self.trial_merit(mu);
+            if phi <= phi0 + self.settings.armijo * alpha * slope.min(0.0)
+                || alpha <= self.settings.min_step_fraction
+            {
+                return alpha;
+            }
+            alpha *= 0.5;
+        }
+    }
+
+    fn fill_trial(&mut self, alpha: f64) {
+        let l = self.qp.layout;
+        let d = self.qp.step();
+        for (i, x) in self.trial_xs.iter_mut().enumerate() {
+            for (k, xk) in x.iter_mut().enumerate() {
+                *xk = self.xs[i][k] + alpha * d[l.x(i) + k];
+            }
+        }
+        for (j, v) in self.trial_vs.iter_mut().enumerate() {
+            for (m, vm) in v.iter_mut().enumerate() {
+                *vm = self.vs[j][m] + alpha * d[l.v(j) + m];
+            }
+        }
+        for (s, sv) in self.trial_slacks.iter_mut().enumerate() {
+            *sv = (self.slacks[s] + alpha * d[l.s(s)]).max(0.0);
+        }
+    }
+
+    fn apply_step(&mut self, alpha: f64) {
+        self.fill_trial(alpha);
+        std::mem::swap(&mut self.xs, &mut self.trial_xs);
+        std::mem::swap(&mut self.vs, &mut self.trial_vs);
+        std::mem::swap(&mut self.slacks, &mut self.trial_slacks);
+    }
+
+    /// L1 infeasibility at the iterate using the stored linearisation: QP `b` holds the
+    /// defects (equality rows) and the bound margins (inequality rows, negative when violated).
+    fn infeasibility_linearised(&self) -> f64 {
+        let (n_var, m) = self.qp.dims();
+        let _ = n_var;
+        let n_eq = NX * (self.ocp.prediction_horizon + 1);
+        let mut sum = 0.0;
+        for r in NX..n_eq {
+            sum += self.qp.b[r].abs();
+        }
+        for r in n_eq..m {
+            sum += (-self.qp.b[r]).max(0.0);
+        }
+        sum
+    }
+
+    fn trial_merit(&self, mu: f64) -> f64 {
+        let (xs, vs, slacks) = (&self.trial_xs, &self.trial_vs, &self.trial_slacks);
+        let mut infeas = 0.0;
+        for i in 0..self.ocp.prediction_horizon {
+            let u = vs[self.ocp.block_of(i)];
+            let next = rk4(
+                &self.model,
+                &xs[i],
+                &u,
+                &self.disturbance,
+                self.ocp.ts,
+                self.ocp.substeps,
+            );
+            for k in 0..NX {
+                infeas += (next[k] - xs[i + 1][k]).abs();
+            }
+        }
+        infeas += self.bound_violation(xs, vs, slacks);
+        self.cost(xs, vs, slacks) + mu * infeas
+    }
+
+    fn bound_violation(&self, xs: &[[f64; NX]], vs: &[[f64; NU]], slacks: &[f64]) -> f64 {
+        let mut v = 0.0;
+        if let Some(b) = &self.ocp.input_bounds {
+            for u in vs {
+                for m in 0..NU {
+                    v += (u[m] - b.upper[m]).max(0.0) + (b.lower[m] - u[m]).max(0.0);
+                }
+            }
+        }
+        if let Some(b) = &self.ocp.input_rate_bounds {
+            for j in 0..vs.len() {
+                let prev = if j == 0 { self.u_prev } else { vs[j - 1] };
+                for m in 0..NU {
+                    let du = vs[j][m] - prev[m];
+                    v += (du - b.upper[m]).max(0.0) + (b.lower[m] - du).max(0.0);
+                }
+            }
+        }
+        let n_soft = self.qp.layout.n_soft;
+        for i in 1..xs.len() {
+            let mut bi = 0;
+            for sb in &self.ocp.state_bounds {
+                let s = match sb.softening {
+                    Softening::Hard => 0.0,
+                    Softening::Soft { .. } => {
+                        bi += 1;
+                        slacks[(i - 1) * n_soft + bi - 1]
+                    }
+                };
+                let x = xs[i][sb.index];
+                v += (x - sb.upper - s).max(0.0) + (sb.lower - x - s).max(0.0);
+            }
+        }
+        v
+    }
+
+    /// `J` of the current iterate.
+    pub fn cost_of_iterate(&self) -> f64 {
+        self.cost(&self.xs, &self.vs, &self.slacks)
+    }
+
+    /// `J(x, v, s)`: stage costs, terminal cost, input-move costs and slack penalties.
+    fn cost(&self, xs: &[[f64; NX]], vs: &[[f64; NU]], slacks: &[f64]) -> f64 {
+        let (hp, hc) = (self.ocp.prediction_horizon, self.ocp.control_horizon);
+        let q = &self.ocp.state_weight;
+        let mut j = 0.0;
+        for i in 1..=hp {
+            if i == hp && self.terminal.is_some() {
+                continue;
+            }
+            let e: [f64; NX] = core::array::from_fn(|k| xs[i][k] - self.reference[i][k]);
+            for r in 0..NX {
+                for c in 0..NX {
+                    j += e[r] * q[r][c] * e[c];
+                }
+            }
+        }
+        if let Some(t) = &self.terminal {
+            let nz = NX + NU;
+            let z = |k: usize| {
+                if k < NX {
+                    xs[hp][k] - self.reference[hp][k]
+                } else {
+                    vs[hc - 1][k - NX] - self.ocp.input_reference[k - NX]
+                }
+            };
+            for r in 0..nz {
+                for c in 0..nz {
+                    j += z(r) * t[r * nz + c] * z(c);
+                }
+            }
+        }
+        let rw = &self.ocp.input_rate_weight;
+        for jj in 0..hc {
+            let prev = if jj == 0 { self.u_prev } else { vs[jj - 1] };
+            let du: [f64; NU] = core::array::from_fn(|m| vs[jj][m] - prev[m]);
+            for r in 0..NU {
+                for c in 0..NU {
+                    j += du[r] * rw[r][c] * du[c];
+                }
+            }
+        }
+        let n_soft = self.qp.layout.n_soft;
+        if n_soft > 0 {
+            let mut bi = 0;
+            for sb in &self.ocp.state_bounds {
+                if let Softening::Soft {
+                    linear_weight,
+                    quadratic_weight,
+                } = sb.softening
+                {
+                    for i in 0..hp {
+                        let s = slacks[i * n_soft + bi];
+                        j += linear_weight * s + quadratic_weight * s * s;
+                    }
+                    bi += 1;
+                }
+            }
+        }
+        j
+    }
+}

@@ -1,0 +1,249 @@
+//! Independent references for the integration tests: written by hand from the corrected
+//! equations (ERRATA.md), never generated, so that they can disagree with the generator.
+#![allow(dead_code)]
+
+/// Table 3.1 parameters (g = 9.81), as the simplified model needs them.
+#[derive(Clone, Copy, Debug)]
+pub struct Simplified {
+    pub m1: f64,
+    pub m2: f64,
+    pub l1: f64,
+    pub l2: f64,
+    pub big_l1: f64,
+    pub j1: f64,
+    pub j2: f64,
+    pub b1: f64,
+    pub b2: f64,
+    pub g: f64,
+}
+
+impl Default for Simplified {
+    fn default() -> Self {
+        Simplified {
+            m1: 0.05,
+            m2: 0.02195,
+            l1: 0.125,
+            l2: 0.125,
+            big_l1: 0.25,
+            j1: 0.0002671,
+            j2: 0.00011462,
+            b1: 0.0,
+            b2: 0.00025,
+            g: 9.81,
+        }
+    }
+}
+
+impl Simplified {
+    /// Forward dynamics: the corrected eq. 18 solved by hand for the accelerations
+    /// (Cramer's rule on the 2x2 mass matrix).
+    pub fn xdot(&self, x: [f64; 4], tau1: f64, tau2: f64) -> [f64; 4] {
+        let [_, th0d, th1, th1d] = x;
+        let (s, c) = th1.sin_cos();
+        let s2 = (2.0 * th1).sin();
+        let j0h = self.j1 + self.m1 * self.l1 * self.l1 + self.m2 * self.big_l1 * self.big_l1;
+        let j2h = self.j2 + self.m2 * self.l2 * self.l2;
+        let k = self.m2 * self.big_l1 * self.l2;
+        let m00 = j0h + j2h * s * s;
+        let m01 = k * c;
+        let m11 = j2h;
+        let r0 = tau1 + k * s * th1d * th1d - th0d * th1d * j2h * s2 - self.b1 * th0d;
+        let r1 =
+            tau2 + 0.5 * th0d * th0d * j2h * s2 - self.b2 * th1d - self.g * self.m2 * self.l2 * s;
+        let det = m00 * m11 - m01 * m01;
+        // The ERRATA's common denominator, written out separately as a cross-check.
+        let det_errata = j0h * j2h + j2h * j2h * s * s - k * k * c * c;
+        debug_assert!((det - det_errata).abs() <= 1e-14 * det.abs());
+        [
+            th0d,
+            (m11 * r0 - m01 * r1) / det,
+            th1d,
+            (m00 * r1 - m01 * r0) / det,
+        ]
+    }
+
+    /// Total energy (eq. 9-13 with the simplified inertias): zero hanging at rest.
+    pub fn energy(&self, x: [f64; 4]) -> f64 {
+        let [_, th0d, th1, th1d] = x;
+        let (s, c) = th1.sin_cos();
+        let j0h = self.j1 + self.m1 * self.l1 * self.l1 + self.m2 * self.big_l1 * self.big_l1;
+        let j2h = self.j2 + self.m2 * self.l2 * self.l2;
+        let k = self.m2 * self.big_l1 * self.l2;
+        0.5 * th0d * th0d * (j0h + j2h * s * s)
+            + 0.5 * j2h * th1d * th1d
+            + k * c * th0d * th1d
+            + self.g * self.m2 * self.l2 * (1.0 - c)
+    }
+}
+
+/// A small deterministic generator (SplitMix64) for test points, so tests need no extra crate.
+pub struct Rng(pub u64);
+
+impl Rng {
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [lo, hi).
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        let unit = (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        lo + (hi - lo) * unit
+    }
+    /// A random Furuta state: angles in [-pi, pi] (and beyond), rates up to `rate`.
+    pub fn state(&mut self, rate: f64) -> [f64; 4] {
+        [
+            self.uniform(-4.0, 4.0),
+            self.uniform(-rate, rate),
+            self.uniform(-4.0, 4.0),
+            self.uniform(-rate, rate),
+        ]
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Test support for the runtime: a `Model` built on the hand-solved reference above, and a plant.
+
+use generated::{Jacobians, Model};
+
+/// STAND-IN until `generated::furuta_simplified::Nominal` lands: the hand-solved simplified
+/// model with central-difference Jacobians. Only the tests use it.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct HandModel(pub Simplified);
+
+impl Model<4, 1, 1> for HandModel {
+    fn dynamics(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> [f64; 4] {
+        self.0.xdot(*x, u[0], d[0])
+    }
+    fn jacobians(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> Jacobians<4, 1, 1> {
+        let f = |x: [f64; 4], u: f64, d: f64| self.0.xdot(x, u, d);
+        let mut jac = Jacobians {
+            xdot: f(*x, u[0], d[0]),
+            dfdx: [[0.0; 4]; 4],
+            dfdu: [[0.0; 1]; 4],
+            dfdd: [[0.0; 1]; 4],
+        };
+        for j in 0..4 {
+            let h = 1e-6 * (1.0 + x[j].abs());
+            let (mut xp, mut xm) = (*x, *x);
+            xp[j] += h;
+            xm[j] -= h;
+            let (fp, fm) = (f(xp, u[0], d[0]), f(xm, u[0], d[0]));
+            for i in 0..4 {
+                jac.dfdx[i][j] = (fp[i] - fm[i]) / (2.0 * h);
+            }
+        }
+        let h = 1e-6;
+        let (fp, fm) = (f(*x, u[0] + h, d[0]), f(*x, u[0] - h, d[0]));
+        let (gp, gm) = (f(*x, u[0], d[0] + h), f(*x, u[0], d[0] - h));
+        for i in 0..4 {
+            jac.dfdu[i][0] = (fp[i] - fm[i]) / (2.0 * h);
+            jac.dfdd[i][0] = (gp[i] - gm[i]) / (2.0 * h);
+        }
+        jac
+    }
+    fn energy(&self, x: &[f64; 4]) -> f64 {
+        self.0.energy(*x)
+    }
+}
+
+/// The controller's model in the tests.
+pub fn model() -> HandModel {
+    HandModel::default()
+}
+
+/// The plant: the hand-written simplified model integrated by its own classical RK4 with a
+/// 1 ms step over one 50 ms zero-order-hold interval (independent of the runtime's RK4).
+pub fn plant_step(p: &Simplified, x: [f64; 4], u: f64, d: f64, ts: f64) -> [f64; 4] {
+    let n = (ts / 1e-3).round().max(1.0) as usize;
+    let h = ts / n as f64;
+    let mut x = x;
+    let add = |x: [f64; 4], c: f64, k: [f64; 4]| -> [f64; 4] {
+        core::array::from_fn(|i| x[i] + c * k[i])
+    };
+    for _ in 0..n {
+        let k1 = p.xdot(x, u, d);
+        let k2 = p.xdot(add(x, 0.5 * h, k1), u, d);
+        let k3 = p.xdot(add(x, 0.5 * h, k2), u, d);
+        let k4 = p.xdot(add(x, h, k3), u, d);
+        x = core::array::from_fn(|i| x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
+    }
+    x
+}
+
+/// The distance of `theta1` from the nearest upright branch (`pi + 2 pi n`).
+pub fn upright_error(theta1: f64) -> f64 {
+    let two_pi = 2.0 * core::f64::consts::PI;
+    let e = (theta1 - core::f64::consts::PI).rem_euclid(two_pi);
+    e.min(two_pi - e)
+}
+
+/// A linear model `xdot = A (x - x_eq) + B u + Bd d`, here the Jacobian of the hand model at the
+/// upright point (so `A`, `B` come from a model the tests wrote).
+#[derive(Clone, Copy, Debug)]
+pub struct LinearModel {
+    pub a: [[f64; 4]; 4],
+    pub b: [f64; 4],
+    pub bd: [f64; 4],
+}
+
+impl LinearModel {
+    /// The hand model linearised at the upright point, in deviation coordinates.
+    pub fn upright() -> Self {
+        let j = model().jacobians(&[0.0, 0.0, core::f64::consts::PI, 0.0], &[0.0], &[0.0]);
+        LinearModel {
+            a: j.dfdx,
+            b: core::array::from_fn(|i| j.dfdu[i][0]),
+            bd: core::array::from_fn(|i| j.dfdd[i][0]),
+        }
+    }
+}
+
+impl Model<4, 1, 1> for LinearModel {
+    fn dynamics(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> [f64; 4] {
+        core::array::from_fn(|i| {
+            (0..4).map(|j| self.a[i][j] * x[j]).sum::<f64>() + self.b[i] * u[0] + self.bd[i] * d[0]
+        })
+    }
+    fn jacobians(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> Jacobians<4, 1, 1> {
+        Jacobians {
+            xdot: self.dynamics(x, u, d),
+            dfdx: self.a,
+            dfdu: core::array::from_fn(|i| [self.b[i]]),
+            dfdd: core::array::from_fn(|i| [self.bd[i]]),
+        }
+    }
+    fn energy(&self, _x: &[f64; 4]) -> f64 {
+        0.0
+    }
+}
+
+/// RK4 of a linear model over `ts` with `substeps`, written out: `x+ = M x + N u` with
+/// `M = T^n`, `T = I + hA + (hA)^2/2 + (hA)^3/6 + (hA)^4/24`,
+/// `N = sum_k T^k (h I + h^2 A/2 + h^3 A^2/6 + h^4 A^3/24) B`.
+pub fn rk4_linear_map(
+    lin: &LinearModel,
+    ts: f64,
+    substeps: usize,
+) -> (nalgebra::DMatrix<f64>, nalgebra::DMatrix<f64>) {
+    use nalgebra::DMatrix;
+    let h = ts / substeps as f64;
+    let a = DMatrix::from_fn(4, 4, |i, j| lin.a[i][j]);
+    let b = DMatrix::from_fn(4, 1, |i, _| lin.b[i]);
+    let i4 = DMatrix::<f64>::identity(4, 4);
+    let ha = &a * h;
+    let ha2 = &ha * &ha;
+    let ha3 = &ha2 * &ha;
+    let ha4 = &ha3 * &ha;
+    let t = &i4 + &ha + &ha2 / 2.0 + &ha3 / 6.0 + &ha4 / 24.0;
+    let nb = (&i4 + &ha / 2.0 + &ha2 / 6.0 + &ha3 / 24.0) * &b * h;
+    let mut m = i4.clone();
+    let mut n = DMatrix::<f64>::zeros(4, 1);
+    for _ in 0..substeps {
+        n = &t * &n + &nb;
+        m = &t * &m;
+    }
+    (m, n)
+}
