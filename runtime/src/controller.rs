@@ -20,6 +20,11 @@ pub enum SolveMode {
     RealTimeIteration,
     /// SQP to convergence at every sample.
     SqpToConvergence,
+    /// Advanced-step real-time iteration: the preparation runs SQP to convergence for the
+    /// *predicted* next state (the shifted plan's `x(0)`) and linearises there; the feedback is
+    /// one QP, as in RTI. Closed-loop behaviour of SQP to convergence with RTI's feedback
+    /// latency.
+    AdvancedStep,
 }
 
 /// Controller settings.
@@ -34,19 +39,31 @@ pub struct ControllerSettings {
     /// State components that are angles (`2 pi`-periodic): measurements are taken on the branch
     /// nearest the prediction, and the reference on the branch nearest the state.
     pub angle_states: Vec<usize>,
+    /// Warm start by shifting the previous solution one sample (otherwise it is reused as is).
+    pub shift_warm_start: bool,
     /// The reference branch of an angle changes only once the state is farther than
     /// `pi + hysteresis` from it (so that it does not flip at the bottom).
     pub branch_hysteresis: f64,
 }
 
 impl ControllerSettings {
-    /// The Furuta defaults: RTI, `theta1` (index 2) is an angle, hysteresis 0.3 rad.
+    /// The Furuta defaults: advanced-step RTI with up to 50 SQP iterations in the preparation,
+    /// `theta1` (index 2) is an angle, hysteresis 0.3 rad.
+    ///
+    /// Why not plain RTI: from hanging at rest (and from most other starts), every `Hp = 10`
+    /// plan that Gauss-Newton reaches from a rollout is a "swing up later" stationary point
+    /// whose end state looks cheap to the LQR terminal cost; plain RTI (one Gauss-Newton step
+    /// per sample) follows that branch and the pendulum never swings up (4 of 30 random starts
+    /// in our runs). SQP to convergence leaves the branch when it ceases to exist and swings up
+    /// from every start we tried; the advanced-step variant gives the same closed loop with a
+    /// one-QP feedback.
     pub fn furuta() -> Self {
         ControllerSettings {
-            mode: SolveMode::RealTimeIteration,
+            mode: SolveMode::AdvancedStep,
             sqp: SqpSettings::default(),
             initial_sqp_iterations: 30,
             angle_states: vec![2],
+            shift_warm_start: true,
             branch_hysteresis: 0.3,
         }
     }
@@ -223,6 +240,19 @@ where
         }
     }
 
+    /// The preparation for the next sample (after the shift).
+    fn prepare_next(&mut self) {
+        match self.settings.mode {
+            SolveMode::RealTimeIteration => self.solver.prepare(),
+            SolveMode::AdvancedStep => {
+                let predicted = self.solver.states()[0];
+                let _ = self.solver.solve(&predicted);
+                self.solver.prepare();
+            }
+            SolveMode::SqpToConvergence => {}
+        }
+    }
+
     /// Moves angle `k` of `x` onto the branch nearest `near`.
     fn nearest_branch(x: f64, near: f64) -> f64 {
         let two_pi = 2.0 * core::f64::consts::PI;
@@ -250,7 +280,9 @@ where
             let report = self.fallback(FallbackReason::NonFiniteMeasurement, None, t0);
             if self.initialised {
                 self.solver.set_previous_input(&report.input);
-                self.solver.shift();
+                if self.settings.shift_warm_start {
+                    self.solver.shift();
+                }
             }
             return report;
         }
@@ -272,7 +304,7 @@ where
             x[k] = Self::nearest_branch(x[k], pred[k]);
         }
         let report = match self.settings.mode {
-            SolveMode::RealTimeIteration => self.solver.feedback(&x),
+            SolveMode::RealTimeIteration | SolveMode::AdvancedStep => self.solver.feedback(&x),
             SolveMode::SqpToConvergence => self.solver.solve(&x),
         };
         self.finish(report, t0, false)
@@ -295,11 +327,11 @@ where
             } else {
                 let t1 = Instant::now();
                 self.solver.set_previous_input(&out.input);
-                self.solver.shift();
-                self.update_reference_branches();
-                if self.settings.mode == SolveMode::RealTimeIteration {
-                    self.solver.prepare();
+                if self.settings.shift_warm_start {
+                    self.solver.shift();
                 }
+                self.update_reference_branches();
+                self.prepare_next();
                 return StepReport {
                     prepare_time: t1.elapsed(),
                     ..out
@@ -318,11 +350,11 @@ where
         let feedback_time = t0.elapsed();
         let t1 = Instant::now();
         self.solver.set_previous_input(&input);
-        self.solver.shift();
-        self.update_reference_branches();
-        if self.settings.mode == SolveMode::RealTimeIteration {
-            self.solver.prepare();
+        if self.settings.shift_warm_start {
+            self.solver.shift();
         }
+        self.update_reference_branches();
+        self.prepare_next();
         StepReport {
             input,
             outcome: StepOutcome::Solved,

@@ -285,6 +285,33 @@ where
         }
     }
 
+    /// Sets the iterate from a trajectory: `states[i]` for stages `0..=Hp` and `input(i)` for the
+    /// moves (stage `j` for move `j`), e.g. the first stages of a longer plan. Missing stages
+    /// are filled by a rollout with the last input.
+    pub fn set_iterate(&mut self, states: &[[f64; NX]], input: impl Fn(usize) -> [f64; NU]) {
+        let hp = self.ocp.prediction_horizon;
+        for j in 0..self.vs.len() {
+            self.vs[j] = input(j);
+        }
+        for i in 0..=hp {
+            if i < states.len() {
+                self.xs[i] = states[i];
+            } else {
+                let u = self.input(i - 1);
+                self.xs[i] = rk4(
+                    &self.model,
+                    &self.xs[i - 1],
+                    &u,
+                    &self.disturbance,
+                    self.ocp.ts,
+                    self.ocp.substeps,
+                );
+            }
+        }
+        self.reset_slacks();
+        self.prepared = false;
+    }
+
     /// Warm start for the next sample: drops stage 0, appends a rollout of the last stage with
     /// the last move, and shifts the moves (the last one is repeated).
     pub fn shift(&mut self) {
