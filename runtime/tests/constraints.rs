@@ -30,7 +30,7 @@ fn bounded(rate_bound: Softening, rate_limit: f64) -> OcpDefinition<4, 1> {
     }
 }
 
-type Solver = SqpSolver<common::HandModel, 4, 1, 1>;
+type Solver = SqpSolver<common::ControllerModel, 4, 1, 1>;
 
 /// SQP from a forward rollout with zero input.
 fn solve(def: OcpDefinition<4, 1>, x0: [f64; 4]) -> (Solver, runtime::SqpReport) {
@@ -76,7 +76,7 @@ const SOFT: Softening = Softening::Soft {
 };
 
 /// Checks the plan against the bounds and against the test's own rollout of the dynamics.
-fn check_plan(s: &SqpSolver<common::HandModel, 4, 1, 1>, rate_limit: f64) -> f64 {
+fn check_plan(s: &SqpSolver<common::ControllerModel, 4, 1, 1>, rate_limit: f64) -> f64 {
     let def = s.ocp();
     let mut prev = 0.0;
     for v in s.moves() {

@@ -1,4 +1,5 @@
-//! RK4 sensitivities (propagated through the stages with the model's Jacobians) against
+//! RK4 sensitivities (propagated through the stages with the generated model's exact
+//! Jacobians) against
 //! central finite differences of the RK4 map itself, at random points, for 1 and 4 substeps.
 
 mod common;
@@ -21,10 +22,14 @@ fn check(substeps: usize) {
         let d = [rng.uniform(-0.01, 0.01)];
         let s = rk4_with_sensitivities(&m, &x, &u, &d, ts, substeps);
         let plain = rk4(&m, &x, &u, &d, ts, substeps);
-        assert_eq!(
-            s.x_next, plain,
-            "state of the sensitivity variant must equal plain RK4"
-        );
+        for k in 0..4 {
+            // Same map; the generated Jacobian shares subexpressions, so round-off may differ.
+            let err = (s.x_next[k] - plain[k]).abs();
+            assert!(
+                err <= 1e-12 * (1.0 + plain[k].abs()),
+                "x+ differs from plain RK4 by {err}"
+            );
+        }
         // Central differences of the discrete map, column by column.
         let mut fd_a = [[0.0; 4]; 4];
         for j in 0..4 {

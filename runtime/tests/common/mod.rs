@@ -108,50 +108,12 @@ impl Rng {
 
 use generated::{Jacobians, Model};
 
-/// STAND-IN until `generated::furuta_simplified::Nominal` lands: the hand-solved simplified
-/// model with central-difference Jacobians. Only the tests use it.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct HandModel(pub Simplified);
-
-impl Model<4, 1, 1> for HandModel {
-    fn dynamics(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> [f64; 4] {
-        self.0.xdot(*x, u[0], d[0])
-    }
-    fn jacobians(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> Jacobians<4, 1, 1> {
-        let f = |x: [f64; 4], u: f64, d: f64| self.0.xdot(x, u, d);
-        let mut jac = Jacobians {
-            xdot: f(*x, u[0], d[0]),
-            dfdx: [[0.0; 4]; 4],
-            dfdu: [[0.0; 1]; 4],
-            dfdd: [[0.0; 1]; 4],
-        };
-        for j in 0..4 {
-            let h = 1e-6 * (1.0 + x[j].abs());
-            let (mut xp, mut xm) = (*x, *x);
-            xp[j] += h;
-            xm[j] -= h;
-            let (fp, fm) = (f(xp, u[0], d[0]), f(xm, u[0], d[0]));
-            for i in 0..4 {
-                jac.dfdx[i][j] = (fp[i] - fm[i]) / (2.0 * h);
-            }
-        }
-        let h = 1e-6;
-        let (fp, fm) = (f(*x, u[0] + h, d[0]), f(*x, u[0] - h, d[0]));
-        let (gp, gm) = (f(*x, u[0], d[0] + h), f(*x, u[0], d[0] - h));
-        for i in 0..4 {
-            jac.dfdu[i][0] = (fp[i] - fm[i]) / (2.0 * h);
-            jac.dfdd[i][0] = (gp[i] - gm[i]) / (2.0 * h);
-        }
-        jac
-    }
-    fn energy(&self, x: &[f64; 4]) -> f64 {
-        self.0.energy(*x)
-    }
-}
+/// The controller's model: the generated simplified Furuta model (exact Jacobians).
+pub type ControllerModel = generated::furuta_simplified::Nominal;
 
 /// The controller's model in the tests.
-pub fn model() -> HandModel {
-    HandModel::default()
+pub fn model() -> ControllerModel {
+    generated::furuta_simplified::Nominal
 }
 
 /// The plant: the hand-written simplified model integrated by its own classical RK4 with a
