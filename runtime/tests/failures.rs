@@ -1,0 +1,179 @@
+//! Failures: an infeasible problem, a non-finite measurement and invalid definitions give a
+//! clear status and a bounded input, never a panic.
+
+mod common;
+
+use common::model;
+use runtime::{
+    Bounds, ControllerSettings, FallbackReason, NmpcController, NmpcError, OcpDefinition, OcpError,
+    QpStatus, Softening, SqpStatus, StateBound, StepOutcome,
+};
+
+#[test]
+fn infeasible_problem_gives_status_and_bounded_input() {
+    // No input at all, and a hard |theta1_dot| <= 1 bound violated at the start (5 rad/s).
+    let ocp = OcpDefinition {
+        input_bounds: Some(Bounds::symmetric([0.0])),
+        state_bounds: vec![StateBound {
+            index: 3,
+            lower: -1.0,
+            upper: 1.0,
+            softening: Softening::Hard,
+        }],
+        ..OcpDefinition::furuta_default()
+    };
+    for mode in [
+        runtime::SolveMode::RealTimeIteration,
+        runtime::SolveMode::AdvancedStep,
+        runtime::SolveMode::SqpToConvergence,
+    ] {
+        let settings = ControllerSettings {
+            mode,
+            ..ControllerSettings::furuta()
+        };
+        let mut c = NmpcController::new(model(), ocp.clone(), settings).unwrap();
+        let x = [0.0, 0.0, 0.5, 5.0];
+        for _ in 0..3 {
+            let r = c.step(&x);
+            assert_eq!(
+                r.outcome,
+                StepOutcome::Fallback(FallbackReason::QpFailed(QpStatus::Infeasible)),
+                "{r:?}"
+            );
+            assert_eq!(r.sqp_status, SqpStatus::QpFailed(QpStatus::Infeasible));
+            assert_eq!(r.input, [0.0]);
+        }
+    }
+}
+
+#[test]
+fn non_finite_measurement_applies_the_previous_plan() {
+    let mut c = NmpcController::new(
+        model(),
+        OcpDefinition::furuta_default(),
+        ControllerSettings::furuta(),
+    )
+    .unwrap();
+    let plant = common::Simplified::default();
+    let mut x = [0.0; 4];
+    for _ in 0..8 {
+        let r = c.step(&x);
+        assert_eq!(r.outcome, StepOutcome::Solved);
+        x = plant_step(&plant, x, r.input[0]);
+    }
+    let plan: Vec<f64> = c.planned_inputs().iter().map(|u| u[0]).collect();
+    for (k, bad) in [[f64::NAN, 0.0, 0.0, 0.0], [0.0, f64::INFINITY, 0.0, 0.0]]
+        .iter()
+        .enumerate()
+    {
+        let r = c.step(bad);
+        assert_eq!(
+            r.outcome,
+            StepOutcome::Fallback(FallbackReason::NonFiniteMeasurement)
+        );
+        assert_eq!(r.consecutive_fallbacks, k + 1);
+        let expected = plan[k + 1].clamp(-0.35, 0.35);
+        assert_eq!(
+            r.input,
+            [expected],
+            "the previous plan's next input, clamped"
+        );
+        x = plant_step(&plant, x, r.input[0]);
+    }
+    let r = c.step(&x);
+    assert_eq!(
+        r.outcome,
+        StepOutcome::Solved,
+        "recovers on a good measurement"
+    );
+    assert!(r.input[0].abs() <= 0.35);
+}
+
+fn plant_step(p: &common::Simplified, x: [f64; 4], u: f64) -> [f64; 4] {
+    common::plant_step(p, x, u, 0.0, 0.05)
+}
+
+#[test]
+fn invalid_definitions_are_rejected_with_typed_errors() {
+    let base = OcpDefinition::furuta_default;
+    let cases: Vec<(OcpDefinition<4, 1>, OcpError)> = vec![
+        (
+            OcpDefinition {
+                control_horizon: 11,
+                ..base()
+            },
+            OcpError::Horizons { hp: 10, hc: 11 },
+        ),
+        (
+            OcpDefinition {
+                prediction_horizon: 0,
+                control_horizon: 0,
+                ..base()
+            },
+            OcpError::Horizons { hp: 0, hc: 0 },
+        ),
+        (
+            OcpDefinition {
+                ts: -0.05,
+                ..base()
+            },
+            OcpError::SamplingTime(-0.05),
+        ),
+        (
+            OcpDefinition {
+                substeps: 0,
+                ..base()
+            },
+            OcpError::Substeps,
+        ),
+        (
+            OcpDefinition {
+                input_rate_weight: [[0.0]],
+                ..base()
+            },
+            OcpError::Weight("input_rate_weight R"),
+        ),
+        (
+            OcpDefinition {
+                input_bounds: Some(Bounds {
+                    lower: [1.0],
+                    upper: [-1.0],
+                }),
+                ..base()
+            },
+            OcpError::Bounds("input_bounds"),
+        ),
+        (
+            OcpDefinition {
+                state_bounds: vec![StateBound {
+                    index: 7,
+                    lower: -1.0,
+                    upper: 1.0,
+                    softening: Softening::Hard,
+                }],
+                ..base()
+            },
+            OcpError::StateIndex { index: 7, nx: 4 },
+        ),
+        (
+            OcpDefinition {
+                terminal_cost: runtime::TerminalCost::Matrix(vec![1.0; 3]),
+                ..base()
+            },
+            OcpError::TerminalSize {
+                expected: 25,
+                found: 3,
+            },
+        ),
+    ];
+    for (def, expected) in cases {
+        assert_eq!(def.validate(), Err(expected.clone()));
+        match NmpcController::new(model(), def, ControllerSettings::furuta()) {
+            Err(NmpcError::Ocp(e)) => assert_eq!(e, expected),
+            Err(e) => panic!("unexpected error {e}"),
+            Ok(_) => panic!("accepted an invalid definition"),
+        }
+    }
+    assert_eq!(OcpDefinition::furuta_default().validate(), Ok(()));
+    assert_eq!(OcpDefinition::seed_exact().validate(), Ok(()));
+}
