@@ -1,1 +1,5 @@
-//! Runtime (in progress).
+//! Runtime (in progress): the NMPC (branch `runtime-nmpc`) and the closed-loop pieces: the
+//! simulated plant, the estimator, scenario files and summary metrics.
+#![warn(missing_docs)]
+
+pub mod plant;
