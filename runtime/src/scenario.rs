@@ -1,0 +1,894 @@
+//! Scenario files: one TOML file per seed simulation (`scenarios/6.4-disturbance.toml`), read
+//! into a typed [`Scenario`] and checked before anything runs.
+//!
+//! The reader walks the TOML document itself (on `toml::de::DeTable`, which keeps the byte span
+//! of every key and value) rather than going through `serde`, so that every refusal names the
+//! file, the full key (`controller.hc`) and the line and column, for all kinds of mistake alike:
+//! syntax, unknown key, wrong type, missing key, value out of range, `Hc > Hp`.
+//!
+//! # Format
+//!
+//! ```toml
+//! description = "what this run shows"   # optional
+//! duration = 20.0                        # s, > 0
+//! initial_state = [0.0, 0.0, 0.0, 0.0]   # theta0, theta0_dot, theta1, theta1_dot (hanging at rest)
+//!
+//! [controller]
+//! ts = 0.05                 # sample time [s], > 0
+//! hp = 10                   # prediction horizon [samples], >= 1
+//! hc = 10                   # control horizon [samples], 1 <= hc <= hp (move blocking after hc)
+//! q = [4.0, 0.9, 9.0, 1.0]  # diag(Q), each >= 0
+//! r = 0.01                  # weight R on du, >= 0
+//! du_reading = "weight"     # how the seed's "du = 0.01" is read: "weight" (R) or "hard-bound" (du_max)
+//! du_max = 0.01             # optional: hard bound |u(k) - u(k-1)| <= du_max [N m], > 0
+//! terminal_cost = "lqr"     # "lqr" (discrete LQR cost-to-go at the upright point) or "none"
+//! u_max = 0.35              # optional: |u| <= u_max [N m], > 0
+//! theta1_dot_max = 14.5     # optional: |theta1_dot| <= bound [rad/s], > 0
+//! theta1_dot_bound = "hard" # "hard" or "soft" (slack with an exact penalty)
+//! soft_penalty = 1000.0     # optional: the soft bound's penalty weight, > 0
+//! reference = [0.0, 0.0, 3.141592653589793, 0.0]  # optional, default upright
+//! rk4_substeps = 1          # optional: RK4 substeps per interval in the prediction, >= 1
+//!
+//! [plant]
+//! model = "full"            # "full" (inertia tensors) or "simplified"
+//! dt = 0.001                # RK4 step [s], 0 < dt <= ts
+//! [plant.params]            # optional: parameter overrides, e.g. m2 = 0.03
+//!
+//! [disturbance]             # optional
+//! constant = 0.0            # constant torque on the pendulum [N m]
+//! pulse = { start = 10.0, duration = 0.1, magnitude = 0.01 }
+//!
+//! [noise]                   # optional: uniform sensor noise
+//! amplitude = 0.01          # half-width, one number or four, >= 0
+//! seed = 1                  # generator seed (integer >= 0)
+//!
+//! [estimator]               # optional (default: off)
+//! enabled = true
+//! state_noise = [1e-6, 1e-4, 1e-6, 1e-4]  # optional: process noise variances per state
+//! disturbance_noise = 1e-6  # optional: random-walk variance of tau2 per sample
+//! measurement_noise = [3.3e-5, 3.3e-5, 3.3e-5, 3.3e-5]  # optional: measurement variances
+//! ```
+
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+use toml::de::{DeTable, DeValue};
+use toml::Spanned;
+
+/// What kind of mistake a scenario file has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ScenarioErrorKind {
+    /// The file cannot be read.
+    Unreadable,
+    /// The file is not valid TOML.
+    Syntax,
+    /// A key this format does not have.
+    UnknownKey,
+    /// A value of the wrong type (e.g. a string where a number belongs).
+    WrongType,
+    /// A required key is absent.
+    Missing,
+    /// A value out of its range, or inconsistent with another (`hc > hp`).
+    Invalid,
+}
+
+/// A refused scenario file: which file, where, which key, and what is wrong.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenarioError {
+    /// The file.
+    pub file: PathBuf,
+    /// 1-based line, when the mistake has a place.
+    pub line: Option<usize>,
+    /// 1-based column (in characters), when the mistake has a place.
+    pub column: Option<usize>,
+    /// The full dotted key, e.g. `controller.hc`, when there is one.
+    pub key: Option<String>,
+    /// The kind of mistake.
+    pub kind: ScenarioErrorKind,
+    /// What is wrong and what was expected.
+    pub message: String,
+}
+
+impl std::fmt::Display for ScenarioError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.file.display())?;
+        if let Some(line) = self.line {
+            write!(f, ":{line}")?;
+            if let Some(col) = self.column {
+                write!(f, ":{col}")?;
+            }
+        }
+        write!(f, ": ")?;
+        if let Some(key) = &self.key {
+            write!(f, "key `{key}`: ")?;
+        }
+        write!(f, "{}", self.message)
+    }
+}
+
+impl std::error::Error for ScenarioError {}
+
+/// Which terminal cost the NMPC uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TerminalCost {
+    /// None (the seed's eq. 22).
+    None,
+    /// The discrete LQR cost-to-go at the upright point (the working default, issue 3).
+    Lqr,
+}
+
+/// How the seed's "du = 0.01 N m" is read (ERRATA.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DuReading {
+    /// As the weight R on du in eq. 22 (the plausible reading: see ERRATA.md).
+    Weight,
+    /// As a hard bound on |u(k) - u(k-1)| per sample (makes swing-up take >= 4 s).
+    HardBound,
+}
+
+/// Whether an output bound is hard or softened with a slack variable.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BoundKind {
+    /// Never violated in the plan (the QP may become infeasible).
+    Hard,
+    /// Violation allowed at the cost `penalty * slack` (exact penalty; the QP stays feasible).
+    Soft {
+        /// Penalty weight on the slack (`None`: the controller's default).
+        penalty: Option<f64>,
+    },
+}
+
+/// The model a controller predicts with or a plant simulates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModelKind {
+    /// The full model with inertia tensors (the seed's Simscape plant).
+    Full,
+    /// The simplified model of section 2.4 (the controller's design model).
+    Simplified,
+}
+
+/// Controller settings of a scenario.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerSettings {
+    /// Sample time Ts [s].
+    pub ts: f64,
+    /// Prediction horizon Hp [samples].
+    pub hp: usize,
+    /// Control horizon Hc [samples] (`1 <= hc <= hp`); the input is held after Hc.
+    pub hc: usize,
+    /// diag(Q) on `x - r`.
+    pub q: [f64; 4],
+    /// Weight R on du.
+    pub r: f64,
+    /// How this scenario reads the seed's "du = 0.01".
+    pub du_reading: DuReading,
+    /// Hard bound on |du| per sample, if any.
+    pub du_max: Option<f64>,
+    /// Terminal cost.
+    pub terminal_cost: TerminalCost,
+    /// |u| <= u_max, if any.
+    pub u_max: Option<f64>,
+    /// |theta1_dot| <= theta1_dot_max, if any.
+    pub theta1_dot_max: Option<f64>,
+    /// Hard or soft (only meaningful with `theta1_dot_max`).
+    pub theta1_dot_bound: BoundKind,
+    /// The reference state (default upright at rest: `[0, 0, pi, 0]`).
+    pub reference: [f64; 4],
+    /// RK4 substeps per prediction interval (`None`: the controller's default).
+    pub rk4_substeps: Option<usize>,
+}
+
+/// One parameter override of the plant model, kept with its place for later checks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamOverride {
+    /// The parameter's name as written (e.g. `m2`).
+    pub name: String,
+    /// Its value.
+    pub value: f64,
+    /// 1-based line in the scenario file.
+    pub line: usize,
+}
+
+/// Plant settings of a scenario.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantConfig {
+    /// Which model simulates the plant.
+    pub model: ModelKind,
+    /// RK4 step [s].
+    pub dt: f64,
+    /// Parameter overrides (in file order).
+    pub params: Vec<ParamOverride>,
+}
+
+/// A rectangular disturbance pulse on the pendulum.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pulse {
+    /// Start [s].
+    pub start: f64,
+    /// Duration [s].
+    pub duration: f64,
+    /// Torque [N m].
+    pub magnitude: f64,
+}
+
+/// The disturbance torque tau2 of a scenario.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DisturbanceConfig {
+    /// A constant torque [N m] (0 if absent).
+    pub constant: f64,
+    /// A pulse, if any.
+    pub pulse: Option<Pulse>,
+}
+
+/// Uniform sensor noise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NoiseConfig {
+    /// Half-width on each measured state.
+    pub amplitude: [f64; 4],
+    /// Generator seed.
+    pub seed: u64,
+}
+
+/// Estimator settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimatorConfig {
+    /// Whether the EKF runs (off: the controller takes the measurement).
+    pub enabled: bool,
+    /// Process-noise variances of the four states per sample (`None`: estimator default).
+    pub state_noise: Option<[f64; 4]>,
+    /// Random-walk variance of the disturbance per sample (`None`: estimator default).
+    pub disturbance_noise: Option<f64>,
+    /// Measurement-noise variances (`None`: from the noise amplitude, a^2 / 3, or a default).
+    pub measurement_noise: Option<[f64; 4]>,
+}
+
+/// A checked scenario.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    /// The file's stem, e.g. `6.4-disturbance` (names the CSV and plots).
+    pub name: String,
+    /// Free text.
+    pub description: String,
+    /// Simulated time [s].
+    pub duration: f64,
+    /// Initial plant state.
+    pub initial_state: [f64; 4],
+    /// The controller.
+    pub controller: ControllerSettings,
+    /// The plant.
+    pub plant: PlantConfig,
+    /// The disturbance.
+    pub disturbance: DisturbanceConfig,
+    /// Sensor noise, if any.
+    pub noise: Option<NoiseConfig>,
+    /// The estimator.
+    pub estimator: EstimatorConfig,
+}
+
+impl Scenario {
+    /// Reads and checks a scenario file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Scenario, ScenarioError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
+            file: path.to_path_buf(),
+            line: None,
+            column: None,
+            key: None,
+            kind: ScenarioErrorKind::Unreadable,
+            message: format!("cannot read the scenario file: {e}"),
+        })?;
+        Scenario::parse(&text, path)
+    }
+
+    /// Checks a scenario given as text; `file` names it in messages and gives the name.
+    pub fn parse(text: &str, file: impl AsRef<Path>) -> Result<Scenario, ScenarioError> {
+        let src = Source {
+            file: file.as_ref(),
+            text,
+        };
+        let doc = DeTable::parse(text).map_err(|e| {
+            let span = e.span().unwrap_or(0..0);
+            src.error(
+                span,
+                None,
+                ScenarioErrorKind::Syntax,
+                format!("not valid TOML: {}", e.message().trim()),
+            )
+        })?;
+        let name = src
+            .file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let mut top = Table::new(&src, doc.get_ref(), String::new());
+        let description = top.string("description")?.map(|v| v.0).unwrap_or_default();
+        let (duration, duration_span) = top.required_f64("duration")?;
+        top.check(
+            duration > 0.0 && duration.is_finite(),
+            "duration",
+            &duration_span,
+            || format!("must be finite and > 0, found {duration}"),
+        )?;
+        let initial_state = top
+            .f64_array::<4>("initial_state")?
+            .map(|v| v.0)
+            .unwrap_or([0.0; 4]);
+
+        // [controller]
+        let mut c = top.required_table("controller")?;
+        let (ts, ts_span) = c.required_f64("ts")?;
+        c.check(ts > 0.0 && ts.is_finite(), "ts", &ts_span, || {
+            format!("the sample time must be finite and > 0, found {ts}")
+        })?;
+        let (hp, hp_span) = c.required_usize("hp")?;
+        c.check(hp >= 1, "hp", &hp_span, || "must be >= 1".into())?;
+        let (hc, hc_span) = c.required_usize("hc")?;
+        c.check(hc >= 1, "hc", &hc_span, || "must be >= 1".into())?;
+        c.check(hc <= hp, "hc", &hc_span, || {
+            format!("the control horizon Hc = {hc} exceeds the prediction horizon Hp = {hp}")
+        })?;
+        let (q, q_span) = c.required_f64_array::<4>("q")?;
+        c.check(
+            q.iter().all(|w| *w >= 0.0 && w.is_finite()),
+            "q",
+            &q_span,
+            || format!("weights must be finite and >= 0, found {q:?}"),
+        )?;
+        let (r, r_span) = c.required_f64("r")?;
+        c.check(r >= 0.0 && r.is_finite(), "r", &r_span, || {
+            format!("the weight must be finite and >= 0, found {r}")
+        })?;
+        let du_max = c.positive("du_max")?;
+        let (du_reading_text, du_reading_span) = c.required_string("du_reading")?;
+        let du_reading = match du_reading_text.as_str() {
+            "weight" => DuReading::Weight,
+            "hard-bound" => DuReading::HardBound,
+            other => {
+                return Err(c.invalid(
+                    "du_reading",
+                    &du_reading_span,
+                    format!("expected \"weight\" or \"hard-bound\", found \"{other}\""),
+                ))
+            }
+        };
+        c.check(
+            du_reading != DuReading::HardBound || du_max.is_some(),
+            "du_reading",
+            &du_reading_span,
+            || "\"hard-bound\" needs `du_max` in [controller]".into(),
+        )?;
+        let (terminal_text, terminal_span) = c.required_string("terminal_cost")?;
+        let terminal_cost = match terminal_text.as_str() {
+            "lqr" => TerminalCost::Lqr,
+            "none" => TerminalCost::None,
+            other => {
+                return Err(c.invalid(
+                    "terminal_cost",
+                    &terminal_span,
+                    format!("expected \"lqr\" or \"none\", found \"{other}\""),
+                ))
+            }
+        };
+        let u_max = c.positive("u_max")?;
+        let theta1_dot_max = c.positive("theta1_dot_max")?;
+        let soft_penalty = c.positive("soft_penalty")?;
+        let theta1_dot_bound = match c.string("theta1_dot_bound")? {
+            None => BoundKind::Hard,
+            Some((s, _)) if s == "hard" => BoundKind::Hard,
+            Some((s, _)) if s == "soft" => BoundKind::Soft {
+                penalty: soft_penalty,
+            },
+            Some((other, span)) => {
+                return Err(c.invalid(
+                    "theta1_dot_bound",
+                    &span,
+                    format!("expected \"hard\" or \"soft\", found \"{other}\""),
+                ))
+            }
+        };
+        let reference = c.f64_array::<4>("reference")?.map(|v| v.0).unwrap_or([
+            0.0,
+            0.0,
+            std::f64::consts::PI,
+            0.0,
+        ]);
+        let rk4_substeps = match c.usize("rk4_substeps")? {
+            None => None,
+            Some((n, span)) => {
+                c.check(n >= 1, "rk4_substeps", &span, || "must be >= 1".into())?;
+                Some(n)
+            }
+        };
+        c.finish()?;
+        let controller = ControllerSettings {
+            ts,
+            hp,
+            hc,
+            q,
+            r,
+            du_reading,
+            du_max,
+            terminal_cost,
+            u_max,
+            theta1_dot_max,
+            theta1_dot_bound,
+            reference,
+            rk4_substeps,
+        };
+
+        // [plant]
+        let mut p = top.required_table("plant")?;
+        let (model_text, model_span) = p.required_string("model")?;
+        let model = match model_text.as_str() {
+            "full" => ModelKind::Full,
+            "simplified" => ModelKind::Simplified,
+            other => {
+                return Err(p.invalid(
+                    "model",
+                    &model_span,
+                    format!("expected \"full\" or \"simplified\", found \"{other}\""),
+                ))
+            }
+        };
+        let (dt, dt_span) = p.required_f64("dt")?;
+        p.check(dt > 0.0 && dt.is_finite(), "dt", &dt_span, || {
+            format!("the integration step must be finite and > 0, found {dt}")
+        })?;
+        p.check(dt <= ts, "dt", &dt_span, || {
+            format!("the integration step {dt} exceeds the sample time {ts}")
+        })?;
+        let mut params = Vec::new();
+        if let Some(mut pp) = p.table("params")? {
+            for (key, _) in pp.table.iter() {
+                let name = key.get_ref().to_string();
+                let (value, span) = pp.required_f64_dynamic(&name)?;
+                pp.check(value.is_finite(), &name, &span, || "must be finite".into())?;
+                params.push(ParamOverride {
+                    name,
+                    value,
+                    line: src.line_col(span.start).0,
+                });
+            }
+            params.sort_by_key(|p| p.line);
+        }
+        p.finish()?;
+        let plant = PlantConfig { model, dt, params };
+
+        // [disturbance]
+        let mut disturbance = DisturbanceConfig::default();
+        if let Some(mut d) = top.table("disturbance")? {
+            if let Some((v, span)) = d.f64("constant")? {
+                d.check(v.is_finite(), "constant", &span, || "must be finite".into())?;
+                disturbance.constant = v;
+            }
+            if let Some(mut pulse) = d.table("pulse")? {
+                let (start, start_span) = pulse.required_f64("start")?;
+                pulse.check(
+                    start >= 0.0 && start.is_finite(),
+                    "start",
+                    &start_span,
+                    || format!("must be finite and >= 0, found {start}"),
+                )?;
+                let (duration, dur_span) = pulse.required_f64("duration")?;
+                pulse.check(
+                    duration >= 0.0 && duration.is_finite(),
+                    "duration",
+                    &dur_span,
+                    || format!("must be finite and >= 0, found {duration}"),
+                )?;
+                let (magnitude, mag_span) = pulse.required_f64("magnitude")?;
+                pulse.check(magnitude.is_finite(), "magnitude", &mag_span, || {
+                    "must be finite".into()
+                })?;
+                pulse.finish()?;
+                disturbance.pulse = Some(Pulse {
+                    start,
+                    duration,
+                    magnitude,
+                });
+            }
+            d.finish()?;
+        }
+
+        // [noise]
+        let noise = match top.table("noise")? {
+            None => None,
+            Some(mut n) => {
+                let amplitude = n.scalar_or_array4("amplitude")?;
+                let (amplitude, amp_span) = amplitude.ok_or_else(|| n.missing("amplitude"))?;
+                n.check(
+                    amplitude.iter().all(|a| *a >= 0.0 && a.is_finite()),
+                    "amplitude",
+                    &amp_span,
+                    || format!("must be finite and >= 0, found {amplitude:?}"),
+                )?;
+                let (seed, seed_span) = n.required_integer("seed")?;
+                n.check(seed >= 0, "seed", &seed_span, || {
+                    format!("must be an integer >= 0, found {seed}")
+                })?;
+                n.finish()?;
+                Some(NoiseConfig {
+                    amplitude,
+                    seed: seed as u64,
+                })
+            }
+        };
+
+        // [estimator]
+        let mut estimator = EstimatorConfig {
+            enabled: false,
+            state_noise: None,
+            disturbance_noise: None,
+            measurement_noise: None,
+        };
+        if let Some(mut e) = top.table("estimator")? {
+            estimator.enabled = e.required_bool("enabled")?.0;
+            for (key, slot) in [
+                ("state_noise", &mut estimator.state_noise),
+                ("measurement_noise", &mut estimator.measurement_noise),
+            ] {
+                if let Some((v, span)) = e.f64_array::<4>(key)? {
+                    e.check(
+                        v.iter().all(|w| *w > 0.0 && w.is_finite()),
+                        key,
+                        &span,
+                        || format!("variances must be finite and > 0, found {v:?}"),
+                    )?;
+                    *slot = Some(v);
+                }
+            }
+            estimator.disturbance_noise = e.positive("disturbance_noise")?;
+            e.finish()?;
+        }
+        top.finish()?;
+
+        Ok(Scenario {
+            name,
+            description,
+            duration,
+            initial_state,
+            controller,
+            plant,
+            disturbance,
+            noise,
+            estimator,
+        })
+    }
+
+    /// The same scenario with the seed's exact controller settings (Hc = 2, no terminal cost,
+    /// du = 0.01 read as the weight R): the seed's section 6 as written, which does not swing
+    /// up (ERRATA.md, issue 3).
+    #[must_use]
+    pub fn with_seed_settings(&self) -> Scenario {
+        let mut s = self.clone();
+        s.controller.hc = 2.min(s.controller.hp);
+        s.controller.terminal_cost = TerminalCost::None;
+        s.controller.du_reading = DuReading::Weight;
+        s.controller.r = 0.01;
+        s.controller.du_max = None;
+        s.name = format!("{}-seed", self.name);
+        s
+    }
+
+    /// The number of controller samples in the run: `round(duration / ts)`.
+    pub fn samples(&self) -> usize {
+        (self.duration / self.controller.ts).round() as usize
+    }
+}
+
+/// The text being read, for turning spans into lines.
+struct Source<'a> {
+    file: &'a Path,
+    text: &'a str,
+}
+
+impl Source<'_> {
+    /// 1-based line and column (in characters) of byte `offset`.
+    fn line_col(&self, offset: usize) -> (usize, usize) {
+        let offset = offset.min(self.text.len());
+        let before = &self.text[..offset];
+        let line = before.matches('\n').count() + 1;
+        let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
+        let column = before[line_start..].chars().count() + 1;
+        (line, column)
+    }
+
+    fn error(
+        &self,
+        span: Range<usize>,
+        key: Option<String>,
+        kind: ScenarioErrorKind,
+        message: String,
+    ) -> ScenarioError {
+        let (line, column) = self.line_col(span.start);
+        ScenarioError {
+            file: self.file.to_path_buf(),
+            line: Some(line),
+            column: Some(column),
+            key,
+            kind,
+            message,
+        }
+    }
+}
+
+type Value<'i> = Spanned<DeValue<'i>>;
+
+/// One table being read: remembers which keys were asked for, so that [`Table::finish`] can
+/// refuse the others.
+struct Table<'s, 'i> {
+    src: &'s Source<'s>,
+    table: &'s DeTable<'i>,
+    path: String,
+    known: Vec<String>,
+    /// Where the table starts (for "missing key" messages).
+    span_start: usize,
+}
+
+impl<'s, 'i> Table<'s, 'i> {
+    fn new(src: &'s Source<'s>, table: &'s DeTable<'i>, path: String) -> Self {
+        Table {
+            src,
+            table,
+            path,
+            known: Vec::new(),
+            span_start: 0,
+        }
+    }
+
+    fn full_key(&self, key: &str) -> String {
+        if self.path.is_empty() {
+            key.to_string()
+        } else {
+            format!("{}.{key}", self.path)
+        }
+    }
+
+    fn get(&mut self, key: &str) -> Option<&'s Value<'i>> {
+        self.known.push(key.to_string());
+        self.table
+            .iter()
+            .find(|(k, _)| k.get_ref().as_ref() == key)
+            .map(|(_, v)| v)
+    }
+
+    fn invalid(&self, key: &str, span: &Range<usize>, message: String) -> ScenarioError {
+        self.src.error(
+            span.clone(),
+            Some(self.full_key(key)),
+            ScenarioErrorKind::Invalid,
+            message,
+        )
+    }
+
+    fn check(
+        &self,
+        ok: bool,
+        key: &str,
+        span: &Range<usize>,
+        message: impl FnOnce() -> String,
+    ) -> Result<(), ScenarioError> {
+        if ok {
+            Ok(())
+        } else {
+            Err(self.invalid(key, span, message()))
+        }
+    }
+
+    fn wrong_type(&self, key: &str, value: &Value<'_>, expected: &str) -> ScenarioError {
+        self.src.error(
+            value.span(),
+            Some(self.full_key(key)),
+            ScenarioErrorKind::WrongType,
+            format!("expected {expected}, found {}", value.get_ref().type_str()),
+        )
+    }
+
+    fn missing(&self, key: &str) -> ScenarioError {
+        let where_ = if self.path.is_empty() {
+            "at the top level".to_string()
+        } else {
+            format!("in [{}]", self.path)
+        };
+        self.src.error(
+            self.span_start..self.span_start,
+            Some(self.full_key(key)),
+            ScenarioErrorKind::Missing,
+            format!("required key `{key}` is missing {where_}"),
+        )
+    }
+
+    fn number(&self, key: &str, value: &Value<'_>) -> Result<f64, ScenarioError> {
+        let parsed = match value.get_ref() {
+            DeValue::Float(f) => f.as_str().replace('_', "").parse::<f64>().ok(),
+            DeValue::Integer(i) => i64::from_str_radix(&i.as_str().replace('_', ""), i.radix())
+                .ok()
+                .map(|v| v as f64),
+            _ => return Err(self.wrong_type(key, value, "a number")),
+        };
+        parsed.ok_or_else(|| {
+            self.src.error(
+                value.span(),
+                Some(self.full_key(key)),
+                ScenarioErrorKind::WrongType,
+                "not a representable number".into(),
+            )
+        })
+    }
+
+    fn integer(&self, key: &str, value: &Value<'_>) -> Result<i64, ScenarioError> {
+        match value.get_ref() {
+            DeValue::Integer(i) => i64::from_str_radix(&i.as_str().replace('_', ""), i.radix())
+                .map_err(|_| self.wrong_type(key, value, "an integer that fits in 64 bits")),
+            _ => Err(self.wrong_type(key, value, "an integer")),
+        }
+    }
+
+    fn f64(&mut self, key: &str) -> Result<Option<(f64, Range<usize>)>, ScenarioError> {
+        match self.get(key) {
+            None => Ok(None),
+            Some(v) => Ok(Some((self.number(key, v)?, v.span()))),
+        }
+    }
+
+    fn required_f64(&mut self, key: &str) -> Result<(f64, Range<usize>), ScenarioError> {
+        self.f64(key)?.ok_or_else(|| self.missing(key))
+    }
+
+    /// For tables whose keys are free (parameter overrides): no `known` bookkeeping needed.
+    fn required_f64_dynamic(&mut self, key: &str) -> Result<(f64, Range<usize>), ScenarioError> {
+        self.required_f64(key)
+    }
+
+    /// An optional number that must be > 0 and finite.
+    fn positive(&mut self, key: &str) -> Result<Option<f64>, ScenarioError> {
+        match self.f64(key)? {
+            None => Ok(None),
+            Some((v, span)) => {
+                self.check(v > 0.0 && v.is_finite(), key, &span, || {
+                    format!("must be finite and > 0, found {v}")
+                })?;
+                Ok(Some(v))
+            }
+        }
+    }
+
+    fn required_integer(&mut self, key: &str) -> Result<(i64, Range<usize>), ScenarioError> {
+        match self.get(key) {
+            None => Err(self.missing(key)),
+            Some(v) => Ok((self.integer(key, v)?, v.span())),
+        }
+    }
+
+    fn usize(&mut self, key: &str) -> Result<Option<(usize, Range<usize>)>, ScenarioError> {
+        match self.get(key) {
+            None => Ok(None),
+            Some(v) => {
+                let n = self.integer(key, v)?;
+                let n = usize::try_from(n).map_err(|_| {
+                    self.invalid(key, &v.span(), format!("must be >= 0, found {n}"))
+                })?;
+                Ok(Some((n, v.span())))
+            }
+        }
+    }
+
+    fn required_usize(&mut self, key: &str) -> Result<(usize, Range<usize>), ScenarioError> {
+        self.usize(key)?.ok_or_else(|| self.missing(key))
+    }
+
+    fn required_bool(&mut self, key: &str) -> Result<(bool, Range<usize>), ScenarioError> {
+        match self.get(key) {
+            None => Err(self.missing(key)),
+            Some(v) => match v.get_ref() {
+                DeValue::Boolean(b) => Ok((*b, v.span())),
+                _ => Err(self.wrong_type(key, v, "true or false")),
+            },
+        }
+    }
+
+    fn string(&mut self, key: &str) -> Result<Option<(String, Range<usize>)>, ScenarioError> {
+        match self.get(key) {
+            None => Ok(None),
+            Some(v) => match v.get_ref() {
+                DeValue::String(s) => Ok(Some((s.to_string(), v.span()))),
+                _ => Err(self.wrong_type(key, v, "a string")),
+            },
+        }
+    }
+
+    fn required_string(&mut self, key: &str) -> Result<(String, Range<usize>), ScenarioError> {
+        self.string(key)?.ok_or_else(|| self.missing(key))
+    }
+
+    fn f64_array<const N: usize>(
+        &mut self,
+        key: &str,
+    ) -> Result<Option<([f64; N], Range<usize>)>, ScenarioError> {
+        let Some(v) = self.get(key) else {
+            return Ok(None);
+        };
+        let expected = format!("an array of {N} numbers");
+        let DeValue::Array(items) = v.get_ref() else {
+            return Err(self.wrong_type(key, v, &expected));
+        };
+        let items: Vec<&Value<'i>> = items.iter().collect();
+        if items.len() != N {
+            return Err(self.src.error(
+                v.span(),
+                Some(self.full_key(key)),
+                ScenarioErrorKind::WrongType,
+                format!("expected {expected}, found {} elements", items.len()),
+            ));
+        }
+        let mut out = [0.0; N];
+        for (o, item) in out.iter_mut().zip(items) {
+            *o = self.number(key, item)?;
+        }
+        Ok(Some((out, v.span())))
+    }
+
+    fn required_f64_array<const N: usize>(
+        &mut self,
+        key: &str,
+    ) -> Result<([f64; N], Range<usize>), ScenarioError> {
+        self.f64_array::<N>(key)?.ok_or_else(|| self.missing(key))
+    }
+
+    /// One number (used for all four) or an array of four.
+    fn scalar_or_array4(
+        &mut self,
+        key: &str,
+    ) -> Result<Option<([f64; 4], Range<usize>)>, ScenarioError> {
+        let Some(v) = self.get(key) else {
+            return Ok(None);
+        };
+        if matches!(v.get_ref(), DeValue::Array(_)) {
+            self.f64_array::<4>(key)
+        } else {
+            match v.get_ref() {
+                DeValue::Float(_) | DeValue::Integer(_) => {
+                    Ok(Some(([self.number(key, v)?; 4], v.span())))
+                }
+                _ => Err(self.wrong_type(key, v, "a number or an array of 4 numbers")),
+            }
+        }
+    }
+
+    fn table(&mut self, key: &str) -> Result<Option<Table<'s, 'i>>, ScenarioError> {
+        let Some(v) = self.get(key) else {
+            return Ok(None);
+        };
+        match v.get_ref() {
+            DeValue::Table(t) => {
+                let mut sub = Table::new(self.src, t, self.full_key(key));
+                sub.span_start = v.span().start;
+                Ok(Some(sub))
+            }
+            _ => Err(self.wrong_type(key, v, "a table")),
+        }
+    }
+
+    fn required_table(&mut self, key: &str) -> Result<Table<'s, 'i>, ScenarioError> {
+        self.table(key)?.ok_or_else(|| self.missing(key))
+    }
+
+    /// Refuses every key that was not asked for (for free-key tables, all were).
+    fn finish(self) -> Result<(), ScenarioError> {
+        for (k, _) in self.table.iter() {
+            let name = k.get_ref().as_ref();
+            if !self.known.iter().any(|known| known == name) {
+                let mut expected: Vec<&str> = self.known.iter().map(String::as_str).collect();
+                expected.sort_unstable();
+                expected.dedup();
+                return Err(self.src.error(
+                    k.span(),
+                    Some(self.full_key(name)),
+                    ScenarioErrorKind::UnknownKey,
+                    format!("unknown key; expected one of: {}", expected.join(", ")),
+                ));
+            }
+        }
+        Ok(())
+    }
+}

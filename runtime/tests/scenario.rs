@@ -1,0 +1,279 @@
+//! Scenario files: the shipped ones load with the values the seed's section 6 gives, and each
+//! kind of mistake is refused with a message naming the file, the key and the line.
+
+use runtime::scenario::{
+    BoundKind, DuReading, ModelKind, Scenario, ScenarioError, ScenarioErrorKind, TerminalCost,
+};
+
+const DIR: &str = "../scenarios";
+
+fn load(name: &str) -> Scenario {
+    Scenario::load(format!("{DIR}/{name}.toml")).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// One row of the expected settings: name, Q, u_max, pulse?, noise?, theta1_dot_max.
+type Expected = (&'static str, [f64; 4], Option<f64>, bool, bool, Option<f64>);
+
+#[test]
+fn shipped_scenarios_carry_the_seeds_settings_cumulatively() {
+    let q1 = [0.1, 0.9, 7.0, 1.0];
+    let q2 = [2.5, 0.9, 7.0, 1.0];
+    let q3 = [4.0, 0.9, 9.0, 1.0];
+    let table: [Expected; 7] = [
+        ("6.1-no-input-bounds", q1, None, false, false, None),
+        ("6.2-input-bounds", q1, Some(0.35), false, false, None),
+        ("6.3-q2", q2, Some(0.35), false, false, None),
+        ("6.3-q3", q3, Some(0.35), false, false, None),
+        ("6.4-disturbance", q3, Some(0.35), true, false, None),
+        ("6.5-noise", q3, Some(0.35), true, true, None),
+        ("6.6-output-bounds", q3, Some(0.35), true, true, Some(14.5)),
+    ];
+    for (name, q, u_max, pulse, noise, th1d) in table {
+        let s = load(name);
+        assert_eq!(s.name, name);
+        let c = &s.controller;
+        assert_eq!((c.ts, c.hp, c.hc), (0.05, 10, 10), "{name}");
+        assert_eq!(c.q, q, "{name}");
+        assert_eq!(
+            (c.r, c.du_reading, c.du_max),
+            (0.01, DuReading::Weight, None)
+        );
+        assert_eq!(c.terminal_cost, TerminalCost::Lqr);
+        assert_eq!(c.u_max, u_max, "{name}");
+        assert_eq!(c.theta1_dot_max, th1d, "{name}");
+        assert_eq!(c.theta1_dot_bound, BoundKind::Hard);
+        assert_eq!(c.reference, [0.0, 0.0, std::f64::consts::PI, 0.0]);
+        assert_eq!((s.duration, s.initial_state), (20.0, [0.0; 4]));
+        assert_eq!((s.plant.model, s.plant.dt), (ModelKind::Full, 1e-3));
+        assert_eq!(s.samples(), 400);
+        assert_eq!(s.disturbance.pulse.is_some(), pulse, "{name}");
+        if let Some(p) = s.disturbance.pulse {
+            assert_eq!((p.start, p.duration, p.magnitude), (10.0, 0.1, 0.01));
+        }
+        assert_eq!(s.estimator.enabled, pulse, "{name}: EKF on from 6.4");
+        assert_eq!(s.noise.is_some(), noise, "{name}");
+        if let Some(n) = s.noise {
+            assert_eq!(n.amplitude, [0.01; 4]);
+        }
+        let seed = s.with_seed_settings();
+        assert_eq!(
+            (seed.controller.hc, seed.controller.terminal_cost),
+            (2, TerminalCost::None)
+        );
+    }
+}
+
+const GOOD: &str = r#"# a minimal scenario
+duration = 5.0
+
+[controller]
+ts = 0.05
+hp = 10
+hc = 2
+q = [0.1, 0.9, 7.0, 1.0]
+r = 0.01
+du_reading = "weight"
+terminal_cost = "none"
+
+[plant]
+model = "simplified"
+dt = 0.001
+"#;
+
+/// `GOOD` with `from` replaced by `to` (which must occur once).
+fn with(from: &str, to: &str) -> String {
+    assert_eq!(GOOD.matches(from).count(), 1, "{from}");
+    GOOD.replace(from, to)
+}
+
+fn refuse(text: &str) -> ScenarioError {
+    match Scenario::parse(text, "scenarios/bad.toml") {
+        Ok(s) => panic!("accepted: {s:?}"),
+        Err(e) => e,
+    }
+}
+
+fn assert_names(e: &ScenarioError, kind: ScenarioErrorKind, key: &str, line: usize, says: &str) {
+    let msg = e.to_string();
+    assert_eq!(e.kind, kind, "{msg}");
+    assert_eq!(e.key.as_deref(), Some(key), "{msg}");
+    assert_eq!(e.line, Some(line), "{msg}");
+    assert!(
+        msg.starts_with(&format!("scenarios/bad.toml:{line}:")),
+        "{msg}"
+    );
+    assert!(msg.contains(&format!("`{key}`")), "{msg}");
+    assert!(msg.contains(says), "{msg}");
+}
+
+#[test]
+fn good_minimal_file_is_accepted_with_defaults() {
+    let s = Scenario::parse(GOOD, "scenarios/good.toml").unwrap();
+    assert_eq!(s.name, "good");
+    assert_eq!(s.initial_state, [0.0; 4]);
+    assert!(!s.estimator.enabled && s.noise.is_none() && s.disturbance.pulse.is_none());
+    assert_eq!((s.controller.u_max, s.controller.du_max), (None, None));
+}
+
+#[test]
+fn unknown_key_is_refused_with_file_key_and_line() {
+    let e = refuse(&with("hc = 2\n", "hc = 2\nhcc = 3\n"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::UnknownKey,
+        "controller.hcc",
+        8,
+        "unknown key",
+    );
+    assert!(e.to_string().contains("expected one of"), "{e}");
+    // Also inside an inline table and at the top level.
+    let e = refuse(&format!(
+        "{GOOD}\n[disturbance]\npulse = {{ start = 1.0, duration = 0.1, magnitude = 0.1, size = 2 }}\n"
+    ));
+    assert_names(
+        &e,
+        ScenarioErrorKind::UnknownKey,
+        "disturbance.pulse.size",
+        18,
+        "unknown key",
+    );
+    let e = refuse(&with(
+        "duration = 5.0\n",
+        "duration = 5.0\nduratoin = 4.0\n",
+    ));
+    assert_names(
+        &e,
+        ScenarioErrorKind::UnknownKey,
+        "duratoin",
+        3,
+        "unknown key",
+    );
+}
+
+#[test]
+fn wrong_type_is_refused_with_file_key_and_line() {
+    let e = refuse(&with("hp = 10", "hp = \"ten\""));
+    assert_names(
+        &e,
+        ScenarioErrorKind::WrongType,
+        "controller.hp",
+        6,
+        "expected an integer, found string",
+    );
+    let e = refuse(&with("q = [0.1, 0.9, 7.0, 1.0]", "q = [0.1, 0.9, 7.0]"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::WrongType,
+        "controller.q",
+        8,
+        "array of 4 numbers",
+    );
+    let e = refuse(&with("ts = 0.05", "ts = true"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::WrongType,
+        "controller.ts",
+        5,
+        "expected a number",
+    );
+}
+
+#[test]
+fn control_horizon_longer_than_prediction_horizon_is_refused() {
+    let e = refuse(&with("hc = 2", "hc = 12"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.hc",
+        7,
+        "Hc = 12 exceeds the prediction horizon Hp = 10",
+    );
+}
+
+#[test]
+fn non_positive_sample_time_is_refused() {
+    for bad in ["ts = 0.0", "ts = -0.05", "ts = nan"] {
+        let e = refuse(&with("ts = 0.05", bad));
+        assert_names(
+            &e,
+            ScenarioErrorKind::Invalid,
+            "controller.ts",
+            5,
+            "sample time must be finite and > 0",
+        );
+    }
+}
+
+#[test]
+fn negative_weight_is_refused() {
+    let e = refuse(&with(
+        "q = [0.1, 0.9, 7.0, 1.0]",
+        "q = [0.1, -0.9, 7.0, 1.0]",
+    ));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.q",
+        8,
+        "weights must be finite and >= 0",
+    );
+    let e = refuse(&with("r = 0.01", "r = -0.01"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.r",
+        9,
+        "must be finite and >= 0",
+    );
+}
+
+#[test]
+fn missing_key_and_bad_choice_are_refused() {
+    let e = refuse(&with("dt = 0.001\n", ""));
+    assert_eq!(e.kind, ScenarioErrorKind::Missing);
+    assert_eq!(e.key.as_deref(), Some("plant.dt"));
+    assert!(
+        e.to_string()
+            .contains("required key `dt` is missing in [plant]"),
+        "{e}"
+    );
+    let e = refuse(&with("model = \"simplified\"", "model = \"exact\""));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "plant.model",
+        14,
+        "expected \"full\" or \"simplified\"",
+    );
+    let e = refuse(&with(
+        "du_reading = \"weight\"",
+        "du_reading = \"hard-bound\"",
+    ));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.du_reading",
+        10,
+        "needs `du_max`",
+    );
+}
+
+#[test]
+fn syntax_error_is_refused_with_file_and_line() {
+    let e = refuse(&with("hp = 10", "hp = = 10"));
+    assert_eq!(e.kind, ScenarioErrorKind::Syntax);
+    assert_eq!(e.line, Some(6), "{e}");
+    assert!(e.to_string().starts_with("scenarios/bad.toml:6:"), "{e}");
+}
+
+#[test]
+fn unreadable_file_is_refused_naming_the_file() {
+    let e = Scenario::load("../scenarios/no-such-scenario.toml").unwrap_err();
+    assert_eq!(e.kind, ScenarioErrorKind::Unreadable);
+    assert_eq!((e.line, e.key.as_deref()), (None, None));
+    let msg = e.to_string();
+    assert!(
+        msg.starts_with("../scenarios/no-such-scenario.toml: cannot read"),
+        "{msg}"
+    );
+}
