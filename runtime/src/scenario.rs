@@ -614,6 +614,9 @@ impl Source<'_> {
 
 type Value<'i> = Spanned<DeValue<'i>>;
 
+/// A value found in the file with its byte span.
+type Found<T> = Option<(T, Range<usize>)>;
+
 /// One table being read: remembers which keys were asked for, so that [`Table::finish`] can
 /// refuse the others.
 struct Table<'s, 'i> {
@@ -801,10 +804,7 @@ impl<'s, 'i> Table<'s, 'i> {
         self.string(key)?.ok_or_else(|| self.missing(key))
     }
 
-    fn f64_array<const N: usize>(
-        &mut self,
-        key: &str,
-    ) -> Result<Option<([f64; N], Range<usize>)>, ScenarioError> {
+    fn f64_array<const N: usize>(&mut self, key: &str) -> Result<Found<[f64; N]>, ScenarioError> {
         let Some(v) = self.get(key) else {
             return Ok(None);
         };
@@ -836,10 +836,7 @@ impl<'s, 'i> Table<'s, 'i> {
     }
 
     /// One number (used for all four) or an array of four.
-    fn scalar_or_array4(
-        &mut self,
-        key: &str,
-    ) -> Result<Option<([f64; 4], Range<usize>)>, ScenarioError> {
+    fn scalar_or_array4(&mut self, key: &str) -> Result<Found<[f64; 4]>, ScenarioError> {
         let Some(v) = self.get(key) else {
             return Ok(None);
         };
