@@ -2,5 +2,6 @@
 //! simulated plant, the estimator, scenario files and summary metrics.
 #![warn(missing_docs)]
 
+pub mod estimator;
 pub mod plant;
 pub mod scenario;

@@ -48,12 +48,18 @@ impl Simplified {
         let m01 = k * c;
         let m11 = j2h;
         let r0 = tau1 + k * s * th1d * th1d - th0d * th1d * j2h * s2 - self.b1 * th0d;
-        let r1 = tau2 + 0.5 * th0d * th0d * j2h * s2 - self.b2 * th1d - self.g * self.m2 * self.l2 * s;
+        let r1 =
+            tau2 + 0.5 * th0d * th0d * j2h * s2 - self.b2 * th1d - self.g * self.m2 * self.l2 * s;
         let det = m00 * m11 - m01 * m01;
         // The ERRATA's common denominator, written out separately as a cross-check.
         let det_errata = j0h * j2h + j2h * j2h * s * s - k * k * c * c;
         debug_assert!((det - det_errata).abs() <= 1e-14 * det.abs());
-        [th0d, (m11 * r0 - m01 * r1) / det, th1d, (m00 * r1 - m01 * r0) / det]
+        [
+            th0d,
+            (m11 * r0 - m01 * r1) / det,
+            th1d,
+            (m00 * r1 - m01 * r0) / det,
+        ]
     }
 
     /// Total energy (eq. 9-13 with the simplified inertias): zero hanging at rest.
