@@ -3,5 +3,7 @@
 #![warn(missing_docs)]
 
 pub mod estimator;
+pub mod log;
+pub mod metrics;
 pub mod plant;
 pub mod scenario;

@@ -1,0 +1,165 @@
+//! The closed-loop log (one row per controller sample), its CSV form, and whole-or-nothing
+//! file writes.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// One controller sample of a closed-loop run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogRow {
+    /// Time of the sample [s].
+    pub t: f64,
+    /// The plant's true state at `t`.
+    pub x: [f64; 4],
+    /// The input applied over `[t, t + Ts)` [N m].
+    pub u: f64,
+    /// The disturbance torque on the pendulum at `t` [N m].
+    pub tau2: f64,
+    /// The measured state (true state + noise).
+    pub y: [f64; 4],
+    /// The state the controller used (the EKF's estimate, or `y` with the estimator off).
+    pub x_hat: [f64; 4],
+    /// The estimated disturbance (0 with the estimator off).
+    pub tau2_hat: f64,
+    /// The solver's status, as a short word without commas (e.g. `solved`, `max_iter`).
+    pub status: String,
+    /// Whether the controller's step succeeded (its own plan, not a fallback).
+    pub ok: bool,
+    /// Solver iterations (SQP and QP as the controller counts them).
+    pub iterations: u32,
+    /// Wall time of the controller's step [us].
+    pub solve_us: f64,
+}
+
+/// A closed-loop run: the sample time and one row per sample.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ClosedLoopLog {
+    /// Controller sample time [s].
+    pub ts: f64,
+    /// The rows, in time order.
+    pub rows: Vec<LogRow>,
+}
+
+/// The CSV header of [`ClosedLoopLog::to_csv`].
+pub const CSV_HEADER: &str = "t,theta0,theta0_dot,theta1,theta1_dot,u,tau2,\
+y_theta0,y_theta0_dot,y_theta1,y_theta1_dot,\
+xhat_theta0,xhat_theta0_dot,xhat_theta1,xhat_theta1_dot,tau2_hat,\
+status,iterations,solve_us";
+
+impl ClosedLoopLog {
+    /// The log as CSV: [`CSV_HEADER`], then one line per row. Numbers are printed in Rust's
+    /// shortest round-trip form, so reading them back gives the same `f64`s.
+    pub fn to_csv(&self) -> String {
+        let mut out = String::with_capacity(200 * (self.rows.len() + 1));
+        out.push_str(CSV_HEADER);
+        out.push('\n');
+        for r in &self.rows {
+            let mut fields: Vec<String> = Vec::with_capacity(19);
+            fields.push(format!("{:?}", r.t));
+            fields.extend(r.x.iter().map(|v| format!("{v:?}")));
+            fields.push(format!("{:?}", r.u));
+            fields.push(format!("{:?}", r.tau2));
+            fields.extend(r.y.iter().map(|v| format!("{v:?}")));
+            fields.extend(r.x_hat.iter().map(|v| format!("{v:?}")));
+            fields.push(format!("{:?}", r.tau2_hat));
+            fields.push(r.status.replace([',', '\n', '\r'], "_"));
+            fields.push(r.iterations.to_string());
+            fields.push(format!("{:.1}", r.solve_us));
+            out.push_str(&fields.join(","));
+            out.push('\n');
+        }
+        out
+    }
+}
+
+/// Writes `contents` to `path` whole or not at all: into a temporary file in the same
+/// directory (`.NAME.tmp-PID`), flushed and synced, then renamed over `path` (atomic on POSIX
+/// file systems). On error the temporary file is removed and `path` is untouched.
+pub fn write_atomic(path: impl AsRef<Path>, contents: &[u8]) -> std::io::Result<()> {
+    let path = path.as_ref();
+    let name = path.file_name().ok_or_else(|| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("{}: not a file name", path.display()),
+        )
+    })?;
+    let dir = path.parent().unwrap_or_else(|| Path::new(""));
+    let tmp: PathBuf = dir.join(format!(
+        ".{}.tmp-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let result = (|| {
+        let mut file = std::fs::File::create(&tmp)?;
+        file.write_all(contents)?;
+        file.sync_all()?;
+        drop(file);
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(t: f64) -> LogRow {
+        LogRow {
+            t,
+            x: [0.1, -0.2, 3.0, 1e-17],
+            u: 0.35,
+            tau2: 0.0,
+            y: [0.1, -0.2, 3.0, 0.0],
+            x_hat: [0.1, -0.2, 3.0, 0.0],
+            tau2_hat: -1.5e-3,
+            status: "max_iter, fallback".into(),
+            ok: false,
+            iterations: 3,
+            solve_us: 41.25,
+        }
+    }
+
+    #[test]
+    fn csv_has_the_header_and_round_trips_numbers() {
+        let log = ClosedLoopLog {
+            ts: 0.05,
+            rows: vec![row(0.0), row(0.05)],
+        };
+        let csv = log.to_csv();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 3);
+        assert!(lines[0].starts_with("t,theta0,theta0_dot,theta1,theta1_dot,u,tau2,"));
+        let header: Vec<&str> = lines[0].split(',').collect();
+        let fields: Vec<&str> = lines[2].split(',').collect();
+        assert_eq!(header.len(), fields.len());
+        assert_eq!(fields[0].parse::<f64>().unwrap(), 0.05);
+        assert_eq!(fields[4].parse::<f64>().unwrap(), 1e-17);
+        assert_eq!(fields[15].parse::<f64>().unwrap(), -1.5e-3);
+        assert_eq!(fields[16], "max_iter_ fallback");
+        assert_eq!(fields[17], "3");
+        assert_eq!(fields[18], "41.2");
+    }
+
+    #[test]
+    fn atomic_write_replaces_whole_and_leaves_no_temporary() {
+        let dir = std::env::temp_dir().join(format!("furuta-log-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("out.csv");
+        write_atomic(&path, b"first").unwrap();
+        write_atomic(&path, b"second, longer").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"second, longer");
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 1, "{names:?}");
+        // A directory that does not exist: an error naming the path, nothing written.
+        let bad = dir.join("missing").join("out.csv");
+        let e = write_atomic(&bad, b"x").unwrap_err();
+        assert!(e.to_string().contains("missing"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

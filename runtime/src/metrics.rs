@@ -1,0 +1,292 @@
+//! Summary metrics of a closed-loop run, and the markdown table of `results/summary.md`.
+//!
+//! # Definitions
+//!
+//! All are computed from the log's samples (the plant's true state at each controller sample).
+//! The pendulum's error is `e(t) = wrap(theta1(t) - pi)`, the distance to the *nearest* upright
+//! position (`theta1 = pi (mod 2 pi)`), wrapped into `(-pi, pi]`.
+//!
+//! - **swing-up time**: the first sample time from which `|e| < 0.1 rad` holds at every later
+//!   sample of the window (the issue's definition);
+//! - **settling time**: the same with the band `|e| < 0.05 rad` (the band the issue asks the
+//!   pendulum to stay in after settling);
+//! - the *window* is the whole run, or, when the run has a disturbance pulse, the samples
+//!   before the pulse starts; the pulse's effect is reported separately as the **peak
+//!   deviation** (max `|e|` from the pulse on) and the **recovery time** (from the pulse's start
+//!   until `|e| < 0.05` holds to the end);
+//! - **overshoot**: how far theta1 passes the upright on its first crossing: with `k` the first
+//!   sample where `e` changes sign with `|e| < pi/2` on both sides (a crossing of the upright,
+//!   not of the hanging position), `max(s * e_j)` over the window's samples `j >= k`, `s` the
+//!   sign of `e` just after the crossing (so it is >= 0); `None` if `e` never changes sign;
+//! - **max |u|**, **max |du|** with `du_k = u_k - u_{k-1}` and `u_{-1} = 0`, **max
+//!   |theta1_dot|**;
+//! - **violations** of each bound given: the number of samples beyond it by more than 1e-9
+//!   and the worst excess;
+//! - **input energy**: `sum u_k^2 Ts` [N^2 m^2 s];
+//! - **steady-state theta0 error**: the mean of `theta0 - r0` over the last 2 s of the run;
+//! - **RMS after settling**: the RMS of `e` from the settling time (or, if it never settles, the
+//!   swing-up time) to the end of the run, the disturbance response included;
+//! - **solver time**: median and max of the per-step solve times; and the number of steps whose
+//!   status was not ok.
+
+use std::f64::consts::FRAC_PI_2;
+
+use crate::log::ClosedLoopLog;
+
+/// Bounds to count violations against (`None`: not checked).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Bounds {
+    /// |u| <= u_max.
+    pub u_max: Option<f64>,
+    /// |du| <= du_max per sample.
+    pub du_max: Option<f64>,
+    /// |theta1_dot| <= theta1_dot_max.
+    pub theta1_dot_max: Option<f64>,
+}
+
+/// Violations of one bound.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Violation {
+    /// Samples beyond the bound (by more than 1e-9).
+    pub count: usize,
+    /// The largest excess over the bound (0 if none).
+    pub worst: f64,
+}
+
+/// What the metrics need to know besides the log.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct MetricsContext {
+    /// The bounds of the scenario.
+    pub bounds: Bounds,
+    /// The start of the disturbance pulse, if any.
+    pub disturbance_start: Option<f64>,
+    /// The reference for theta0 (0 in every seed scenario).
+    pub theta0_reference: f64,
+}
+
+/// The summary of one run (see the module docs for the definitions).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Metrics {
+    /// Swing-up time [s].
+    pub swing_up_time: Option<f64>,
+    /// Settling time [s].
+    pub settling_time: Option<f64>,
+    /// Overshoot [rad].
+    pub overshoot: Option<f64>,
+    /// Peak |e| from the disturbance's start on [rad].
+    pub disturbance_peak: Option<f64>,
+    /// Time from the disturbance's start until |e| < 0.05 for good [s].
+    pub recovery_time: Option<f64>,
+    /// max |u| [N m].
+    pub max_abs_u: f64,
+    /// max |du| per sample [N m].
+    pub max_abs_du: f64,
+    /// max |theta1_dot| [rad/s].
+    pub max_abs_theta1_dot: f64,
+    /// Violations of |u| <= u_max.
+    pub u_violations: Violation,
+    /// Violations of |du| <= du_max.
+    pub du_violations: Violation,
+    /// Violations of |theta1_dot| <= theta1_dot_max.
+    pub theta1_dot_violations: Violation,
+    /// sum u^2 Ts.
+    pub input_energy: f64,
+    /// Mean of theta0 - r0 over the last 2 s [rad].
+    pub steady_state_theta0_error: f64,
+    /// RMS of e after settling [rad].
+    pub rms_after_settling: Option<f64>,
+    /// Median solve time [us].
+    pub solve_us_median: f64,
+    /// Max solve time [us].
+    pub solve_us_max: f64,
+    /// Steps whose status was not ok.
+    pub failed_steps: usize,
+}
+
+/// `theta1 - pi` wrapped into `(-pi, pi]`.
+pub fn upright_error(theta1: f64) -> f64 {
+    use std::f64::consts::PI;
+    let e = theta1 - PI;
+    let w = e - 2.0 * PI * (e / (2.0 * PI)).round();
+    if w <= -PI {
+        w + 2.0 * PI
+    } else {
+        w
+    }
+}
+
+/// The first index from which `|e| < band` holds for every later element of `e`.
+fn enters_for_good(e: &[f64], band: f64) -> Option<usize> {
+    let mut first = None;
+    for (i, v) in e.iter().enumerate().rev() {
+        if v.abs() < band {
+            first = Some(i);
+        } else {
+            break;
+        }
+    }
+    first
+}
+
+fn violation(values: impl Iterator<Item = f64>, bound: Option<f64>) -> Violation {
+    let Some(b) = bound else {
+        return Violation::default();
+    };
+    let mut v = Violation::default();
+    for x in values {
+        let excess = x.abs() - b;
+        if excess > 1e-9 {
+            v.count += 1;
+            v.worst = v.worst.max(excess);
+        }
+    }
+    v
+}
+
+fn median(values: &[f64]) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Computes the summary of a run.
+pub fn compute(log: &ClosedLoopLog, ctx: &MetricsContext) -> Metrics {
+    let rows = &log.rows;
+    if rows.is_empty() {
+        return Metrics::default();
+    }
+    let t: Vec<f64> = rows.iter().map(|r| r.t).collect();
+    let e: Vec<f64> = rows.iter().map(|r| upright_error(r.x[2])).collect();
+    // The window before the disturbance.
+    let window_end = match ctx.disturbance_start {
+        Some(ts) => t.partition_point(|&ti| ti < ts),
+        None => rows.len(),
+    };
+    let ew = &e[..window_end];
+    let swing_up = enters_for_good(ew, 0.1);
+    let settle = enters_for_good(ew, 0.05);
+
+    let overshoot = ew
+        .windows(2)
+        .position(|w| {
+            // A crossing of the upright (not of the hanging position, where e jumps by 2 pi).
+            let near = w[0].abs() < FRAC_PI_2 && w[1].abs() < FRAC_PI_2;
+            near && w[0] != 0.0 && w[1] != 0.0 && w[0].signum() != w[1].signum()
+        })
+        .map(|k| {
+            let s = ew[k + 1].signum();
+            ew[k + 1..].iter().map(|v| s * v).fold(0.0, f64::max)
+        });
+
+    let (disturbance_peak, recovery_time) = match ctx.disturbance_start {
+        Some(ts) if window_end < rows.len() => {
+            let after = &e[window_end..];
+            let peak = after.iter().map(|v| v.abs()).fold(0.0, f64::max);
+            let rec = enters_for_good(after, 0.05).map(|i| t[window_end + i] - ts);
+            (Some(peak), rec)
+        }
+        _ => (None, None),
+    };
+
+    let u: Vec<f64> = rows.iter().map(|r| r.u).collect();
+    let du: Vec<f64> = u
+        .iter()
+        .enumerate()
+        .map(|(i, v)| v - if i == 0 { 0.0 } else { u[i - 1] })
+        .collect();
+    let max_abs = |v: &mut dyn Iterator<Item = f64>| v.map(f64::abs).fold(0.0, f64::max);
+
+    let t_end = t[t.len() - 1];
+    let tail: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.t >= t_end - 2.0 + 1e-9)
+        .map(|r| r.x[0] - ctx.theta0_reference)
+        .collect();
+    let steady_state_theta0_error = tail.iter().sum::<f64>() / tail.len() as f64;
+
+    let rms_after_settling = settle.or(swing_up).map(|k| {
+        let tail = &e[k..];
+        (tail.iter().map(|v| v * v).sum::<f64>() / tail.len() as f64).sqrt()
+    });
+
+    let solve: Vec<f64> = rows.iter().map(|r| r.solve_us).collect();
+    Metrics {
+        swing_up_time: swing_up.map(|k| t[k]),
+        settling_time: settle.map(|k| t[k]),
+        overshoot,
+        disturbance_peak,
+        recovery_time,
+        max_abs_u: max_abs(&mut u.iter().copied()),
+        max_abs_du: max_abs(&mut du.iter().copied()),
+        max_abs_theta1_dot: max_abs(&mut rows.iter().map(|r| r.x[3])),
+        u_violations: violation(u.iter().copied(), ctx.bounds.u_max),
+        du_violations: violation(du.iter().copied(), ctx.bounds.du_max),
+        theta1_dot_violations: violation(rows.iter().map(|r| r.x[3]), ctx.bounds.theta1_dot_max),
+        input_energy: u.iter().map(|v| v * v * log.ts).sum(),
+        steady_state_theta0_error,
+        rms_after_settling,
+        solve_us_median: median(&solve),
+        solve_us_max: solve.iter().copied().fold(0.0, f64::max),
+        failed_steps: rows.iter().filter(|r| !r.ok).count(),
+    }
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    match v {
+        Some(v) => format!("{v:.digits$}"),
+        None => "never".to_string(),
+    }
+}
+
+fn viol(v: &Violation, checked: bool) -> String {
+    if !checked {
+        "-".to_string()
+    } else if v.count == 0 {
+        "0".to_string()
+    } else {
+        format!("{} (worst {:.3e})", v.count, v.worst)
+    }
+}
+
+/// The markdown table for `results/summary.md`: one row per `(scenario name, bounds, metrics)`.
+pub fn markdown_table(runs: &[(String, Bounds, Metrics)]) -> String {
+    let mut out = String::new();
+    out.push_str(
+        "| scenario | swing-up [s] | settling [s] | overshoot [rad] | pulse peak [rad] \
+| recovery [s] | max abs u [N m] | max abs du [N m] | max abs theta1_dot [rad/s] \
+| u violations | du violations | theta1_dot violations | input energy [N^2 m^2 s] \
+| steady theta0 error [rad] | RMS after settling [rad] | solve median / max [us] | failed steps |\n",
+    );
+    out.push_str(&format!("|{}\n", "---|".repeat(17)));
+    for (name, b, m) in runs {
+        out.push_str(&format!(
+            "| {name} | {} | {} | {} | {} | {} | {:.3} | {:.4} | {:.2} | {} | {} | {} | {:.4} | {:.4} | {} | {:.0} / {:.0} | {} |\n",
+            opt(m.swing_up_time, 2),
+            opt(m.settling_time, 2),
+            m.overshoot.map_or("-".to_string(), |v| format!("{v:.3}")),
+            m.disturbance_peak.map_or("-".to_string(), |v| format!("{v:.3}")),
+            if m.disturbance_peak.is_some() { opt(m.recovery_time, 2) } else { "-".into() },
+            m.max_abs_u,
+            m.max_abs_du,
+            m.max_abs_theta1_dot,
+            viol(&m.u_violations, b.u_max.is_some()),
+            viol(&m.du_violations, b.du_max.is_some()),
+            viol(&m.theta1_dot_violations, b.theta1_dot_max.is_some()),
+            m.input_energy,
+            m.steady_state_theta0_error,
+            opt(m.rms_after_settling, 4),
+            m.solve_us_median,
+            m.solve_us_max,
+            m.failed_steps,
+        ));
+    }
+    out
+}
