@@ -27,7 +27,7 @@ fn close(a: f64, b: f64) -> bool {
 
 #[test]
 fn swing_up_settling_overshoot_inputs_violations_energy_solver_times() {
-    let theta1 = [0.0, 1.0, 2.0, 3.0, 3.3, 3.2, 3.1, 3.16, 3.14, 3.14];
+    let theta1 = [0.0, 1.0, 2.0, 3.0, 3.3, 3.2, 3.1, 3.16, 3.145, 3.145];
     let theta1_dot = [0.0, 5.0, 10.0, 15.0, -16.0, 2.0, 0.0, 0.0, 0.0, 0.0];
     let u = [0.1, 0.3, -0.2, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0];
     let solve = [10.0, 30.0, 20.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 1000.0];
@@ -77,7 +77,7 @@ fn swing_up_settling_overshoot_inputs_violations_energy_solver_times() {
     assert!(close(m.input_energy, (0.01 + 0.09 + 0.04 + 0.0025) * 0.1));
     // The run is 0.9 s long: the steady-state window (last 2 s) is all of it.
     assert!(close(m.steady_state_theta0_error, 0.02));
-    let tail = [3.1 - PI, 3.16 - PI, 3.14 - PI, 3.14 - PI];
+    let tail = [3.1 - PI, 3.16 - PI, 3.145 - PI, 3.145 - PI];
     let rms = (tail.iter().map(|e| e * e).sum::<f64>() / 4.0).sqrt();
     assert!(close(m.rms_after_settling.unwrap(), rms));
     assert!(close(m.solve_us_median, 55.0));
