@@ -245,6 +245,8 @@ pub struct EstimatorConfig {
 /// A checked scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
+    /// The file it was read from (as given).
+    pub file: PathBuf,
     /// The file's stem, e.g. `6.4-disturbance` (names the CSV and plots).
     pub name: String,
     /// Free text.
@@ -439,8 +441,23 @@ impl Scenario {
         })?;
         let mut params = Vec::new();
         if let Some(mut pp) = p.table("params")? {
+            let names: &[&str] = match model {
+                ModelKind::Full => &generated::furuta_full::PARAMETER_NAMES,
+                ModelKind::Simplified => &generated::furuta_simplified::PARAMETER_NAMES,
+            };
             for (key, _) in pp.table.iter() {
                 let name = key.get_ref().to_string();
+                if !names.contains(&name.as_str()) {
+                    return Err(src.error(
+                        key.span(),
+                        Some(pp.full_key(&name)),
+                        ScenarioErrorKind::UnknownKey,
+                        format!(
+                            "not a parameter of the {model_text} model; expected one of: {}",
+                            names.join(", ")
+                        ),
+                    ));
+                }
                 let (value, span) = pp.required_f64_dynamic(&name)?;
                 pp.check(value.is_finite(), &name, &span, || "must be finite".into())?;
                 params.push(ParamOverride {
@@ -543,6 +560,7 @@ impl Scenario {
         top.finish()?;
 
         Ok(Scenario {
+            file: src.file.to_path_buf(),
             name,
             description,
             duration,
@@ -568,6 +586,96 @@ impl Scenario {
         s.controller.du_max = None;
         s.name = format!("{}-seed", self.name);
         s
+    }
+
+    /// The full model's parameters: table 3.1 with this scenario's overrides.
+    ///
+    /// Only for `plant.model = "full"` files (otherwise an error naming the key): the names
+    /// were checked against the model's parameters when the file was read.
+    pub fn full_params(&self) -> Result<generated::furuta_full::Params, ScenarioError> {
+        let mut p = generated::furuta_full::Params::default();
+        self.apply_params(ModelKind::Full, |name, v| {
+            let slot = match name {
+                "m1" => &mut p.m1,
+                "L1" => &mut p.L1,
+                "l1" => &mut p.l1,
+                "d1" => &mut p.d1,
+                "J1yy" => &mut p.J1yy,
+                "J1zz" => &mut p.J1zz,
+                "b1" => &mut p.b1,
+                "m2" => &mut p.m2,
+                "L2" => &mut p.L2,
+                "l2" => &mut p.l2,
+                "d2" => &mut p.d2,
+                "J2yy" => &mut p.J2yy,
+                "J2zz" => &mut p.J2zz,
+                "b2" => &mut p.b2,
+                "g" => &mut p.g,
+                _ => return false,
+            };
+            *slot = v;
+            true
+        })?;
+        Ok(p)
+    }
+
+    /// The simplified model's parameters: table 3.1 with this scenario's overrides (only for
+    /// `plant.model = "simplified"` files).
+    pub fn simplified_params(&self) -> Result<generated::furuta_simplified::Params, ScenarioError> {
+        let mut p = generated::furuta_simplified::Params::default();
+        self.apply_params(ModelKind::Simplified, |name, v| {
+            let slot = match name {
+                "m1" => &mut p.m1,
+                "L1" => &mut p.L1,
+                "l1" => &mut p.l1,
+                "J1" => &mut p.J1,
+                "b1" => &mut p.b1,
+                "m2" => &mut p.m2,
+                "l2" => &mut p.l2,
+                "J2" => &mut p.J2,
+                "b2" => &mut p.b2,
+                "g" => &mut p.g,
+                _ => return false,
+            };
+            *slot = v;
+            true
+        })?;
+        Ok(p)
+    }
+
+    fn apply_params(
+        &self,
+        kind: ModelKind,
+        mut set: impl FnMut(&str, f64) -> bool,
+    ) -> Result<(), ScenarioError> {
+        let err = |line: Option<usize>, key: String, message: String| ScenarioError {
+            file: self.file.clone(),
+            line,
+            column: None,
+            key: Some(key),
+            kind: ScenarioErrorKind::Invalid,
+            message,
+        };
+        if self.plant.model != kind {
+            return Err(err(
+                None,
+                "plant.model".into(),
+                format!(
+                    "the plant is the {:?} model, not {kind:?}",
+                    self.plant.model
+                ),
+            ));
+        }
+        for o in &self.plant.params {
+            if !set(&o.name, o.value) {
+                return Err(err(
+                    Some(o.line),
+                    format!("plant.params.{}", o.name),
+                    "no such parameter".into(),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// The number of controller samples in the run: `round(duration / ts)`.

@@ -1,21 +1,21 @@
-//! The EKF on the Furuta pendulum (hand-written simplified equations as plant and model):
-//! its transition Jacobian is the derivative of its prediction, a constant disturbance torque
-//! is found within 1 s, and with sensor noise the estimate is closer to the truth than the
-//! measurement.
+//! The EKF on the Furuta pendulum (the generated simplified model in the filter, the generated
+//! full model as the plant, so with model mismatch): its transition Jacobian is the derivative
+//! of its prediction, a constant disturbance torque is found within 1 s, and with sensor noise
+//! the estimate is closer to the truth than the measurement.
 
 mod support;
 
+use generated::{furuta_full, furuta_simplified};
 use nalgebra::SVector;
 use runtime::estimator::{EkfSettings, FurutaEkf};
 use runtime::plant::{Disturbance, Plant, PlantSettings, SensorNoise};
-use support::HandModel;
 
 const TS: f64 = 0.05;
 
 #[test]
 fn transition_jacobian_matches_finite_differences_of_the_prediction() {
     let ekf = FurutaEkf::new(
-        HandModel::default(),
+        furuta_simplified::Nominal,
         [0.0; 4],
         [0.0],
         EkfSettings::furuta(TS, 0.01),
@@ -60,7 +60,7 @@ fn run(
     seconds: f64,
 ) -> Vec<(f64, [f64; 4], [f64; 4], [f64; 4], f64)> {
     let x0 = [0.0, 0.0, 0.4, 0.0];
-    let mut plant = Plant::new(HandModel::default(), x0, PlantSettings::default())
+    let mut plant = Plant::new(furuta_full::Nominal, x0, PlantSettings::default())
         .unwrap()
         .with_disturbance(Disturbance::Constant([d_true]));
     let amplitude = if noise.is_some() { 0.01 } else { 0.0 };
@@ -69,7 +69,7 @@ fn run(
     }
     let mut y = plant.measure();
     let mut ekf = FurutaEkf::new(
-        HandModel::default(),
+        furuta_simplified::Nominal,
         y,
         [0.0],
         EkfSettings::furuta(TS, amplitude),

@@ -277,3 +277,30 @@ fn unreadable_file_is_refused_naming_the_file() {
         "{msg}"
     );
 }
+
+#[test]
+fn parameter_overrides_are_applied_and_unknown_names_refused() {
+    let text = with(
+        "dt = 0.001\n",
+        "dt = 0.001\n[plant.params]\nm2 = 0.03\nb2 = 0\n",
+    );
+    let s = Scenario::parse(&text, "scenarios/good.toml").unwrap();
+    let p = s.simplified_params().unwrap();
+    assert_eq!((p.m2, p.b2), (0.03, 0.0));
+    assert_eq!(p.m1, generated::furuta_simplified::Params::default().m1);
+    assert!(
+        s.full_params().is_err(),
+        "a simplified plant has no full parameters"
+    );
+    let e = refuse(&with(
+        "dt = 0.001\n",
+        "dt = 0.001\n[plant.params]\nJ2yy = 0.03\n",
+    ));
+    assert_names(
+        &e,
+        ScenarioErrorKind::UnknownKey,
+        "plant.params.J2yy",
+        17,
+        "not a parameter of the simplified model",
+    );
+}
