@@ -5,5 +5,6 @@
 pub mod estimator;
 pub mod log;
 pub mod metrics;
+pub mod open_loop;
 pub mod plant;
 pub mod scenario;

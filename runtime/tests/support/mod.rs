@@ -1,7 +1,7 @@
 //! Test-only models: the hand-written simplified Furuta equations (`tests/common`, written from
 //! ERRATA.md, independent of the generator) behind the `Model` trait, with central
 //! finite-difference Jacobians.
-#![allow(dead_code)]
+#![allow(dead_code, unused_imports)]
 
 #[path = "../../../tests/common/mod.rs"]
 pub mod reference;
