@@ -164,8 +164,8 @@ fn compare(rows: &[OpenLoopRow], f: &dyn Fn([f64; 4], f64, f64) -> [f64; 4], x0:
             .iter()
             .find(|r| (r.t - t).abs() < 1e-9)
             .unwrap_or_else(|| panic!("no plant row at t = {t}"));
-        for i in 0..4 {
-            worst = worst.max((row.x[i] - x[i]).abs());
+        for (a, b) in row.x.iter().zip(x.iter()) {
+            worst = worst.max((a - b).abs());
         }
     }
     worst
