@@ -2,9 +2,12 @@
 //!
 //! - [`model_spec`]: the symbolic engine (expression graph, spec files, Euler-Lagrange, emission);
 //! - [`generated`]: the Furuta models (and a cart-pole) generated at build time;
-//! - [`runtime`]: RK4 with sensitivities, the multiple-shooting Gauss-Newton NMPC, plant, estimator.
+//! - [`runtime`]: RK4 with sensitivities, the multiple-shooting Gauss-Newton NMPC, plant, estimator;
+//! - [`plot`]: figures of closed-loop runs (SVG and PNG, no system fonts needed).
 #![warn(missing_docs)]
 
 pub use generated;
 pub use model_spec;
 pub use runtime;
+
+pub mod plot;

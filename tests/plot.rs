@@ -1,0 +1,175 @@
+//! Figures: the PNGs decode as images of the documented size with text drawn from the
+//! embedded font (no system font involved), the SVGs carry the panel labels, and
+//! `write_run_plots` writes the four files whole.
+
+use furuta::plot::{
+    input_figure, states_figure, write_run_plots, Format, Trace, INPUT_SIZE, STATES_SIZE,
+};
+use runtime::log::{ClosedLoopLog, LogRow};
+use std::f64::consts::PI;
+
+/// A made-up run: theta1 rises to pi with a damped overshoot, the input saturates briefly.
+fn log(q: f64) -> ClosedLoopLog {
+    let ts = 0.05;
+    let rows = (0..200)
+        .map(|k| {
+            let t = k as f64 * ts;
+            let th1 = PI * (1.0 - (-q * t).exp() * (3.0 * t).cos());
+            let x = [
+                0.2 * (-t).exp() * t,
+                0.1 * (2.0 * t).sin() * (-t).exp(),
+                th1,
+                PI * q * (-q * t).exp(),
+            ];
+            let u = (0.5 * (-2.0 * t).exp() * (5.0 * t).sin()).clamp(-0.35, 0.35);
+            let tau2 = if (5.0..5.1).contains(&t) { 0.01 } else { 0.0 };
+            LogRow {
+                t,
+                x,
+                u,
+                tau2,
+                y: x,
+                x_hat: x,
+                tau2_hat: 0.8 * tau2,
+                status: "solved".into(),
+                ok: true,
+                iterations: 1,
+                solve_us: 30.0,
+            }
+        })
+        .collect();
+    ClosedLoopLog { ts, rows }
+}
+
+fn decode(png_bytes: &[u8]) -> (u32, u32, Vec<u8>) {
+    let decoder = png::Decoder::new(png_bytes);
+    let mut reader = decoder.read_info().expect("a valid PNG header");
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).expect("valid PNG data");
+    assert_eq!(info.color_type, png::ColorType::Rgb);
+    buf.truncate(info.buffer_size());
+    (info.width, info.height, buf)
+}
+
+/// Dark pixels in rows `y0..y1` of an RGB image of width `w`.
+fn dark_pixels(rgb: &[u8], w: u32, y0: u32, y1: u32) -> usize {
+    (y0..y1)
+        .flat_map(|y| (0..w).map(move |x| ((y * w + x) * 3) as usize))
+        .filter(|&i| rgb[i] < 100 && rgb[i + 1] < 100 && rgb[i + 2] < 100)
+        .count()
+}
+
+#[test]
+fn states_png_is_a_valid_image_of_the_expected_size_with_text() {
+    let l = log(2.0);
+    let traces = [Trace {
+        label: "Q3",
+        log: &l,
+    }];
+    let bytes =
+        states_figure(&traces, &[0.0, 0.0, PI, 0.0], "6.3-q3: states", Format::Png).unwrap();
+    let (w, h, rgb) = decode(&bytes);
+    assert_eq!((w, h), STATES_SIZE);
+    // The title strip holds only the title: its dark pixels are glyphs from the embedded font.
+    let title_ink = dark_pixels(&rgb, w, 0, 28);
+    assert!(title_ink > 100, "title strip has {title_ink} dark pixels");
+    // Without a title the strip stays blank: the ink above was the text.
+    let bytes = states_figure(&traces, &[0.0, 0.0, PI, 0.0], "", Format::Png).unwrap();
+    let (_, _, blank) = decode(&bytes);
+    assert_eq!(dark_pixels(&blank, w, 0, 28), 0);
+}
+
+#[test]
+fn input_png_and_comparison_of_two_runs() {
+    let (a, b) = (log(1.0), log(3.0));
+    let traces = [
+        Trace {
+            label: "Q2",
+            log: &a,
+        },
+        Trace {
+            label: "Q3",
+            log: &b,
+        },
+    ];
+    let bytes = input_figure(&traces, Some(0.35), true, "6.3: Q2 vs Q3", Format::Png).unwrap();
+    let (w, h, _) = decode(&bytes);
+    assert_eq!((w, h), INPUT_SIZE);
+    let svg = String::from_utf8(
+        states_figure(&traces, &[0.0, 0.0, PI, 0.0], "6.3: Q2 vs Q3", Format::Svg).unwrap(),
+    )
+    .unwrap();
+    assert!(svg.starts_with("<svg"), "{}", &svg[..50]);
+    for label in [
+        "theta0 [rad]",
+        "theta0_dot [rad/s]",
+        "theta1 [rad]",
+        "theta1_dot [rad/s]",
+        "Q2",
+        "Q3",
+        "reference",
+        "t [s]",
+    ] {
+        assert!(
+            svg.contains(&format!(">{label}<")) || svg.contains(label),
+            "missing {label}"
+        );
+    }
+    let svg =
+        String::from_utf8(input_figure(&traces, Some(0.35), true, "in", Format::Svg).unwrap())
+            .unwrap();
+    for label in [
+        "tau1 [N m]",
+        "tau2 [N m]",
+        "bound \u{b1}0.35",
+        "disturbance (Q2)",
+        "estimate (Q3)",
+    ] {
+        assert!(svg.contains(label), "missing {label}");
+    }
+}
+
+#[test]
+fn run_plots_are_written_whole() {
+    let dir = std::env::temp_dir().join(format!("furuta-plot-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let l = log(2.0);
+    let paths = write_run_plots(
+        &dir,
+        "6.4-disturbance",
+        &[Trace {
+            label: "6.4",
+            log: &l,
+        }],
+        &[0.0, 0.0, PI, 0.0],
+        Some(0.35),
+        true,
+    )
+    .unwrap();
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        [
+            "6.4-disturbance-input.png",
+            "6.4-disturbance-input.svg",
+            "6.4-disturbance-states.png",
+            "6.4-disturbance-states.svg"
+        ]
+    );
+    assert_eq!(paths.len(), 4);
+    for p in paths
+        .iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "png"))
+    {
+        decode(&std::fs::read(p).unwrap());
+    }
+    if std::env::var_os("FURUTA_KEEP_PLOTS").is_none() {
+        std::fs::remove_dir_all(&dir).unwrap();
+    } else {
+        println!("plots kept in {}", dir.display());
+    }
+}
