@@ -99,11 +99,14 @@ fn value_range(values: impl Iterator<Item = f64>, extra: &[f64]) -> (f64, f64) {
     (lo - 0.08 * span, hi + 0.08 * span)
 }
 
+/// One drawn line: legend label, points, colour, dashed or solid.
+struct Line(String, Vec<(f64, f64)>, RGBColor, bool);
+
 /// One panel: each trace's series, optional dashed horizontal lines, a legend.
 struct Panel<'a> {
     y_label: &'a str,
     legend: SeriesLabelPosition,
-    series: Vec<(String, Vec<(f64, f64)>, RGBColor, bool)>,
+    series: Vec<Line>,
     hlines: Vec<(String, f64)>,
 }
 
@@ -150,7 +153,7 @@ fn draw_panel<DB: DrawingBackend>(
                 .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], REFERENCE));
         }
     }
-    for (label, points, color, dashed) in &panel.series {
+    for Line(label, points, color, dashed) in &panel.series {
         let color = *color;
         let anno = if *dashed {
             chart
@@ -205,7 +208,7 @@ fn states_panels<'a>(traces: &[Trace<'_>], reference: &[f64; 4]) -> Vec<Panel<'a
                 .enumerate()
                 .map(|(k, tr)| {
                     let pts = tr.log.rows.iter().map(|r| (r.t, r.x[i])).collect();
-                    (tr.label.to_string(), pts, COLORS[k % COLORS.len()], false)
+                    Line(tr.label.to_string(), pts, COLORS[k % COLORS.len()], false)
                 })
                 .collect(),
             hlines: vec![("reference".to_string(), reference[i])],
@@ -253,7 +256,7 @@ fn input_panels<'a>(
     for (k, tr) in traces.iter().enumerate() {
         let c = COLORS[k % COLORS.len()];
         tau1.series
-            .push((tr.label.to_string(), steps(tr.log, |r| r.u), c, false));
+            .push(Line(tr.label.to_string(), steps(tr.log, |r| r.u), c, false));
         let name = |what: &str| {
             if many {
                 format!("{what} ({})", tr.label)
@@ -261,12 +264,20 @@ fn input_panels<'a>(
                 what.to_string()
             }
         };
-        tau2.series
-            .push((name("disturbance"), steps(tr.log, |r| r.tau2), c, false));
+        tau2.series.push(Line(
+            name("disturbance"),
+            steps(tr.log, |r| r.tau2),
+            c,
+            false,
+        ));
         if show_estimate {
             let dh = steps(tr.log, |r| r.tau2_hat);
-            tau2.series
-                .push((name("estimate"), dh, COLORS[(k + 1) % COLORS.len()], true));
+            tau2.series.push(Line(
+                name("estimate"),
+                dh,
+                COLORS[(k + 1) % COLORS.len()],
+                true,
+            ));
         }
     }
     vec![tau1, tau2]
