@@ -2,6 +2,7 @@
 //! simulated plant, the estimator, scenario files and summary metrics.
 #![warn(missing_docs)]
 
+pub mod closed_loop;
 pub mod estimator;
 pub mod log;
 pub mod metrics;

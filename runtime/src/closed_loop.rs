@@ -1,0 +1,237 @@
+//! The closed loop of a scenario: plant (with disturbance and noise) -> measurement ->
+//! estimator -> controller -> input held over the sample -> plant, logged per sample.
+//!
+//! The controller is anything that implements [`Controller`]; the NMPC plugs in through a
+//! small adapter. Per sample `k` at `t_k = k Ts`:
+//!
+//! 1. `y_k = plant.measure()` (true state + noise);
+//! 2. `(x_hat, d_hat) = estimator.update(y_k)` (or `y_k` and 0 with the estimator off);
+//! 3. `u_k = controller.step(t_k, x_hat, d_hat)` (timed: `solve_us`);
+//! 4. `estimator.predict(u_k)`, then `plant.advance(u_k, Ts)` (ZOH, fine RK4).
+//!
+//! A non-finite input from the controller is never applied: the previous input is held and the
+//! row's status says so. A non-finite measurement (cannot happen with the simulated plant) makes
+//! the estimator keep its prior.
+
+use std::time::Instant;
+
+use generated::{furuta_full, furuta_simplified, Jacobians, Model};
+
+use crate::estimator::{EkfSettings, Estimator, FurutaEkf};
+use crate::log::{ClosedLoopLog, LogRow};
+use crate::metrics::{Bounds, MetricsContext};
+use crate::plant::{Disturbance, Plant, PlantError, PlantSettings, SensorNoise};
+use crate::scenario::{ModelKind, Scenario, ScenarioError};
+
+/// What a controller returns for one sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControlOutput {
+    /// The input to apply over the next sample [N m].
+    pub u: f64,
+    /// A short status word (no commas), e.g. `solved`, `max_iter`, `fallback`.
+    pub status: String,
+    /// Whether the controller's own plan was used (not a fallback).
+    pub ok: bool,
+    /// Iterations spent (however the controller counts them).
+    pub iterations: u32,
+}
+
+/// A feedback controller for the Furuta pendulum, called once per sample.
+pub trait Controller {
+    /// The input for the sample starting at `t`, from the state estimate `x` and the estimated
+    /// disturbance torque `d` (zero when the estimator is off).
+    fn step(&mut self, t: f64, x: &[f64; 4], d: f64) -> ControlOutput;
+}
+
+/// The plant model a scenario selects, with its parameter overrides applied.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FurutaPlantModel {
+    /// The full model (inertia tensors).
+    Full(furuta_full::Params),
+    /// The simplified model.
+    Simplified(furuta_simplified::Params),
+}
+
+impl FurutaPlantModel {
+    /// The model `scenario.plant` asks for, with its parameter overrides.
+    pub fn from_scenario(scenario: &Scenario) -> Result<Self, ScenarioError> {
+        Ok(match scenario.plant.model {
+            ModelKind::Full => FurutaPlantModel::Full(scenario.full_params()?),
+            ModelKind::Simplified => FurutaPlantModel::Simplified(scenario.simplified_params()?),
+        })
+    }
+}
+
+impl Model<4, 1, 1> for FurutaPlantModel {
+    fn dynamics(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> [f64; 4] {
+        match self {
+            FurutaPlantModel::Full(p) => p.dynamics(x, u, d),
+            FurutaPlantModel::Simplified(p) => p.dynamics(x, u, d),
+        }
+    }
+    fn jacobians(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> Jacobians<4, 1, 1> {
+        match self {
+            FurutaPlantModel::Full(p) => Model::jacobians(p, x, u, d),
+            FurutaPlantModel::Simplified(p) => Model::jacobians(p, x, u, d),
+        }
+    }
+    fn energy(&self, x: &[f64; 4]) -> f64 {
+        match self {
+            FurutaPlantModel::Full(p) => p.energy(x),
+            FurutaPlantModel::Simplified(p) => p.energy(x),
+        }
+    }
+}
+
+/// Errors of a closed-loop run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ClosedLoopError {
+    /// The scenario cannot be turned into a plant or estimator.
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    /// The plant simulation failed (e.g. the state blew up).
+    #[error("plant: {0}")]
+    Plant(#[from] PlantError),
+    /// The estimator's settings are invalid.
+    #[error("estimator: {0}")]
+    Estimator(#[from] crate::estimator::EstimatorError),
+}
+
+/// The plant a scenario describes: model, RK4 step, disturbance, noise, initial state.
+pub fn plant_from_scenario(
+    scenario: &Scenario,
+) -> Result<Plant<FurutaPlantModel, 4, 1, 1>, ClosedLoopError> {
+    let model = FurutaPlantModel::from_scenario(scenario)?;
+    let mut parts = Vec::new();
+    if scenario.disturbance.constant != 0.0 {
+        parts.push(Disturbance::Constant([scenario.disturbance.constant]));
+    }
+    if let Some(p) = scenario.disturbance.pulse {
+        parts.push(Disturbance::pulse(p.start, p.duration, [p.magnitude]));
+    }
+    let disturbance = match parts.len() {
+        0 => Disturbance::None,
+        1 => parts.pop().unwrap_or(Disturbance::None),
+        _ => Disturbance::Sum(parts),
+    };
+    let mut plant = Plant::new(
+        model,
+        scenario.initial_state,
+        PlantSettings {
+            dt: scenario.plant.dt,
+        },
+    )?
+    .with_disturbance(disturbance);
+    if let Some(n) = scenario.noise {
+        plant = plant.with_noise(SensorNoise::uniform(n.amplitude, n.seed));
+    }
+    Ok(plant)
+}
+
+/// The estimator a scenario describes: off, or the EKF on the controller's model (the
+/// simplified nominal model), tuned from the noise amplitude unless the file says otherwise.
+pub fn estimator_from_scenario(
+    scenario: &Scenario,
+    x0: [f64; 4],
+) -> Result<Estimator<furuta_simplified::Nominal, 4, 1, 1, 5>, ClosedLoopError> {
+    if !scenario.estimator.enabled {
+        return Ok(Estimator::Off);
+    }
+    let amplitude = scenario
+        .noise
+        .map(|n| n.amplitude.iter().copied().fold(0.0, f64::max))
+        .unwrap_or(0.0);
+    let mut settings = EkfSettings::furuta(scenario.controller.ts, amplitude);
+    let e = &scenario.estimator;
+    if let Some(q) = e.state_noise {
+        settings.state_noise = q;
+    }
+    if let Some(q) = e.disturbance_noise {
+        settings.disturbance_noise = [q];
+    }
+    if let Some(r) = e.measurement_noise {
+        settings.measurement_noise = r;
+    }
+    Ok(Estimator::Ekf(Box::new(FurutaEkf::new(
+        furuta_simplified::Nominal,
+        x0,
+        [0.0],
+        settings,
+    )?)))
+}
+
+/// The metrics context of a scenario: its bounds and its pulse's start.
+pub fn metrics_context(scenario: &Scenario) -> MetricsContext {
+    MetricsContext {
+        bounds: Bounds {
+            u_max: scenario.controller.u_max,
+            du_max: scenario.controller.du_max,
+            theta1_dot_max: scenario.controller.theta1_dot_max,
+        },
+        disturbance_start: scenario.disturbance.pulse.map(|p| p.start),
+        theta0_reference: scenario.controller.reference[0],
+    }
+}
+
+/// Runs a scenario's closed loop with `controller` for `scenario.samples()` samples.
+/// `progress(k, n)` is called after every sample (for a progress display; may do nothing).
+pub fn run(
+    scenario: &Scenario,
+    controller: &mut dyn Controller,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<ClosedLoopLog, ClosedLoopError> {
+    let ts = scenario.controller.ts;
+    let n = scenario.samples();
+    let mut plant = plant_from_scenario(scenario)?;
+    let mut y = plant.measure();
+    let mut estimator = estimator_from_scenario(scenario, y)?;
+    let mut log = ClosedLoopLog {
+        ts,
+        rows: Vec::with_capacity(n),
+    };
+    let mut u_prev = 0.0;
+    for k in 0..n {
+        let t = k as f64 * ts;
+        if k > 0 {
+            y = plant.measure();
+        }
+        let estimate = match estimator.update(&y) {
+            Ok(e) => e,
+            Err(_) => match estimator.prior() {
+                Some(prior) => prior,
+                None => crate::estimator::Estimate { x: y, d: [0.0] },
+            },
+        };
+        let start = Instant::now();
+        let out = controller.step(t, &estimate.x, estimate.d[0]);
+        let solve_us = start.elapsed().as_secs_f64() * 1e6;
+        let (u, status, ok) = if out.u.is_finite() {
+            (out.u, out.status, out.ok)
+        } else {
+            (
+                u_prev,
+                format!("{}_nonfinite_input_held", out.status),
+                false,
+            )
+        };
+        log.rows.push(LogRow {
+            t,
+            x: plant.state(),
+            u,
+            tau2: plant.disturbance_at(t)[0],
+            y,
+            x_hat: estimate.x,
+            tau2_hat: estimate.d[0],
+            status,
+            ok,
+            iterations: out.iterations,
+            solve_us,
+        });
+        // The estimator's prediction failing (non-finite) leaves it at its last estimate.
+        let _ = estimator.predict(&[u]);
+        plant.advance(&[u], ts)?;
+        u_prev = u;
+        progress(k + 1, n);
+    }
+    Ok(log)
+}
