@@ -95,6 +95,7 @@ fn refuse(text: &str) -> ScenarioError {
 
 fn assert_names(e: &ScenarioError, kind: ScenarioErrorKind, key: &str, line: usize, says: &str) {
     let msg = e.to_string();
+    println!("{msg}");
     assert_eq!(e.kind, kind, "{msg}");
     assert_eq!(e.key.as_deref(), Some(key), "{msg}");
     assert_eq!(e.line, Some(line), "{msg}");
