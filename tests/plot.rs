@@ -35,6 +35,7 @@ fn log(q: f64) -> ClosedLoopLog {
                 ok: true,
                 iterations: 1,
                 solve_us: 30.0,
+                peak_abs_theta1_dot: x[3].abs(),
             }
         })
         .collect();

@@ -7,7 +7,8 @@
 //! 1. `y_k = plant.measure()` (true state + noise);
 //! 2. `(x_hat, d_hat) = estimator.update(y_k)` (or `y_k` and 0 with the estimator off);
 //! 3. `u_k = controller.step(t_k, x_hat, d_hat)` (timed: `solve_us`);
-//! 4. `estimator.predict(u_k)`, then `plant.advance(u_k, Ts)` (ZOH, fine RK4).
+//! 4. `estimator.predict(u_k)`, then `plant.advance(u_k, Ts)` (ZOH, fine RK4), recording the
+//!    largest |theta1_dot| over the interval at the plant's integration steps.
 //!
 //! A non-finite input from the controller is never applied: the previous input is held and the
 //! row's status says so. A non-finite measurement (cannot happen with the simulated plant) makes
@@ -205,6 +206,8 @@ pub fn run(
         let start = Instant::now();
         let out = controller.step(t, &estimate.x, estimate.d[0]);
         let solve_us = start.elapsed().as_secs_f64() * 1e6;
+        // The disturbance at the sample time, before the plant moves on.
+        let tau2 = plant.disturbance_at(t)[0];
         let (u, status, ok) = if out.u.is_finite() {
             (out.u, out.status, out.ok)
         } else {
@@ -214,11 +217,16 @@ pub fn run(
                 false,
             )
         };
+        let x_now = plant.state();
+        // Estimator prediction failing (non-finite) leaves it at its last estimate.
+        let _ = estimator.predict(&[u]);
+        let mut peak = x_now[3].abs();
+        plant.advance_with(&[u], ts, |s| peak = peak.max(s.x[3].abs()))?;
         log.rows.push(LogRow {
             t,
-            x: plant.state(),
+            x: x_now,
             u,
-            tau2: plant.disturbance_at(t)[0],
+            tau2,
             y,
             x_hat: estimate.x,
             tau2_hat: estimate.d[0],
@@ -226,10 +234,8 @@ pub fn run(
             ok,
             iterations: out.iterations,
             solve_us,
+            peak_abs_theta1_dot: peak,
         });
-        // The estimator's prediction failing (non-finite) leaves it at its last estimate.
-        let _ = estimator.predict(&[u]);
-        plant.advance(&[u], ts)?;
         u_prev = u;
         progress(k + 1, n);
     }

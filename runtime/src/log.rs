@@ -29,6 +29,9 @@ pub struct LogRow {
     pub iterations: u32,
     /// Wall time of the controller's step [us].
     pub solve_us: f64,
+    /// The largest |theta1_dot| of the plant over `[t, t + Ts]` at its integration steps (the
+    /// plant can exceed a bound between samples where the controller does not look).
+    pub peak_abs_theta1_dot: f64,
 }
 
 /// A closed-loop run: the sample time and one row per sample.
@@ -44,7 +47,7 @@ pub struct ClosedLoopLog {
 pub const CSV_HEADER: &str = "t,theta0,theta0_dot,theta1,theta1_dot,u,tau2,\
 y_theta0,y_theta0_dot,y_theta1,y_theta1_dot,\
 xhat_theta0,xhat_theta0_dot,xhat_theta1,xhat_theta1_dot,tau2_hat,\
-status,iterations,solve_us";
+status,iterations,solve_us,peak_abs_theta1_dot";
 
 impl ClosedLoopLog {
     /// The log as CSV: [`CSV_HEADER`], then one line per row. Numbers are printed in Rust's
@@ -54,7 +57,7 @@ impl ClosedLoopLog {
         out.push_str(CSV_HEADER);
         out.push('\n');
         for r in &self.rows {
-            let mut fields: Vec<String> = Vec::with_capacity(19);
+            let mut fields: Vec<String> = Vec::with_capacity(20);
             fields.push(format!("{:?}", r.t));
             fields.extend(r.x.iter().map(|v| format!("{v:?}")));
             fields.push(format!("{:?}", r.u));
@@ -65,6 +68,7 @@ impl ClosedLoopLog {
             fields.push(r.status.replace([',', '\n', '\r'], "_"));
             fields.push(r.iterations.to_string());
             fields.push(format!("{:.1}", r.solve_us));
+            fields.push(format!("{:?}", r.peak_abs_theta1_dot));
             out.push_str(&fields.join(","));
             out.push('\n');
         }
@@ -119,6 +123,7 @@ mod tests {
             ok: false,
             iterations: 3,
             solve_us: 41.25,
+            peak_abs_theta1_dot: 0.5,
         }
     }
 
@@ -141,6 +146,7 @@ mod tests {
         assert_eq!(fields[16], "max_iter_ fallback");
         assert_eq!(fields[17], "3");
         assert_eq!(fields[18], "41.2");
+        assert_eq!(fields[19], "0.5");
     }
 
     #[test]

@@ -19,9 +19,10 @@
 //!   not of the hanging position), `max(s * e_j)` over the window's samples `j >= k`, `s` the
 //!   sign of `e` just after the crossing (so it is >= 0); `None` if `e` never changes sign;
 //! - **max |u|**, **max |du|** with `du_k = u_k - u_{k-1}` and `u_{-1} = 0`, **max
-//!   |theta1_dot|**;
-//! - **violations** of each bound given: the number of samples beyond it by more than 1e-9
-//!   and the worst excess;
+//!   |theta1_dot|** at the plant's resolution (each row's `peak_abs_theta1_dot`, the largest
+//!   over the plant's integration steps in its sample interval, and the sampled value);
+//! - **violations** of each bound given: the number of samples (for theta1_dot: sample
+//!   intervals, at the plant's resolution) beyond it by more than 1e-9, and the worst excess;
 //! - **input energy**: `sum u_k^2 Ts` [N^2 m^2 s];
 //! - **steady-state theta0 error**: the mean of `theta0 - r0` over the last 2 s of the run;
 //! - **RMS after settling**: the RMS of `e` from the settling time (or, if it never settles, the
@@ -218,6 +219,10 @@ pub fn compute(log: &ClosedLoopLog, ctx: &MetricsContext) -> Metrics {
     });
 
     let solve: Vec<f64> = rows.iter().map(|r| r.solve_us).collect();
+    let theta1_dot_peaks: Vec<f64> = rows
+        .iter()
+        .map(|r| r.x[3].abs().max(r.peak_abs_theta1_dot))
+        .collect();
     Metrics {
         swing_up_time: swing_up.map(|k| t[k]),
         settling_time: settle.map(|k| t[k]),
@@ -226,10 +231,13 @@ pub fn compute(log: &ClosedLoopLog, ctx: &MetricsContext) -> Metrics {
         recovery_time,
         max_abs_u: max_abs(&mut u.iter().copied()),
         max_abs_du: max_abs(&mut du.iter().copied()),
-        max_abs_theta1_dot: max_abs(&mut rows.iter().map(|r| r.x[3])),
+        max_abs_theta1_dot: max_abs(&mut theta1_dot_peaks.iter().copied()),
         u_violations: violation(u.iter().copied(), ctx.bounds.u_max),
         du_violations: violation(du.iter().copied(), ctx.bounds.du_max),
-        theta1_dot_violations: violation(rows.iter().map(|r| r.x[3]), ctx.bounds.theta1_dot_max),
+        theta1_dot_violations: violation(
+            theta1_dot_peaks.iter().copied(),
+            ctx.bounds.theta1_dot_max,
+        ),
         input_energy: u.iter().map(|v| v * v * log.ts).sum(),
         steady_state_theta0_error,
         rms_after_settling,

@@ -18,6 +18,7 @@ fn row(t: f64, theta0: f64, theta1: f64, theta1_dot: f64, u: f64, solve_us: f64)
         ok: true,
         iterations: 1,
         solve_us,
+        peak_abs_theta1_dot: theta1_dot.abs(),
     }
 }
 
@@ -165,4 +166,24 @@ fn markdown_table_rows_have_as_many_cells_as_the_header() {
     assert_eq!(lines.len(), 4);
     let cells = |l: &str| l.matches('|').count();
     assert!(lines.iter().all(|l| cells(l) == cells(lines[0])), "{table}");
+}
+
+#[test]
+fn theta1_dot_is_checked_at_the_plants_resolution() {
+    // Sampled theta1_dot stays at 14, but between samples 3 and 4 the plant reached 14.8.
+    let mut rows: Vec<LogRow> = (0..6)
+        .map(|k| row(k as f64 * 0.05, 0.0, PI, 14.0, 0.0, 1.0))
+        .collect();
+    rows[3].peak_abs_theta1_dot = 14.8;
+    let ctx = MetricsContext {
+        bounds: Bounds {
+            theta1_dot_max: Some(14.5),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let m = compute(&ClosedLoopLog { ts: 0.05, rows }, &ctx);
+    assert!(close(m.max_abs_theta1_dot, 14.8));
+    assert_eq!(m.theta1_dot_violations.count, 1);
+    assert!((m.theta1_dot_violations.worst - 0.3).abs() < 1e-12);
 }
