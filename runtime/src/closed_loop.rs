@@ -20,7 +20,7 @@ use generated::{furuta_full, furuta_simplified, Jacobians, Model};
 
 use crate::estimator::{EkfSettings, Estimator, FurutaEkf};
 use crate::log::{ClosedLoopLog, LogRow};
-use crate::metrics::{Bounds, MetricsContext};
+use crate::metrics::{Limits, MetricsContext};
 use crate::plant::{Disturbance, Plant, PlantError, PlantSettings, SensorNoise};
 use crate::scenario::{ModelKind, Scenario, ScenarioError};
 
@@ -164,7 +164,7 @@ pub fn estimator_from_scenario(
 /// The metrics context of a scenario: its bounds and its pulse's start.
 pub fn metrics_context(scenario: &Scenario) -> MetricsContext {
     MetricsContext {
-        bounds: Bounds {
+        bounds: Limits {
             u_max: scenario.controller.u_max,
             du_max: scenario.controller.du_max,
             theta1_dot_max: scenario.controller.theta1_dot_max,

@@ -34,9 +34,9 @@ use std::f64::consts::FRAC_PI_2;
 
 use crate::log::ClosedLoopLog;
 
-/// Bounds to count violations against (`None`: not checked).
+/// Limits to count violations against (`None`: not checked).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Bounds {
+pub struct Limits {
     /// |u| <= u_max.
     pub u_max: Option<f64>,
     /// |du| <= du_max per sample.
@@ -58,7 +58,7 @@ pub struct Violation {
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct MetricsContext {
     /// The bounds of the scenario.
-    pub bounds: Bounds,
+    pub bounds: Limits,
     /// The start of the disturbance pulse, if any.
     pub disturbance_start: Option<f64>,
     /// The reference for theta0 (0 in every seed scenario).
@@ -265,7 +265,7 @@ fn viol(v: &Violation, checked: bool) -> String {
 }
 
 /// The markdown table for `results/summary.md`: one row per `(scenario name, bounds, metrics)`.
-pub fn markdown_table(runs: &[(String, Bounds, Metrics)]) -> String {
+pub fn markdown_table(runs: &[(String, Limits, Metrics)]) -> String {
     let mut out = String::new();
     out.push_str(
         "| scenario | swing-up [s] | settling [s] | overshoot [rad] | pulse peak [rad] \

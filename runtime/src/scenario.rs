@@ -28,6 +28,7 @@
 //! soft_penalty = 1000.0     # optional: the soft bound's penalty weight, > 0
 //! reference = [0.0, 0.0, 3.141592653589793, 0.0]  # optional, default upright
 //! rk4_substeps = 1          # optional: RK4 substeps per interval in the prediction, >= 1
+//! mode = "rti"              # optional: "rti" (real-time iteration) or "sqp" (to convergence)
 //!
 //! [plant]
 //! model = "full"            # "full" (inertia tensors) or "simplified"
@@ -110,11 +111,20 @@ impl std::error::Error for ScenarioError {}
 
 /// Which terminal cost the NMPC uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum TerminalCost {
+pub enum TerminalKind {
     /// None (the seed's eq. 22).
     None,
     /// The discrete LQR cost-to-go at the upright point (the working default, issue 3).
     Lqr,
+}
+
+/// Which NMPC iteration runs at each sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IterationMode {
+    /// Real-time iteration (one QP per sample, prepared before the measurement).
+    Rti,
+    /// SQP to convergence at every sample.
+    Sqp,
 }
 
 /// How the seed's "du = 0.01 N m" is read (ERRATA.md).
@@ -149,7 +159,7 @@ pub enum ModelKind {
 
 /// Controller settings of a scenario.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ControllerSettings {
+pub struct ControllerConfig {
     /// Sample time Ts [s].
     pub ts: f64,
     /// Prediction horizon Hp [samples].
@@ -165,7 +175,7 @@ pub struct ControllerSettings {
     /// Hard bound on |du| per sample, if any.
     pub du_max: Option<f64>,
     /// Terminal cost.
-    pub terminal_cost: TerminalCost,
+    pub terminal_cost: TerminalKind,
     /// |u| <= u_max, if any.
     pub u_max: Option<f64>,
     /// |theta1_dot| <= theta1_dot_max, if any.
@@ -176,6 +186,8 @@ pub struct ControllerSettings {
     pub reference: [f64; 4],
     /// RK4 substeps per prediction interval (`None`: the controller's default).
     pub rk4_substeps: Option<usize>,
+    /// RTI or SQP to convergence (`None`: the controller's default).
+    pub mode: Option<IterationMode>,
 }
 
 /// One parameter override of the plant model, kept with its place for later checks.
@@ -256,7 +268,7 @@ pub struct Scenario {
     /// Initial plant state.
     pub initial_state: [f64; 4],
     /// The controller.
-    pub controller: ControllerSettings,
+    pub controller: ControllerConfig,
     /// The plant.
     pub plant: PlantConfig,
     /// The disturbance.
@@ -361,8 +373,8 @@ impl Scenario {
         )?;
         let (terminal_text, terminal_span) = c.required_string("terminal_cost")?;
         let terminal_cost = match terminal_text.as_str() {
-            "lqr" => TerminalCost::Lqr,
-            "none" => TerminalCost::None,
+            "lqr" => TerminalKind::Lqr,
+            "none" => TerminalKind::None,
             other => {
                 return Err(c.invalid(
                     "terminal_cost",
@@ -401,8 +413,20 @@ impl Scenario {
                 Some(n)
             }
         };
+        let mode = match c.string("mode")? {
+            None => None,
+            Some((m, _)) if m == "rti" => Some(IterationMode::Rti),
+            Some((m, _)) if m == "sqp" => Some(IterationMode::Sqp),
+            Some((other, span)) => {
+                return Err(c.invalid(
+                    "mode",
+                    &span,
+                    format!("expected \"rti\" or \"sqp\", found \"{other}\""),
+                ))
+            }
+        };
         c.finish()?;
-        let controller = ControllerSettings {
+        let controller = ControllerConfig {
             ts,
             hp,
             hc,
@@ -416,6 +440,7 @@ impl Scenario {
             theta1_dot_bound,
             reference,
             rk4_substeps,
+            mode,
         };
 
         // [plant]
@@ -580,7 +605,7 @@ impl Scenario {
     pub fn with_seed_settings(&self) -> Scenario {
         let mut s = self.clone();
         s.controller.hc = 2.min(s.controller.hp);
-        s.controller.terminal_cost = TerminalCost::None;
+        s.controller.terminal_cost = TerminalKind::None;
         s.controller.du_reading = DuReading::Weight;
         s.controller.r = 0.01;
         s.controller.du_max = None;

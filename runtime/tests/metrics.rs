@@ -1,7 +1,7 @@
 //! Summary metrics on hand-built logs whose answers are worked out by hand.
 
 use runtime::log::{ClosedLoopLog, LogRow};
-use runtime::metrics::{compute, markdown_table, upright_error, Bounds, MetricsContext};
+use runtime::metrics::{compute, markdown_table, upright_error, Limits, MetricsContext};
 use std::f64::consts::PI;
 
 fn row(t: f64, theta0: f64, theta1: f64, theta1_dot: f64, u: f64, solve_us: f64) -> LogRow {
@@ -46,7 +46,7 @@ fn swing_up_settling_overshoot_inputs_violations_energy_solver_times() {
         .collect();
     rows[9].ok = false;
     let log = ClosedLoopLog { ts: 0.1, rows };
-    let bounds = Bounds {
+    let bounds = Limits {
         u_max: Some(0.25),
         du_max: Some(0.3),
         theta1_dot_max: Some(14.5),
@@ -104,7 +104,7 @@ fn a_run_that_never_swings_up_says_so() {
     assert_eq!(m.rms_after_settling, None);
     // No bound given: nothing counted.
     assert_eq!(m.u_violations.count, 0);
-    let table = markdown_table(&[("stuck".into(), Bounds::default(), m)]);
+    let table = markdown_table(&[("stuck".into(), Limits::default(), m)]);
     assert!(table.contains("| stuck | never | never | - |"), "{table}");
 }
 
@@ -159,8 +159,8 @@ fn markdown_table_rows_have_as_many_cells_as_the_header() {
         .collect();
     let m = compute(&ClosedLoopLog { ts: 0.1, rows }, &MetricsContext::default());
     let table = markdown_table(&[
-        ("a".into(), Bounds::default(), m.clone()),
-        ("b".into(), Bounds::default(), m),
+        ("a".into(), Limits::default(), m.clone()),
+        ("b".into(), Limits::default(), m),
     ]);
     let lines: Vec<&str> = table.lines().collect();
     assert_eq!(lines.len(), 4);
@@ -176,7 +176,7 @@ fn theta1_dot_is_checked_at_the_plants_resolution() {
         .collect();
     rows[3].peak_abs_theta1_dot = 14.8;
     let ctx = MetricsContext {
-        bounds: Bounds {
+        bounds: Limits {
             theta1_dot_max: Some(14.5),
             ..Default::default()
         },

@@ -2,7 +2,8 @@
 //! kind of mistake is refused with a message naming the file, the key and the line.
 
 use runtime::scenario::{
-    BoundKind, DuReading, ModelKind, Scenario, ScenarioError, ScenarioErrorKind, TerminalCost,
+    BoundKind, DuReading, IterationMode, ModelKind, Scenario, ScenarioError, ScenarioErrorKind,
+    TerminalKind,
 };
 
 const DIR: &str = "../scenarios";
@@ -38,7 +39,7 @@ fn shipped_scenarios_carry_the_seeds_settings_cumulatively() {
             (c.r, c.du_reading, c.du_max),
             (0.01, DuReading::Weight, None)
         );
-        assert_eq!(c.terminal_cost, TerminalCost::Lqr);
+        assert_eq!(c.terminal_cost, TerminalKind::Lqr);
         assert_eq!(c.u_max, u_max, "{name}");
         assert_eq!(c.theta1_dot_max, th1d, "{name}");
         assert_eq!(c.theta1_dot_bound, BoundKind::Hard);
@@ -58,7 +59,7 @@ fn shipped_scenarios_carry_the_seeds_settings_cumulatively() {
         let seed = s.with_seed_settings();
         assert_eq!(
             (seed.controller.hc, seed.controller.terminal_cost),
-            (2, TerminalCost::None)
+            (2, TerminalKind::None)
         );
     }
 }
@@ -257,6 +258,16 @@ fn missing_key_and_bad_choice_are_refused() {
         10,
         "needs `du_max`",
     );
+    let e = refuse(&with("hc = 2\n", "hc = 2\nmode = \"fast\"\n"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.mode",
+        8,
+        "expected \"rti\" or \"sqp\"",
+    );
+    let s = Scenario::parse(&with("hc = 2\n", "hc = 2\nmode = \"sqp\"\n"), "good.toml").unwrap();
+    assert_eq!(s.controller.mode, Some(IterationMode::Sqp));
 }
 
 #[test]
