@@ -298,3 +298,26 @@ pub fn markdown_table(runs: &[(String, Limits, Metrics)]) -> String {
     }
     out
 }
+
+/// The whole `results/summary.md`: a heading, [`markdown_table`], and the definitions of the
+/// columns (the module docs, in short).
+pub fn summary_document(runs: &[(String, Limits, Metrics)]) -> String {
+    let mut out = String::from("# Closed-loop summary\n\n");
+    out.push_str(&markdown_table(runs));
+    out.push_str(
+        "\nDefinitions (from the plant's true state at each controller sample; e = theta1 - pi \
+taken to the nearest upright branch):\n\n\
+- swing-up: first time from which |e| < 0.1 rad holds until the end (or until the pulse);\n\
+- settling: the same with |e| < 0.05 rad;\n\
+- overshoot: how far theta1 passes the upright on its first crossing;\n\
+- pulse peak / recovery: max |e| from the pulse's start, and the time from its start until \
+|e| < 0.05 rad for good;\n\
+- du = u(k) - u(k-1) with u(-1) = 0; theta1_dot at the plant's integration steps;\n\
+- violations: samples beyond a bound by more than 1e-9 (count, worst excess); - where the \
+scenario has no such bound;\n\
+- input energy: sum u^2 Ts; steady theta0 error: mean of theta0 over the last 2 s;\n\
+- RMS after settling: RMS of e from the settling time (else the swing-up time) to the end;\n\
+- solve: the controller's wall time per step; failed steps: steps whose status was not ok.\n",
+    );
+    out
+}

@@ -1,7 +1,9 @@
 //! Summary metrics on hand-built logs whose answers are worked out by hand.
 
 use runtime::log::{ClosedLoopLog, LogRow};
-use runtime::metrics::{compute, markdown_table, upright_error, Limits, MetricsContext};
+use runtime::metrics::{
+    compute, markdown_table, summary_document, upright_error, Limits, MetricsContext,
+};
 use std::f64::consts::PI;
 
 fn row(t: f64, theta0: f64, theta1: f64, theta1_dot: f64, u: f64, solve_us: f64) -> LogRow {
@@ -166,6 +168,19 @@ fn markdown_table_rows_have_as_many_cells_as_the_header() {
     assert_eq!(lines.len(), 4);
     let cells = |l: &str| l.matches('|').count();
     assert!(lines.iter().all(|l| cells(l) == cells(lines[0])), "{table}");
+    let doc = summary_document(&[(
+        "a".into(),
+        Limits::default(),
+        compute(&ClosedLoopLog::default(), &MetricsContext::default()),
+    )]);
+    assert!(
+        doc.starts_with("# Closed-loop summary\n\n| scenario |"),
+        "{doc}"
+    );
+    assert!(
+        doc.contains("- settling: the same with |e| < 0.05 rad;"),
+        "{doc}"
+    );
 }
 
 #[test]
