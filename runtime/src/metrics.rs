@@ -26,7 +26,8 @@
 //! - **input energy**: `sum u_k^2 Ts` [N^2 m^2 s];
 //! - **steady-state theta0 error**: the mean of `theta0 - r0` over the last 2 s of the run;
 //! - **RMS after settling**: the RMS of `e` from the settling time (or, if it never settles, the
-//!   swing-up time) to the end of the run, the disturbance response included;
+//!   swing-up time) to the end of the run, leaving out the disturbance's response (from the
+//!   pulse's start until its recovery time; to the end if it never recovers);
 //! - **solver time**: median and max of the per-step solve times; and the number of steps whose
 //!   status was not ok.
 
@@ -213,9 +214,20 @@ pub fn compute(log: &ClosedLoopLog, ctx: &MetricsContext) -> Metrics {
         .collect();
     let steady_state_theta0_error = tail.iter().sum::<f64>() / tail.len() as f64;
 
-    let rms_after_settling = settle.or(swing_up).map(|k| {
-        let tail = &e[k..];
-        (tail.iter().map(|v| v * v).sum::<f64>() / tail.len() as f64).sqrt()
+    // The disturbance's response (from its start until it has recovered) is left out: it is
+    // reported by the peak and recovery columns.
+    let excluded = |i: usize| match (ctx.disturbance_start, recovery_time) {
+        (Some(ts), Some(rec)) => t[i] >= ts && t[i] < ts + rec,
+        (Some(ts), None) => t[i] >= ts,
+        _ => false,
+    };
+    let rms_after_settling = settle.or(swing_up).and_then(|k| {
+        let kept: Vec<f64> = (k..e.len())
+            .filter(|&i| !excluded(i))
+            .map(|i| e[i])
+            .collect();
+        (!kept.is_empty())
+            .then(|| (kept.iter().map(|v| v * v).sum::<f64>() / kept.len() as f64).sqrt())
     });
 
     let solve: Vec<f64> = rows.iter().map(|r| r.solve_us).collect();
@@ -316,7 +328,8 @@ taken to the nearest upright branch):\n\n\
 - violations: samples beyond a bound by more than 1e-9 (count, worst excess); - where the \
 scenario has no such bound;\n\
 - input energy: sum u^2 Ts; steady theta0 error: mean of theta0 over the last 2 s;\n\
-- RMS after settling: RMS of e from the settling time (else the swing-up time) to the end;\n\
+- RMS after settling: RMS of e from the settling time (else the swing-up time) to the end, \
+without the pulse's response (start to recovery);\n\
 - solve: the controller's wall time per step; failed steps: steps whose status was not ok.\n",
     );
     out

@@ -144,6 +144,10 @@ fn disturbance_peak_recovery_and_steady_state_theta0() {
     assert!((m.recovery_time.unwrap() - 0.2).abs() < 1e-9);
     // Last 2 s: theta0 = 0.005.
     assert!(close(m.steady_state_theta0_error, 0.005));
+    // RMS after settling leaves out the pulse's response (t in [1.0, 1.2)): 20 samples of 0
+    // before it, then 0.04 once and 0.01 for 55 samples.
+    let rms = ((0.04f64.powi(2) + 55.0 * 0.01f64.powi(2)) / 76.0).sqrt();
+    assert!(close(m.rms_after_settling.unwrap(), rms), "{m:?}");
 }
 
 #[test]
