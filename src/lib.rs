@@ -3,7 +3,8 @@
 //! - [`model_spec`]: the symbolic engine (expression graph, spec files, Euler-Lagrange, emission);
 //! - [`generated`]: the Furuta models (and a cart-pole) generated at build time;
 //! - [`runtime`]: RK4 with sensitivities, the multiple-shooting Gauss-Newton NMPC, plant, estimator;
-//! - [`plot`]: figures of closed-loop runs (SVG and PNG, no system fonts needed).
+//! - [`plot`]: figures of closed-loop runs (SVG and PNG, no system fonts needed);
+//! - [`report`]: the files of a run (CSV, figures) and `summary.md`.
 #![warn(missing_docs)]
 
 pub use generated;
@@ -13,3 +14,4 @@ pub use runtime;
 pub mod cli;
 pub mod eval;
 pub mod plot;
+pub mod report;
