@@ -39,6 +39,12 @@
 //! [`OcpDefinition::furuta_default`]: `Ts = 0.05 s`, `Hp = Hc = 10`, `Q = Q3`, `R = 0.01`,
 //! `|u| <= 0.35 N m`, LQR terminal cost, 2 RK4 substeps per interval.
 //! [`OcpDefinition::seed_exact`]: the seed's `Hc = 2` without terminal cost.
+//!
+//! # Closed loop
+//!
+//! [`plant`] (full model, fine RK4, zero-order hold, disturbances, sensor noise), [`estimator`]
+//! (EKF with an augmented disturbance state), [`scenario`] (the seed's simulations as files),
+//! [`closed_loop`], [`log`] and [`metrics`]; [`open_loop`] for `furuta plant`.
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 
@@ -49,6 +55,15 @@ pub mod lqr;
 pub mod problem;
 pub mod qp;
 pub mod sqp;
+
+// The closed loop around the NMPC: plant, estimator, scenarios, logs and metrics.
+pub mod closed_loop;
+pub mod estimator;
+pub mod log;
+pub mod metrics;
+pub mod open_loop;
+pub mod plant;
+pub mod scenario;
 
 pub use controller::{
     ControllerSettings, FallbackReason, NmpcController, SolveMode, StepOutcome, StepReport,

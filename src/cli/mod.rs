@@ -5,6 +5,7 @@ use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 
 mod eval_cmd;
+mod plant_cmd;
 
 /// Lagrangian -> exact straight-line dynamics, and an NMPC that swings up a Furuta pendulum.
 #[derive(Parser, Debug)]
@@ -36,6 +37,25 @@ enum Command {
         #[arg(long)]
         spec: Option<PathBuf>,
     },
+    /// Simulate the plant (full model, the spec's parameters) open loop under an input table;
+    /// CSV t,theta0,theta0_dot,theta1,theta1_dot,tau1,tau2,energy at every integration step.
+    Plant {
+        /// Initial state theta0,theta0_dot,theta1,theta1_dot [rad, rad/s].
+        #[arg(long, allow_hyphen_values = true, value_name = "a,b,c,d")]
+        x0: String,
+        /// Input table with columns t,tau1,tau2; each row's values held until the next row's time.
+        #[arg(long, value_name = "FILE.csv")]
+        input: PathBuf,
+        /// Simulated time [s].
+        #[arg(long, value_name = "T")]
+        duration: f64,
+        /// Largest RK4 step [s].
+        #[arg(long, default_value_t = 0.001, value_name = "h")]
+        dt: f64,
+        /// Write the CSV here (whole or not at all) instead of standard output.
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
 }
 
 /// Runs the command line; returns the process exit code.
@@ -55,6 +75,13 @@ pub fn main() -> i32 {
                 stderr.lock(),
             )
         }
+        Some(Command::Plant {
+            x0,
+            input,
+            duration,
+            dt,
+            out,
+        }) => plant_cmd::run(&x0, &input, duration, dt, out.as_deref()),
         None => {
             println!("{}", summary_of_models());
             0
