@@ -64,6 +64,7 @@ pub mod metrics;
 pub mod open_loop;
 pub mod plant;
 pub mod scenario;
+pub mod scenario_nmpc;
 
 pub use controller::{
     ControllerSettings, FallbackReason, NmpcController, SolveMode, StepOutcome, StepReport,

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 mod eval_cmd;
 mod plant_cmd;
+pub mod sim_cmd;
 
 /// Lagrangian -> exact straight-line dynamics, and an NMPC that swings up a Furuta pendulum.
 #[derive(Parser, Debug)]
@@ -56,6 +57,35 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
     },
+    /// Run one scenario's closed loop: CSV, state and input plots (SVG and PNG) in DIR.
+    Simulate {
+        /// The scenario file, e.g. scenarios/6.4-disturbance.toml.
+        scenario: PathBuf,
+        /// Output directory.
+        #[arg(long, default_value = "results", value_name = "DIR")]
+        out: PathBuf,
+        /// Use the seed's exact controller settings (Hc = 2, no terminal cost).
+        #[arg(long)]
+        seed_settings: bool,
+    },
+    /// Run every scenario (working and seed settings) into DIR with plots and summary.md.
+    RunAll {
+        /// Directory of scenario files.
+        #[arg(long, default_value = "scenarios", value_name = "DIR")]
+        scenarios: PathBuf,
+        /// Output directory.
+        #[arg(long, default_value = "results", value_name = "DIR")]
+        out: PathBuf,
+        /// Skip the search for the largest rejected pulse.
+        #[arg(long)]
+        no_pulse_search: bool,
+    },
+    /// Run a scenario's controller and estimator against an outside plant: JSON lines
+    /// {"t":number,"y":[4 numbers]} on stdin, {"u":number,"status":"...","solve_us":number} out.
+    Control {
+        /// The scenario file.
+        scenario: PathBuf,
+    },
 }
 
 /// Runs the command line; returns the process exit code.
@@ -82,45 +112,27 @@ pub fn main() -> i32 {
             dt,
             out,
         }) => plant_cmd::run(&x0, &input, duration, dt, out.as_deref()),
-        None => {
-            println!("{}", summary_of_models());
-            0
+        Some(Command::Simulate {
+            scenario,
+            out,
+            seed_settings,
+        }) => sim_cmd::simulate(&scenario, &out, seed_settings),
+        Some(Command::RunAll {
+            scenarios,
+            out,
+            no_pulse_search,
+        }) => sim_cmd::run_all(&scenarios, &out, !no_pulse_search),
+        Some(Command::Control { scenario }) => {
+            let stdin = std::io::stdin();
+            sim_cmd::control(
+                &scenario,
+                stdin.lock(),
+                std::io::stdout().lock(),
+                std::io::stderr().lock(),
+            )
         }
+        None => sim_cmd::run_all(Path::new("scenarios"), Path::new("results"), true),
     }
-}
-
-fn summary_of_models() -> String {
-    use generated::furuta_simplified as fs;
-    let x = [0.0, 0.0, std::f64::consts::PI, 0.0];
-    let j = fs::dynamics_jacobians(&x, &[0.0], &[0.0]);
-    format!(
-        "furuta: generated simplified model at the upright point x = {x:?}\n  xdot = {:?}\n  dfdx = {:?}\n  dfdu = {:?}",
-        j.xdot, j.dfdx, j.dfdu
-    )
-}
-
-/// Writes `contents` to `path` whole or not at all: a temporary file in the same directory,
-/// then a rename.
-pub fn write_atomically(path: &Path, contents: &[u8]) -> std::io::Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_else(|| "out".into());
-    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(contents)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
 }
 
 fn codegen(spec: &Path, out: Option<&Path>, no_std: bool) -> i32 {
@@ -141,7 +153,7 @@ fn codegen(spec: &Path, out: Option<&Path>, no_std: bool) -> i32 {
     };
     let text = model_spec::standalone_file(&model, &opts, no_std);
     match out {
-        Some(path) => match write_atomically(path, text.as_bytes()) {
+        Some(path) => match runtime::log::write_atomic(path, text.as_bytes()) {
             Ok(()) => 0,
             Err(e) => {
                 eprintln!("{}: cannot write: {e}", path.display());

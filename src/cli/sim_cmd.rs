@@ -1,0 +1,343 @@
+//! `furuta simulate`, `furuta run-all` (also `furuta` with no subcommand) and `furuta control`.
+
+use crate::report::{write_comparison, write_run, write_summary};
+use runtime::closed_loop::{estimator_from_scenario, metrics_context, run, Controller};
+use runtime::log::ClosedLoopLog;
+use runtime::metrics::{Limits, Metrics};
+use runtime::scenario::Scenario;
+use runtime::scenario_nmpc::ScenarioNmpc;
+use serde_json::{json, Value};
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// One finished run: its scenario, log and metrics.
+pub struct Run {
+    /// The scenario (with the settings actually used).
+    pub scenario: Scenario,
+    /// The closed-loop log.
+    pub log: ClosedLoopLog,
+    /// Its summary.
+    pub metrics: Metrics,
+}
+
+/// Runs one scenario's closed loop (no files written), showing progress on stderr when
+/// `progress` is set.
+pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, String> {
+    let mut controller = ScenarioNmpc::new(scenario)
+        .map_err(|e| format!("{}: controller: {e}", scenario.file.display()))?;
+    let started = Instant::now();
+    let name = scenario.name.clone();
+    let log = run(scenario, &mut controller, |k, n| {
+        if progress && (k % 100 == 0 || k == n) {
+            eprint!(
+                "\r  {name}: {:>5.1} s of {:.1} s simulated",
+                k as f64 * scenario.controller.ts,
+                n as f64 * scenario.controller.ts
+            );
+            if k == n {
+                eprintln!("  ({:.2} s wall)", started.elapsed().as_secs_f64());
+            }
+        }
+    })
+    .map_err(|e| format!("{}: {e}", scenario.file.display()))?;
+    let metrics = runtime::metrics::compute(&log, &metrics_context(scenario));
+    Ok(Run {
+        scenario: scenario.clone(),
+        log,
+        metrics,
+    })
+}
+
+fn limits(s: &Scenario) -> Limits {
+    metrics_context(s).bounds
+}
+
+/// `furuta simulate SCENARIO [--out DIR] [--seed-settings]`.
+pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
+    let scenario = match Scenario::load(path) {
+        Ok(s) if seed_settings => s.with_seed_settings(),
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("{e}");
+            return 1;
+        }
+    };
+    let r = match simulate_scenario(&scenario, true) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("{e}");
+            return 1;
+        }
+    };
+    match write_run(out, &r.scenario, &r.log) {
+        Ok(m) => {
+            println!(
+                "{}",
+                runtime::metrics::markdown_table(&[(
+                    r.scenario.name.clone(),
+                    limits(&r.scenario),
+                    m
+                )])
+            );
+            println!(
+                "wrote {}",
+                out.join(format!("{}.csv", r.scenario.name)).display()
+            );
+            0
+        }
+        Err(e) => {
+            eprintln!("{e}");
+            1
+        }
+    }
+}
+
+/// The scenario files of a directory, sorted by name.
+fn scenario_files(dir: &Path) -> Result<Vec<PathBuf>, String> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| format!("{}: cannot read the scenario directory: {e}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    v.sort();
+    if v.is_empty() {
+        return Err(format!("{}: no scenario files (*.toml)", dir.display()));
+    }
+    Ok(v)
+}
+
+/// The largest pulse magnitude (same start and duration as the scenario's pulse) after which
+/// the pendulum is back within 0.05 rad of upright within 2 s and stays, by bisection.
+pub fn largest_rejected_pulse(base: &Scenario) -> Option<(f64, f64)> {
+    let pulse = base.disturbance.pulse?;
+    let rejects = |magnitude: f64| -> bool {
+        let mut s = base.clone();
+        s.disturbance.pulse = Some(runtime::scenario::Pulse { magnitude, ..pulse });
+        // Enough time after the pulse to see recovery (or a fall).
+        s.duration = (pulse.start + pulse.duration + 4.0).min(base.duration);
+        match simulate_scenario(&s, false) {
+            Ok(r) => {
+                r.metrics.recovery_time.is_some_and(|t| t <= 2.0) && r.metrics.failed_steps == 0
+            }
+            Err(_) => false,
+        }
+    };
+    let (mut lo, mut hi) = (pulse.magnitude.abs(), pulse.magnitude.abs() * 2.0);
+    if !rejects(lo) {
+        return Some((0.0, lo));
+    }
+    while rejects(hi) {
+        lo = hi;
+        hi *= 2.0;
+        if hi > 10.0 {
+            return Some((lo, f64::INFINITY));
+        }
+    }
+    for _ in 0..6 {
+        let mid = 0.5 * (lo + hi);
+        if rejects(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Some((lo, hi))
+}
+
+/// `furuta run-all`: every scenario of `scenarios` (working settings and the seed's exact
+/// settings), the 6.3 comparison figure, the largest rejected pulse, and `summary.md`.
+pub fn run_all(scenarios: &Path, out: &Path, pulse_search: bool) -> i32 {
+    let files = match scenario_files(scenarios) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("{e}");
+            return 1;
+        }
+    };
+    // Read every file first: a bad file is refused before anything runs.
+    let mut loaded = Vec::new();
+    for f in &files {
+        match Scenario::load(f) {
+            Ok(s) => loaded.push(s),
+            Err(e) => {
+                eprintln!("{e}");
+                return 1;
+            }
+        }
+    }
+    let started = Instant::now();
+    let total = loaded.len() * 2;
+    let mut runs: Vec<Run> = Vec::new();
+    for (i, s) in loaded
+        .iter()
+        .flat_map(|s| [s.clone(), s.with_seed_settings()])
+        .enumerate()
+    {
+        eprintln!("[{}/{total}] {}", i + 1, s.name);
+        match simulate_scenario(&s, true) {
+            Ok(r) => runs.push(r),
+            Err(e) => {
+                eprintln!("{e}");
+                return 1;
+            }
+        }
+    }
+    let mut rows = Vec::new();
+    for r in &runs {
+        match write_run(out, &r.scenario, &r.log) {
+            Ok(m) => rows.push((r.scenario.name.clone(), limits(&r.scenario), m)),
+            Err(e) => {
+                eprintln!("{e}");
+                return 1;
+            }
+        }
+    }
+    let pair: Vec<(&str, &Scenario, &ClosedLoopLog)> = runs
+        .iter()
+        .filter(|r| r.scenario.name.starts_with("6.3-") && !r.scenario.name.ends_with("-seed"))
+        .map(|r| (r.scenario.name.as_str(), &r.scenario, &r.log))
+        .collect();
+    if pair.len() >= 2 {
+        if let Err(e) = write_comparison(out, "6.3-comparison", &pair) {
+            eprintln!("{e}");
+            return 1;
+        }
+    }
+    let mut extra = String::new();
+    if pulse_search {
+        if let Some(base) = loaded
+            .iter()
+            .find(|s| s.disturbance.pulse.is_some() && s.noise.is_none())
+        {
+            eprintln!("searching the largest rejected pulse on {} ...", base.name);
+            if let Some((lo, hi)) = largest_rejected_pulse(base) {
+                let p = base.disturbance.pulse.map(|p| p.duration).unwrap_or(0.0);
+                extra = format!(
+                    "\n## Largest rejected pulse\n\nOn `{}` (a {p} s pulse on the pendulum at t = {} s): rejected (back within 0.05 rad of upright within 2 s, and staying) up to {lo:.4} N m; {hi:.4} N m is not.\n",
+                    base.name,
+                    base.disturbance.pulse.map(|p| p.start).unwrap_or(0.0)
+                );
+            }
+        }
+    }
+    let text = match write_summary(out, &rows) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("{e}");
+            return 1;
+        }
+    };
+    if !extra.is_empty() {
+        let path = out.join("summary.md");
+        if let Err(e) = runtime::log::write_atomic(&path, format!("{text}{extra}").as_bytes()) {
+            eprintln!("{}: {e}", path.display());
+            return 1;
+        }
+    }
+    println!("{}", runtime::metrics::markdown_table(&rows));
+    print!("{extra}");
+    println!(
+        "\nall scenarios in {:.1} s; results in {}",
+        started.elapsed().as_secs_f64(),
+        out.display()
+    );
+    0
+}
+
+/// `furuta control SCENARIO`: the scenario's controller (and estimator) against an outside
+/// plant, one JSON line per sample on stdin, one answer line per sample on stdout.
+pub fn control<R: BufRead, W: Write, E: Write>(
+    path: &Path,
+    input: R,
+    mut out: W,
+    mut err: E,
+) -> i32 {
+    let scenario = match Scenario::load(path) {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = writeln!(err, "{e}");
+            return 1;
+        }
+    };
+    let mut controller = match ScenarioNmpc::new(&scenario) {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = writeln!(err, "{}: controller: {e}", scenario.file.display());
+            return 1;
+        }
+    };
+    let mut estimator = None;
+    let mut u_prev = 0.0f64;
+    let u_max = scenario.controller.u_max.unwrap_or(f64::INFINITY);
+    for (i, line) in input.lines().enumerate() {
+        let Ok(line) = line else { break };
+        if line.trim().is_empty() {
+            continue;
+        }
+        let started = Instant::now();
+        let answer = match parse_sample(&line) {
+            Ok((t, y)) => {
+                let est = estimator.get_or_insert_with(|| estimator_from_scenario(&scenario, y));
+                let (x, d) = match est {
+                    Ok(e) => match e.update(&y) {
+                        Ok(v) => (v.x, v.d[0]),
+                        Err(_) => (y, 0.0),
+                    },
+                    Err(_) => (y, 0.0),
+                };
+                let o = controller.step(t, &x, d);
+                if let Ok(e) = est {
+                    let _ = e.predict(&[o.u]);
+                }
+                u_prev = o.u;
+                json!({"u": o.u, "status": o.status, "solve_us": started.elapsed().as_secs_f64() * 1e6})
+            }
+            Err(msg) => {
+                // The previous plan's next input, bounded; the estimator is not advanced.
+                let planned = controller
+                    .controller()
+                    .planned_inputs()
+                    .get(1)
+                    .map(|u| u[0])
+                    .unwrap_or(u_prev);
+                let u = if planned.is_finite() {
+                    planned.clamp(-u_max, u_max)
+                } else {
+                    0.0
+                };
+                json!({"u": u, "status": format!("bad_input_line_{}: {msg}", i + 1), "solve_us": started.elapsed().as_secs_f64() * 1e6})
+            }
+        };
+        if writeln!(out, "{answer}").and_then(|_| out.flush()).is_err() {
+            return 1;
+        }
+    }
+    0
+}
+
+fn parse_sample(line: &str) -> Result<(f64, [f64; 4]), String> {
+    let v: Value = serde_json::from_str(line).map_err(|e| format!("not valid JSON: {e}"))?;
+    let t = v
+        .get("t")
+        .and_then(Value::as_f64)
+        .ok_or("missing or non-numeric `t`")?;
+    let y = v
+        .get("y")
+        .and_then(Value::as_array)
+        .ok_or("missing `y` (4 numbers)")?;
+    if y.len() != 4 {
+        return Err(format!("`y` has {} values, expected 4", y.len()));
+    }
+    let mut out = [0.0; 4];
+    for (k, e) in y.iter().enumerate() {
+        out[k] = e
+            .as_f64()
+            .filter(|v| v.is_finite())
+            .ok_or(format!("`y[{k}]` is not a finite number"))?;
+    }
+    if !t.is_finite() {
+        return Err("`t` is not finite".into());
+    }
+    Ok((t, out))
+}
