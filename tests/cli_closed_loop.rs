@@ -1,0 +1,228 @@
+//! `furuta simulate`, `furuta run-all` and `furuta control` end to end: the files they write
+//! (whole CSVs with the documented columns, valid PNGs, SVGs, summary.md), and `control`'s
+//! answers to good and bad lines.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+fn furuta() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_furuta"))
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("furuta-loop-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn scenario(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenarios")
+        .join(name)
+}
+
+/// A copy of a shipped scenario with a shorter duration, in `dir`.
+fn short_copy(dir: &Path, name: &str, duration: f64) -> PathBuf {
+    let text = std::fs::read_to_string(scenario(name)).unwrap();
+    let text = text.replace("duration = 20.0", &format!("duration = {duration}"));
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Width and height from a PNG's IHDR, after checking the signature.
+fn png_size(path: &Path) -> (u32, u32) {
+    let b = std::fs::read(path).unwrap();
+    assert_eq!(
+        &b[..8],
+        b"\x89PNG\r\n\x1a\n",
+        "{} is not a PNG",
+        path.display()
+    );
+    assert_eq!(&b[12..16], b"IHDR");
+    let be = |i: usize| u32::from_be_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+    (be(16), be(20))
+}
+
+#[test]
+fn simulate_writes_the_csv_and_the_figures() {
+    let dir = temp_dir("simulate");
+    let sc = short_copy(&dir, "6.4-disturbance.toml", 11.0);
+    let out = dir.join("out");
+    let o = furuta()
+        .arg("simulate")
+        .arg(&sc)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(out.join("6.4-disturbance.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(
+        &header[..7],
+        &[
+            "t",
+            "theta0",
+            "theta0_dot",
+            "theta1",
+            "theta1_dot",
+            "u",
+            "tau2"
+        ]
+    );
+    for col in ["status", "solve_us"] {
+        assert!(header.contains(&col), "missing column {col}: {header:?}");
+    }
+    let rows: Vec<Vec<String>> = lines
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    assert_eq!(rows.len(), 220, "one row per 50 ms sample over 11 s");
+    assert!(rows.iter().all(|r| r.len() == header.len()));
+    // The pulse of 6.4 is in the tau2 column at t = 10 s, and nowhere else.
+    let tau2: Vec<(f64, f64)> = rows
+        .iter()
+        .map(|r| (r[0].parse().unwrap(), r[6].parse().unwrap()))
+        .collect();
+    assert!(tau2
+        .iter()
+        .all(|&(t, d)| if (10.0..10.1 - 1e-9).contains(&t) {
+            d == 0.01
+        } else {
+            d == 0.0
+        }));
+    // The bound |u| <= 0.35 holds in every row.
+    assert!(rows
+        .iter()
+        .all(|r| r[5].parse::<f64>().unwrap().abs() <= 0.35 + 1e-12));
+    for fig in ["6.4-disturbance-states", "6.4-disturbance-input"] {
+        let (w, h) = png_size(&out.join(format!("{fig}.png")));
+        assert!(w >= 400 && h >= 300, "{fig}: {w}x{h}");
+        let svg = std::fs::read_to_string(out.join(format!("{fig}.svg"))).unwrap();
+        assert!(
+            svg.starts_with("<svg") || svg.starts_with("<?xml"),
+            "{fig}.svg"
+        );
+    }
+    // No temporary files left behind.
+    assert!(std::fs::read_dir(&out).unwrap().all(|e| !e
+        .unwrap()
+        .file_name()
+        .to_string_lossy()
+        .ends_with(".tmp")));
+}
+
+#[test]
+fn a_bad_scenario_is_refused_before_anything_runs() {
+    let dir = temp_dir("bad");
+    let text = std::fs::read_to_string(scenario("6.2-input-bounds.toml"))
+        .unwrap()
+        .replace("hc = 10", "hc = 12");
+    std::fs::write(dir.join("6.2-input-bounds.toml"), text).unwrap();
+    std::fs::copy(
+        scenario("6.1-no-input-bounds.toml"),
+        dir.join("6.1-no-input-bounds.toml"),
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let o = furuta()
+        .args(["run-all", "--no-pulse-search", "--scenarios"])
+        .arg(&dir)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("6.2-input-bounds.toml:") && err.contains("controller.hc"),
+        "{err}"
+    );
+    assert!(!out.exists(), "nothing ran, nothing was written");
+}
+
+#[test]
+fn run_all_writes_every_run_and_the_summary() {
+    let dir = temp_dir("runall");
+    let scenarios = dir.join("scenarios");
+    std::fs::create_dir_all(&scenarios).unwrap();
+    short_copy(&scenarios, "6.3-q2.toml", 3.0);
+    short_copy(&scenarios, "6.3-q3.toml", 3.0);
+    let out = dir.join("results");
+    let o = furuta()
+        .args(["run-all", "--no-pulse-search", "--scenarios"])
+        .arg(&scenarios)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    for name in ["6.3-q2", "6.3-q3", "6.3-q2-seed", "6.3-q3-seed"] {
+        assert!(
+            summary.contains(&format!("| {name} |")),
+            "{name} missing from summary.md"
+        );
+        assert!(out.join(format!("{name}.csv")).exists());
+        png_size(&out.join(format!("{name}-states.png")));
+    }
+    png_size(&out.join("6.3-comparison-states.png"));
+    png_size(&out.join("6.3-comparison-input.png"));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("| scenario |"), "{stdout}");
+}
+
+#[test]
+fn control_answers_every_line_and_survives_bad_ones() {
+    let mut child = furuta()
+        .arg("control")
+        .arg(scenario("6.3-q3.toml"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut input = String::new();
+    input.push_str("{\"t\":0.0,\"y\":[0,0,0,0]}\n");
+    input.push_str("{\"t\":0.05,\"y\":[0,0.1,0.02,0.3]}\n");
+    input.push_str("this is not json\n");
+    input.push_str("{\"t\":0.1,\"y\":[0,0.1]}\n");
+    input.push_str("{\"t\":0.15,\"y\":[0,0.2,0.05,null]}\n");
+    input.push_str("{\"t\":0.2,\"y\":[0.01,0.3,0.08,0.6]}\n");
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(input.as_bytes())
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let answers: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(answers.len(), 6, "one answer per line");
+    for (i, a) in answers.iter().enumerate() {
+        let u = a["u"].as_f64().unwrap();
+        assert!(u.is_finite() && u.abs() <= 0.35, "line {}: u = {u}", i + 1);
+        assert!(a["solve_us"].as_f64().unwrap() >= 0.0);
+    }
+    for (i, what) in [
+        (2usize, "not valid JSON"),
+        (3, "`y` has 2 values"),
+        (4, "`y[3]`"),
+    ] {
+        let status = answers[i]["status"].as_str().unwrap();
+        assert!(
+            status.contains(&format!("line_{}", i + 1)) && status.contains(what),
+            "{status}"
+        );
+    }
+    for i in [0usize, 1, 5] {
+        let status = answers[i]["status"].as_str().unwrap();
+        assert!(!status.contains("bad_input"), "line {}: {status}", i + 1);
+    }
+}
