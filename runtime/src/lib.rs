@@ -42,6 +42,7 @@
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 
+mod condensed;
 pub mod controller;
 pub mod discretisation;
 pub mod error;
@@ -56,5 +57,5 @@ pub use controller::{
 pub use discretisation::{rk4, rk4_with_sensitivities, Discretised};
 pub use error::{LqrError, NmpcError, OcpError};
 pub use problem::{Bounds, OcpDefinition, Softening, StateBound, TerminalCost};
-pub use qp::{QpSettings, QpStatus};
+pub use qp::{QpForm, QpSettings, QpStatus};
 pub use sqp::{SqpReport, SqpSettings, SqpSolver, SqpStatus};

@@ -23,20 +23,37 @@ use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 
+/// Which QP Clarabel solves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QpForm {
+    /// The sparse multiple-shooting QP (states and moves; banded KKT system).
+    Sparse,
+    /// The condensed QP: states eliminated by the linearised dynamics, leaving the moves and
+    /// slacks (dense, `Hc * NU + slacks` variables, inequality rows only). The step and all
+    /// multipliers are expanded back to the sparse variables, so the SQP sees no difference.
+    Condensed,
+}
+
 /// Settings of the QP solver (Clarabel).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct QpSettings {
+    /// Sparse or condensed.
+    pub form: QpForm,
     /// Interior-point iteration cap.
     pub max_iterations: u32,
     /// Absolute and relative duality-gap and feasibility tolerance.
     pub tolerance: f64,
+    /// Cap on Clarabel's iterative-refinement steps per linear solve (0 disables refinement).
+    pub refinement_steps: u32,
 }
 
 impl Default for QpSettings {
     fn default() -> Self {
         QpSettings {
+            form: QpForm::Condensed,
             max_iterations: 100,
             tolerance: 1e-9,
+            refinement_steps: 10,
         }
     }
 }
@@ -66,7 +83,7 @@ impl QpStatus {
         matches!(self, QpStatus::Solved | QpStatus::AlmostSolved)
     }
 
-    fn from_clarabel(s: SolverStatus) -> Self {
+    pub(crate) fn from_clarabel(s: SolverStatus) -> Self {
         match s {
             SolverStatus::Solved => QpStatus::Solved,
             SolverStatus::AlmostSolved => QpStatus::AlmostSolved,
@@ -217,6 +234,8 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     soft_weights: Vec<(f64, f64)>,
     settings: DefaultSettings<f64>,
     solver: Option<DefaultSolver<f64>>,
+    /// The condensed form's workspace (when `QpForm::Condensed`).
+    condensed: Option<crate::condensed::Condensed>,
     /// Whether the last solve gave a usable solution.
     pub status: QpStatus,
     /// Interior-point iterations of the last solve.
@@ -459,6 +478,8 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             .tol_gap_abs(qp.tolerance)
             .tol_gap_rel(qp.tolerance)
             .tol_feas(qp.tolerance)
+            .iterative_refinement_enable(qp.refinement_steps > 0)
+            .iterative_refinement_max_iter(qp.refinement_steps.max(1))
             .build()
             .expect("static Clarabel settings are valid");
         SparseQp {
@@ -479,6 +500,17 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             soft_weights: soft,
             settings,
             solver: None,
+            condensed: (qp.form == QpForm::Condensed).then(|| {
+                crate::condensed::Condensed::new(
+                    NX,
+                    NU,
+                    hp,
+                    hc,
+                    layout.n_var(),
+                    m_rows - n_eq,
+                    n_eq,
+                )
+            }),
             status: QpStatus::SetupFailed,
             iterations: 0,
         }
@@ -601,6 +633,23 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// Solves the QP (creating Clarabel on the first call, updating it in place after).
     pub fn solve(&mut self) -> QpStatus {
+        if let Some(c) = &mut self.condensed {
+            self.status = c.solve(
+                &crate::condensed::SparseView {
+                    p: &self.p,
+                    a: &self.a,
+                    q: &self.q,
+                    b: &self.b,
+                    idx_a: &self.idx_a,
+                    idx_b: &self.idx_b,
+                    v_offset: self.layout.v(0),
+                    hc: self.layout.hc,
+                },
+                &self.settings,
+            );
+            self.iterations = c.iterations;
+            return self.status;
+        }
         let status = match &mut self.solver {
             Some(solver) => {
                 let ok = solver.update_q(&self.q).is_ok()
@@ -649,11 +698,17 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// The primal step of the last solve.
     pub fn step(&self) -> &[f64] {
+        if let Some(c) = &self.condensed {
+            return &c.step;
+        }
         self.solver.as_ref().map_or(&[], |s| &s.solution.x)
     }
 
     /// The multipliers of the last solve (Clarabel's `z`: `P d + q + A' z = 0`).
     pub fn multipliers(&self) -> &[f64] {
+        if let Some(c) = &self.condensed {
+            return if c.has_solution { &c.z } else { &[] };
+        }
         self.solver.as_ref().map_or(&[], |s| &s.solution.z)
     }
 

@@ -398,6 +398,16 @@ where
         self.prepared
     }
 
+    /// Solves the prepared QP for `x_hat` without changing the iterate (diagnostics and
+    /// benchmarks: the QP alone). Prepares first if needed.
+    pub fn solve_qp(&mut self, x_hat: &[f64; NX]) -> QpStatus {
+        if !self.prepared {
+            self.prepare();
+        }
+        self.qp.set_initial_state(x_hat, &self.xs[0]);
+        self.qp.solve()
+    }
+
     /// RTI feedback: sets `dx(0) = x_hat - x(0)`, solves the prepared QP and takes the full
     /// step. Prepares first if needed. On failure the iterate is unchanged.
     pub fn feedback(&mut self, x_hat: &[f64; NX]) -> SqpReport {

@@ -1,0 +1,254 @@
+//! NMPC benchmarks: one RK4 interval with sensitivities, the linearisation (RTI preparation),
+//! the QP alone, the RTI feedback alone, a whole RTI step, SQP to convergence, for 1 and 4 RK4
+//! substeps, and the RTI step against the horizon (Hp = 10..80, Hc = 2 and Hc = Hp).
+//!
+//! Data: the states of a default-controller swing-up from hanging at rest (the first 2 s, 40
+//! samples), replayed in turn, so every figure is "during a swing-up", like the acados ones.
+//!
+//! `cargo bench --bench nmpc -- --warm-up-time 1 --measurement-time 3`
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use generated::furuta_simplified::Nominal;
+use runtime::{
+    rk4, rk4_with_sensitivities, ControllerSettings, NmpcController, OcpDefinition, QpForm,
+    QpSettings, SolveMode, SqpSettings, SqpSolver,
+};
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+const TS: f64 = 0.05;
+
+/// The states and inputs of a default-controller swing-up from rest (plant: the generated
+/// simplified model, 50 RK4 substeps per sample).
+fn swing_up_states() -> Vec<([f64; 4], f64)> {
+    let mut c = NmpcController::new(
+        Nominal,
+        OcpDefinition::furuta_default(),
+        ControllerSettings::furuta(),
+    )
+    .unwrap();
+    let mut x = [0.0; 4];
+    let mut out = Vec::new();
+    for _ in 0..40 {
+        let r = c.step(&x);
+        out.push((x, r.input[0]));
+        x = rk4(&Nominal, &x, &r.input, &[0.0], TS, 50);
+    }
+    out
+}
+
+fn ocp(substeps: usize, hp: usize, hc: usize) -> OcpDefinition<4, 1> {
+    OcpDefinition {
+        substeps,
+        prediction_horizon: hp,
+        control_horizon: hc,
+        ..OcpDefinition::furuta_default()
+    }
+}
+
+/// A solver warm-started along the recorded trajectory: before each timed call, it gets the
+/// next recorded state and last input, and a shift of its own previous plan.
+struct Replay {
+    solver: SqpSolver<Nominal, 4, 1, 1>,
+    states: Vec<([f64; 4], f64)>,
+    k: usize,
+}
+
+impl Replay {
+    fn new(def: OcpDefinition<4, 1>, form: QpForm, states: &[([f64; 4], f64)]) -> Self {
+        let settings = SqpSettings {
+            qp: QpSettings {
+                form,
+                ..QpSettings::default()
+            },
+            ..SqpSettings::default()
+        };
+        let mut solver = SqpSolver::new(Nominal, def, settings).unwrap();
+        solver.initialise(&states[0].0, &[0.0]);
+        let _ = solver.solve(&states[0].0);
+        Replay {
+            solver,
+            states: states.to_vec(),
+            k: 0,
+        }
+    }
+
+    /// Advance to the next recorded sample (untimed bookkeeping).
+    fn next(&mut self) -> [f64; 4] {
+        self.k = (self.k + 1) % self.states.len();
+        if self.k == 0 {
+            self.solver.initialise(&self.states[0].0, &[0.0]);
+            self.solver.set_previous_input(&[0.0]);
+            let _ = self.solver.solve(&self.states[0].0);
+            self.k = 1;
+        }
+        let (_, u_prev) = self.states[self.k - 1];
+        self.solver.set_previous_input(&[u_prev]);
+        self.solver.shift();
+        self.states[self.k].0
+    }
+}
+
+fn timed<F: FnMut(&mut Replay, [f64; 4]) -> Duration>(
+    replay: &mut Replay,
+    iters: u64,
+    mut f: F,
+) -> Duration {
+    let mut total = Duration::ZERO;
+    for _ in 0..iters {
+        let x = replay.next();
+        total += f(replay, x);
+    }
+    total
+}
+
+fn bench_interval(c: &mut Criterion) {
+    let mut g = c.benchmark_group("rk4_interval_with_sensitivities");
+    let x = [0.3, 2.0, 1.2, 8.0];
+    for substeps in [1usize, 4] {
+        g.bench_with_input(BenchmarkId::from_parameter(substeps), &substeps, |b, &n| {
+            b.iter(|| {
+                rk4_with_sensitivities(&Nominal, black_box(&x), black_box(&[0.2]), &[0.0], TS, n)
+            })
+        });
+    }
+    g.finish();
+}
+
+fn bench_parts(c: &mut Criterion) {
+    let states = swing_up_states();
+    for (substeps, form) in [
+        (1usize, QpForm::Sparse),
+        (1, QpForm::Condensed),
+        (4, QpForm::Sparse),
+        (4, QpForm::Condensed),
+    ] {
+        let mut g = c.benchmark_group(format!("hp10_hc10_substeps{substeps}_{form:?}"));
+        let def = ocp(substeps, 10, 10);
+        let mut r = Replay::new(def.clone(), form, &states);
+        g.bench_function("linearisation (prepare)", |b| {
+            b.iter_custom(|iters| {
+                timed(&mut r, iters, |r, _| {
+                    let t = Instant::now();
+                    r.solver.prepare();
+                    t.elapsed()
+                })
+            })
+        });
+        let mut r = Replay::new(def.clone(), form, &states);
+        g.bench_function("qp alone", |b| {
+            b.iter_custom(|iters| {
+                timed(&mut r, iters, |r, x| {
+                    r.solver.prepare();
+                    let t = Instant::now();
+                    black_box(r.solver.solve_qp(&x));
+                    let e = t.elapsed();
+                    let _ = r.solver.feedback(&x);
+                    e
+                })
+            })
+        });
+        let mut r = Replay::new(def.clone(), form, &states);
+        g.bench_function("rti feedback alone", |b| {
+            b.iter_custom(|iters| {
+                timed(&mut r, iters, |r, x| {
+                    r.solver.prepare();
+                    let t = Instant::now();
+                    black_box(r.solver.feedback(&x));
+                    t.elapsed()
+                })
+            })
+        });
+        let mut r = Replay::new(def.clone(), form, &states);
+        g.bench_function("rti step (prepare + feedback)", |b| {
+            b.iter_custom(|iters| {
+                timed(&mut r, iters, |r, x| {
+                    let t = Instant::now();
+                    r.solver.prepare();
+                    black_box(r.solver.feedback(&x));
+                    t.elapsed()
+                })
+            })
+        });
+        let mut r = Replay::new(def.clone(), form, &states);
+        g.bench_function("sqp to convergence", |b| {
+            b.iter_custom(|iters| {
+                timed(&mut r, iters, |r, x| {
+                    let t = Instant::now();
+                    black_box(r.solver.solve(&x));
+                    t.elapsed()
+                })
+            })
+        });
+        g.finish();
+    }
+}
+
+fn bench_horizon(c: &mut Criterion) {
+    let states = swing_up_states();
+    let mut g = c.benchmark_group("rti_step_vs_horizon");
+    for hp in [10usize, 20, 40, 80] {
+        for (label, hc, form) in [
+            ("hc2_sparse", 2usize, QpForm::Sparse),
+            ("hc2_condensed", 2, QpForm::Condensed),
+            ("hc=hp_sparse", hp, QpForm::Sparse),
+            ("hc=hp_condensed", hp, QpForm::Condensed),
+        ] {
+            let mut r = Replay::new(ocp(1, hp, hc), form, &states);
+            g.bench_function(BenchmarkId::new(label, hp), |b| {
+                b.iter_custom(|iters| {
+                    timed(&mut r, iters, |r, x| {
+                        let t = Instant::now();
+                        r.solver.prepare();
+                        black_box(r.solver.feedback(&x));
+                        t.elapsed()
+                    })
+                })
+            });
+        }
+    }
+    g.finish();
+}
+
+/// The default controller in a 20 s closed loop from hanging at rest: median / p99 / worst
+/// of the feedback (measurement to input) and of the whole step (feedback + preparation).
+fn closed_loop_worst_step(_c: &mut Criterion) {
+    for mode in [SolveMode::AdvancedStep, SolveMode::SqpToConvergence] {
+        let settings = ControllerSettings {
+            mode,
+            ..ControllerSettings::furuta()
+        };
+        let mut c =
+            NmpcController::new(Nominal, OcpDefinition::furuta_default(), settings).unwrap();
+        let mut x = [0.0; 4];
+        let (mut fb, mut total) = (Vec::new(), Vec::new());
+        for _ in 0..400 {
+            let r = c.step(&x);
+            fb.push(r.feedback_time);
+            total.push(r.feedback_time + r.prepare_time);
+            x = rk4(&Nominal, &x, &r.input, &[0.0], TS, 50);
+        }
+        let stats = |v: &mut Vec<Duration>| {
+            v.sort();
+            (v[v.len() / 2], v[v.len() * 99 / 100], *v.last().unwrap())
+        };
+        // The first step (initialisation: rollout + up to 30 SQP iterations) is reported apart.
+        let first = (fb[0], total[0]);
+        let (fb_rest, total_rest) = (&mut fb[1..].to_vec(), &mut total[1..].to_vec());
+        let (f50, f99, fmax) = stats(fb_rest);
+        let (t50, t99, tmax) = stats(total_rest);
+        println!(
+            "closed loop 20 s, {mode:?}: feedback median {f50:?} p99 {f99:?} max {fmax:?}; step (feedback + prepare) median {t50:?} p99 {t99:?} max {tmax:?}; first call {:?}; final |theta1 - pi| {:.1e}",
+            first.1,
+            (x[2] - core::f64::consts::PI).abs()
+        );
+    }
+}
+
+criterion_group!(
+    benches,
+    closed_loop_worst_step,
+    bench_interval,
+    bench_parts,
+    bench_horizon
+);
+criterion_main!(benches);
