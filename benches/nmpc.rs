@@ -125,7 +125,7 @@ fn bench_parts(c: &mut Criterion) {
         let mut g = c.benchmark_group(format!("hp10_hc10_substeps{substeps}_{form:?}"));
         let def = ocp(substeps, 10, 10);
         let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("linearisation (prepare)", |b| {
+        g.bench_function("linearisation", |b| {
             b.iter_custom(|iters| {
                 timed(&mut r, iters, |r, _| {
                     let t = Instant::now();
@@ -135,7 +135,7 @@ fn bench_parts(c: &mut Criterion) {
             })
         });
         let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("qp alone", |b| {
+        g.bench_function("qp_alone", |b| {
             b.iter_custom(|iters| {
                 timed(&mut r, iters, |r, x| {
                     r.solver.prepare();
@@ -148,7 +148,7 @@ fn bench_parts(c: &mut Criterion) {
             })
         });
         let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("rti feedback alone", |b| {
+        g.bench_function("rti_feedback", |b| {
             b.iter_custom(|iters| {
                 timed(&mut r, iters, |r, x| {
                     r.solver.prepare();
@@ -159,7 +159,7 @@ fn bench_parts(c: &mut Criterion) {
             })
         });
         let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("rti step (prepare + feedback)", |b| {
+        g.bench_function("rti_step", |b| {
             b.iter_custom(|iters| {
                 timed(&mut r, iters, |r, x| {
                     let t = Instant::now();
@@ -170,7 +170,7 @@ fn bench_parts(c: &mut Criterion) {
             })
         });
         let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("sqp to convergence", |b| {
+        g.bench_function("sqp_converged", |b| {
             b.iter_custom(|iters| {
                 timed(&mut r, iters, |r, x| {
                     let t = Instant::now();

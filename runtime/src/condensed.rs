@@ -48,6 +48,8 @@ pub(crate) struct Condensed {
     h: Vec<f64>,
     p_c: CscMatrix<f64>,
     a_c: CscMatrix<f64>,
+    /// `nzval` index of `A_c[ri][k]` at `k * n_in + ri` (`usize::MAX`: structurally zero).
+    a_map: Vec<usize>,
     b_c: Vec<f64>,
     solver: Option<DefaultSolver<f64>>,
     /// The expanded step `d`.
@@ -72,31 +74,65 @@ fn symmetric_mul(p: &CscMatrix<f64>, x: &[f64], y: &mut [f64]) {
     }
 }
 
-fn dense_csc(m: usize, n: usize, upper: bool) -> CscMatrix<f64> {
+fn dense_upper_csc(n: usize) -> CscMatrix<f64> {
     let mut colptr = vec![0usize; n + 1];
     let mut rowval = Vec::new();
     for c in 0..n {
-        let rows = if upper { c + 1 } else { m };
-        rowval.extend(0..rows);
+        rowval.extend(0..c + 1);
         colptr[c + 1] = rowval.len();
     }
     let nnz = rowval.len();
-    CscMatrix::new(m, n, colptr, rowval, vec![0.0; nnz])
+    CscMatrix::new(n, n, colptr, rowval, vec![0.0; nnz])
 }
 
 impl Condensed {
+    /// Allocates the workspace; the pattern of `A_in S` follows from the sparse `a`'s pattern
+    /// (a row on the state of stage `i` depends on the moves of stages `0..i`).
     pub fn new(
-        nx: usize,
-        nu: usize,
-        hp: usize,
-        hc: usize,
+        dims: (usize, usize, usize, usize),
+        a: &CscMatrix<f64>,
         n_var: usize,
         n_in: usize,
         n_eq: usize,
     ) -> Self {
+        let (nx, nu, hp, hc) = dims;
         let x_end = (hp + 1) * nx;
         let n_y = n_var - x_end;
-        let _ = hc;
+        let mut mask = vec![false; n_in * n_y];
+        for c in 0..n_var {
+            for idx in a.colptr[c]..a.colptr[c + 1] {
+                let r = a.rowval[idx];
+                if r < n_eq {
+                    continue;
+                }
+                let ri = r - n_eq;
+                if c < x_end {
+                    let stage = c / nx;
+                    if stage > 0 {
+                        let last_move = (stage - 1).min(hc - 1);
+                        for k in 0..(last_move + 1) * nu {
+                            mask[k * n_in + ri] = true;
+                        }
+                    }
+                } else {
+                    mask[(c - x_end) * n_in + ri] = true;
+                }
+            }
+        }
+        let mut colptr = vec![0usize; n_y + 1];
+        let mut rowval = Vec::new();
+        let mut a_map = vec![usize::MAX; n_in * n_y];
+        for k in 0..n_y {
+            for ri in 0..n_in {
+                if mask[k * n_in + ri] {
+                    a_map[k * n_in + ri] = rowval.len();
+                    rowval.push(ri);
+                }
+            }
+            colptr[k + 1] = rowval.len();
+        }
+        let nnz = rowval.len();
+        let a_c = CscMatrix::new(n_in, n_y, colptr, rowval, vec![0.0; nnz]);
         Condensed {
             nx,
             nu,
@@ -112,8 +148,9 @@ impl Condensed {
             pcol: vec![0.0; n_var],
             g: vec![0.0; n_y],
             h: vec![0.0; n_y * n_y],
-            p_c: dense_csc(n_y, n_y, true),
-            a_c: dense_csc(n_in, n_y, false),
+            p_c: dense_upper_csc(n_y),
+            a_c,
+            a_map,
             b_c: vec![0.0; n_in],
             solver: None,
             step: vec![0.0; n_var],
@@ -205,11 +242,14 @@ impl Condensed {
                 let (ri, val) = (r - self.n_eq, v.a.nzval[idx]);
                 if c < x_end {
                     for k in 0..n_y {
-                        self.a_c.nzval[k * n_in + ri] += val * self.t_mat[c * n_y + k];
+                        let at = self.a_map[k * n_in + ri];
+                        if at != usize::MAX {
+                            self.a_c.nzval[at] += val * self.t_mat[c * n_y + k];
+                        }
                     }
                     self.b_c[ri] -= val * self.t_vec[c];
                 } else {
-                    self.a_c.nzval[(c - x_end) * n_in + ri] += val;
+                    self.a_c.nzval[self.a_map[(c - x_end) * n_in + ri]] += val;
                 }
             }
         }

@@ -29,16 +29,35 @@
 //! Multiple shooting: states and moves are decision variables and continuity is an equality
 //! constraint. Gauss-Newton SQP: the cost is an exact quadratic, so the QP Hessian is the
 //! cost's (constant); only the dynamics are linearised, with exact RK4 sensitivities
-//! ([`discretisation`]). The sparse QP ([`qp`]) is built once and updated in place in Clarabel.
-//! Two modes ([`sqp`]): the real-time iteration (`prepare` before the measurement, `feedback`
-//! after it: one QP) and SQP to convergence with an L1-merit line search. The
-//! [`controller`] adds warm starts, angle-branch handling and a safe fallback.
+//! ([`discretisation`]) from the generated Jacobians. The QP ([`qp`]) is built once with its
+//! full sparsity pattern and updated in place in Clarabel (presolve off, structural zeros
+//! kept); it is solved either sparse or condensed (states eliminated, [`QpForm`]), the two
+//! giving the same step and multipliers. Three modes ([`SolveMode`]): the real-time iteration
+//! (`prepare` before the measurement, `feedback` after it: one QP), SQP to convergence (KKT
+//! residual tolerance, iteration cap, L1-merit backtracking line search), and the default
+//! advanced-step RTI (SQP to convergence on the *predicted* state in the preparation, one QP
+//! in the feedback). The [`controller`] adds warm starts by shifting, angle-branch handling,
+//! a safe fallback input and a per-step report.
 //!
-//! # Defaults
+//! # Defaults and why
 //!
-//! [`OcpDefinition::furuta_default`]: `Ts = 0.05 s`, `Hp = Hc = 10`, `Q = Q3`, `R = 0.01`,
-//! `|u| <= 0.35 N m`, LQR terminal cost, 2 RK4 substeps per interval.
-//! [`OcpDefinition::seed_exact`]: the seed's `Hc = 2` without terminal cost.
+//! [`OcpDefinition::furuta_default`]: `Ts = 0.05 s`, `Hp = Hc = 10`, `Q = Q3`, `R = 0.01` on
+//! `du`, `|u| <= 0.35 N m`, the LQR cost-to-go at the upright point as terminal cost, 2 RK4
+//! substeps per interval. [`OcpDefinition::seed_exact`]: the seed's `Hc = 2` without terminal
+//! cost, which stays near the bottom (a test shows it).
+//!
+//! - *Terminal cost*: without it no `Hp = 10` controller swings up (the seed's settings settle
+//!   in a local minimum at the bottom).
+//! - *Advanced-step RTI, not plain RTI*: from hanging at rest, Gauss-Newton on the `Hp = 10`
+//!   problem converges to a "swing up later" stationary point whose end state looks cheap to
+//!   the terminal cost; plain RTI follows that branch and never swings up (4 of 30 random
+//!   starts). SQP to convergence leaves it when it disappears and swings up from every start
+//!   tried (30 of 30); the advanced-step variant has the same closed loop with a one-QP
+//!   feedback. See `examples/compare_modes.rs`.
+//! - *2 substeps*: in closed loop 1, 2 and 4 substeps all swing up from every start; 2 give
+//!   the same settle times as 4 (1.10 s from rest, 1.35 s worst of 30) at half the
+//!   linearisation cost, while 1 is a little slower (1.15 s, 1.40 s) and its one-step
+//!   prediction error at swing-up speeds is about 16 times larger than with 2.
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 

@@ -466,6 +466,15 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 Value::Const(_) => {}
             }
         }
+        let condensed = (qp.form == QpForm::Condensed).then(|| {
+            crate::condensed::Condensed::new(
+                (NX, NU, hp, hc),
+                &a,
+                layout.n_var(),
+                m_rows - n_eq,
+                n_eq,
+            )
+        });
         let mut cones = vec![SupportedConeT::ZeroConeT(n_eq)];
         if !rows.is_empty() {
             cones.push(SupportedConeT::NonnegativeConeT(rows.len()));
@@ -500,17 +509,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             soft_weights: soft,
             settings,
             solver: None,
-            condensed: (qp.form == QpForm::Condensed).then(|| {
-                crate::condensed::Condensed::new(
-                    NX,
-                    NU,
-                    hp,
-                    hc,
-                    layout.n_var(),
-                    m_rows - n_eq,
-                    n_eq,
-                )
-            }),
+            condensed,
             status: QpStatus::SetupFailed,
             iterations: 0,
         }
