@@ -2,8 +2,9 @@
 //! simplified model (the design model, nominal parameters) from a scenario's `[controller]`
 //! section, and implements [`Controller`] for the closed loop.
 //!
-//! With the estimator on, the estimated disturbance torque `d` enters the prediction model, and
-//! the pendulum's reference is moved to the equilibrium that torque implies,
+//! With the estimator on, the estimated disturbance torque `d`, low-pass filtered (see
+//! [`TARGET_TIME_CONSTANT`]), enters the prediction model, and the pendulum's reference is
+//! moved to the equilibrium that torque implies,
 //! `theta1 = pi - asin(d / (g m2 l2))` (target calculation for offset-free control): with a
 //! constant torque the upright is no longer an equilibrium, and insisting on it pulls `theta0`
 //! away from its reference.
@@ -90,12 +91,25 @@ pub fn status_word(r: &StepReport<1>) -> String {
     }
 }
 
+/// Time constant [s] of the first-order filter between the EKF's disturbance estimate and the
+/// NMPC. The NMPC holds the disturbance it is given constant over its horizon; given the raw
+/// estimate of a 0.1 s pulse it keeps pushing after the pulse has ended (measured on 6.4: peak
+/// deviation 0.39 rad, against 0.17 with the EKF off). Filtered, a constant torque still comes
+/// through whole (offset-free: the steady theta0 error stays below 0.002 rad with 0.002 N m)
+/// while a short pulse mostly does not (6.4: 0.21 rad with 1 s; 0.23 with 0.5 s, 0.19 with
+/// 2 s, but 2 s leaves a 0.005 rad theta0 error 10 s after the pulse).
+pub const TARGET_TIME_CONSTANT: f64 = 1.0;
+
 /// The NMPC of a scenario, as a closed-loop [`Controller`].
 pub struct ScenarioNmpc {
     inner: NmpcController<furuta_simplified::Nominal, 4, 1, 1>,
     reference: [f64; 4],
     use_disturbance: bool,
     last_disturbance: f64,
+    /// The disturbance estimate low-pass filtered (time constant [`TARGET_TIME_CONSTANT`]):
+    /// what the prediction uses and the reference is moved for.
+    target_disturbance: f64,
+    ts: f64,
     /// The last step's full report (for `furuta control` and diagnostics).
     pub last_report: Option<StepReport<1>>,
 }
@@ -114,6 +128,8 @@ impl ScenarioNmpc {
             reference: c.reference,
             use_disturbance: scenario.estimator.enabled,
             last_disturbance: 0.0,
+            target_disturbance: 0.0,
+            ts: c.ts,
             last_report: None,
         })
     }
@@ -133,13 +149,18 @@ impl ScenarioNmpc {
 
 impl Controller for ScenarioNmpc {
     fn step(&mut self, _t: f64, x: &[f64; 4], d: f64) -> ControlOutput {
-        if self.use_disturbance && d.is_finite() && d != self.last_disturbance {
-            self.last_disturbance = d;
-            self.inner.solver_mut().set_disturbance(&[d]);
-            let mut r = self.reference;
-            r[2] = self.equilibrium_theta1(d);
-            // A one-entry reference applies to every stage; it cannot fail.
-            let _ = self.inner.solver_mut().set_reference(&[r]);
+        if self.use_disturbance && d.is_finite() {
+            let alpha = (self.ts / TARGET_TIME_CONSTANT).min(1.0);
+            self.target_disturbance += alpha * (d - self.target_disturbance);
+            let filtered = self.target_disturbance;
+            if filtered != self.last_disturbance {
+                self.last_disturbance = filtered;
+                self.inner.solver_mut().set_disturbance(&[filtered]);
+                let mut r = self.reference;
+                r[2] = self.equilibrium_theta1(filtered);
+                // A one-entry reference applies to every stage; it cannot fail.
+                let _ = self.inner.solver_mut().set_reference(&[r]);
+            }
         }
         let report = self.inner.step(x);
         self.last_report = Some(report);
