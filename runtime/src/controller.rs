@@ -47,19 +47,19 @@ pub struct ControllerSettings {
 }
 
 impl ControllerSettings {
-    /// The Furuta defaults: advanced-step RTI with up to 50 SQP iterations in the preparation,
-    /// `theta1` (index 2) is an angle, hysteresis 0.3 rad.
+    /// The Furuta defaults: plain real-time iteration (one QP per sample, as acados's SQP-RTI),
+    /// a first call of up to 30 SQP iterations from a rollout, `theta1` (index 2) is an angle,
+    /// hysteresis 0.3 rad.
     ///
-    /// Why not plain RTI: from hanging at rest (and from most other starts), every `Hp = 10`
-    /// plan that Gauss-Newton reaches from a rollout is a "swing up later" stationary point
-    /// whose end state looks cheap to the LQR terminal cost; plain RTI (one Gauss-Newton step
-    /// per sample) follows that branch and the pendulum never swings up (4 of 30 random starts
-    /// in our runs). SQP to convergence leaves the branch when it ceases to exist and swings up
-    /// from every start we tried; the advanced-step variant gives the same closed loop with a
-    /// one-QP feedback.
+    /// Plain RTI swings up with the default OCP because its terminal cost is the LQR
+    /// cost-to-go times [`OcpDefinition::TERMINAL_SCALE`]: with the exact cost-to-go (factor 1)
+    /// every `Hp = 10` plan that Gauss-Newton reaches from hanging at rest is a "swing up
+    /// later" stationary point (the quadratic cost-to-go, extrapolated far from the upright,
+    /// prices an end state 1.8 rad short of it with a fast arm at a fraction of its true cost),
+    /// and no solve mode leaves it for Q1 or Q2.
     pub fn furuta() -> Self {
         ControllerSettings {
-            mode: SolveMode::AdvancedStep,
+            mode: SolveMode::RealTimeIteration,
             sqp: SqpSettings::default(),
             initial_sqp_iterations: 30,
             angle_states: vec![2],

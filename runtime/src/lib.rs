@@ -22,7 +22,7 @@
 //! Without a terminal cost, \\(\ell_T = \lVert x_{H_p} - r_{H_p}\rVert_Q^2\\) (the seed);
 //! with one, \\(\ell_T = z^\top P z\\), \\(z = [x_{H_p} - r_{H_p};\ u_{H_p-1} - u_{\mathrm{ref}}]\\),
 //! where `P` is given or is the discrete LQR cost-to-go of the move-penalised problem at the
-//! reference ([`lqr`]).
+//! reference ([`lqr`]), optionally times a factor `lambda` ([`TerminalCost::ScaledLqr`]).
 //!
 //! # Solution method
 //!
@@ -37,7 +37,9 @@
 //! # Defaults
 //!
 //! [`OcpDefinition::furuta_default`]: `Ts = 0.05 s`, `Hp = Hc = 10`, `Q = Q3`, `R = 0.01`,
-//! `|u| <= 0.35 N m`, LQR terminal cost, 2 RK4 substeps per interval.
+//! `|u| <= 0.35 N m`, LQR terminal cost times 2 (the exact cost-to-go leaves Q1 and Q2 at the
+//! bottom: see [`TerminalCost::ScaledLqr`]), 2 RK4 substeps per interval.
+//! [`ControllerSettings::furuta`]: plain real-time iteration (one QP per sample).
 //! [`OcpDefinition::seed_exact`]: the seed's `Hc = 2` without terminal cost.
 //!
 //! # Closed loop

@@ -65,6 +65,17 @@ pub enum TerminalCost {
     /// model's linearisation there, for the same `Q`, `R`, `Ts` and substeps). It replaces
     /// the stage cost at `Hp`.
     Lqr,
+    /// The LQR cost-to-go of [`TerminalCost::Lqr`] multiplied by a factor `lambda >= 1`.
+    ///
+    /// The quadratic cost-to-go is exact only near the reference; far from it (the pendulum
+    /// hanging, the arm fast) it underestimates the true cost-to-go so much that, with
+    /// `Hp = 10`, a plan that ends short of the upright with a large arm velocity ("swing up
+    /// later") is a stationary point, and the closed loop never swings up. Weighting the
+    /// terminal cost by `lambda > 1` is the standard remedy: it enlarges the domain of
+    /// attraction of MPC without a terminal constraint (Limon, Alamo, Salas, Camacho, IEEE TAC
+    /// 51(5), 2006). Near the reference the first move changes little (the LQR tail is
+    /// overweighted, not changed in shape).
+    ScaledLqr(f64),
     /// A given symmetric `(NX+NU) x (NX+NU)` matrix, row-major. It replaces the stage cost at
     /// `Hp`.
     Matrix(Vec<f64>),
@@ -120,10 +131,14 @@ impl OcpDefinition<4, 1> {
     /// Default RK4 substeps per 50 ms interval (chosen by closed-loop effect, see the crate
     /// docs and BENCHMARKS-nmpc.md).
     pub const DEFAULT_SUBSTEPS: usize = 2;
+    /// Default factor on the LQR terminal cost ([`TerminalCost::ScaledLqr`]): the smallest
+    /// round factor with which plain RTI swings up with Q1, Q2 and Q3 (the exact cost-to-go,
+    /// factor 1, leaves Q1 and Q2 at the bottom, and Q3 with plain RTI too).
+    pub const TERMINAL_SCALE: f64 = 2.0;
 
     /// The default Furuta swing-up configuration: `Ts = 0.05`, `Hp = Hc = 10`, `Q = Q3`,
     /// `R = 0.01` on `du`, `|u| <= 0.35`, `r = [0, 0, pi, 0]`, and the discrete LQR cost-to-go
-    /// at the upright point as terminal cost. The seed's `Hc = 2` without terminal cost never
+    /// at the upright point, times [`Self::TERMINAL_SCALE`], as terminal cost. The seed's `Hc = 2` without terminal cost never
     /// swings up (see [`Self::seed_exact`]).
     pub fn furuta_default() -> Self {
         OcpDefinition {
@@ -133,7 +148,7 @@ impl OcpDefinition<4, 1> {
             control_horizon: 10,
             state_weight: diag(Self::Q3),
             input_rate_weight: [[0.01]],
-            terminal_cost: TerminalCost::Lqr,
+            terminal_cost: TerminalCost::ScaledLqr(Self::TERMINAL_SCALE),
             reference: [0.0, 0.0, core::f64::consts::PI, 0.0],
             input_reference: [0.0],
             input_bounds: Some(Bounds::symmetric([0.35])),
@@ -188,6 +203,11 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
         }
         check_weight(&self.state_weight, "state_weight Q", false)?;
         check_weight(&self.input_rate_weight, "input_rate_weight R", true)?;
+        if let TerminalCost::ScaledLqr(f) = self.terminal_cost {
+            if !(f.is_finite() && f > 0.0) {
+                return Err(OcpError::Weight("terminal_cost"));
+            }
+        }
         if let TerminalCost::Matrix(m) = &self.terminal_cost {
             let n = NX + NU;
             if m.len() != n * n {

@@ -21,7 +21,8 @@
 //! r = 0.01                  # weight R on du, >= 0
 //! du_reading = "weight"     # how the seed's "du = 0.01" is read: "weight" (R) or "hard-bound" (du_max)
 //! du_max = 0.01             # optional: hard bound |u(k) - u(k-1)| <= du_max [N m], > 0
-//! terminal_cost = "lqr"     # "lqr" (discrete LQR cost-to-go at the upright point) or "none"
+//! terminal_cost = "lqr"     # "lqr" (discrete LQR cost-to-go at the upright point, times
+//!                           # OcpDefinition::TERMINAL_SCALE) or "none"
 //! u_max = 0.35              # optional: |u| <= u_max [N m], > 0
 //! theta1_dot_max = 14.5     # optional: |theta1_dot| <= bound [rad/s], > 0
 //! theta1_dot_bound = "hard" # "hard" or "soft" (slack with an exact penalty)

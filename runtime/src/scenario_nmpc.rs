@@ -30,7 +30,7 @@ pub fn ocp_from_config(c: &ControllerConfig) -> OcpDefinition<4, 1> {
     ];
     ocp.input_rate_weight = [[c.r]];
     ocp.terminal_cost = match c.terminal_cost {
-        TerminalKind::Lqr => TerminalCost::Lqr,
+        TerminalKind::Lqr => TerminalCost::ScaledLqr(OcpDefinition::TERMINAL_SCALE),
         TerminalKind::None => TerminalCost::None,
     };
     ocp.reference = c.reference;

@@ -136,6 +136,13 @@ where
                 lqr::terminal_cost_to_go(&model, &ocp, &[0.0; ND])
                     .map_err(crate::error::OcpError::from)?,
             ),
+            TerminalCost::ScaledLqr(factor) => Some(
+                lqr::terminal_cost_to_go(&model, &ocp, &[0.0; ND])
+                    .map_err(crate::error::OcpError::from)?
+                    .into_iter()
+                    .map(|v| factor * v)
+                    .collect(),
+            ),
         };
         let qp = SparseQp::new(&ocp, terminal.clone(), &settings.qp);
         let (hp, hc) = (ocp.prediction_horizon, ocp.control_horizon);

@@ -121,3 +121,59 @@ fn seed_exact_settings_stay_near_the_bottom() {
         "the seed's settings unexpectedly left the bottom: {max_th}"
     );
 }
+
+fn with_q(q: [f64; 4], terminal: runtime::TerminalCost) -> OcpDefinition<4, 1> {
+    let mut w = [[0.0; 4]; 4];
+    for i in 0..4 {
+        w[i][i] = q[i];
+    }
+    OcpDefinition {
+        state_weight: w,
+        terminal_cost: terminal,
+        ..OcpDefinition::furuta_default()
+    }
+}
+
+/// The default controller (plain RTI, scaled LQR terminal cost) with the seed's weight `q`:
+/// from hanging at rest, |theta1 - pi| < 0.05 for good within 3 s, |u| <= 0.35, no fallback.
+fn default_swings_up_with(q: [f64; 4], name: &str) {
+    let ocp = with_q(q, OcpDefinition::furuta_default().terminal_cost);
+    let r = run(ocp, ControllerSettings::furuta(), [0.0; 4], 6.0);
+    let max_u = r
+        .log
+        .iter()
+        .filter(|e| e.2.is_finite())
+        .fold(0.0f64, |m, e| m.max(e.2.abs()));
+    let t = settle_time(&r, 0.05);
+    eprintln!("{name}: settled at {t:?} s, max |u| {max_u:.3}");
+    assert!(max_u <= 0.35 + 1e-9, "{name}: max |u| {max_u}");
+    assert!(t.is_some_and(|t| t <= 3.0), "{name}: settle time {t:?}");
+    assert_eq!(r.fallbacks, 0, "{name}");
+}
+
+#[test]
+fn default_rti_swings_up_with_q1() {
+    default_swings_up_with(OcpDefinition::Q1, "Q1");
+}
+
+#[test]
+fn default_rti_swings_up_with_q2() {
+    default_swings_up_with(OcpDefinition::Q2, "Q2");
+}
+
+#[test]
+fn default_rti_swings_up_with_q3() {
+    default_swings_up_with(OcpDefinition::Q3, "Q3");
+}
+
+/// The root cause, shown: with the exact LQR cost-to-go (factor 1) as terminal cost, Q1 and
+/// plain RTI stay near the bottom: the quadratic cost-to-go extrapolated far from the upright
+/// makes a "swing up later" plan stationary.
+#[test]
+fn exact_lqr_terminal_cost_with_q1_does_not_swing_up() {
+    let ocp = with_q(OcpDefinition::Q1, runtime::TerminalCost::Lqr);
+    let r = run(ocp, ControllerSettings::furuta(), [0.0; 4], 6.0);
+    let max_th = r.log.iter().fold(0.0f64, |m, e| m.max(e.1[2].abs()));
+    eprintln!("Q1, exact LQR terminal cost: max |theta1| {max_th:.3} rad");
+    assert!(max_th < 1.0, "unexpectedly left the bottom: {max_th}");
+}
