@@ -22,7 +22,7 @@
 //! Without a terminal cost, \\(\ell_T = \lVert x_{H_p} - r_{H_p}\rVert_Q^2\\) (the seed);
 //! with one, \\(\ell_T = z^\top P z\\), \\(z = [x_{H_p} - r_{H_p};\ u_{H_p-1} - u_{\mathrm{ref}}]\\),
 //! where `P` is given or is the discrete LQR cost-to-go of the move-penalised problem at the
-//! reference ([`lqr`]).
+//! reference ([`lqr`]), optionally times a factor `lambda` ([`TerminalCost::ScaledLqr`]).
 //!
 //! # Solution method
 //!
@@ -41,19 +41,12 @@
 //!
 //! # Defaults and why
 //!
-//! [`OcpDefinition::furuta_default`]: `Ts = 0.05 s`, `Hp = Hc = 10`, `Q = Q3`, `R = 0.01` on
-//! `du`, `|u| <= 0.35 N m`, the LQR cost-to-go at the upright point as terminal cost, 2 RK4
-//! substeps per interval. [`OcpDefinition::seed_exact`]: the seed's `Hc = 2` without terminal
-//! cost, which stays near the bottom (a test shows it).
+//! [`OcpDefinition::furuta_default`]: `Ts = 0.05 s`, `Hp = Hc = 10`, `Q = Q3`, `R = 0.01`,
+//! `|u| <= 0.35 N m`, LQR terminal cost times 2 (the exact cost-to-go leaves Q1 and Q2 at the
+//! bottom: see [`TerminalCost::ScaledLqr`]), 2 RK4 substeps per interval.
+//! [`ControllerSettings::furuta`]: plain real-time iteration (one QP per sample).
+//! [`OcpDefinition::seed_exact`]: the seed's `Hc = 2` without terminal cost.
 //!
-//! - *Terminal cost*: without it no `Hp = 10` controller swings up (the seed's settings settle
-//!   in a local minimum at the bottom).
-//! - *Advanced-step RTI, not plain RTI*: from hanging at rest, Gauss-Newton on the `Hp = 10`
-//!   problem converges to a "swing up later" stationary point whose end state looks cheap to
-//!   the terminal cost; plain RTI follows that branch and never swings up (4 of 30 random
-//!   starts). SQP to convergence leaves it when it disappears and swings up from every start
-//!   tried (30 of 30); the advanced-step variant has the same closed loop with a one-QP
-//!   feedback. See `examples/compare_modes.rs`.
 //! - *2 substeps*: in closed loop 1, 2 and 4 substeps all swing up from every start; 2 give
 //!   the same settle times as 4 (1.10 s from rest, 1.35 s worst of 30) at half the
 //!   linearisation cost, while 1 is a little slower (1.15 s, 1.40 s) and its one-step
