@@ -54,10 +54,13 @@
 //!   starts). SQP to convergence leaves it when it disappears and swings up from every start
 //!   tried (30 of 30); the advanced-step variant has the same closed loop with a one-QP
 //!   feedback. See `examples/compare_modes.rs`.
-//! - *2 substeps*: in closed loop 1, 2 and 4 substeps all swing up from every start; 2 give
-//!   the same settle times as 4 (1.10 s from rest, 1.35 s worst of 30) at half the
-//!   linearisation cost, while 1 is a little slower (1.15 s, 1.40 s) and its one-step
-//!   prediction error at swing-up speeds is about 16 times larger than with 2.
+//! - *2 substeps*: in closed loop 1, 2 and 4 substeps all swing up from every start tried;
+//!   2 give the same settle times as 4 (1.10 s from rest, 1.35 s worst of 30 random starts) at
+//!   half the linearisation cost, while 1 is a little slower (1.15 s, 1.40 s). Along a
+//!   swing-up the worst one-step prediction error over 50 ms is 3.4e-2 with 1 substep, 8.9e-4
+//!   with 2 and 3.8e-5 with 4 (`examples/rk4_accuracy.rs`): with 1 the model the controller
+//!   optimises is visibly not the plant's, with 2 the error is below the seed's sensor noise
+//!   (0.01).
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 
