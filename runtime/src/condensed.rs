@@ -375,7 +375,7 @@ impl Condensed {
             for k in 0..j {
                 d -= h[k * n + j] * h[k * n + j];
             }
-            if !(d > 0.0) {
+            if d.is_nan() || d <= 0.0 {
                 return QpStatus::NumericalError;
             }
             let d = d.sqrt();

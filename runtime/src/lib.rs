@@ -8,9 +8,9 @@
 //!
 //! \\[
 //! \min_{x_0..x_{H_p},\, v_0..v_{H_c-1},\, s}\;
-//!   \sum_{i=1}^{H_p - 1} \lVert x_i - r_i \rVert_Q^2 + \ell_T(x_{H_p}, u_{H_p-1})
-//!   + \sum_{j=0}^{H_c-1} \lVert v_j - v_{j-1} \rVert_R^2
-//!   + \sum_{i=1}^{H_p} \sum_{b\ \mathrm{soft}} \left(\rho_b\, s_{i,b} + \sigma_b\, s_{i,b}^2\right)
+//!   \sum_{i=1}^{H_p - 1} \lVert x_i - r_i \rVert_Q^2 + \ell_T(x_{H_p}, u_{H_p-1}) +
+//!   \sum_{j=0}^{H_c-1} \lVert v_j - v_{j-1} \rVert_R^2 +
+//!   \sum_{i=1}^{H_p} \sum_{b\ \mathrm{soft}} \left(\rho_b\, s_{i,b} + \sigma_b\, s_{i,b}^2\right)
 //! \\]
 //!
 //! subject to \\(x_0 = \hat x\\), \\(x_{i+1} = \Phi(x_i, u_i, d)\\) (RK4 over \\(T_s\\) with
@@ -63,6 +63,8 @@
 //!   (0.01).
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
+// Index loops over small fixed-size blocks read like the math (A[i][j], rows/columns at once).
+#![allow(clippy::needless_range_loop)]
 
 mod condensed;
 pub mod controller;

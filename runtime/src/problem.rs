@@ -239,9 +239,8 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
                 quadratic_weight,
             } = sb.softening
             {
-                if !(linear_weight.is_finite() && linear_weight >= 0.0)
-                    || !(quadratic_weight.is_finite() && quadratic_weight >= 0.0)
-                {
+                let valid = |w: f64| w.is_finite() && w >= 0.0;
+                if !valid(linear_weight) || !valid(quadratic_weight) {
                     return Err(OcpError::Weight("soft bound penalty"));
                 }
             }

@@ -1,6 +1,8 @@
 //! Closed loop with the simplified model as the plant (the test's own 1 ms RK4 of the
 //! hand-solved equations), the NMPC in the loop the whole time.
 
+#![allow(clippy::needless_range_loop)]
+
 mod common;
 
 use common::{model, plant_step, upright_error, Rng, Simplified};

@@ -2,6 +2,8 @@
 //! give exactly the hard solution when the hard problem is feasible and are violated only when
 //! it is not.
 
+#![allow(clippy::needless_range_loop)]
+
 mod common;
 
 use common::model;

@@ -1,6 +1,8 @@
 //! Failures: an infeasible problem, a non-finite measurement and invalid definitions give a
 //! clear status and a bounded input, never a panic.
 
+#![allow(clippy::needless_range_loop)]
+
 mod common;
 
 use common::model;

@@ -3,6 +3,8 @@
 //! independently: by a backward Riccati recursion (Hc = Hp) and by a dense least-squares
 //! solution (move blocking, Hc < Hp).
 
+#![allow(clippy::needless_range_loop)]
+
 mod common;
 
 use common::{rk4_linear_map, LinearModel};
@@ -99,8 +101,8 @@ fn dense_moves(hp: usize, hc: usize, substeps: usize, terminal: Option<&[f64]>) 
         a = &m * &a;
         gm = &m * &gm + &n * &e;
         let stage = i + 1;
-        if stage == hp && terminal.is_some() {
-            let t = DMatrix::from_row_slice(5, 5, terminal.unwrap());
+        if let (true, Some(terminal)) = (stage == hp, terminal) {
+            let t = DMatrix::from_row_slice(5, 5, terminal);
             let mut za = DMatrix::<f64>::zeros(5, 1);
             za.view_mut((0, 0), (4, 1)).copy_from(&a);
             let mut zg = DMatrix::<f64>::zeros(5, hc);

@@ -2,6 +2,8 @@
 //! (states, moves, slacks) and the same KKT residual (which uses the multipliers the condensed
 //! form recovers by its adjoint recursion), with and without bounds and move blocking.
 
+#![allow(clippy::needless_range_loop)]
+
 mod common;
 
 use common::{model, Rng};

@@ -2,6 +2,8 @@
 //! Jacobians) against
 //! central finite differences of the RK4 map itself, at random points, for 1 and 4 substeps.
 
+#![allow(clippy::needless_range_loop)]
+
 mod common;
 
 use common::{model, Rng};

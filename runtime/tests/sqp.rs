@@ -2,6 +2,8 @@
 //! test's own single-shooting cost and its finite-difference gradient), and RTI tracking the
 //! converged solution along a closed-loop run.
 
+#![allow(clippy::needless_range_loop)]
+
 mod common;
 
 use common::{model, plant_step, ControllerModel, Simplified};
