@@ -61,6 +61,26 @@
 //!   with 2 and 3.8e-5 with 4 (`examples/rk4_accuracy.rs`): with 1 the model the controller
 //!   optimises is visibly not the plant's, with 2 the error is below the seed's sensor noise
 //!   (0.01).
+//!
+//! # Example
+//!
+//! ```
+//! use generated::furuta_simplified::Nominal;
+//! use runtime::{rk4, ControllerSettings, NmpcController, OcpDefinition, StepOutcome};
+//!
+//! let mut controller =
+//!     NmpcController::new(Nominal, OcpDefinition::furuta_default(), ControllerSettings::furuta())
+//!         .expect("the default OCP is valid");
+//! let mut x = [0.0; 4]; // hanging at rest
+//! for _ in 0..5 {
+//!     let report = controller.step(&x); // measurement in, input out
+//!     assert_eq!(report.outcome, StepOutcome::Solved);
+//!     assert!(report.input[0].abs() <= 0.35);
+//!     // report.sqp_status, .sqp_iterations, .qp_iterations, .kkt_residual, .cost,
+//!     // .feedback_time, .prepare_time; controller.predicted_states(), .planned_inputs()
+//!     x = rk4(&Nominal, &x, &report.input, &[0.0], 0.05, 50); // a plant
+//! }
+//! ```
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 // Index loops over small fixed-size blocks read like the math (A[i][j], rows/columns at once).
