@@ -123,3 +123,28 @@ fn seed_exact_settings_stay_near_the_bottom() {
         "the seed's settings unexpectedly left the bottom: {max_th}"
     );
 }
+
+#[test]
+fn soft_theta1_rate_bound_is_respected_during_the_swing_up() {
+    // The seed's 6.6 bound (14.5 rad/s) is not active (peak about 12.3); 9 rad/s is, and the
+    // controller swings up slower but within it (at the samples), with the exact penalty.
+    for limit in [14.5, 9.0] {
+        let mut bound = OcpDefinition::theta1_rate_bound_soft();
+        bound.lower = -limit;
+        bound.upper = limit;
+        let ocp = OcpDefinition {
+            state_bounds: vec![bound],
+            ..OcpDefinition::furuta_default()
+        };
+        let r = run(ocp, ControllerSettings::furuta(), [0.0; 4], 6.0);
+        let peak = r.log.iter().fold(0.0f64, |m, e| m.max(e.1[3].abs()));
+        let t = settle_time(&r, 0.05);
+        eprintln!("soft |theta1_dot| <= {limit}: settled at {t:?} s, sampled peak {peak:.3}");
+        assert!(
+            peak <= limit + 0.05,
+            "peak {peak} over the soft bound {limit}"
+        );
+        assert!(t.is_some_and(|t| t <= 3.0), "settle time {t:?}");
+        assert_eq!(r.fallbacks, 0);
+    }
+}
