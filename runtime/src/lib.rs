@@ -22,7 +22,7 @@
 //! Without a terminal cost, \\(\ell_T = \lVert x_{H_p} - r_{H_p}\rVert_Q^2\\) (the seed);
 //! with one, \\(\ell_T = z^\top P z\\), \\(z = [x_{H_p} - r_{H_p};\ u_{H_p-1} - u_{\mathrm{ref}}]\\),
 //! where `P` is given or is the discrete LQR cost-to-go of the move-penalised problem at the
-//! reference ([`lqr`]).
+//! reference ([`lqr`]), optionally times a factor `lambda` ([`TerminalCost::ScaledLqr`]).
 //!
 //! # Solution method
 //!
@@ -41,26 +41,23 @@
 //!
 //! # Defaults and why
 //!
-//! [`OcpDefinition::furuta_default`]: `Ts = 0.05 s`, `Hp = Hc = 10`, `Q = Q3`, `R = 0.01` on
-//! `du`, `|u| <= 0.35 N m`, the LQR cost-to-go at the upright point as terminal cost, 2 RK4
-//! substeps per interval. [`OcpDefinition::seed_exact`]: the seed's `Hc = 2` without terminal
-//! cost, which stays near the bottom (a test shows it).
+//! [`OcpDefinition::furuta_default`]: `Ts = 0.05 s`, `Hp = Hc = 10`, `Q = Q3`, `R = 0.01`,
+//! `|u| <= 0.35 N m`, LQR terminal cost times 2 (the exact cost-to-go leaves Q1 and Q2 at the
+//! bottom: see [`TerminalCost::ScaledLqr`]), 2 RK4 substeps per interval.
+//! [`ControllerSettings::furuta`]: plain real-time iteration (one QP per sample).
+//! [`OcpDefinition::seed_exact`]: the seed's `Hc = 2` without terminal cost.
 //!
 //! - *Terminal cost*: without it no `Hp = 10` controller swings up (the seed's settings settle
-//!   in a local minimum at the bottom).
-//! - *Advanced-step RTI, not plain RTI*: from hanging at rest, Gauss-Newton on the `Hp = 10`
-//!   problem converges to a "swing up later" stationary point whose end state looks cheap to
-//!   the terminal cost; plain RTI follows that branch and never swings up (4 of 30 random
-//!   starts). SQP to convergence leaves it when it disappears and swings up from every start
-//!   tried (30 of 30); the advanced-step variant has the same closed loop with a one-QP
-//!   feedback. See `examples/compare_modes.rs`.
+//!   in a local minimum at the bottom); with the exact LQR cost-to-go (factor 1) Gauss-Newton
+//!   from hanging at rest reaches a "swing up later" stationary point and plain RTI follows it
+//!   (with Q3, SQP to convergence and [`SolveMode::AdvancedStep`] leave it; the scaled
+//!   cost-to-go makes plain RTI leave it for Q1, Q2 and Q3).
 //! - *2 substeps*: in closed loop 1, 2 and 4 substeps all swing up from every start tried;
-//!   2 give the same settle times as 4 (1.10 s from rest, 1.35 s worst of 30 random starts) at
-//!   half the linearisation cost, while 1 is a little slower (1.15 s, 1.40 s). Along a
-//!   swing-up the worst one-step prediction error over 50 ms is 3.4e-2 with 1 substep, 8.9e-4
-//!   with 2 and 3.8e-5 with 4 (`examples/rk4_accuracy.rs`): with 1 the model the controller
-//!   optimises is visibly not the plant's, with 2 the error is below the seed's sensor noise
-//!   (0.01).
+//!   2 give the same settle times as 4 at half the linearisation cost, while 1 is a little
+//!   slower. Along a swing-up the worst one-step prediction error over 50 ms is 3.4e-2 with 1
+//!   substep, 8.9e-4 with 2 and 3.8e-5 with 4 (`examples/rk4_accuracy.rs`): with 1 the model
+//!   the controller optimises is visibly not the plant's, with 2 the error is below the seed's
+//!   sensor noise (0.01).
 //!
 //! # Example
 //!
@@ -81,6 +78,12 @@
 //!     x = rk4(&Nominal, &x, &report.input, &[0.0], 0.05, 50); // a plant
 //! }
 //! ```
+//!
+//! # Closed loop
+//!
+//! [`plant`] (full model, fine RK4, zero-order hold, disturbances, sensor noise), [`estimator`]
+//! (EKF with an augmented disturbance state), [`scenario`] (the seed's simulations as files),
+//! [`closed_loop`], [`log`] and [`metrics`]; [`open_loop`] for `furuta plant`.
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 // Index loops over small fixed-size blocks read like the math (A[i][j], rows/columns at once).
@@ -94,6 +97,16 @@ pub mod lqr;
 pub mod problem;
 pub mod qp;
 pub mod sqp;
+
+// The closed loop around the NMPC: plant, estimator, scenarios, logs and metrics.
+pub mod closed_loop;
+pub mod estimator;
+pub mod log;
+pub mod metrics;
+pub mod open_loop;
+pub mod plant;
+pub mod scenario;
+pub mod scenario_nmpc;
 
 pub use controller::{
     ControllerSettings, FallbackReason, NmpcController, SolveMode, StepOutcome, StepReport,
