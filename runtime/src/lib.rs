@@ -8,9 +8,9 @@
 //!
 //! \\[
 //! \min_{x_0..x_{H_p},\, v_0..v_{H_c-1},\, s}\;
-//!   \sum_{i=1}^{H_p - 1} \lVert x_i - r_i \rVert_Q^2 + \ell_T(x_{H_p}, u_{H_p-1})
-//!   + \sum_{j=0}^{H_c-1} \lVert v_j - v_{j-1} \rVert_R^2
-//!   + \sum_{i=1}^{H_p} \sum_{b\ \mathrm{soft}} \left(\rho_b\, s_{i,b} + \sigma_b\, s_{i,b}^2\right)
+//!   \sum_{i=1}^{H_p - 1} \lVert x_i - r_i \rVert_Q^2 + \ell_T(x_{H_p}, u_{H_p-1}) +
+//!   \sum_{j=0}^{H_c-1} \lVert v_j - v_{j-1} \rVert_R^2 +
+//!   \sum_{i=1}^{H_p} \sum_{b\ \mathrm{soft}} \left(\rho_b\, s_{i,b} + \sigma_b\, s_{i,b}^2\right)
 //! \\]
 //!
 //! subject to \\(x_0 = \hat x\\), \\(x_{i+1} = \Phi(x_i, u_i, d)\\) (RK4 over \\(T_s\\) with
@@ -47,10 +47,37 @@
 //! [`ControllerSettings::furuta`]: plain real-time iteration (one QP per sample).
 //! [`OcpDefinition::seed_exact`]: the seed's `Hc = 2` without terminal cost.
 //!
-//! - *2 substeps*: in closed loop 1, 2 and 4 substeps all swing up from every start; 2 give
-//!   the same settle times as 4 (1.10 s from rest, 1.35 s worst of 30) at half the
-//!   linearisation cost, while 1 is a little slower (1.15 s, 1.40 s) and its one-step
-//!   prediction error at swing-up speeds is about 16 times larger than with 2.
+//! - *Terminal cost*: without it no `Hp = 10` controller swings up (the seed's settings settle
+//!   in a local minimum at the bottom); with the exact LQR cost-to-go (factor 1) Gauss-Newton
+//!   from hanging at rest reaches a "swing up later" stationary point and plain RTI follows it
+//!   (with Q3, SQP to convergence and [`SolveMode::AdvancedStep`] leave it; the scaled
+//!   cost-to-go makes plain RTI leave it for Q1, Q2 and Q3).
+//! - *2 substeps*: in closed loop 1, 2 and 4 substeps all swing up from every start tried;
+//!   2 give the same settle times as 4 at half the linearisation cost, while 1 is a little
+//!   slower. Along a swing-up the worst one-step prediction error over 50 ms is 3.4e-2 with 1
+//!   substep, 8.9e-4 with 2 and 3.8e-5 with 4 (`examples/rk4_accuracy.rs`): with 1 the model
+//!   the controller optimises is visibly not the plant's, with 2 the error is below the seed's
+//!   sensor noise (0.01).
+//!
+//! # Example
+//!
+//! ```
+//! use generated::furuta_simplified::Nominal;
+//! use runtime::{rk4, ControllerSettings, NmpcController, OcpDefinition, StepOutcome};
+//!
+//! let mut controller =
+//!     NmpcController::new(Nominal, OcpDefinition::furuta_default(), ControllerSettings::furuta())
+//!         .expect("the default OCP is valid");
+//! let mut x = [0.0; 4]; // hanging at rest
+//! for _ in 0..5 {
+//!     let report = controller.step(&x); // measurement in, input out
+//!     assert_eq!(report.outcome, StepOutcome::Solved);
+//!     assert!(report.input[0].abs() <= 0.35);
+//!     // report.sqp_status, .sqp_iterations, .qp_iterations, .kkt_residual, .cost,
+//!     // .feedback_time, .prepare_time; controller.predicted_states(), .planned_inputs()
+//!     x = rk4(&Nominal, &x, &report.input, &[0.0], 0.05, 50); // a plant
+//! }
+//! ```
 //!
 //! # Closed loop
 //!
@@ -59,6 +86,8 @@
 //! [`closed_loop`], [`log`] and [`metrics`]; [`open_loop`] for `furuta plant`.
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
+// Index loops over small fixed-size blocks read like the math (A[i][j], rows/columns at once).
+#![allow(clippy::needless_range_loop)]
 
 mod condensed;
 pub mod controller;
