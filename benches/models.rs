@@ -191,6 +191,16 @@ macro_rules! model_benches {
 }
 
 fn benches(c: &mut Criterion) {
+    // The floor under every model function: one sine and one cosine of theta1 (LLVM fuses the
+    // generated code's sin and cos into this one sincos call).
+    let zs = states();
+    let mut i = 0usize;
+    c.bench_function("reference/sin_cos_theta1", |b| {
+        b.iter(|| {
+            i = (i + 1) & 63;
+            black_box(zs[i][2]).sin_cos()
+        })
+    });
     model_benches!(
         c,
         "furuta_full",
@@ -207,5 +217,10 @@ fn benches(c: &mut Criterion) {
     );
 }
 
-criterion_group!(models, benches);
+criterion_group! {
+    name = models;
+    // No HTML plots: criterion's plotting backend needs system fonts a fresh machine lacks.
+    config = Criterion::default().without_plots();
+    targets = benches
+}
 criterion_main!(models);

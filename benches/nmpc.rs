@@ -244,11 +244,10 @@ fn closed_loop_worst_step(_c: &mut Criterion) {
     }
 }
 
-criterion_group!(
-    benches,
-    closed_loop_worst_step,
-    bench_interval,
-    bench_parts,
-    bench_horizon
-);
+criterion_group! {
+    name = benches;
+    // No HTML plots: criterion's plotting backend needs system fonts a fresh machine lacks.
+    config = Criterion::default().without_plots();
+    targets = closed_loop_worst_step, bench_interval, bench_parts, bench_horizon
+}
 criterion_main!(benches);
