@@ -82,6 +82,10 @@ fn main() {
         Ok("sqp") => SolveMode::SqpToConvergence,
         _ => s.mode,
     };
+    s.sqp.qp.tolerance = env("QPTOL", s.sqp.qp.tolerance);
+    if std::env::var("NOBOUND").is_ok() {
+        ocp.input_bounds = None;
+    }
     s.initial_sqp_iterations = env("INIT", s.initial_sqp_iterations);
     s.branch_hysteresis = env("HYST", s.branch_hysteresis);
     s.sqp.line_search = env("LS", 1) == 1;
@@ -91,9 +95,11 @@ fn main() {
     let mut x = [0.0; 4];
     let (mut settle, mut max_u, mut max_t) = (None, 0.0f64, 0.0f64);
     let mut times = Vec::new();
+    let mut qpit = Vec::new();
     for k in 0..120 {
         let r = c.step(&x);
         times.push((r.feedback_time + r.prepare_time).as_secs_f64() * 1e6);
+        qpit.push(r.qp_iterations);
         max_u = max_u.max(r.input[0].abs());
         if trace {
             let pred = c.predicted_states();
@@ -111,6 +117,12 @@ fn main() {
             settle = None;
         }
     }
+    qpit.sort();
+    println!(
+        "qp iterations median {} max {}",
+        qpit[qpit.len() / 2],
+        qpit[qpit.len() - 1]
+    );
     times.sort_by(|a, b| a.partial_cmp(b).unwrap());
     println!(
         "settle {settle:?} max|u| {max_u:.3} peak|th1dot| {max_t:.2} step median {:.0} us max {:.0} us",

@@ -50,6 +50,7 @@
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 
+mod condensed;
 pub mod controller;
 pub mod discretisation;
 pub mod error;

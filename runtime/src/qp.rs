@@ -17,6 +17,7 @@
 //! created on the first solve (so that its equilibration sees representative data) with
 //! presolve off and structural zeros kept, then updated with `update_q/A/b`.
 
+use crate::condensed::{CondensedBox, CondensedStatus, SparseView};
 use crate::problem::{OcpDefinition, Softening};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -30,6 +31,10 @@ pub struct QpSettings {
     pub max_iterations: u32,
     /// Absolute and relative duality-gap and feasibility tolerance.
     pub tolerance: f64,
+    /// When the only inequalities are bounds on the inputs (no rate or state bounds), solve
+    /// the condensed QP (states eliminated, [`crate::condensed`]) by an exact active-set
+    /// method instead of the sparse QP by Clarabel: same solution, a fraction of the time.
+    pub condensed_box: bool,
 }
 
 impl Default for QpSettings {
@@ -37,6 +42,7 @@ impl Default for QpSettings {
         QpSettings {
             max_iterations: 100,
             tolerance: 1e-9,
+            condensed_box: true,
         }
     }
 }
@@ -219,8 +225,14 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     solver: Option<DefaultSolver<f64>>,
     /// Whether the last solve gave a usable solution.
     pub status: QpStatus,
-    /// Interior-point iterations of the last solve.
+    /// Interior-point (or active-set) iterations of the last solve.
     pub iterations: u32,
+    /// The condensed box-QP path, when eligible and enabled.
+    dense: Option<CondensedBox>,
+    /// Per inequality row: (condensed variable, +1 upper / -1 lower) for the condensed path.
+    box_rows: Vec<(usize, i8)>,
+    /// Whether the last solve used the condensed path.
+    last_dense: bool,
 }
 
 impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
@@ -461,7 +473,20 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             .tol_feas(qp.tolerance)
             .build()
             .expect("static Clarabel settings are valid");
+        let box_rows: Vec<(usize, i8)> = rows
+            .iter()
+            .filter_map(|row| match *row {
+                IneqRow::InputUpper { j, m, .. } => Some((j * NU + m, 1)),
+                IneqRow::InputLower { j, m, .. } => Some((j * NU + m, -1)),
+                _ => None,
+            })
+            .collect();
+        let dense = (qp.condensed_box && box_rows.len() == rows.len() && layout.n_soft == 0)
+            .then(|| CondensedBox::new(NX, NU, hp, hc, m_rows));
         SparseQp {
+            dense,
+            box_rows,
+            last_dense: false,
             layout,
             p,
             a,
@@ -601,6 +626,32 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// Solves the QP (creating Clarabel on the first call, updating it in place after).
     pub fn solve(&mut self) -> QpStatus {
+        if let Some(dense) = &mut self.dense {
+            let (a_nz, idx_a, idx_b) = (&self.a.nzval, &self.idx_a, &self.idx_b);
+            let a_of = |t: usize| -a_nz[idx_a[t]];
+            let b_of = |t: usize| -a_nz[idx_b[t]];
+            let view = SparseView {
+                p_colptr: &self.p.colptr,
+                p_rowval: &self.p.rowval,
+                p_nzval: &self.p.nzval,
+                q: &self.q,
+                b: &self.b,
+                a_of: &a_of,
+                b_of: &b_of,
+                rows: &self.box_rows,
+                n_eq: self.n_eq,
+            };
+            let status = dense.solve(&view);
+            self.iterations = dense.iterations;
+            self.last_dense = true;
+            self.status = match status {
+                CondensedStatus::Solved => QpStatus::Solved,
+                CondensedStatus::MaxIterations => QpStatus::MaxIterations,
+                CondensedStatus::NumericalError => QpStatus::NumericalError,
+            };
+            return self.status;
+        }
+        self.last_dense = false;
         let status = match &mut self.solver {
             Some(solver) => {
                 let ok = solver.update_q(&self.q).is_ok()
@@ -649,11 +700,17 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// The primal step of the last solve.
     pub fn step(&self) -> &[f64] {
+        if let (true, Some(d)) = (self.last_dense, &self.dense) {
+            return &d.step;
+        }
         self.solver.as_ref().map_or(&[], |s| &s.solution.x)
     }
 
     /// The multipliers of the last solve (Clarabel's `z`: `P d + q + A' z = 0`).
     pub fn multipliers(&self) -> &[f64] {
+        if let (true, Some(d)) = (self.last_dense, &self.dense) {
+            return &d.z;
+        }
         self.solver.as_ref().map_or(&[], |s| &s.solution.z)
     }
 

@@ -1,0 +1,414 @@
+//! The condensed QP for the common case where the only inequalities are bounds on the input
+//! moves: the states are eliminated through the linearised dynamics, leaving a dense,
+//! strictly convex QP in the `Hc * NU` moves with box constraints, solved exactly by a primal
+//! active-set method. Its solution and multipliers are returned in the sparse QP's layout and
+//! sign convention (Clarabel's: `P d + q + A' z = 0`, `z >= 0` on the inequality rows), so the
+//! SQP's KKT residual, line search and step are the same for both paths.
+//!
+//! Elimination: `dx(i) = e(i) + G(i) dv` with `e(0) = dx(0)`, `G(0) = 0`,
+//! `e(i+1) = A(i) e(i) + c(i)`, `G(i+1) = A(i) G(i) + B(i) S(b(i))` (`c(i)` the continuity defect,
+//! `S(j)` the selector of move `j`). With `M = [G; I]` and `d = M dv + [e; 0]` the sparse QP's
+//! `1/2 d' P d + q' d` becomes `1/2 dv' H dv + g' dv` with `H = M' P M`, `g = M'(P [e; 0] + q)`.
+//! The equality multipliers follow from the state columns of the stationarity condition by a
+//! backward recursion (the costates).
+
+/// Workspace of the condensed box-constrained QP (all buffers allocated once).
+#[derive(Clone, Debug)]
+pub(crate) struct CondensedBox {
+    nx: usize,
+    hp: usize,
+    /// Number of condensed variables (`Hc * NU`).
+    n: usize,
+    /// Number of sparse variables (`(Hp + 1) NX + Hc NU`).
+    n_var: usize,
+    /// Free move of stage `i`: `min(i, Hc - 1)`.
+    block: Vec<usize>,
+    nu: usize,
+    /// `M` (n_var x n), column-major.
+    m: Vec<f64>,
+    /// `[e; 0]` (n_var).
+    e: Vec<f64>,
+    /// `P M` (n_var x n), column-major.
+    pm: Vec<f64>,
+    /// `P [e; 0] + q` (n_var).
+    pe: Vec<f64>,
+    h: Vec<f64>,
+    g: Vec<f64>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    /// Active state per variable: 0 free, -1 at lower, +1 at upper.
+    active: Vec<i8>,
+    x: Vec<f64>,
+    trial: Vec<f64>,
+    grad: Vec<f64>,
+    chol: Vec<f64>,
+    rhs: Vec<f64>,
+    free: Vec<usize>,
+    /// The sparse step `d` (n_var).
+    pub step: Vec<f64>,
+    /// Multipliers in the sparse layout (rows of the sparse QP).
+    pub z: Vec<f64>,
+    /// Active-set iterations of the last solve.
+    pub iterations: u32,
+}
+
+/// What the condensed solve needs from the sparse QP.
+pub(crate) struct SparseView<'a> {
+    /// Upper triangle of `P`, CSC.
+    pub p_colptr: &'a [usize],
+    pub p_rowval: &'a [usize],
+    pub p_nzval: &'a [f64],
+    pub q: &'a [f64],
+    pub b: &'a [f64],
+    /// `A(i)[k][l]` for flat `(i * NX + k) * NX + l`.
+    pub a_of: &'a dyn Fn(usize) -> f64,
+    /// `B(i)[k][m]` for flat `(i * NX + k) * NU + m`.
+    pub b_of: &'a dyn Fn(usize) -> f64,
+    /// Per inequality row: (condensed variable, +1 upper / -1 lower).
+    pub rows: &'a [(usize, i8)],
+    pub n_eq: usize,
+}
+
+/// Outcome of the condensed solve.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum CondensedStatus {
+    Solved,
+    MaxIterations,
+    NumericalError,
+}
+
+impl CondensedBox {
+    pub fn new(nx: usize, nu: usize, hp: usize, hc: usize, m_rows: usize) -> Self {
+        let n = hc * nu;
+        let n_var = (hp + 1) * nx + n;
+        CondensedBox {
+            nx,
+            hp,
+            n,
+            n_var,
+            block: (0..hp).map(|i| i.min(hc - 1)).collect(),
+            nu,
+            m: vec![0.0; n_var * n],
+            e: vec![0.0; n_var],
+            pm: vec![0.0; n_var * n],
+            pe: vec![0.0; n_var],
+            h: vec![0.0; n * n],
+            g: vec![0.0; n],
+            lo: vec![f64::NEG_INFINITY; n],
+            hi: vec![f64::INFINITY; n],
+            active: vec![0; n],
+            x: vec![0.0; n],
+            trial: vec![0.0; n],
+            grad: vec![0.0; n],
+            chol: vec![0.0; n * n],
+            rhs: vec![0.0; n],
+            free: Vec::with_capacity(n),
+            step: vec![0.0; n_var],
+            z: vec![0.0; m_rows],
+            iterations: 0,
+        }
+    }
+
+    /// `y = P x` for the symmetric `P` stored as its upper triangle.
+    fn p_times(v: &SparseView<'_>, x: &[f64], y: &mut [f64]) {
+        y.iter_mut().for_each(|t| *t = 0.0);
+        for c in 0..x.len() {
+            for idx in v.p_colptr[c]..v.p_colptr[c + 1] {
+                let r = v.p_rowval[idx];
+                let val = v.p_nzval[idx];
+                y[r] += val * x[c];
+                if r != c {
+                    y[c] += val * x[r];
+                }
+            }
+        }
+    }
+
+    pub fn solve(&mut self, v: &SparseView<'_>) -> CondensedStatus {
+        let (nx, nu, hp, n, n_var) = (self.nx, self.nu, self.hp, self.n, self.n_var);
+        // Elimination: e and G (as the state rows of M), then the identity rows of M.
+        self.m.iter_mut().for_each(|t| *t = 0.0);
+        self.e.iter_mut().for_each(|t| *t = 0.0);
+        self.e[..nx].copy_from_slice(&v.b[..nx]);
+        for i in 0..hp {
+            let (cur, next) = (i * nx, (i + 1) * nx);
+            let bj = self.block[i];
+            for k in 0..nx {
+                let mut s = v.b[nx + i * nx + k];
+                for l in 0..nx {
+                    s += (v.a_of)((i * nx + k) * nx + l) * self.e[cur + l];
+                }
+                self.e[next + k] = s;
+                for col in 0..n {
+                    let mut s = 0.0;
+                    for l in 0..nx {
+                        s += (v.a_of)((i * nx + k) * nx + l) * self.m[col * n_var + cur + l];
+                    }
+                    if col / nu == bj {
+                        s += (v.b_of)((i * nx + k) * nu + col % nu);
+                    }
+                    self.m[col * n_var + next + k] = s;
+                }
+            }
+        }
+        let v0 = (hp + 1) * nx;
+        for col in 0..n {
+            self.m[col * n_var + v0 + col] = 1.0;
+        }
+        // H = M' P M, g = M' (P e + q).
+        for col in 0..n {
+            let (mc, pmc) = (
+                &self.m[col * n_var..(col + 1) * n_var],
+                &mut self.pm[col * n_var..(col + 1) * n_var],
+            );
+            Self::p_times(v, mc, pmc);
+        }
+        Self::p_times(v, &self.e, &mut self.pe);
+        for (t, qv) in self.pe.iter_mut().zip(v.q) {
+            *t += qv;
+        }
+        for r in 0..n {
+            for c in 0..n {
+                let mut s = 0.0;
+                for k in 0..n_var {
+                    s += self.m[r * n_var + k] * self.pm[c * n_var + k];
+                }
+                self.h[r * n + c] = s;
+            }
+            let mut s = 0.0;
+            for k in 0..n_var {
+                s += self.m[r * n_var + k] * self.pe[k];
+            }
+            self.g[r] = s;
+        }
+        // Symmetrise against round-off.
+        for r in 0..n {
+            for c in r + 1..n {
+                let avg = 0.5 * (self.h[r * n + c] + self.h[c * n + r]);
+                self.h[r * n + c] = avg;
+                self.h[c * n + r] = avg;
+            }
+        }
+        // Box bounds on dv from the inequality rows (b = hi - v for upper, v - lo for lower).
+        self.lo.iter_mut().for_each(|t| *t = f64::NEG_INFINITY);
+        self.hi.iter_mut().for_each(|t| *t = f64::INFINITY);
+        for (r, &(var, side)) in v.rows.iter().enumerate() {
+            let bv = v.b[v.n_eq + r];
+            if side > 0 {
+                self.hi[var] = self.hi[var].min(bv);
+            } else {
+                self.lo[var] = self.lo[var].max(-bv);
+            }
+        }
+        if self
+            .h
+            .iter()
+            .chain(&self.g)
+            .chain(&self.lo)
+            .chain(&self.hi)
+            .any(|t| t.is_nan())
+            || self.lo.iter().zip(&self.hi).any(|(l, h)| l > h)
+        {
+            return CondensedStatus::NumericalError;
+        }
+        let status = self.active_set();
+        if status != CondensedStatus::Solved {
+            return status;
+        }
+        self.recover(v)
+    }
+
+    /// Primal active-set method from the feasible point `clamp(0)`.
+    fn active_set(&mut self) -> CondensedStatus {
+        let n = self.n;
+        for i in 0..n {
+            self.x[i] = 0.0f64.clamp(self.lo[i], self.hi[i]);
+            self.active[i] = 0;
+        }
+        let max_iter = 10 * n + 20;
+        self.iterations = 0;
+        loop {
+            self.iterations += 1;
+            if self.iterations as usize > max_iter {
+                return CondensedStatus::MaxIterations;
+            }
+            // Minimise over the free variables with the active ones fixed.
+            self.free.clear();
+            self.free.extend((0..n).filter(|&i| self.active[i] == 0));
+            let nf = self.free.len();
+            for (a, &i) in self.free.iter().enumerate() {
+                let mut s = -self.g[i];
+                for j in 0..n {
+                    if self.active[j] != 0 {
+                        s -= self.h[i * n + j] * self.x[j];
+                    }
+                }
+                self.rhs[a] = s;
+                for (b, &j) in self.free.iter().enumerate() {
+                    self.chol[a * nf + b] = self.h[i * n + j];
+                }
+            }
+            if !cholesky_solve(&mut self.chol[..nf * nf], &mut self.rhs[..nf], nf) {
+                return CondensedStatus::NumericalError;
+            }
+            self.trial.copy_from_slice(&self.x);
+            for (a, &i) in self.free.iter().enumerate() {
+                self.trial[i] = self.rhs[a];
+            }
+            // Longest feasible fraction of the step towards the subspace minimiser.
+            let mut alpha = 1.0f64;
+            let mut blocking: Option<(usize, i8)> = None;
+            for &i in &self.free {
+                let p = self.trial[i] - self.x[i];
+                if p > 0.0 && self.x[i] + p > self.hi[i] {
+                    let a = (self.hi[i] - self.x[i]) / p;
+                    if a < alpha {
+                        alpha = a;
+                        blocking = Some((i, 1));
+                    }
+                } else if p < 0.0 && self.x[i] + p < self.lo[i] {
+                    let a = (self.lo[i] - self.x[i]) / p;
+                    if a < alpha {
+                        alpha = a;
+                        blocking = Some((i, -1));
+                    }
+                }
+            }
+            let alpha = alpha.max(0.0);
+            for &i in &self.free {
+                self.x[i] += alpha * (self.trial[i] - self.x[i]);
+            }
+            if let Some((i, side)) = blocking {
+                self.x[i] = if side > 0 { self.hi[i] } else { self.lo[i] };
+                self.active[i] = side;
+                continue;
+            }
+            // At the subspace minimiser: check the multipliers of the active bounds.
+            self.gradient();
+            let mut worst = 0.0;
+            let mut release = None;
+            for i in 0..n {
+                // Multiplier of the active bound: grad at lower, -grad at upper; must be >= 0.
+                let mu = match self.active[i] {
+                    -1 => self.grad[i],
+                    1 => -self.grad[i],
+                    _ => continue,
+                };
+                if mu < worst {
+                    worst = mu;
+                    release = Some(i);
+                }
+            }
+            let scale = 1e-12 * (1.0 + self.g.iter().fold(0.0f64, |m, t| m.max(t.abs())));
+            match release {
+                Some(i) if -worst > scale => self.active[i] = 0,
+                _ => return CondensedStatus::Solved,
+            }
+        }
+    }
+
+    fn gradient(&mut self) {
+        let n = self.n;
+        for i in 0..n {
+            let mut s = self.g[i];
+            for j in 0..n {
+                s += self.h[i * n + j] * self.x[j];
+            }
+            self.grad[i] = s;
+        }
+    }
+
+    /// The sparse step `d = M dv + e` and the multipliers in the sparse convention.
+    fn recover(&mut self, v: &SparseView<'_>) -> CondensedStatus {
+        let (nx, hp, n, n_var) = (self.nx, self.hp, self.n, self.n_var);
+        for k in 0..n_var {
+            let mut s = self.e[k];
+            for col in 0..n {
+                s += self.m[col * n_var + k] * self.x[col];
+            }
+            self.step[k] = s;
+        }
+        // w = P d + q (reuse pe).
+        Self::p_times(v, &self.step, &mut self.pe);
+        for (t, qv) in self.pe.iter_mut().zip(v.q) {
+            *t += qv;
+        }
+        // Costates: row block c(i) (continuity i, rows nx + i nx ..) has +I on x(i+1) and
+        // -A(i) on x(i); column x(i+1): w + z_c(i) - A(i+1)' z_c(i+1) = 0.
+        self.z.iter_mut().for_each(|t| *t = 0.0);
+        for i in (0..hp).rev() {
+            let row = nx + i * nx;
+            for k in 0..nx {
+                let mut s = -self.pe[(i + 1) * nx + k];
+                if i + 1 < hp {
+                    let next = nx + (i + 1) * nx;
+                    for l in 0..nx {
+                        s += (v.a_of)(((i + 1) * nx + l) * nx + k) * self.z[next + l];
+                    }
+                }
+                self.z[row + k] = s;
+            }
+        }
+        // Initial-state rows: column x(0): w + z_init - A(0)' z_c(0) = 0.
+        for k in 0..nx {
+            let mut s = -self.pe[k];
+            for l in 0..nx {
+                s += (v.a_of)(l * nx + k) * self.z[nx + l];
+            }
+            self.z[k] = s;
+        }
+        // Inequality rows: the multiplier of the active side (Clarabel's sign), else 0.
+        self.gradient();
+        for (r, &(var, side)) in v.rows.iter().enumerate() {
+            let val = if self.active[var] == side {
+                (-(side as f64) * self.grad[var]).max(0.0)
+            } else {
+                0.0
+            };
+            self.z[v.n_eq + r] = val;
+        }
+        if self.step.iter().chain(&self.z).all(|t| t.is_finite()) {
+            CondensedStatus::Solved
+        } else {
+            CondensedStatus::NumericalError
+        }
+    }
+}
+
+/// Solves `S y = rhs` in place for a symmetric positive definite `S` (row-major `n x n`,
+/// overwritten by its Cholesky factor). Returns false if `S` is not positive definite.
+fn cholesky_solve(s: &mut [f64], rhs: &mut [f64], n: usize) -> bool {
+    for j in 0..n {
+        let mut d = s[j * n + j];
+        for k in 0..j {
+            d -= s[j * n + k] * s[j * n + k];
+        }
+        if d.is_nan() || d <= 0.0 || !d.is_finite() {
+            return false;
+        }
+        let d = d.sqrt();
+        s[j * n + j] = d;
+        for i in j + 1..n {
+            let mut t = s[i * n + j];
+            for k in 0..j {
+                t -= s[i * n + k] * s[j * n + k];
+            }
+            s[i * n + j] = t / d;
+        }
+    }
+    for i in 0..n {
+        let mut t = rhs[i];
+        for k in 0..i {
+            t -= s[i * n + k] * rhs[k];
+        }
+        rhs[i] = t / s[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut t = rhs[i];
+        for k in i + 1..n {
+            t -= s[k * n + i] * rhs[k];
+        }
+        rhs[i] = t / s[i * n + i];
+    }
+    true
+}

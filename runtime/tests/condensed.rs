@@ -1,0 +1,110 @@
+//! The condensed box-constrained QP (states eliminated, active-set method) against the sparse
+//! QP solved by Clarabel, an independent solver: at random linearisation points (infeasible
+//! iterates, active input bounds, several horizons and move blocking) both give the same step,
+//! the same KKT residual (which uses the multipliers), and the same RTI plan.
+
+mod common;
+
+use common::{model, Rng};
+use runtime::{OcpDefinition, SqpSettings, SqpSolver};
+
+fn solver(
+    def: &OcpDefinition<4, 1>,
+    condensed: bool,
+) -> SqpSolver<common::ControllerModel, 4, 1, 1> {
+    let mut settings = SqpSettings::default();
+    settings.qp.condensed_box = condensed;
+    SqpSolver::new(model(), def.clone(), settings).unwrap()
+}
+
+#[test]
+fn condensed_box_qp_equals_sparse_clarabel_qp() {
+    let mut rng = Rng(0x5EED);
+    let mut active_seen = 0;
+    for case in 0..24 {
+        let hp = [10, 10, 15, 6][case % 4];
+        let hc = if case % 3 == 0 { 2 } else { hp };
+        let def = OcpDefinition {
+            prediction_horizon: hp,
+            control_horizon: hc,
+            input_bounds: Some(runtime::Bounds::symmetric([[0.35, 0.1, 0.05][case % 3]])),
+            ..OcpDefinition::furuta_default()
+        };
+        let x0 = [
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-3.0, 3.0),
+            rng.uniform(-3.2, 3.2),
+            rng.uniform(-5.0, 5.0),
+        ];
+        let x_hat: [f64; 4] = core::array::from_fn(|k| x0[k] + rng.uniform(-0.1, 0.1));
+        let u0 = rng.uniform(-0.05, 0.05);
+        let u_prev = rng.uniform(-0.05, 0.05);
+        let (mut a, mut b) = (solver(&def, true), solver(&def, false));
+        let mut states = Vec::new();
+        let mut x = x0;
+        for _ in 0..=hp {
+            states.push(x);
+            // A perturbed trajectory: continuity defects are nonzero.
+            x = core::array::from_fn(|k| x[k] + rng.uniform(-0.2, 0.2));
+        }
+        let moves: Vec<f64> = (0..hc).map(|_| u0 + rng.uniform(-0.3, 0.3)).collect();
+        for s in [&mut a, &mut b] {
+            s.set_previous_input(&[u_prev]);
+            s.set_iterate(&states, |j| [moves[j]]);
+        }
+        let (ra, rb) = (a.feedback(&x_hat), b.feedback(&x_hat));
+        assert!(
+            ra.status.is_usable() && rb.status.is_usable(),
+            "{ra:?} {rb:?}"
+        );
+        let bound = def.input_bounds.unwrap().upper[0];
+        active_seen += a
+            .moves()
+            .iter()
+            .filter(|v| (v[0].abs() - bound).abs() < 1e-9)
+            .count();
+        for (va, vb) in a.moves().iter().zip(b.moves()) {
+            assert!(
+                (va[0] - vb[0]).abs() < 1e-6,
+                "case {case}: moves {va:?} vs {vb:?}"
+            );
+        }
+        for (xa, xb) in a.states().iter().zip(b.states()) {
+            for k in 0..4 {
+                assert!(
+                    (xa[k] - xb[k]).abs() < 1e-5 * (1.0 + xb[k].abs()),
+                    "case {case}: states {xa:?} vs {xb:?}"
+                );
+            }
+        }
+        let scale = 1.0 + rb.kkt_residual.abs();
+        assert!(
+            (ra.kkt_residual - rb.kkt_residual).abs() < 1e-4 * scale,
+            "case {case}: KKT {} vs {}",
+            ra.kkt_residual,
+            rb.kkt_residual
+        );
+    }
+    assert!(
+        active_seen > 10,
+        "too few active bounds exercised: {active_seen}"
+    );
+}
+
+#[test]
+fn condensed_sqp_converges_to_the_sparse_solution() {
+    let def = OcpDefinition::furuta_default();
+    let x0 = [0.1, 0.2, core::f64::consts::PI - 0.15, 0.3];
+    let (mut a, mut b) = (solver(&def, true), solver(&def, false));
+    for s in [&mut a, &mut b] {
+        s.initialise(&x0, &[0.0]);
+    }
+    let (ra, rb) = (a.solve(&x0), b.solve(&x0));
+    assert!(
+        ra.kkt_residual < 1e-7 && rb.kkt_residual < 1e-7,
+        "{ra:?} {rb:?}"
+    );
+    for (va, vb) in a.moves().iter().zip(b.moves()) {
+        assert!((va[0] - vb[0]).abs() < 1e-6, "{va:?} vs {vb:?}");
+    }
+}
