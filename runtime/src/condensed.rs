@@ -44,6 +44,20 @@ pub(crate) struct CondensedBox {
     chol: Vec<f64>,
     rhs: Vec<f64>,
     free: Vec<usize>,
+    /// General inequalities `C dv >= c0` (row-major `m_ineq x n`), for the general method.
+    c: Vec<f64>,
+    c0: Vec<f64>,
+    /// Multipliers of the general inequalities (0 when inactive).
+    u: Vec<f64>,
+    /// Active general inequalities, in order of addition.
+    act: Vec<usize>,
+    /// Cholesky factor of `H` (row-major, lower).
+    hchol: Vec<f64>,
+    work_y: Vec<f64>,
+    work_s: Vec<f64>,
+    work_h: Vec<f64>,
+    work_z: Vec<f64>,
+    work_r: Vec<f64>,
     /// The sparse step `d` (n_var).
     pub step: Vec<f64>,
     /// Multipliers in the sparse layout (rows of the sparse QP).
@@ -64,7 +78,12 @@ pub(crate) struct SparseView<'a> {
     pub a_of: &'a dyn Fn(usize) -> f64,
     /// `B(i)[k][m]` for flat `(i * NX + k) * NU + m`.
     pub b_of: &'a dyn Fn(usize) -> f64,
-    /// Per inequality row: (condensed variable, +1 upper / -1 lower).
+    /// The sparse `A`, CSC (for the inequality rows and `A' z`).
+    pub a_colptr: &'a [usize],
+    pub a_rowval: &'a [usize],
+    pub a_nzval: &'a [f64],
+    /// Per inequality row: (condensed variable, +1 upper / -1 lower) when every inequality is
+    /// an input bound (the box method), else empty (the general method).
     pub rows: &'a [(usize, i8)],
     pub n_eq: usize,
 }
@@ -73,6 +92,7 @@ pub(crate) struct SparseView<'a> {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum CondensedStatus {
     Solved,
+    Infeasible,
     MaxIterations,
     NumericalError,
 }
@@ -80,6 +100,7 @@ pub(crate) enum CondensedStatus {
 impl CondensedBox {
     pub fn new(nx: usize, nu: usize, hp: usize, hc: usize, m_rows: usize) -> Self {
         let n = hc * nu;
+        let n_eq = nx * (hp + 1);
         let n_var = (hp + 1) * nx + n;
         CondensedBox {
             nx,
@@ -103,6 +124,16 @@ impl CondensedBox {
             chol: vec![0.0; n * n],
             rhs: vec![0.0; n],
             free: Vec::with_capacity(n),
+            c: vec![0.0; m_rows.saturating_sub(n_eq) * n],
+            c0: vec![0.0; m_rows.saturating_sub(n_eq)],
+            u: vec![0.0; m_rows.saturating_sub(n_eq)],
+            act: Vec::with_capacity(n),
+            hchol: vec![0.0; n * n],
+            work_y: vec![0.0; n * n],
+            work_s: vec![0.0; n * n],
+            work_h: vec![0.0; n],
+            work_z: vec![0.0; n],
+            work_r: vec![0.0; n],
             step: vec![0.0; n_var],
             z: vec![0.0; m_rows],
             iterations: 0,
@@ -189,6 +220,13 @@ impl CondensedBox {
                 self.h[c * n + r] = avg;
             }
         }
+        if v.rows.is_empty() {
+            let status = self.general(v);
+            if status != CondensedStatus::Solved {
+                return status;
+            }
+            return self.recover(v);
+        }
         // Box bounds on dv from the inequality rows (b = hi - v for upper, v - lo for lower).
         self.lo.iter_mut().for_each(|t| *t = f64::NEG_INFINITY);
         self.hi.iter_mut().for_each(|t| *t = f64::INFINITY);
@@ -216,6 +254,185 @@ impl CondensedBox {
             return status;
         }
         self.recover(v)
+    }
+
+    /// `H^{-1} x` in place, from the stored Cholesky factor.
+    fn h_solve(hchol: &[f64], x: &mut [f64], n: usize) {
+        for i in 0..n {
+            let mut t = x[i];
+            for k in 0..i {
+                t -= hchol[i * n + k] * x[k];
+            }
+            x[i] = t / hchol[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let mut t = x[i];
+            for k in i + 1..n {
+                t -= hchol[k * n + i] * x[k];
+            }
+            x[i] = t / hchol[i * n + i];
+        }
+    }
+
+    /// Goldfarb and Idnani's dual active-set method (Math. Prog. 27, 1983) for general
+    /// inequalities `C dv >= c0` (each sparse row `A_r d <= b_r` condensed), with the
+    /// projections recomputed from `H`'s Cholesky factor at each step (`n` is small).
+    fn general(&mut self, v: &SparseView<'_>) -> CondensedStatus {
+        let (n, n_var, n_eq) = (self.n, self.n_var, v.n_eq);
+        let m_ineq = self.c0.len();
+        // C = -(A_ineq M), c0 = -(b - A_ineq e).
+        self.c.iter_mut().for_each(|t| *t = 0.0);
+        for r in 0..m_ineq {
+            self.c0[r] = -v.b[n_eq + r];
+        }
+        for col in 0..n_var {
+            for idx in v.a_colptr[col]..v.a_colptr[col + 1] {
+                let row = v.a_rowval[idx];
+                if row < n_eq {
+                    continue;
+                }
+                let (r, val) = (row - n_eq, v.a_nzval[idx]);
+                for k in 0..n {
+                    self.c[r * n + k] -= val * self.m[k * n_var + col];
+                }
+                self.c0[r] += val * self.e[col];
+            }
+        }
+        if self
+            .h
+            .iter()
+            .chain(&self.g)
+            .chain(&self.c)
+            .chain(&self.c0)
+            .any(|t| !t.is_finite())
+        {
+            return CondensedStatus::NumericalError;
+        }
+        // Cholesky of H; unconstrained minimiser.
+        self.hchol.copy_from_slice(&self.h);
+        for (t, g) in self.x.iter_mut().zip(&self.g) {
+            *t = -g;
+        }
+        if !cholesky_solve(&mut self.hchol, &mut self.x, n) {
+            return CondensedStatus::NumericalError;
+        }
+        self.u.iter_mut().for_each(|t| *t = 0.0);
+        self.act.clear();
+        let max_iter = 10 * (n + m_ineq) + 20;
+        self.iterations = 0;
+        let slack = |c: &[f64], c0: &[f64], x: &[f64], r: usize| -> f64 {
+            let mut s = -c0[r];
+            for k in 0..n {
+                s += c[r * n + k] * x[k];
+            }
+            s
+        };
+        loop {
+            // The most violated inactive constraint (relative to its normal's size).
+            let mut p = None;
+            let mut worst = 0.0;
+            for r in 0..m_ineq {
+                if self.act.contains(&r) {
+                    continue;
+                }
+                let norm = (0..n).map(|k| self.c[r * n + k].abs()).fold(0.0, f64::max);
+                let s = slack(&self.c, &self.c0, &self.x, r);
+                if s < -1e-10 * (1.0 + norm + self.c0[r].abs()) && s / (1.0 + norm) < worst {
+                    worst = s / (1.0 + norm);
+                    p = Some(r);
+                }
+            }
+            let Some(p) = p else {
+                return CondensedStatus::Solved;
+            };
+            let mut up = 0.0;
+            loop {
+                self.iterations += 1;
+                if self.iterations as usize > max_iter {
+                    return CondensedStatus::MaxIterations;
+                }
+                let q = self.act.len();
+                // h = H^{-1} c_p; Y = H^{-1} N; S = N' Y; r = S^{-1} N' h; z = h - Y r.
+                self.work_h.copy_from_slice(&self.c[p * n..(p + 1) * n]);
+                Self::h_solve(&self.hchol, &mut self.work_h, n);
+                for (a, &j) in self.act.iter().enumerate() {
+                    let col = &mut self.work_y[a * n..(a + 1) * n];
+                    col.copy_from_slice(&self.c[j * n..(j + 1) * n]);
+                    Self::h_solve(&self.hchol, col, n);
+                }
+                for (a, &ja) in self.act.iter().enumerate() {
+                    let mut t = 0.0;
+                    for k in 0..n {
+                        t += self.c[ja * n + k] * self.work_h[k];
+                    }
+                    self.work_r[a] = t;
+                    for b in 0..q {
+                        let mut t = 0.0;
+                        for k in 0..n {
+                            t += self.c[ja * n + k] * self.work_y[b * n + k];
+                        }
+                        self.work_s[a * q + b] = t;
+                    }
+                }
+                if q > 0 && !cholesky_solve(&mut self.work_s[..q * q], &mut self.work_r[..q], q) {
+                    return CondensedStatus::NumericalError;
+                }
+                for k in 0..n {
+                    let mut t = self.work_h[k];
+                    for a in 0..q {
+                        t -= self.work_y[a * n + k] * self.work_r[a];
+                    }
+                    self.work_z[k] = t;
+                }
+                let cp_h: f64 = (0..n).map(|k| self.c[p * n + k] * self.work_h[k]).sum();
+                let z_cp: f64 = (0..n).map(|k| self.c[p * n + k] * self.work_z[k]).sum();
+                // Largest dual step keeping the active multipliers nonnegative.
+                let mut t2 = f64::INFINITY;
+                let mut drop = None;
+                for a in 0..q {
+                    if self.work_r[a] > 0.0 {
+                        let t = self.u[self.act[a]] / self.work_r[a];
+                        if t < t2 {
+                            t2 = t;
+                            drop = Some(a);
+                        }
+                    }
+                }
+                let dependent = z_cp <= 1e-12 * cp_h.max(f64::MIN_POSITIVE);
+                if dependent {
+                    let Some(a) = drop else {
+                        return CondensedStatus::Infeasible;
+                    };
+                    for b in 0..q {
+                        let j = self.act[b];
+                        self.u[j] -= t2 * self.work_r[b];
+                    }
+                    up += t2;
+                    let j = self.act.remove(a);
+                    self.u[j] = 0.0;
+                    continue;
+                }
+                let t1 = -slack(&self.c, &self.c0, &self.x, p) / z_cp;
+                let t = t1.min(t2).max(0.0);
+                for k in 0..n {
+                    self.x[k] += t * self.work_z[k];
+                }
+                for b in 0..q {
+                    let j = self.act[b];
+                    self.u[j] -= t * self.work_r[b];
+                }
+                up += t;
+                if t1 <= t2 {
+                    self.u[p] = up;
+                    self.act.push(p);
+                    break;
+                }
+                if let Some(a) = drop {
+                    let j = self.act.remove(a);
+                    self.u[j] = 0.0;
+                }
+            }
+        }
     }
 
     /// Primal active-set method from the feasible point `clamp(0)`.
@@ -328,14 +545,38 @@ impl CondensedBox {
             }
             self.step[k] = s;
         }
-        // w = P d + q (reuse pe).
+        // Inequality multipliers (Clarabel's sign): the box method's from the reduced
+        // gradient, the general method's directly.
+        self.z.iter_mut().for_each(|t| *t = 0.0);
+        if v.rows.is_empty() {
+            for (r, &u) in self.u.iter().enumerate() {
+                self.z[v.n_eq + r] = u.max(0.0);
+            }
+        } else {
+            self.gradient();
+            for (r, &(var, side)) in v.rows.iter().enumerate() {
+                self.z[v.n_eq + r] = if self.active[var] == side {
+                    (-(side as f64) * self.grad[var]).max(0.0)
+                } else {
+                    0.0
+                };
+            }
+        }
+        // w = P d + q + A_ineq' z_ineq (reuse pe).
         Self::p_times(v, &self.step, &mut self.pe);
         for (t, qv) in self.pe.iter_mut().zip(v.q) {
             *t += qv;
         }
+        for col in 0..n_var {
+            for idx in v.a_colptr[col]..v.a_colptr[col + 1] {
+                let row = v.a_rowval[idx];
+                if row >= v.n_eq {
+                    self.pe[col] += v.a_nzval[idx] * self.z[row];
+                }
+            }
+        }
         // Costates: row block c(i) (continuity i, rows nx + i nx ..) has +I on x(i+1) and
         // -A(i) on x(i); column x(i+1): w + z_c(i) - A(i+1)' z_c(i+1) = 0.
-        self.z.iter_mut().for_each(|t| *t = 0.0);
         for i in (0..hp).rev() {
             let row = nx + i * nx;
             for k in 0..nx {
@@ -356,16 +597,6 @@ impl CondensedBox {
                 s += (v.a_of)(l * nx + k) * self.z[nx + l];
             }
             self.z[k] = s;
-        }
-        // Inequality rows: the multiplier of the active side (Clarabel's sign), else 0.
-        self.gradient();
-        for (r, &(var, side)) in v.rows.iter().enumerate() {
-            let val = if self.active[var] == side {
-                (-(side as f64) * self.grad[var]).max(0.0)
-            } else {
-                0.0
-            };
-            self.z[v.n_eq + r] = val;
         }
         if self.step.iter().chain(&self.z).all(|t| t.is_finite()) {
             CondensedStatus::Solved

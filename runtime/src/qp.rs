@@ -481,8 +481,14 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 _ => None,
             })
             .collect();
-        let dense = (qp.condensed_box && box_rows.len() == rows.len() && layout.n_soft == 0)
+        let dense = (qp.condensed_box && layout.n_soft == 0)
             .then(|| CondensedBox::new(NX, NU, hp, hc, m_rows));
+        // The box method only when every inequality is an input bound; else the general one.
+        let box_rows = if box_rows.len() == rows.len() {
+            box_rows
+        } else {
+            Vec::new()
+        };
         SparseQp {
             dense,
             box_rows,
@@ -638,6 +644,9 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 b: &self.b,
                 a_of: &a_of,
                 b_of: &b_of,
+                a_colptr: &self.a.colptr,
+                a_rowval: &self.a.rowval,
+                a_nzval: &self.a.nzval,
                 rows: &self.box_rows,
                 n_eq: self.n_eq,
             };
@@ -646,6 +655,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             self.last_dense = true;
             self.status = match status {
                 CondensedStatus::Solved => QpStatus::Solved,
+                CondensedStatus::Infeasible => QpStatus::Infeasible,
                 CondensedStatus::MaxIterations => QpStatus::MaxIterations,
                 CondensedStatus::NumericalError => QpStatus::NumericalError,
             };

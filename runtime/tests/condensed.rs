@@ -108,3 +108,80 @@ fn condensed_sqp_converges_to_the_sparse_solution() {
         assert!((va[0] - vb[0]).abs() < 1e-6, "{va:?} vs {vb:?}");
     }
 }
+
+/// General inequalities (rate bounds and a hard state bound, condensed into dense rows and
+/// solved by the dual active-set method) against Clarabel on the sparse QP: the same step and
+/// KKT residual when feasible, and both infeasible otherwise.
+#[test]
+fn condensed_general_qp_equals_sparse_clarabel_qp() {
+    let mut rng = Rng(0xB0B);
+    let (mut feasible, mut infeasible, mut state_active) = (0, 0, 0);
+    for case in 0..40 {
+        let hp = [10, 8, 12][case % 3];
+        let hc = if case % 4 == 0 { 2 } else { hp };
+        let limit = [6.0, 3.0, 1.5][case % 3];
+        let def = OcpDefinition {
+            prediction_horizon: hp,
+            control_horizon: hc,
+            input_rate_bounds: (case % 2 == 0).then(|| runtime::Bounds::symmetric([0.05])),
+            state_bounds: vec![runtime::StateBound {
+                index: 3,
+                lower: -limit,
+                upper: limit,
+                softening: runtime::Softening::Hard,
+            }],
+            ..OcpDefinition::furuta_default()
+        };
+        let x0 = [
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-2.0, 2.0),
+            rng.uniform(-3.2, 3.2),
+            rng.uniform(-2.0, 2.0),
+        ];
+        let (mut a, mut b) = (solver(&def, true), solver(&def, false));
+        let u0 = rng.uniform(-0.1, 0.1);
+        for s in [&mut a, &mut b] {
+            s.set_previous_input(&[u0]);
+            s.initialise(&x0, &[u0]);
+        }
+        let (ra, rb) = (a.feedback(&x0), b.feedback(&x0));
+        if !rb.status.is_usable() {
+            assert_eq!(ra.status, rb.status, "case {case}");
+            infeasible += 1;
+            continue;
+        }
+        assert!(ra.status.is_usable(), "case {case}: {ra:?} vs {rb:?}");
+        feasible += 1;
+        for (va, vb) in a.moves().iter().zip(b.moves()) {
+            assert!(
+                (va[0] - vb[0]).abs() < 1e-6,
+                "case {case}: {va:?} vs {vb:?}"
+            );
+        }
+        state_active += a
+            .states()
+            .iter()
+            .filter(|x| (x[3].abs() - limit).abs() < 1e-6)
+            .count();
+        for (xa, xb) in a.states().iter().zip(b.states()) {
+            for k in 0..4 {
+                assert!(
+                    (xa[k] - xb[k]).abs() < 1e-5 * (1.0 + xb[k].abs()),
+                    "case {case}"
+                );
+            }
+        }
+        let scale = 1.0 + rb.kkt_residual.abs();
+        assert!(
+            (ra.kkt_residual - rb.kkt_residual).abs() < 1e-4 * scale,
+            "case {case}: KKT {} vs {}",
+            ra.kkt_residual,
+            rb.kkt_residual
+        );
+    }
+    eprintln!("feasible {feasible}, infeasible {infeasible}, active state bounds {state_active}");
+    assert!(
+        feasible >= 12 && infeasible >= 1 && state_active > 5,
+        "{feasible} {infeasible} {state_active}"
+    );
+}
