@@ -29,7 +29,11 @@
 //! Multiple shooting: states and moves are decision variables and continuity is an equality
 //! constraint. Gauss-Newton SQP: the cost is an exact quadratic, so the QP Hessian is the
 //! cost's (constant); only the dynamics are linearised, with exact RK4 sensitivities
-//! ([`discretisation`]). The sparse QP ([`qp`]) is built once and updated in place in Clarabel.
+//! ([`discretisation`]). The sparse QP ([`qp`]) is built once and updated in place. Without
+//! soft bounds it is condensed (states eliminated) and solved exactly by an active-set method
+//! (a primal one for input bounds only, Goldfarb-Idnani's dual one for rate and hard state
+//! bounds), about 45 us per RTI step; with soft bounds (slack variables) Clarabel solves the
+//! sparse QP (`QpSettings::condensed_box = false` forces Clarabel everywhere).
 //! Two modes ([`sqp`]): the real-time iteration (`prepare` before the measurement, `feedback`
 //! after it: one QP) and SQP to convergence with an L1-merit line search. The
 //! [`controller`] adds warm starts, angle-branch handling and a safe fallback.
