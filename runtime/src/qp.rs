@@ -31,9 +31,10 @@ pub struct QpSettings {
     pub max_iterations: u32,
     /// Absolute and relative duality-gap and feasibility tolerance.
     pub tolerance: f64,
-    /// When the only inequalities are bounds on the inputs (no rate or state bounds), solve
-    /// the condensed QP (states eliminated, [`crate::condensed`]) by an exact active-set
-    /// method instead of the sparse QP by Clarabel: same solution, a fraction of the time.
+    /// Without soft bounds (slack variables), solve the condensed QP (states eliminated) by an
+    /// exact active-set method instead of the sparse QP by Clarabel: a primal method when the
+    /// only inequalities are input bounds, Goldfarb and Idnani's dual method for input-rate and
+    /// hard state bounds. Same solution and multipliers, a fraction of the time.
     pub condensed_box: bool,
 }
 
