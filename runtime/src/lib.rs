@@ -30,14 +30,17 @@
 //! constraint. Gauss-Newton SQP: the cost is an exact quadratic, so the QP Hessian is the
 //! cost's (constant); only the dynamics are linearised, with exact RK4 sensitivities
 //! ([`discretisation`]) from the generated Jacobians. The QP ([`qp`]) is built once with its
-//! full sparsity pattern and updated in place in Clarabel (presolve off, structural zeros
-//! kept); it is solved either sparse or condensed (states eliminated, [`QpForm`]), the two
-//! giving the same step and multipliers. Three modes ([`SolveMode`]): the real-time iteration
-//! (`prepare` before the measurement, `feedback` after it: one QP), SQP to convergence (KKT
-//! residual tolerance, iteration cap, L1-merit backtracking line search), and the default
-//! advanced-step RTI (SQP to convergence on the *predicted* state in the preparation, one QP
-//! in the feedback). The [`controller`] adds warm starts by shifting, angle-branch handling,
-//! a safe fallback input and a per-step report.
+//! full sparsity pattern and updated in place. Without soft bounds it is condensed (states
+//! eliminated) and solved exactly by an active-set method (a primal one for input bounds only,
+//! Goldfarb-Idnani's dual one for rate and hard state bounds), about 20-30 us per RTI step;
+//! with soft bounds (slack variables) Clarabel solves it, sparse or condensed ([`QpForm`]),
+//! the forms giving the same step and multipliers (`QpSettings::condensed_box = false` forces
+//! Clarabel everywhere). Three modes ([`SolveMode`]): the real-time iteration (`prepare`
+//! before the measurement, `feedback` after it: one QP, the default), SQP to convergence (KKT
+//! residual tolerance, iteration cap, L1-merit backtracking line search), and advanced-step
+//! RTI (SQP to convergence on the *predicted* state in the preparation, one QP in the
+//! feedback). The [`controller`] adds warm starts by shifting, angle-branch handling, a safe
+//! fallback input and a per-step report.
 //!
 //! # Defaults and why
 //!
@@ -89,6 +92,7 @@
 // Index loops over small fixed-size blocks read like the math (A[i][j], rows/columns at once).
 #![allow(clippy::needless_range_loop)]
 
+mod active_set;
 mod condensed;
 pub mod controller;
 pub mod discretisation;

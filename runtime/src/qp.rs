@@ -17,6 +17,7 @@
 //! created on the first solve (so that its equilibration sees representative data) with
 //! presolve off and structural zeros kept, then updated with `update_q/A/b`.
 
+use crate::active_set::{CondensedBox, CondensedStatus, SparseView as BoxView};
 use crate::problem::{OcpDefinition, Softening};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -45,6 +46,12 @@ pub struct QpSettings {
     pub tolerance: f64,
     /// Cap on Clarabel's iterative-refinement steps per linear solve (0 disables refinement).
     pub refinement_steps: u32,
+    /// Without soft bounds (slack variables), solve the condensed QP (states eliminated) by an
+    /// exact active-set method instead of by Clarabel: a primal method when the only
+    /// inequalities are input bounds, Goldfarb and Idnani's dual method for input-rate and hard
+    /// state bounds. Same solution and multipliers, a fraction of the time. With soft bounds,
+    /// Clarabel solves the QP in the chosen [`QpForm`].
+    pub condensed_box: bool,
 }
 
 impl Default for QpSettings {
@@ -54,6 +61,7 @@ impl Default for QpSettings {
             max_iterations: 100,
             tolerance: 1e-9,
             refinement_steps: 10,
+            condensed_box: true,
         }
     }
 }
@@ -238,8 +246,14 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     condensed: Option<crate::condensed::Condensed>,
     /// Whether the last solve gave a usable solution.
     pub status: QpStatus,
-    /// Interior-point iterations of the last solve.
+    /// Interior-point (or active-set) iterations of the last solve.
     pub iterations: u32,
+    /// The condensed box-QP path, when eligible and enabled.
+    dense: Option<CondensedBox>,
+    /// Per inequality row: (condensed variable, +1 upper / -1 lower) for the condensed path.
+    box_rows: Vec<(usize, i8)>,
+    /// Whether the last solve used the condensed path.
+    last_dense: bool,
 }
 
 impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
@@ -466,6 +480,22 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 Value::Const(_) => {}
             }
         }
+        let box_rows: Vec<(usize, i8)> = rows
+            .iter()
+            .filter_map(|row| match *row {
+                IneqRow::InputUpper { j, m, .. } => Some((j * NU + m, 1)),
+                IneqRow::InputLower { j, m, .. } => Some((j * NU + m, -1)),
+                _ => None,
+            })
+            .collect();
+        let dense = (qp.condensed_box && layout.n_soft == 0)
+            .then(|| CondensedBox::new(NX, NU, hp, hc, m_rows));
+        // The box method only when every inequality is an input bound; else the general one.
+        let box_rows = if box_rows.len() == rows.len() {
+            box_rows
+        } else {
+            Vec::new()
+        };
         let condensed = (qp.form == QpForm::Condensed).then(|| {
             crate::condensed::Condensed::new(
                 (NX, NU, hp, hc),
@@ -510,6 +540,9 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             settings,
             solver: None,
             condensed,
+            dense,
+            box_rows,
+            last_dense: false,
             status: QpStatus::SetupFailed,
             iterations: 0,
         }
@@ -632,6 +665,36 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// Solves the QP (creating Clarabel on the first call, updating it in place after).
     pub fn solve(&mut self) -> QpStatus {
+        if let Some(dense) = &mut self.dense {
+            let (a_nz, idx_a, idx_b) = (&self.a.nzval, &self.idx_a, &self.idx_b);
+            let a_of = |t: usize| -a_nz[idx_a[t]];
+            let b_of = |t: usize| -a_nz[idx_b[t]];
+            let view = BoxView {
+                p_colptr: &self.p.colptr,
+                p_rowval: &self.p.rowval,
+                p_nzval: &self.p.nzval,
+                q: &self.q,
+                b: &self.b,
+                a_of: &a_of,
+                b_of: &b_of,
+                a_colptr: &self.a.colptr,
+                a_rowval: &self.a.rowval,
+                a_nzval: &self.a.nzval,
+                rows: &self.box_rows,
+                n_eq: self.n_eq,
+            };
+            let status = dense.solve(&view);
+            self.iterations = dense.iterations;
+            self.last_dense = true;
+            self.status = match status {
+                CondensedStatus::Solved => QpStatus::Solved,
+                CondensedStatus::Infeasible => QpStatus::Infeasible,
+                CondensedStatus::MaxIterations => QpStatus::MaxIterations,
+                CondensedStatus::NumericalError => QpStatus::NumericalError,
+            };
+            return self.status;
+        }
+        self.last_dense = false;
         if let Some(c) = &mut self.condensed {
             self.status = c.solve(
                 &crate::condensed::SparseView {
@@ -697,6 +760,9 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// The primal step of the last solve.
     pub fn step(&self) -> &[f64] {
+        if let (true, Some(d)) = (self.last_dense, &self.dense) {
+            return &d.step;
+        }
         if let Some(c) = &self.condensed {
             return &c.step;
         }
@@ -705,6 +771,9 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// The multipliers of the last solve (Clarabel's `z`: `P d + q + A' z = 0`).
     pub fn multipliers(&self) -> &[f64] {
+        if let (true, Some(d)) = (self.last_dense, &self.dense) {
+            return &d.z;
+        }
         if let Some(c) = &self.condensed {
             return if c.has_solution { &c.z } else { &[] };
         }
