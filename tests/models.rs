@@ -350,3 +350,29 @@ fn cartpole_matches_its_textbook_equations() {
         );
     }
 }
+
+#[test]
+fn parameters_by_name_follow_the_spec_order() {
+    let p = furuta_full::Params {
+        m2: 0.5,
+        J2yy: 7.0,
+        ..Default::default()
+    };
+    let v = p.to_array();
+    let at = |name: &str| {
+        furuta_full::PARAMETER_NAMES
+            .iter()
+            .position(|n| *n == name)
+            .unwrap()
+    };
+    assert_eq!(v[at("m2")], 0.5);
+    assert_eq!(v[at("J2yy")], 7.0);
+    assert_eq!(v[at("g")], 9.81);
+    assert_eq!(furuta_full::Params::from_array(v), p);
+    let mut w = furuta_simplified::Params::NOMINAL.to_array();
+    w[furuta_simplified::PARAMETER_NAMES
+        .iter()
+        .position(|n| *n == "l2")
+        .unwrap()] = 0.2;
+    assert_eq!(furuta_simplified::Params::from_array(w).l2, 0.2);
+}

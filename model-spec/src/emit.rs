@@ -515,6 +515,10 @@ pub fn emit_items(model: &Model, opts: &EmitOptions) -> TokenStream {
             quote!(#f: #v,)
         })
         .collect();
+    let field_names: Vec<Ident> = spec.parameters.iter().map(|p| ident(&p.name)).collect();
+    let field_index: Vec<proc_macro2::Literal> = (0..spec.parameters.len())
+        .map(proc_macro2::Literal::usize_unsuffixed)
+        .collect();
     let derived_doc: Vec<String> = spec
         .derived
         .iter()
@@ -579,6 +583,12 @@ derived parameters are computed from these inside each function.";
         impl Params {
             /// The spec's parameter values.
             pub const NOMINAL: Params = Params { #(#inits)* };
+            /// The values in [`PARAMETER_NAMES`] order.
+            #[must_use]
+            pub const fn to_array(&self) -> [f64; NP] { [#(self.#field_names),*] }
+            /// Parameters from values in [`PARAMETER_NAMES`] order.
+            #[must_use]
+            pub const fn from_array(v: [f64; NP]) -> Params { Params { #(#field_names: v[#field_index]),* } }
             #symbolic
         }
 

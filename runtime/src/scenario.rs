@@ -619,61 +619,35 @@ impl Scenario {
     /// Only for `plant.model = "full"` files (otherwise an error naming the key): the names
     /// were checked against the model's parameters when the file was read.
     pub fn full_params(&self) -> Result<generated::furuta_full::Params, ScenarioError> {
-        let mut p = generated::furuta_full::Params::default();
-        self.apply_params(ModelKind::Full, |name, v| {
-            let slot = match name {
-                "m1" => &mut p.m1,
-                "L1" => &mut p.L1,
-                "l1" => &mut p.l1,
-                "d1" => &mut p.d1,
-                "J1yy" => &mut p.J1yy,
-                "J1zz" => &mut p.J1zz,
-                "b1" => &mut p.b1,
-                "m2" => &mut p.m2,
-                "L2" => &mut p.L2,
-                "l2" => &mut p.l2,
-                "d2" => &mut p.d2,
-                "J2yy" => &mut p.J2yy,
-                "J2zz" => &mut p.J2zz,
-                "b2" => &mut p.b2,
-                "g" => &mut p.g,
-                _ => return false,
-            };
-            *slot = v;
-            true
-        })?;
-        Ok(p)
+        use generated::furuta_full as m;
+        let v = self.apply_params(
+            ModelKind::Full,
+            &m::PARAMETER_NAMES,
+            m::Params::default().to_array(),
+        )?;
+        Ok(m::Params::from_array(v))
     }
 
     /// The simplified model's parameters: table 3.1 with this scenario's overrides (only for
     /// `plant.model = "simplified"` files).
     pub fn simplified_params(&self) -> Result<generated::furuta_simplified::Params, ScenarioError> {
-        let mut p = generated::furuta_simplified::Params::default();
-        self.apply_params(ModelKind::Simplified, |name, v| {
-            let slot = match name {
-                "m1" => &mut p.m1,
-                "L1" => &mut p.L1,
-                "l1" => &mut p.l1,
-                "J1" => &mut p.J1,
-                "b1" => &mut p.b1,
-                "m2" => &mut p.m2,
-                "l2" => &mut p.l2,
-                "J2" => &mut p.J2,
-                "b2" => &mut p.b2,
-                "g" => &mut p.g,
-                _ => return false,
-            };
-            *slot = v;
-            true
-        })?;
-        Ok(p)
+        use generated::furuta_simplified as m;
+        let v = self.apply_params(
+            ModelKind::Simplified,
+            &m::PARAMETER_NAMES,
+            m::Params::default().to_array(),
+        )?;
+        Ok(m::Params::from_array(v))
     }
 
-    fn apply_params(
+    /// `values` (in the order of `names`, the generated model's `PARAMETER_NAMES`) with this
+    /// scenario's overrides applied by name.
+    fn apply_params<const NP: usize>(
         &self,
         kind: ModelKind,
-        mut set: impl FnMut(&str, f64) -> bool,
-    ) -> Result<(), ScenarioError> {
+        names: &[&str; NP],
+        mut values: [f64; NP],
+    ) -> Result<[f64; NP], ScenarioError> {
         let err = |line: Option<usize>, key: String, message: String| ScenarioError {
             file: self.file.clone(),
             line,
@@ -693,7 +667,9 @@ impl Scenario {
             ));
         }
         for o in &self.plant.params {
-            if !set(&o.name, o.value) {
+            if let Some(i) = names.iter().position(|n| *n == o.name) {
+                values[i] = o.value;
+            } else {
                 return Err(err(
                     Some(o.line),
                     format!("plant.params.{}", o.name),
@@ -701,7 +677,7 @@ impl Scenario {
                 ));
             }
         }
-        Ok(())
+        Ok(values)
     }
 
     /// The number of controller samples in the run: `round(duration / ts)`.
