@@ -352,6 +352,13 @@ impl CondensedBox {
                     return CondensedStatus::MaxIterations;
                 }
                 let q = self.act.len();
+                // At most n linearly independent constraints can be active; more means the
+                // active set became degenerate (e.g. an input bound and a rate bound on the same
+                // move). The workspace holds n columns: report a numerical failure (the QP layer
+                // then solves this QP with Clarabel) instead of indexing past it.
+                if q > n {
+                    return CondensedStatus::NumericalError;
+                }
                 // h = H^{-1} c_p; Y = H^{-1} N; S = N' Y; r = S^{-1} N' h; z = h - Y r.
                 self.work_h.copy_from_slice(&self.c[p * n..(p + 1) * n]);
                 Self::h_solve(&self.hchol, &mut self.work_h, n);

@@ -686,13 +686,18 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             let status = dense.solve(&view);
             self.iterations = dense.iterations;
             self.last_dense = true;
-            self.status = match status {
-                CondensedStatus::Solved => QpStatus::Solved,
-                CondensedStatus::Infeasible => QpStatus::Infeasible,
-                CondensedStatus::MaxIterations => QpStatus::MaxIterations,
-                CondensedStatus::NumericalError => QpStatus::NumericalError,
-            };
-            return self.status;
+            match status {
+                CondensedStatus::Solved => {
+                    self.status = QpStatus::Solved;
+                    return self.status;
+                }
+                CondensedStatus::Infeasible => {
+                    self.status = QpStatus::Infeasible;
+                    return self.status;
+                }
+                // A degenerate active set or an iteration cap: solve this QP with Clarabel.
+                CondensedStatus::MaxIterations | CondensedStatus::NumericalError => {}
+            }
         }
         self.last_dense = false;
         if let Some(c) = &mut self.condensed {
