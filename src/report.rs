@@ -104,8 +104,18 @@ pub fn write_summary(
     dir: &Path,
     runs: &[(String, Limits, Metrics)],
 ) -> Result<String, ReportError> {
+    write_summary_with(dir, runs, "")
+}
+
+/// [`write_summary`] with `appendix` (markdown) after the table and its definitions, in the
+/// same single write.
+pub fn write_summary_with(
+    dir: &Path,
+    runs: &[(String, Limits, Metrics)],
+    appendix: &str,
+) -> Result<String, ReportError> {
     ensure_dir(dir)?;
-    let text = summary_document(runs);
+    let text = format!("{}{appendix}", summary_document(runs));
     let path = dir.join("summary.md");
     write_atomic(&path, text.as_bytes()).map_err(|e| ReportError::Io(path, e))?;
     Ok(text)

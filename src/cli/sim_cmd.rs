@@ -1,6 +1,6 @@
 //! `furuta simulate`, `furuta run-all` (also `furuta` with no subcommand) and `furuta control`.
 
-use crate::report::{write_comparison, write_run, write_summary};
+use crate::report::{write_comparison, write_run, write_summary_with};
 use runtime::closed_loop::{estimator_from_scenario, metrics_context, run, Controller};
 use runtime::log::ClosedLoopLog;
 use runtime::metrics::{Limits, Metrics};
@@ -148,24 +148,22 @@ pub fn largest_rejected_pulse(base: &Scenario) -> Option<(f64, f64)> {
 /// `furuta run-all`: every scenario of `scenarios` (working settings and the seed's exact
 /// settings), the 6.3 comparison figure, the largest rejected pulse, and `summary.md`.
 pub fn run_all(scenarios: &Path, out: &Path, pulse_search: bool) -> i32 {
-    let files = match scenario_files(scenarios) {
-        Ok(f) => f,
+    match run_all_inner(scenarios, out, pulse_search) {
+        Ok(()) => 0,
         Err(e) => {
             eprintln!("{e}");
-            return 1;
-        }
-    };
-    // Read every file first: a bad file is refused before anything runs.
-    let mut loaded = Vec::new();
-    for f in &files {
-        match Scenario::load(f) {
-            Ok(s) => loaded.push(s),
-            Err(e) => {
-                eprintln!("{e}");
-                return 1;
-            }
+            1
         }
     }
+}
+
+fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(), String> {
+    let files = scenario_files(scenarios)?;
+    // Read every file first: a bad file is refused before anything runs.
+    let loaded = files
+        .iter()
+        .map(|f| Scenario::load(f).map_err(|e| e.to_string()))
+        .collect::<Result<Vec<_>, _>>()?;
     let started = Instant::now();
     let total = loaded.len() * 2;
     let mut runs: Vec<Run> = Vec::new();
@@ -175,23 +173,12 @@ pub fn run_all(scenarios: &Path, out: &Path, pulse_search: bool) -> i32 {
         .enumerate()
     {
         eprintln!("[{}/{total}] {}", i + 1, s.name);
-        match simulate_scenario(&s, true) {
-            Ok(r) => runs.push(r),
-            Err(e) => {
-                eprintln!("{e}");
-                return 1;
-            }
-        }
+        runs.push(simulate_scenario(&s, true)?);
     }
     let mut rows = Vec::new();
     for r in &runs {
-        match write_run(out, &r.scenario, &r.log) {
-            Ok(m) => rows.push((r.scenario.name.clone(), limits(&r.scenario), m)),
-            Err(e) => {
-                eprintln!("{e}");
-                return 1;
-            }
-        }
+        let m = write_run(out, &r.scenario, &r.log).map_err(|e| e.to_string())?;
+        rows.push((r.scenario.name.clone(), limits(&r.scenario), m));
     }
     let pair: Vec<(&str, &Scenario, &ClosedLoopLog)> = runs
         .iter()
@@ -199,10 +186,7 @@ pub fn run_all(scenarios: &Path, out: &Path, pulse_search: bool) -> i32 {
         .map(|r| (r.scenario.name.as_str(), &r.scenario, &r.log))
         .collect();
     if pair.len() >= 2 {
-        if let Err(e) = write_comparison(out, "6.3-comparison", &pair) {
-            eprintln!("{e}");
-            return 1;
-        }
+        write_comparison(out, "6.3-comparison", &pair).map_err(|e| e.to_string())?;
     }
     let mut extra = String::new();
     if pulse_search {
@@ -221,20 +205,7 @@ pub fn run_all(scenarios: &Path, out: &Path, pulse_search: bool) -> i32 {
             }
         }
     }
-    let text = match write_summary(out, &rows) {
-        Ok(t) => t,
-        Err(e) => {
-            eprintln!("{e}");
-            return 1;
-        }
-    };
-    if !extra.is_empty() {
-        let path = out.join("summary.md");
-        if let Err(e) = runtime::log::write_atomic(&path, format!("{text}{extra}").as_bytes()) {
-            eprintln!("{}: {e}", path.display());
-            return 1;
-        }
-    }
+    write_summary_with(out, &rows, &extra).map_err(|e| e.to_string())?;
     println!("{}", runtime::metrics::markdown_table(&rows));
     print!("{extra}");
     println!(
@@ -242,7 +213,7 @@ pub fn run_all(scenarios: &Path, out: &Path, pulse_search: bool) -> i32 {
         started.elapsed().as_secs_f64(),
         out.display()
     );
-    0
+    Ok(())
 }
 
 /// `furuta control SCENARIO`: the scenario's controller (and estimator) against an outside
