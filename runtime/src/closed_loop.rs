@@ -42,6 +42,10 @@ pub trait Controller {
     /// The input for the sample starting at `t`, from the state estimate `x` and the estimated
     /// disturbance torque `d` (zero when the estimator is off).
     fn step(&mut self, t: f64, x: &[f64; 4], d: f64) -> ControlOutput;
+
+    /// Called once before the loop with the first estimate: time to make a first plan (the
+    /// NMPC's [`crate::NmpcController::warm_up`]) so that the first sample is not late.
+    fn warm_up(&mut self, _x: &[f64; 4], _d: f64) {}
 }
 
 /// The plant model a scenario selects, with its parameter overrides applied.
@@ -184,8 +188,18 @@ pub fn run(
     let ts = scenario.controller.ts;
     let n = scenario.samples();
     let mut plant = plant_from_scenario(scenario)?;
+    let delay = scenario.plant.delay;
+    let mut history = StateHistory::new(plant.state());
+    // Inputs applied, newest first (zero before the start), for the delayed estimator.
+    let mut applied = vec![0.0; (delay / ts).floor() as usize + 2];
     let mut y = plant.measure();
     let mut estimator = estimator_from_scenario(scenario, y)?;
+    if let Ok(first) = estimator.update(&y) {
+        // The first estimate is the measurement itself (the EKF starts there); the warm-up
+        // sees what the first step will see.
+        controller.warm_up(&first.x, first.d[0]);
+        estimator = estimator_from_scenario(scenario, y)?;
+    }
     let mut log = ClosedLoopLog {
         ts,
         rows: Vec::with_capacity(n),
@@ -194,7 +208,12 @@ pub fn run(
     for k in 0..n {
         let t = k as f64 * ts;
         if k > 0 {
-            y = plant.measure();
+            y = if delay > 0.0 {
+                let past = history.at(t - delay);
+                plant.measure_state(&past)
+            } else {
+                plant.measure()
+            };
         }
         let estimate = match estimator.update(&y) {
             Ok(e) => e,
@@ -218,10 +237,27 @@ pub fn run(
             )
         };
         let x_now = plant.state();
-        // Estimator prediction failing (non-finite) leaves it at its last estimate.
-        let _ = estimator.predict(&[u]);
+        // Estimator prediction failing (non-finite) leaves it at its last estimate. With a
+        // dead time the estimate describes `t - delay`: the next measured instant is a sample
+        // later, and the inputs over that interval are the ones applied `delay` earlier.
+        if delay > 0.0 {
+            let n_applied = applied.len();
+            applied.copy_within(0..n_applied - 1, 1);
+            applied[0] = u;
+            let whole = (delay / ts).floor() as usize;
+            let part = delay - whole as f64 * ts;
+            let _ = estimator
+                .predict_piecewise(&[([applied[whole + 1]], part), ([applied[whole]], ts - part)]);
+        } else {
+            let _ = estimator.predict(&[u]);
+        }
         let mut peak = x_now[3].abs();
-        plant.advance_with(&[u], ts, |s| peak = peak.max(s.x[3].abs()))?;
+        plant.advance_with(&[u], ts, |s| {
+            peak = peak.max(s.x[3].abs());
+            if delay > 0.0 {
+                history.push(s.t, s.x, t + ts - delay);
+            }
+        })?;
         log.rows.push(LogRow {
             t,
             x: x_now,
@@ -240,4 +276,42 @@ pub fn run(
         progress(k + 1, n);
     }
     Ok(log)
+}
+
+/// The plant's states at its integration steps over the last dead time, for a delayed
+/// measurement (linear interpolation between steps; before `t = 0` the initial state).
+struct StateHistory {
+    rows: std::collections::VecDeque<(f64, [f64; 4])>,
+}
+
+impl StateHistory {
+    fn new(x0: [f64; 4]) -> Self {
+        let mut rows = std::collections::VecDeque::new();
+        rows.push_back((0.0, x0));
+        StateHistory { rows }
+    }
+
+    /// Records the state at `t`, dropping the rows no query at or after `keep_from` needs.
+    fn push(&mut self, t: f64, x: [f64; 4], keep_from: f64) {
+        self.rows.push_back((t, x));
+        while self.rows.len() > 2 && self.rows[1].0 <= keep_from {
+            self.rows.pop_front();
+        }
+    }
+
+    /// The state at `t` (clamped to the recorded span).
+    fn at(&self, t: f64) -> [f64; 4] {
+        let first = self.rows[0];
+        if t <= first.0 {
+            return first.1;
+        }
+        for w in self.rows.iter().zip(self.rows.iter().skip(1)) {
+            let ((t0, x0), (t1, x1)) = (w.0, w.1);
+            if t <= *t1 {
+                let s = if t1 > t0 { (t - t0) / (t1 - t0) } else { 1.0 };
+                return core::array::from_fn(|i| x0[i] + s * (x1[i] - x0[i]));
+            }
+        }
+        self.rows[self.rows.len() - 1].1
+    }
 }

@@ -6,6 +6,7 @@
 //! real-time-iteration mode the step is `feedback` (the short part, after the measurement)
 //! followed by shifting and `prepare` for the next sample; the two are timed separately.
 
+use crate::discretisation::rk4;
 use crate::error::NmpcError;
 use crate::problem::OcpDefinition;
 use crate::qp::QpStatus;
@@ -27,6 +28,19 @@ pub enum SolveMode {
     AdvancedStep,
 }
 
+/// A candidate initial guess of the first plan (see [`NmpcController::warm_up`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InitialGuess {
+    /// A rollout from the measurement holding the last applied input (zero at the start).
+    HoldInput,
+    /// A rollout of the saturated LQR policy `u = clamp(u_ref - K (x - r))` (the 4-state
+    /// regulator at the reference, `R` on `u`): right near the reference, where the
+    /// hold-input rollout falls away from it.
+    SaturatedLqr,
+    /// The controller's current (shifted) plan, when it has a finite one: after a fallback.
+    ShiftedPlan,
+}
+
 /// Controller settings.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ControllerSettings {
@@ -34,8 +48,22 @@ pub struct ControllerSettings {
     pub mode: SolveMode,
     /// SQP loop and QP settings.
     pub sqp: SqpSettings,
-    /// SQP iteration cap of the first call (forward rollout, then SQP).
+    /// SQP iteration cap of the first plan, per candidate initial guess.
     pub initial_sqp_iterations: usize,
+    /// Whether the first plan's SQP backtracks on the L1 merit function. Off by default:
+    /// from a rollout far from the optimum the merit function rejects the long steps that
+    /// leave the rollout (a pendulum held near upright is dropped, the swing-up starts late),
+    /// while full Gauss-Newton steps converge (see the crate docs for the measurements).
+    pub initial_line_search: bool,
+    /// The candidate initial guesses of the first plan, tried in order; the converged plan of
+    /// lowest cost is kept (an unconverged one only if none converged).
+    pub initial_guesses: Vec<InitialGuess>,
+    /// Dead time [s] from the instant a measurement describes to the instant the input
+    /// computed from it takes effect (transport, computation, actuation). The controller
+    /// predicts the state over it with the model and the inputs already sent (each held one
+    /// sample, the newest ending when the new input takes effect), then optimises from the
+    /// predicted state. `0` <= delay <= [`ControllerSettings::MAX_DELAY_SAMPLES`] samples.
+    pub delay: f64,
     /// State components that are angles (`2 pi`-periodic): measurements are taken on the branch
     /// nearest the prediction, and the reference on the branch nearest the state.
     pub angle_states: Vec<usize>,
@@ -47,6 +75,9 @@ pub struct ControllerSettings {
 }
 
 impl ControllerSettings {
+    /// The longest dead time, in samples, that [`ControllerSettings::delay`] accepts.
+    pub const MAX_DELAY_SAMPLES: f64 = 20.0;
+
     /// The Furuta defaults: plain real-time iteration (one QP per sample, as acados's SQP-RTI),
     /// a first call of up to 30 SQP iterations from a rollout, `theta1` (index 2) is an angle,
     /// hysteresis 0.3 rad.
@@ -61,7 +92,14 @@ impl ControllerSettings {
         ControllerSettings {
             mode: SolveMode::RealTimeIteration,
             sqp: SqpSettings::default(),
-            initial_sqp_iterations: 30,
+            initial_sqp_iterations: 200,
+            initial_line_search: false,
+            initial_guesses: vec![
+                InitialGuess::HoldInput,
+                InitialGuess::SaturatedLqr,
+                InitialGuess::ShiftedPlan,
+            ],
+            delay: 0.0,
             angle_states: vec![2],
             shift_warm_start: true,
             branch_hysteresis: 0.3,
@@ -124,6 +162,36 @@ pub struct NmpcController<M, const NX: usize, const NU: usize, const ND: usize> 
     plan: Vec<[f64; NU]>,
     plan_age: usize,
     has_plan: bool,
+    /// `K` of the saturated-LQR initial guess (NU x NX), if it could be computed.
+    gain: Option<Vec<f64>>,
+    /// Workspace of the first plan: the best candidate so far, and the plan before it.
+    best_xs: Vec<[f64; NX]>,
+    best_vs: Vec<[f64; NU]>,
+    saved_xs: Vec<[f64; NX]>,
+    saved_vs: Vec<[f64; NU]>,
+    guess_xs: Vec<[f64; NX]>,
+    guess_vs: Vec<[f64; NU]>,
+    /// The inputs sent, newest first (for the dead-time prediction).
+    sent: Vec<[f64; NU]>,
+    last_first_plan: Option<FirstPlanReport>,
+}
+
+/// How the first plan was made (by [`NmpcController::warm_up`], or by a step that had to
+/// initialise).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FirstPlanReport {
+    /// The chosen candidate.
+    pub chosen: InitialGuess,
+    /// Candidates tried.
+    pub candidates: usize,
+    /// Candidates whose SQP converged.
+    pub converged: usize,
+    /// SQP iterations over all candidates.
+    pub sqp_iterations: usize,
+    /// The chosen plan's solve.
+    pub report: crate::sqp::SqpReport,
+    /// Time of the whole first plan.
+    pub time: Duration,
 }
 
 impl<M, const NX: usize, const NU: usize, const ND: usize> NmpcController<M, NX, NU, ND>
@@ -141,8 +209,20 @@ where
                 return Err(crate::error::OcpError::StateIndex { index: k, nx: NX }.into());
             }
         }
-        let hp = ocp.prediction_horizon;
+        let (hp, hc) = (ocp.prediction_horizon, ocp.control_horizon);
+        let n_sent = (settings.delay / ocp.ts).ceil() as usize + 1;
+        // The solver validates the OCP before anything is computed from it.
         let solver = SqpSolver::new(model, ocp, settings.sqp)?;
+        let max_delay = ControllerSettings::MAX_DELAY_SAMPLES * solver.ocp().ts;
+        if !(settings.delay.is_finite() && settings.delay >= 0.0 && settings.delay <= max_delay) {
+            return Err(NmpcError::Setting {
+                name: "delay",
+                value: settings.delay,
+                why:
+                    "must be finite, >= 0 and at most ControllerSettings::MAX_DELAY_SAMPLES samples",
+            });
+        }
+        let gain = crate::lqr::state_feedback_gain(solver.model(), solver.ocp(), &[0.0; ND]).ok();
         Ok(NmpcController {
             solver,
             settings,
@@ -151,6 +231,15 @@ where
             plan: vec![[0.0; NU]; hp],
             plan_age: 0,
             has_plan: false,
+            gain,
+            best_xs: vec![[0.0; NX]; hp + 1],
+            best_vs: vec![[0.0; NU]; hc],
+            saved_xs: vec![[0.0; NX]; hp + 1],
+            saved_vs: vec![[0.0; NU]; hc],
+            guess_xs: vec![[0.0; NX]; hc],
+            guess_vs: vec![[0.0; NU]; hc],
+            sent: vec![[0.0; NU]; n_sent],
+            last_first_plan: None,
         })
     }
 
@@ -183,10 +272,223 @@ where
         self.u_prev
     }
 
-    /// Forgets the warm start (the next step initialises from a rollout).
+    /// Forgets the warm start (the next step makes a first plan again).
     pub fn reset(&mut self) {
         self.initialised = false;
         self.has_plan = false;
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &ControllerSettings {
+        &self.settings
+    }
+
+    /// How the last first plan was made (`None` before the first).
+    pub fn last_first_plan(&self) -> Option<FirstPlanReport> {
+        self.last_first_plan
+    }
+
+    /// Sets the input applied before the first step (the rig's current command, zero by
+    /// default), also as the dead-time prediction's history.
+    pub fn set_previous_input(&mut self, u: &[f64; NU]) {
+        self.u_prev = *u;
+        self.sent.iter_mut().for_each(|s| *s = *u);
+        self.solver.set_previous_input(u);
+    }
+
+    /// Makes the first plan for the measured state `x_meas` before the control loop starts:
+    /// SQP to convergence (full Gauss-Newton steps unless
+    /// [`ControllerSettings::initial_line_search`]) from each candidate of
+    /// [`ControllerSettings::initial_guesses`], keeping the converged plan of lowest cost.
+    /// It takes longer than a step (a few ms); run it once before the loop so that the first
+    /// step is an ordinary one. The first step afterwards corrects the plan for its own
+    /// measurement by one QP (RTI) as every other step does. Without a warm-up, the first
+    /// step makes the first plan itself.
+    ///
+    /// A non-finite measurement leaves the controller uninitialised.
+    pub fn warm_up(&mut self, x_meas: &[f64; NX]) -> Option<FirstPlanReport> {
+        if x_meas.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        let x = self.predict_over_delay(x_meas);
+        let report = self.first_plan(&x);
+        if report.report.status.is_usable() && self.solver.iterate_is_finite() {
+            self.initialised = true;
+            self.solver.prepare();
+        }
+        Some(report)
+    }
+
+    /// The state at the instant the next input takes effect, predicted from the measurement
+    /// over [`ControllerSettings::delay`] with the inputs already sent.
+    fn predict_over_delay(&self, x_meas: &[f64; NX]) -> [f64; NX] {
+        let delay = self.settings.delay;
+        if delay <= 0.0 {
+            return *x_meas;
+        }
+        let ocp = self.solver.ocp();
+        let ts = ocp.ts;
+        let d = *self.solver.disturbance();
+        let whole = (delay / ts).floor() as usize;
+        let part = delay - whole as f64 * ts;
+        let mut x = *x_meas;
+        // Oldest first: the partial sample (if any), then whole samples up to the newest.
+        let segments = (part > 1e-12 * ts)
+            .then_some((whole, part))
+            .into_iter()
+            .chain((0..whole).rev().map(|j| (j, ts)));
+        for (j, span) in segments {
+            let u = self.sent[j.min(self.sent.len() - 1)];
+            let substeps = ((span / ts) * ocp.substeps as f64).ceil().max(1.0) as usize;
+            x = rk4(self.solver.model(), &x, &u, &d, span, substeps);
+        }
+        if x.iter().all(|v| v.is_finite()) {
+            x
+        } else {
+            *x_meas
+        }
+    }
+
+    /// Records `u` as sent (newest first).
+    fn record_sent(&mut self, u: [f64; NU]) {
+        let n = self.sent.len();
+        self.sent.copy_within(0..n - 1, 1);
+        self.sent[0] = u;
+    }
+
+    /// The first plan: every candidate initial guess, SQP to convergence, best kept.
+    fn first_plan(&mut self, x: &[f64; NX]) -> FirstPlanReport {
+        let t0 = Instant::now();
+        let had_plan = self.solver.iterate_is_finite() && self.has_plan;
+        self.saved_xs.copy_from_slice(self.solver.states());
+        self.saved_vs.copy_from_slice(self.solver.moves());
+        self.solver.set_previous_input(&self.u_prev);
+        let saved_settings = self.solver.settings;
+        self.solver.settings.max_iterations = self.settings.initial_sqp_iterations.max(1);
+        self.solver.settings.line_search = self.settings.initial_line_search;
+        let mut best: Option<(bool, f64, InitialGuess, crate::sqp::SqpReport)> = None;
+        let mut failure: Option<crate::sqp::SqpReport> = None;
+        let (mut candidates, mut converged, mut iterations) = (0, 0, 0);
+        let guesses = core::mem::take(&mut self.settings.initial_guesses);
+        for &guess in &guesses {
+            match guess {
+                InitialGuess::HoldInput => self.solver.initialise(x, &self.u_prev),
+                InitialGuess::SaturatedLqr => {
+                    if !self.set_lqr_rollout(x) {
+                        continue;
+                    }
+                }
+                InitialGuess::ShiftedPlan => {
+                    if !had_plan {
+                        continue;
+                    }
+                    let (xs, vs) = (&self.saved_xs, &self.saved_vs);
+                    self.solver.set_iterate(xs, |j| vs[j]);
+                    // The plan's angles on the branch nearest the measurement.
+                    for &k in &self.settings.angle_states {
+                        let x0 = self.solver.states()[0][k];
+                        let delta = Self::nearest_branch(x0, x[k]) - x0;
+                        if delta != 0.0 {
+                            self.solver.shift_state_component(k, delta);
+                        }
+                    }
+                }
+            }
+            // The reference on the branch nearest the measurement.
+            self.update_reference_branches();
+            candidates += 1;
+            let report = self.solver.solve(x);
+            iterations += report.sqp_iterations;
+            let usable = report.status.is_usable() && self.solver.iterate_is_finite();
+            if !usable {
+                failure.get_or_insert(report);
+                continue;
+            }
+            let ok = matches!(report.status, SqpStatus::Converged | SqpStatus::SmallStep);
+            converged += usize::from(ok);
+            let better = match &best {
+                None => true,
+                Some((b_ok, b_cost, _, _)) => {
+                    (ok && !b_ok) || (ok == *b_ok && report.cost < *b_cost)
+                }
+            };
+            if better {
+                best = Some((ok, report.cost, guess, report));
+                self.best_xs.copy_from_slice(self.solver.states());
+                self.best_vs.copy_from_slice(self.solver.moves());
+            }
+        }
+        self.settings.initial_guesses = guesses;
+        self.solver.settings = saved_settings;
+        let (chosen, report) = match best {
+            Some((_, _, guess, report)) => {
+                let (xs, vs) = (&self.best_xs, &self.best_vs);
+                self.solver.set_iterate(xs, |j| vs[j]);
+                (guess, report)
+            }
+            // No usable plan: the first candidate's failure says why.
+            None => (
+                InitialGuess::HoldInput,
+                failure.unwrap_or(crate::sqp::SqpReport {
+                    status: SqpStatus::NonFinite,
+                    sqp_iterations: iterations,
+                    qp_iterations: 0,
+                    kkt_residual: f64::INFINITY,
+                    cost: f64::NAN,
+                }),
+            ),
+        };
+        let out = FirstPlanReport {
+            chosen,
+            candidates,
+            converged,
+            sqp_iterations: iterations,
+            report: crate::sqp::SqpReport {
+                sqp_iterations: iterations,
+                ..report
+            },
+            time: t0.elapsed(),
+        };
+        self.last_first_plan = Some(out);
+        out
+    }
+
+    /// Sets the iterate to a rollout of the saturated LQR policy from `x`; false without a
+    /// gain.
+    fn set_lqr_rollout(&mut self, x: &[f64; NX]) -> bool {
+        let Some(k) = self.gain.as_deref() else {
+            return false;
+        };
+        let ocp = self.solver.ocp();
+        let (hc, ts, substeps) = (ocp.control_horizon, ocp.ts, ocp.substeps);
+        let bounds = ocp.input_bounds;
+        let u_ref = ocp.input_reference;
+        let mut r = self.solver.reference()[0];
+        for &a in &self.settings.angle_states {
+            r[a] = Self::nearest_branch(r[a], x[a]);
+        }
+        let d = *self.solver.disturbance();
+        let mut xi = *x;
+        for j in 0..hc {
+            let mut u = u_ref;
+            for m in 0..NU {
+                for c in 0..NX {
+                    u[m] -= k[m * NX + c] * (xi[c] - r[c]);
+                }
+                if let Some(b) = &bounds {
+                    u[m] = u[m].clamp(b.lower[m], b.upper[m]);
+                }
+                if !u[m].is_finite() {
+                    return false;
+                }
+            }
+            self.guess_vs[j] = u;
+            self.guess_xs[j] = xi;
+            xi = rk4(self.solver.model(), &xi, &u, &d, ts, substeps);
+        }
+        let (xs, vs) = (&self.guess_xs, &self.guess_vs);
+        self.solver.set_iterate(xs, |j| vs[j]);
+        true
     }
 
     /// Clamps `u` to the input bounds and to the rate bounds around the last input.
@@ -225,6 +527,7 @@ where
         self.plan_age += 1;
         let input = self.clamp(candidate);
         self.u_prev = input;
+        self.record_sent(input);
         let feedback_time = t0.elapsed();
         StepReport {
             input,
@@ -286,23 +589,19 @@ where
             }
             return report;
         }
-        let mut x = *x_meas;
         if !self.initialised || !self.solver.iterate_is_finite() {
             // Angles: the measurement's own branch; reference on the branch nearest it.
-            self.solver.set_previous_input(&self.u_prev);
-            self.solver.initialise(&x, &self.u_prev);
-            self.update_reference_branches();
-            let saved = self.solver.settings.max_iterations;
-            self.solver.settings.max_iterations = self.settings.initial_sqp_iterations;
-            let report = self.solver.solve(&x);
-            self.solver.settings.max_iterations = saved;
-            return self.finish(report, t0, true);
+            let x = self.predict_over_delay(x_meas);
+            let first = self.first_plan(&x);
+            return self.finish(first.report, t0, true);
         }
         // Angles: the measurement on the branch nearest the prediction.
+        let mut x = *x_meas;
         let pred = self.solver.states()[0];
         for &k in &self.settings.angle_states {
             x[k] = Self::nearest_branch(x[k], pred[k]);
         }
+        let x = self.predict_over_delay(&x);
         let report = match self.settings.mode {
             SolveMode::RealTimeIteration | SolveMode::AdvancedStep => self.solver.feedback(&x),
             SolveMode::SqpToConvergence => self.solver.solve(&x),
@@ -322,7 +621,13 @@ where
                 _ => FallbackReason::NonFiniteSolution,
             };
             let out = self.fallback(reason, Some(report), t0);
-            if !self.solver.iterate_is_finite() || first {
+            // A failed QP (or a non-finite iterate) leaves a linearisation point that cannot be
+            // trusted: the next step makes a first plan again from every candidate, the
+            // shifted plan among them.
+            if !self.solver.iterate_is_finite()
+                || first
+                || matches!(report.status, SqpStatus::QpFailed(_))
+            {
                 self.initialised = false;
             } else {
                 let t1 = Instant::now();
@@ -347,6 +652,7 @@ where
         self.plan_age = 0;
         let input = self.clamp(self.plan[0]);
         self.u_prev = input;
+        self.record_sent(input);
         let feedback_time = t0.elapsed();
         let t1 = Instant::now();
         self.solver.set_previous_input(&input);

@@ -69,6 +69,16 @@ pub enum NmpcError {
     /// The OCP is invalid.
     #[error("invalid OCP: {0}")]
     Ocp(#[from] OcpError),
+    /// A controller setting is out of range.
+    #[error("controller setting `{name}` = {value}: {why}")]
+    Setting {
+        /// Which setting.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// What is allowed.
+        why: &'static str,
+    },
     /// Clarabel rejected the QP at setup.
     #[error("QP setup failed: {0}")]
     QpSetup(String),

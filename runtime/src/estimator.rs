@@ -289,6 +289,43 @@ where
         Ok(())
     }
 
+    /// Time update over one sample whose input changes within it: `(u, duration)` pieces in
+    /// time order, durations summing to the sample time (e.g. a delayed measurement: the
+    /// interval between two measured instants spans two applied inputs).
+    pub fn predict_piecewise(&mut self, pieces: &[([f64; NU], f64)]) -> Result<(), EstimatorError> {
+        let mut z = self.z;
+        let mut f_total = SMatrix::<f64, NZ, NZ>::identity();
+        for (u, duration) in pieces {
+            if u.iter().any(|v| !v.is_finite()) {
+                return Err(EstimatorError::NonFinite("input"));
+            }
+            if !(duration.is_finite() && *duration >= 0.0) {
+                return Err(EstimatorError::BadSetting(
+                    "duration",
+                    "must be finite and >= 0",
+                ));
+            }
+            let fraction = duration / self.settings.ts;
+            let n = (fraction * self.settings.substeps as f64).ceil() as usize;
+            if n == 0 {
+                continue;
+            }
+            let h = duration / n as f64;
+            for _ in 0..n {
+                let (z_next, f_step) = self.rk4_with_sensitivity(&z, u, h);
+                z = z_next;
+                f_total = f_step * f_total;
+            }
+        }
+        let p_new = f_total * self.p * f_total.transpose() + self.q;
+        if !z.iter().chain(p_new.iter()).all(|v| v.is_finite()) {
+            return Err(EstimatorError::NonFinite("estimate after prediction"));
+        }
+        self.z = z;
+        self.p = 0.5 * (p_new + p_new.transpose());
+        Ok(())
+    }
+
     fn split(&self, z: &SVector<f64, NZ>) -> ([f64; NX], [f64; ND]) {
         let mut x = [0.0; NX];
         let mut d = [0.0; ND];
@@ -411,6 +448,15 @@ where
         match self {
             Estimator::Off => Ok(()),
             Estimator::Ekf(ekf) => ekf.predict(u),
+        }
+    }
+
+    /// As [`Estimator::predict`] with the input changing within the sample (see
+    /// [`Ekf::predict_piecewise`]).
+    pub fn predict_piecewise(&mut self, pieces: &[([f64; NU], f64)]) -> Result<(), EstimatorError> {
+        match self {
+            Estimator::Off => Ok(()),
+            Estimator::Ekf(ekf) => ekf.predict_piecewise(pieces),
         }
     }
 

@@ -113,7 +113,8 @@ pub mod scenario;
 pub mod scenario_nmpc;
 
 pub use controller::{
-    ControllerSettings, FallbackReason, NmpcController, SolveMode, StepOutcome, StepReport,
+    ControllerSettings, FallbackReason, FirstPlanReport, InitialGuess, NmpcController, SolveMode,
+    StepOutcome, StepReport,
 };
 pub use discretisation::{rk4, rk4_with_sensitivities, Discretised};
 pub use error::{LqrError, NmpcError, OcpError};

@@ -107,3 +107,37 @@ where
     }
     Ok(out)
 }
+
+/// The discrete LQR state feedback `u = u_ref - K (x - r)` (`K` is NU x NX, row-major) at the
+/// OCP's reference, for the stage weight `Q` and the OCP's `R` taken as a weight on `u`
+/// itself (not on `du`): the plain 4-state regulator. The controller rolls out its saturated
+/// policy as one candidate first plan ([`crate::controller::InitialGuess::SaturatedLqr`]).
+pub fn state_feedback_gain<M, const NX: usize, const NU: usize, const ND: usize>(
+    model: &M,
+    ocp: &OcpDefinition<NX, NU>,
+    disturbance: &[f64; ND],
+) -> Result<Vec<f64>, LqrError>
+where
+    M: Model<NX, NU, ND> + ?Sized,
+{
+    let lin = rk4_with_sensitivities(
+        model,
+        &ocp.reference,
+        &ocp.input_reference,
+        disturbance,
+        ocp.ts,
+        ocp.substeps,
+    );
+    let a = DMatrix::<f64>::from_fn(NX, NX, |i, j| lin.a[i][j]);
+    let b = DMatrix::<f64>::from_fn(NX, NU, |i, j| lin.b[i][j]);
+    let q = DMatrix::<f64>::from_fn(NX, NX, |i, j| ocp.state_weight[i][j]);
+    let r = DMatrix::<f64>::from_fn(NU, NU, |i, j| ocp.input_rate_weight[i][j]);
+    let (_, k) = discrete_riccati(&a, &b, &q, &r, 1e-12, 200_000)?;
+    let mut out = vec![0.0; NU * NX];
+    for i in 0..NU {
+        for j in 0..NX {
+            out[i * NX + j] = k[(i, j)];
+        }
+    }
+    Ok(out)
+}

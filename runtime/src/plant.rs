@@ -335,7 +335,14 @@ where
 
     /// The measured state now: the true state plus one draw of sensor noise (if any).
     pub fn measure(&mut self) -> [f64; NX] {
-        let mut y = self.x;
+        let x = self.x;
+        self.measure_state(&x)
+    }
+
+    /// A measurement of the state `x` (e.g. a past state, for a delayed sensor): `x` plus one
+    /// draw of sensor noise (if any).
+    pub fn measure_state(&mut self, x: &[f64; NX]) -> [f64; NX] {
+        let mut y = *x;
         if let Some(noise) = self.noise.as_mut() {
             let e = noise.sample();
             for i in 0..NX {

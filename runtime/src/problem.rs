@@ -76,6 +76,14 @@ pub enum TerminalCost {
     /// 51(5), 2006). Near the reference the first move changes little (the LQR tail is
     /// overweighted, not changed in shape).
     ScaledLqr(f64),
+    /// The LQR cost-to-go of [`TerminalCost::Lqr`] times a factor, *added* to the stage cost
+    /// at `Hp` (stage `Hp` pays `||x(Hp) - r||_Q^2 + lambda z' P z`), as the usual CasADi /
+    /// acados NMPC formulations write it (`x' (P + Q) x` with `P` the DARE solution). With
+    /// factor 1 this is the formulation with no tuned factor: `P` is the exact cost-to-go of
+    /// the linearised tail and the extra `Q` is the stage cost that the finite horizon would
+    /// otherwise drop at `Hp`. See the crate docs for the closed-loop measurements behind the
+    /// default.
+    LqrPlusStage(f64),
     /// A given symmetric `(NX+NU) x (NX+NU)` matrix, row-major. It replaces the stage cost at
     /// `Hp`.
     Matrix(Vec<f64>),
@@ -148,7 +156,7 @@ impl OcpDefinition<4, 1> {
             control_horizon: 10,
             state_weight: diag(Self::Q3),
             input_rate_weight: [[0.01]],
-            terminal_cost: TerminalCost::ScaledLqr(Self::TERMINAL_SCALE),
+            terminal_cost: TerminalCost::LqrPlusStage(1.0),
             reference: [0.0, 0.0, core::f64::consts::PI, 0.0],
             input_reference: [0.0],
             input_bounds: Some(Bounds::symmetric([0.35])),
@@ -203,7 +211,7 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
         }
         check_weight(&self.state_weight, "state_weight Q", false)?;
         check_weight(&self.input_rate_weight, "input_rate_weight R", true)?;
-        if let TerminalCost::ScaledLqr(f) = self.terminal_cost {
+        if let TerminalCost::ScaledLqr(f) | TerminalCost::LqrPlusStage(f) = self.terminal_cost {
             if !(f.is_finite() && f > 0.0) {
                 return Err(OcpError::Weight("terminal_cost"));
             }

@@ -21,8 +21,13 @@
 //! r = 0.01                  # weight R on du, >= 0
 //! du_reading = "weight"     # how the seed's "du = 0.01" is read: "weight" (R) or "hard-bound" (du_max)
 //! du_max = 0.01             # optional: hard bound |u(k) - u(k-1)| <= du_max [N m], > 0
-//! terminal_cost = "lqr"     # "lqr" (discrete LQR cost-to-go at the upright point, times
-//!                           # OcpDefinition::TERMINAL_SCALE) or "none"
+//! terminal_cost = "lqr-plus-stage"  # "lqr-plus-stage" (discrete LQR cost-to-go at the upright
+//!                           # point added to the stage cost at Hp), "lqr" (the cost-to-go in
+//!                           # place of it) or "none"
+//! terminal_scale = 1.0      # optional: factor on the cost-to-go, > 0 (default 1 for
+//!                           # "lqr-plus-stage", OcpDefinition::TERMINAL_SCALE for "lqr")
+//! delay = 0.0               # optional: dead time [s] the controller compensates, from the
+//!                           # instant a measurement describes to the instant its input acts
 //! u_max = 0.35              # optional: |u| <= u_max [N m], > 0
 //! theta1_dot_max = 14.5     # optional: |theta1_dot| <= bound [rad/s], > 0
 //! theta1_dot_bound = "hard" # "hard" or "soft" (slack with an exact penalty)
@@ -34,6 +39,8 @@
 //! [plant]
 //! model = "full"            # "full" (inertia tensors) or "simplified"
 //! dt = 0.001                # RK4 step [s], 0 < dt <= ts
+//! delay = 0.0               # optional: measurement dead time [s] of the simulated rig
+//!                           # (default: the controller's delay)
 //! [plant.params]            # optional: parameter overrides, e.g. m2 = 0.03
 //!
 //! [disturbance]             # optional
@@ -115,8 +122,12 @@ impl std::error::Error for ScenarioError {}
 pub enum TerminalKind {
     /// None (the seed's eq. 22).
     None,
-    /// The discrete LQR cost-to-go at the upright point (the working default, issue 3).
+    /// The discrete LQR cost-to-go at the upright point in place of the stage cost at `Hp`
+    /// (times `terminal_scale`, default [`crate::OcpDefinition::TERMINAL_SCALE`]).
     Lqr,
+    /// The discrete LQR cost-to-go added to the stage cost at `Hp` (times `terminal_scale`,
+    /// default 1): [`crate::TerminalCost::LqrPlusStage`].
+    LqrPlusStage,
 }
 
 /// Which NMPC iteration runs at each sample.
@@ -177,6 +188,11 @@ pub struct ControllerConfig {
     pub du_max: Option<f64>,
     /// Terminal cost.
     pub terminal_cost: TerminalKind,
+    /// Factor on the LQR cost-to-go (`None`: the terminal kind's default).
+    pub terminal_scale: Option<f64>,
+    /// Dead time [s] the controller compensates (0: none); see
+    /// [`crate::ControllerSettings::delay`].
+    pub delay: f64,
     /// |u| <= u_max, if any.
     pub u_max: Option<f64>,
     /// |theta1_dot| <= theta1_dot_max, if any.
@@ -209,6 +225,9 @@ pub struct PlantConfig {
     pub model: ModelKind,
     /// RK4 step [s].
     pub dt: f64,
+    /// Measurement dead time [s] of the simulated rig: the controller at `t_k` gets the
+    /// state of `t_k - delay` (default: the controller's `delay`).
+    pub delay: f64,
     /// Parameter overrides (in file order).
     pub params: Vec<ParamOverride>,
 }
@@ -375,13 +394,28 @@ impl Scenario {
         let (terminal_text, terminal_span) = c.required_string("terminal_cost")?;
         let terminal_cost = match terminal_text.as_str() {
             "lqr" => TerminalKind::Lqr,
+            "lqr-plus-stage" => TerminalKind::LqrPlusStage,
             "none" => TerminalKind::None,
             other => {
                 return Err(c.invalid(
                     "terminal_cost",
                     &terminal_span,
-                    format!("expected \"lqr\" or \"none\", found \"{other}\""),
+                    format!("expected \"lqr-plus-stage\", \"lqr\" or \"none\", found \"{other}\""),
                 ))
+            }
+        };
+        let terminal_scale = c.positive("terminal_scale")?;
+        let max_delay = crate::ControllerSettings::MAX_DELAY_SAMPLES * ts;
+        let delay = match c.f64("delay")? {
+            None => 0.0,
+            Some((d, span)) => {
+                c.check(d >= 0.0 && d <= max_delay, "delay", &span, || {
+                    format!(
+                        "the dead time must be in [0, {max_delay}] s ({} samples), found {d}",
+                        crate::ControllerSettings::MAX_DELAY_SAMPLES
+                    )
+                })?;
+                d
             }
         };
         let u_max = c.positive("u_max")?;
@@ -436,6 +470,8 @@ impl Scenario {
             du_reading,
             du_max,
             terminal_cost,
+            terminal_scale,
+            delay,
             u_max,
             theta1_dot_max,
             theta1_dot_bound,
@@ -465,6 +501,15 @@ impl Scenario {
         p.check(dt <= ts, "dt", &dt_span, || {
             format!("the integration step {dt} exceeds the sample time {ts}")
         })?;
+        let plant_delay = match p.f64("delay")? {
+            None => controller.delay,
+            Some((d, span)) => {
+                p.check(d >= 0.0 && d <= max_delay, "delay", &span, || {
+                    format!("the dead time must be in [0, {max_delay}] s, found {d}")
+                })?;
+                d
+            }
+        };
         let mut params = Vec::new();
         if let Some(mut pp) = p.table("params")? {
             let names: &[&str] = match model {
@@ -495,7 +540,12 @@ impl Scenario {
             params.sort_by_key(|p| p.line);
         }
         p.finish()?;
-        let plant = PlantConfig { model, dt, params };
+        let plant = PlantConfig {
+            model,
+            dt,
+            delay: plant_delay,
+            params,
+        };
 
         // [disturbance]
         let mut disturbance = DisturbanceConfig::default();

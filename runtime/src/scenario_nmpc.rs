@@ -31,7 +31,10 @@ pub fn ocp_from_config(c: &ControllerConfig) -> OcpDefinition<4, 1> {
     ];
     ocp.input_rate_weight = [[c.r]];
     ocp.terminal_cost = match c.terminal_cost {
-        TerminalKind::Lqr => TerminalCost::ScaledLqr(OcpDefinition::TERMINAL_SCALE),
+        TerminalKind::Lqr => {
+            TerminalCost::ScaledLqr(c.terminal_scale.unwrap_or(OcpDefinition::TERMINAL_SCALE))
+        }
+        TerminalKind::LqrPlusStage => TerminalCost::LqrPlusStage(c.terminal_scale.unwrap_or(1.0)),
         TerminalKind::None => TerminalCost::None,
     };
     ocp.reference = c.reference;
@@ -78,6 +81,7 @@ pub fn settings_from_config(c: &ControllerConfig) -> ControllerSettings {
         Some(IterationMode::Sqp) => s.mode = SolveMode::SqpToConvergence,
         None => {}
     }
+    s.delay = c.delay;
     s
 }
 
@@ -98,7 +102,35 @@ pub fn status_word(r: &StepReport<1>) -> String {
 /// through whole (offset-free: the steady theta0 error stays below 0.002 rad with 0.002 N m)
 /// while a short pulse mostly does not (6.4: 0.21 rad with 1 s; 0.23 with 0.5 s, 0.19 with
 /// 2 s, but 2 s leaves a 0.005 rad theta0 error 10 s after the pulse).
-pub const TARGET_TIME_CONSTANT: f64 = 1.0;
+pub const TARGET_TIME_CONSTANT: f64 = 0.25;
+
+/// Window [s] of the running median on the disturbance estimate, before the first-order
+/// filter: see [`DisturbancePath`].
+pub const MEDIAN_WINDOW: f64 = 1.0;
+
+/// How the estimator's disturbance estimate reaches the NMPC.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DisturbancePath {
+    /// Time constant [s] of the first-order filter on the estimate.
+    pub time_constant: f64,
+    /// Window [s] of the running median taken before the first-order filter (0: none).
+    pub median_window: f64,
+    /// The filtered estimate enters the prediction model (held over the horizon).
+    pub in_prediction: bool,
+    /// The reference moves to the equilibrium the filtered estimate implies.
+    pub in_target: bool,
+}
+
+impl Default for DisturbancePath {
+    fn default() -> Self {
+        DisturbancePath {
+            time_constant: TARGET_TIME_CONSTANT,
+            median_window: MEDIAN_WINDOW,
+            in_prediction: true,
+            in_target: true,
+        }
+    }
+}
 
 /// The NMPC of a scenario, as a closed-loop [`Controller`].
 pub struct ScenarioNmpc {
@@ -110,6 +142,12 @@ pub struct ScenarioNmpc {
     /// what the prediction uses and the reference is moved for.
     target_disturbance: f64,
     ts: f64,
+    /// How the disturbance estimate reaches the NMPC.
+    pub disturbance_path: DisturbancePath,
+    /// The last estimates, newest first (for the running median), and a sorting scratch.
+    recent: Vec<f64>,
+    scratch: Vec<f64>,
+    seen: usize,
     /// The last step's full report (for `furuta control` and diagnostics).
     pub last_report: Option<StepReport<1>>,
 }
@@ -117,12 +155,16 @@ pub struct ScenarioNmpc {
 impl ScenarioNmpc {
     /// Builds the controller of `scenario` (validating its OCP).
     pub fn new(scenario: &Scenario) -> Result<Self, NmpcError> {
+        Self::with_settings(scenario, settings_from_config(&scenario.controller))
+    }
+
+    /// As [`ScenarioNmpc::new`] with explicit controller settings (for experiments).
+    pub fn with_settings(
+        scenario: &Scenario,
+        settings: ControllerSettings,
+    ) -> Result<Self, NmpcError> {
         let c = &scenario.controller;
-        let inner = NmpcController::new(
-            furuta_simplified::Nominal,
-            ocp_from_config(c),
-            settings_from_config(c),
-        )?;
+        let inner = NmpcController::new(furuta_simplified::Nominal, ocp_from_config(c), settings)?;
         Ok(ScenarioNmpc {
             inner,
             reference: c.reference,
@@ -130,6 +172,10 @@ impl ScenarioNmpc {
             last_disturbance: 0.0,
             target_disturbance: 0.0,
             ts: c.ts,
+            disturbance_path: DisturbancePath::default(),
+            recent: vec![0.0; 200],
+            scratch: vec![0.0; 200],
+            seen: 0,
             last_report: None,
         })
     }
@@ -137,6 +183,25 @@ impl ScenarioNmpc {
     /// The wrapped controller.
     pub fn controller(&self) -> &NmpcController<furuta_simplified::Nominal, 4, 1, 1> {
         &self.inner
+    }
+
+    /// Hands the filtered disturbance estimate to the NMPC (prediction and/or target).
+    fn apply_disturbance(&mut self) {
+        let filtered = self.target_disturbance;
+        if filtered == self.last_disturbance {
+            return;
+        }
+        self.last_disturbance = filtered;
+        let path = self.disturbance_path;
+        if path.in_prediction {
+            self.inner.solver_mut().set_disturbance(&[filtered]);
+        }
+        if path.in_target {
+            let mut r = self.reference;
+            r[2] = self.equilibrium_theta1(filtered);
+            // A one-entry reference applies to every stage; it cannot fail.
+            let _ = self.inner.solver_mut().set_reference(&[r]);
+        }
     }
 
     /// The pendulum angle at which the torque `d` is balanced by gravity (near upright).
@@ -148,19 +213,36 @@ impl ScenarioNmpc {
 }
 
 impl Controller for ScenarioNmpc {
+    fn warm_up(&mut self, x: &[f64; 4], d: f64) {
+        if self.use_disturbance && d.is_finite() {
+            self.target_disturbance = d;
+            self.apply_disturbance();
+        }
+        let _ = self.inner.warm_up(x);
+    }
+
     fn step(&mut self, _t: f64, x: &[f64; 4], d: f64) -> ControlOutput {
         if self.use_disturbance && d.is_finite() {
-            let alpha = (self.ts / TARGET_TIME_CONSTANT).min(1.0);
+            let n = self.recent.len();
+            self.recent.copy_within(0..n - 1, 1);
+            self.recent[0] = d;
+            self.seen += 1;
+            let w = ((self.disturbance_path.median_window / self.ts).round() as usize).clamp(1, n);
+            let m = w.min(self.seen);
+            let d = if m > 1 {
+                self.scratch[..m].copy_from_slice(&self.recent[..m]);
+                self.scratch[..m].sort_unstable_by(f64::total_cmp);
+                if m % 2 == 1 {
+                    self.scratch[m / 2]
+                } else {
+                    0.5 * (self.scratch[m / 2 - 1] + self.scratch[m / 2])
+                }
+            } else {
+                d
+            };
+            let alpha = (self.ts / self.disturbance_path.time_constant).min(1.0);
             self.target_disturbance += alpha * (d - self.target_disturbance);
-            let filtered = self.target_disturbance;
-            if filtered != self.last_disturbance {
-                self.last_disturbance = filtered;
-                self.inner.solver_mut().set_disturbance(&[filtered]);
-                let mut r = self.reference;
-                r[2] = self.equilibrium_theta1(filtered);
-                // A one-entry reference applies to every stage; it cannot fail.
-                let _ = self.inner.solver_mut().set_reference(&[r]);
-            }
+            self.apply_disturbance();
         }
         let report = self.inner.step(x);
         self.last_report = Some(report);

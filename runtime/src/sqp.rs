@@ -143,6 +143,20 @@ where
                     .map(|v| factor * v)
                     .collect(),
             ),
+            TerminalCost::LqrPlusStage(factor) => {
+                let mut m: Vec<f64> = lqr::terminal_cost_to_go(&model, &ocp, &[0.0; ND])
+                    .map_err(crate::error::OcpError::from)?
+                    .into_iter()
+                    .map(|v| factor * v)
+                    .collect();
+                let nz = NX + NU;
+                for r in 0..NX {
+                    for c in 0..NX {
+                        m[r * nz + c] += ocp.state_weight[r][c];
+                    }
+                }
+                Some(m)
+            }
         };
         let qp = SparseQp::new(&ocp, terminal.clone(), &settings.qp);
         let (hp, hc) = (ocp.prediction_horizon, ocp.control_horizon);
@@ -257,6 +271,11 @@ where
     pub fn set_disturbance(&mut self, d: &[f64; ND]) {
         self.disturbance = *d;
         self.prepared = false;
+    }
+
+    /// The disturbance used in the prediction.
+    pub fn disturbance(&self) -> &[f64; ND] {
+        &self.disturbance
     }
 
     /// Sets the iterate to a forward rollout from `x0` with every move equal to `u`, slacks at

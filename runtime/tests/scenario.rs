@@ -39,7 +39,8 @@ fn shipped_scenarios_carry_the_seeds_settings_cumulatively() {
             (c.r, c.du_reading, c.du_max),
             (0.01, DuReading::Weight, None)
         );
-        assert_eq!(c.terminal_cost, TerminalKind::Lqr);
+        assert_eq!(c.terminal_cost, TerminalKind::LqrPlusStage);
+        assert_eq!((c.terminal_scale, c.delay, s.plant.delay), (None, 0.0, 0.0));
         assert_eq!(c.u_max, u_max, "{name}");
         assert_eq!(c.theta1_dot_max, th1d, "{name}");
         assert_eq!(c.theta1_dot_bound, BoundKind::Hard);

@@ -146,6 +146,10 @@ fn rti_tracks_the_converged_solution_in_closed_loop() {
     let mut rti = NmpcController::new(model(), OcpDefinition::furuta_default(), settings).unwrap();
     let mut sqp = solver();
     sqp.settings.max_iterations = 100;
+    // Full Gauss-Newton steps, as the controller's first plan: from the zero-input rollout the
+    // merit line search stops at another local minimum (first move -0.034 against 0.046,
+    // still -0.108 where the pendulum is at rest upright and a fresh solve gives 5e-5).
+    sqp.settings.line_search = false;
     let plant = Simplified::default();
     let mut x = [0.2, -0.3, core::f64::consts::PI - 0.2, 0.5];
     let mut u_prev = 0.0;
