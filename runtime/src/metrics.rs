@@ -105,6 +105,13 @@ pub struct Metrics {
     pub failed_steps: usize,
 }
 
+/// Whether a run rejected its disturbance pulse: back within 0.05 rad of upright within 2 s
+/// of the pulse's start and staying there, with no fallback step (the definition of
+/// run-all's largest-pulse scan).
+pub fn rejects_pulse(m: &Metrics) -> bool {
+    m.recovery_time.is_some_and(|t| t <= 2.0) && m.failed_steps == 0
+}
+
 /// `theta1 - pi` wrapped into `(-pi, pi]`.
 pub fn upright_error(theta1: f64) -> f64 {
     use std::f64::consts::PI;

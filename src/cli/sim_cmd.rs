@@ -107,8 +107,15 @@ fn scenario_files(dir: &Path) -> Result<Vec<PathBuf>, String> {
     Ok(v)
 }
 
-/// The largest pulse magnitude (same start and duration as the scenario's pulse) after which
-/// the pendulum is back within 0.05 rad of upright within 2 s and stays, by bisection.
+/// Step [N m] of the scan in [`largest_rejected_pulse`].
+pub const PULSE_SCAN_STEP: f64 = 0.0005;
+
+/// The largest pulse magnitude (same start and duration as the scenario's pulse) below which
+/// every tested magnitude is rejected (the pendulum back within 0.05 rad of upright within
+/// 2 s and staying, no fallback step: [`runtime::metrics::rejects_pulse`]), scanning up from
+/// [`PULSE_SCAN_STEP`] in steps of it; returns (largest rejected, first not rejected). A scan
+/// rather than a bisection: the rejected set need not be an interval (a bisection steps over
+/// a hole). `None` without a pulse; the scan stops at 1 N m.
 pub fn largest_rejected_pulse(base: &Scenario) -> Option<(f64, f64)> {
     let pulse = base.disturbance.pulse?;
     let rejects = |magnitude: f64| -> bool {
@@ -116,33 +123,18 @@ pub fn largest_rejected_pulse(base: &Scenario) -> Option<(f64, f64)> {
         s.disturbance.pulse = Some(runtime::scenario::Pulse { magnitude, ..pulse });
         // Enough time after the pulse to see recovery (or a fall).
         s.duration = (pulse.start + pulse.duration + 4.0).min(base.duration);
-        match simulate_scenario(&s, false) {
-            Ok(r) => {
-                r.metrics.recovery_time.is_some_and(|t| t <= 2.0) && r.metrics.failed_steps == 0
-            }
-            Err(_) => false,
-        }
+        simulate_scenario(&s, false).is_ok_and(|r| runtime::metrics::rejects_pulse(&r.metrics))
     };
-    let (mut lo, mut hi) = (pulse.magnitude.abs(), pulse.magnitude.abs() * 2.0);
-    if !rejects(lo) {
-        return Some((0.0, lo));
-    }
-    while rejects(hi) {
-        lo = hi;
-        hi *= 2.0;
-        if hi > 10.0 {
-            return Some((lo, f64::INFINITY));
+    let sign = if pulse.magnitude < 0.0 { -1.0 } else { 1.0 };
+    let mut last_rejected = 0.0;
+    for k in 1..=(1.0 / PULSE_SCAN_STEP) as usize {
+        let m = k as f64 * PULSE_SCAN_STEP;
+        if !rejects(sign * m) {
+            return Some((last_rejected, m));
         }
+        last_rejected = m;
     }
-    for _ in 0..6 {
-        let mid = 0.5 * (lo + hi);
-        if rejects(mid) {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    Some((lo, hi))
+    Some((last_rejected, f64::INFINITY))
 }
 
 /// `furuta run-all`: every scenario of `scenarios` (working settings and the seed's exact
@@ -198,7 +190,7 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
             if let Some((lo, hi)) = largest_rejected_pulse(base) {
                 let p = base.disturbance.pulse.map(|p| p.duration).unwrap_or(0.0);
                 extra = format!(
-                    "\n## Largest rejected pulse\n\nOn `{}` (a {p} s pulse on the pendulum at t = {} s): rejected (back within 0.05 rad of upright within 2 s, and staying) up to {lo:.4} N m; {hi:.4} N m is not.\n",
+                    "\n## Largest rejected pulse\n\nOn `{}` (a {p} s pulse on the pendulum at t = {} s), scanning the magnitude up in steps of {PULSE_SCAN_STEP} N m: every pulse up to {lo:.4} N m is rejected (back within 0.05 rad of upright within 2 s and staying, no fallback step); {hi:.4} N m is not.\n",
                     base.name,
                     base.disturbance.pulse.map(|p| p.start).unwrap_or(0.0)
                 );
