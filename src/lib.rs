@@ -4,7 +4,8 @@
 //! - [`generated`]: the Furuta models (and a cart-pole) generated at build time;
 //! - [`runtime`]: RK4 with sensitivities, the multiple-shooting Gauss-Newton NMPC, plant, estimator;
 //! - [`plot`]: figures of closed-loop runs (SVG and PNG, no system fonts needed);
-//! - [`report`]: the files of a run (CSV, figures) and `summary.md`.
+//! - [`report`]: the files of a run (CSV, figures) and `summary.md`;
+//! - [`replay`]: `index.html`, the self-contained page that replays the runs in 3D.
 #![warn(missing_docs)]
 
 pub use generated;
@@ -14,4 +15,5 @@ pub use runtime;
 pub mod cli;
 pub mod eval;
 pub mod plot;
+pub mod replay;
 pub mod report;

@@ -70,7 +70,15 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
             return 1;
         }
     };
-    match write_run(out, &r.scenario, &r.log) {
+    let written = write_run(out, &r.scenario, &r.log).and_then(|m| {
+        let replay = crate::replay::ReplayRun {
+            scenario: &r.scenario,
+            log: &r.log,
+            metrics: &m,
+        };
+        crate::replay::update_index(out, &replay).map(|_| m)
+    });
+    match written {
         Ok(m) => {
             println!(
                 "{}",
@@ -206,6 +214,16 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
         }
     }
     write_summary_with(out, &rows, &extra).map_err(|e| e.to_string())?;
+    let replay: Vec<crate::replay::ReplayRun<'_>> = runs
+        .iter()
+        .zip(&rows)
+        .map(|(r, (_, _, m))| crate::replay::ReplayRun {
+            scenario: &r.scenario,
+            log: &r.log,
+            metrics: m,
+        })
+        .collect();
+    crate::replay::write_index(out, &replay).map_err(|e| e.to_string())?;
     println!("{}", runtime::metrics::markdown_table(&rows));
     print!("{extra}");
     println!(
