@@ -5,7 +5,8 @@
 //! - [`runtime`]: RK4 with sensitivities, the multiple-shooting Gauss-Newton NMPC, plant, estimator;
 //! - [`plot`]: figures of closed-loop runs (SVG and PNG, no system fonts needed);
 //! - [`report`]: the files of a run (CSV, figures) and `summary.md`;
-//! - [`replay`]: `index.html`, the self-contained page that replays the runs in 3D.
+//! - [`replay`]: `index.html`, the self-contained page that replays the runs in 3D;
+//! - [`sweep`]: Monte Carlo sweeps of a scenario (parameter mismatch, random starts).
 #![warn(missing_docs)]
 
 pub use generated;
@@ -17,3 +18,4 @@ pub mod eval;
 pub mod plot;
 pub mod replay;
 pub mod report;
+pub mod sweep;

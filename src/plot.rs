@@ -53,7 +53,8 @@ const COLORS: [RGBColor; 4] = [
     RGBColor(148, 103, 189),
 ];
 const REFERENCE: RGBColor = RGBColor(200, 30, 30);
-const FONT: &str = "sans-serif";
+/// The font family every figure names (DejaVu Sans, embedded).
+pub const FONT: &str = "sans-serif";
 
 /// Registers the embedded font with plotters (once per process). Both backends need it: the
 /// layout of titles and legends measures text with it.
@@ -331,6 +332,33 @@ fn to_png(
         w.write_image_data(&rgb).map_err(err("PNG data"))?;
     }
     Ok(png_bytes)
+}
+
+/// An axis label for `v` with `digits` decimals, never `-0.0` (a tick at zero computed as a
+/// tiny negative number reads `0.0`).
+pub fn tick_label(v: f64, digits: usize) -> String {
+    let s = format!("{v:.digits$}");
+    if s.starts_with('-') && s[1..].chars().all(|c| c == '0' || c == '.') {
+        s[1..].to_string()
+    } else {
+        s
+    }
+}
+
+/// Draws a figure of `size` as SVG text (for other modules' figures, e.g. the sweep's).
+pub fn svg_text(
+    size: (u32, u32),
+    draw: impl FnOnce(DrawingArea<SVGBackend<'_>, Shift>) -> Result<(), PlotError>,
+) -> Result<String, PlotError> {
+    to_svg(size, draw)
+}
+
+/// Draws a figure of `size` as PNG bytes (for other modules' figures, e.g. the sweep's).
+pub fn png_bytes(
+    size: (u32, u32),
+    draw: impl FnOnce(DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), PlotError>,
+) -> Result<Vec<u8>, PlotError> {
+    to_png(size, draw)
 }
 
 /// Output format of a figure.

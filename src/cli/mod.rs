@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 mod eval_cmd;
 mod plant_cmd;
 pub mod sim_cmd;
+pub mod sweep_cmd;
 
 /// Lagrangian -> exact straight-line dynamics, and an NMPC that swings up a Furuta pendulum.
 #[derive(Parser, Debug)]
@@ -80,6 +81,46 @@ enum Command {
         #[arg(long)]
         no_pulse_search: bool,
     },
+    /// Monte Carlo sweep of a scenario: plant parameters scaled by random factors and/or random
+    /// initial states, in parallel; writes sweep.csv, sweep.md and figures into DIR.
+    Sweep {
+        /// The scenario file, e.g. scenarios/6.2-input-bounds.toml.
+        scenario: PathBuf,
+        /// Scale every plant parameter (but g) by an independent U(1 - a, 1 + a) factor.
+        #[arg(
+            long,
+            default_value_t = 0.0,
+            value_name = "a",
+            allow_negative_numbers = true
+        )]
+        mismatch: f64,
+        /// Only these parameters (comma-separated names of the plant model's parameters).
+        #[arg(long, value_name = "NAMES")]
+        params: Option<String>,
+        /// Random initial states: each state within +-0.5 of the scenario's (or the ranges
+        /// given by --start-range).
+        #[arg(long)]
+        random_starts: bool,
+        /// A state's range of initial values, e.g. theta1=-0.5:0.5 (repeatable; implies
+        /// --random-starts for that state).
+        #[arg(long, value_name = "NAME=LO:HI", allow_hyphen_values = true)]
+        start_range: Vec<String>,
+        /// Number of runs.
+        #[arg(long, default_value_t = 100, value_name = "N")]
+        runs: usize,
+        /// Seed of the random draws (the results depend on it only, not on the thread count).
+        #[arg(long, default_value_t = 1, value_name = "S")]
+        seed: u64,
+        /// Simulated time per run [s] (default: the scenario's).
+        #[arg(long, value_name = "T")]
+        duration: Option<f64>,
+        /// Worker threads (default: all cores).
+        #[arg(long, value_name = "N")]
+        threads: Option<usize>,
+        /// Output directory.
+        #[arg(long, default_value = "results/sweep", value_name = "DIR")]
+        out: PathBuf,
+    },
     /// Run a scenario's controller and estimator against an outside plant: JSON lines
     /// {"t":number,"y":[4 numbers]} on stdin, {"u":number,"status":"...","solve_us":number} out.
     Control {
@@ -122,6 +163,29 @@ pub fn main() -> i32 {
             out,
             no_pulse_search,
         }) => sim_cmd::run_all(&scenarios, &out, !no_pulse_search),
+        Some(Command::Sweep {
+            scenario,
+            mismatch,
+            params,
+            random_starts,
+            start_range,
+            runs,
+            seed,
+            duration,
+            threads,
+            out,
+        }) => sweep_cmd::run(&sweep_cmd::SweepArgs {
+            scenario: &scenario,
+            out: &out,
+            runs,
+            seed,
+            mismatch,
+            params: params.as_deref(),
+            random_starts,
+            start_ranges: &start_range,
+            duration,
+            threads,
+        }),
         Some(Command::Control { scenario }) => {
             let stdin = std::io::stdin();
             sim_cmd::control(

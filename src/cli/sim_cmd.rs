@@ -213,6 +213,7 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
             }
         }
     }
+    extra.push_str(&crate::sweep::run_all_section(&loaded, out).map_err(|e| e.to_string())?);
     write_summary_with(out, &rows, &extra).map_err(|e| e.to_string())?;
     let replay: Vec<crate::replay::ReplayRun<'_>> = runs
         .iter()

@@ -1,0 +1,219 @@
+//! `furuta sweep`: the same seed gives the same table whatever the number of threads; bad
+//! ranges and bad parameter names are refused with a clear message; the files are written.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use furuta::sweep::{csv, run_sweep, write_sweep, StartRange, SweepSettings};
+use runtime::scenario::Scenario;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn scenario() -> Scenario {
+    Scenario::load(root().join("scenarios/6.2-input-bounds.toml")).unwrap()
+}
+
+fn settings() -> SweepSettings {
+    SweepSettings {
+        runs: 6,
+        seed: 42,
+        mismatch: 0.2,
+        params: None,
+        starts: vec![StartRange::parse("theta1=-0.5:0.5").unwrap()],
+        duration: Some(3.0),
+    }
+}
+
+fn sweep_csv(threads: usize) -> String {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    let rows = pool
+        .install(|| run_sweep(&scenario(), &settings(), &|| {}))
+        .unwrap();
+    csv(&rows)
+}
+
+#[test]
+fn same_seed_gives_the_same_csv_with_one_and_two_threads() {
+    let one = sweep_csv(1);
+    let two = sweep_csv(2);
+    assert_eq!(one, two);
+    assert_eq!(one.lines().count(), 7, "{one}");
+    // The draws are really random: the factors and the starts differ between runs.
+    let lines: Vec<&str> = one.lines().skip(1).collect();
+    assert_ne!(lines[0].split(',').nth(1), lines[1].split(',').nth(1));
+    // ... and a different seed gives different draws.
+    let mut s = settings();
+    s.seed = 43;
+    let other = csv(&run_sweep(&scenario(), &s, &|| {}).unwrap());
+    assert_ne!(one, other);
+}
+
+#[test]
+fn factors_and_starts_stay_in_their_ranges_and_reach_the_plant() {
+    let base = scenario();
+    let s = settings();
+    for i in 0..20 {
+        let (sc, factors) = furuta::sweep::run_scenario(&base, &s, i).unwrap();
+        // Every non-zero parameter but g is scaled (b1 is zero in table 3.1).
+        assert_eq!(factors.len(), 13, "{factors:?}");
+        assert!(factors.iter().all(|(n, _)| n != "g" && n != "b1"));
+        for (_, f) in &factors {
+            assert!((0.8..=1.2).contains(f), "factor {f}");
+        }
+        assert!((-0.5..=0.5).contains(&sc.initial_state[2]));
+        assert_eq!(sc.initial_state[0], base.initial_state[0]);
+        let p = sc.full_params().unwrap().to_array();
+        let p0 = base.full_params().unwrap().to_array();
+        let names = generated::furuta_full::PARAMETER_NAMES;
+        let m2 = names.iter().position(|n| *n == "m2").unwrap();
+        let f = factors.iter().find(|(n, _)| n == "m2").unwrap().1;
+        assert!((p[m2] - f * p0[m2]).abs() < 1e-15);
+    }
+}
+
+#[test]
+fn bad_ranges_are_refused_with_a_clear_message() {
+    for (text, says) in [
+        (
+            "theta1=0.5:-0.5",
+            "lower end 0.5 is above the upper end -0.5",
+        ),
+        ("theta9=-1:1", "unknown state `theta9`"),
+        ("theta1=-1", "no `:`"),
+        ("theta1", "no `=`"),
+        ("theta1=a:1", "`a` is not a finite number"),
+        ("theta1=-inf:1", "is not a finite number"),
+    ] {
+        let e = StartRange::parse(text).unwrap_err().to_string();
+        assert!(e.contains(says), "{text}: {e}");
+        assert!(e.contains("theta0, theta0_dot, theta1, theta1_dot"), "{e}");
+    }
+}
+
+#[test]
+fn bad_settings_are_refused_before_anything_runs() {
+    let base = scenario();
+    let mut s = settings();
+    s.params = Some(vec!["m2".into(), "mass".into()]);
+    let e = run_sweep(&base, &s, &|| {}).unwrap_err().to_string();
+    assert!(e.contains("`mass` is not a parameter"), "{e}");
+    assert!(
+        e.contains("m1, L1"),
+        "the message lists the parameters: {e}"
+    );
+    let mut s = settings();
+    s.mismatch = 1.5;
+    assert!(run_sweep(&base, &s, &|| {})
+        .unwrap_err()
+        .0
+        .contains("[0, 1)"));
+    let mut s = settings();
+    s.runs = 0;
+    assert!(run_sweep(&base, &s, &|| {}).is_err());
+}
+
+fn furuta(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_furuta"))
+        .args(args)
+        .current_dir(root())
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn the_command_refuses_a_bad_range_or_parameter_with_exit_code_1() {
+    for (args, says) in [
+        (
+            vec!["--start-range", "theta1=1:-1"],
+            "lower end 1 is above the upper end -1",
+        ),
+        (vec!["--params", "m2,nope"], "`nope` is not a parameter"),
+        (vec!["--mismatch", "-0.1"], "--mismatch -0.1"),
+    ] {
+        let mut all = vec!["sweep", "scenarios/6.2-input-bounds.toml", "--runs", "2"];
+        all.extend(args.iter());
+        all.extend(["--out", "/nonexistent/never-written"]);
+        let out = furuta(&all);
+        assert_eq!(out.status.code(), Some(1), "{all:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{all:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
+
+#[test]
+fn the_command_writes_the_table_the_report_and_the_figures() {
+    let dir: PathBuf =
+        std::env::temp_dir().join(format!("furuta-sweep-cmd-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_string_lossy().to_string();
+    let out = furuta(&[
+        "sweep",
+        "scenarios/6.2-input-bounds.toml",
+        "--mismatch",
+        "0.2",
+        "--random-starts",
+        "--runs",
+        "4",
+        "--seed",
+        "3",
+        "--duration",
+        "3",
+        "--threads",
+        "2",
+        "--out",
+        &d,
+    ]);
+    assert!(out.status.success(), "{out:?}");
+    for f in [
+        "sweep.csv",
+        "sweep.md",
+        "sweep-t_up.svg",
+        "sweep-t_up.png",
+        "sweep-failures.svg",
+        "sweep-failures.png",
+    ] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    let table = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
+    assert_eq!(table.lines().count(), 5);
+    assert!(table.starts_with("run,factor_m1,"));
+    assert!(table
+        .lines()
+        .next()
+        .unwrap()
+        .ends_with(",t_up,settle,max_abs_u,violations,failed_steps,success,why"));
+    let md = std::fs::read_to_string(dir.join("sweep.md")).unwrap();
+    assert!(md.contains("- success: "), "{md}");
+    assert!(md.contains("swing-up time"), "{md}");
+    // No temporary files left behind.
+    assert!(std::fs::read_dir(&dir).unwrap().all(|e| !e
+        .unwrap()
+        .file_name()
+        .to_string_lossy()
+        .starts_with('.')));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn write_sweep_lists_failures() {
+    // A 0.5 s run cannot settle with 2 s to spare: every run fails, and says why.
+    let mut s = settings();
+    s.duration = Some(0.5);
+    s.runs = 3;
+    let base = scenario();
+    let rows = run_sweep(&base, &s, &|| {}).unwrap();
+    assert!(rows
+        .iter()
+        .all(|r| !r.success && !r.why.is_empty() && r.why != "ok"));
+    let dir = std::env::temp_dir().join(format!("furuta-sweep-fail-{}", std::process::id()));
+    let md = write_sweep(&dir, &base, &s, &rows, "").unwrap();
+    assert!(md.contains("success: 0 of 3"), "{md}");
+    assert!(md.contains("## Failures"), "{md}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
