@@ -1,7 +1,12 @@
 //! Figures of closed-loop runs, laid out like the seed's: the states (four stacked panels
-//! theta0, theta0_dot, theta1, theta1_dot, with the reference dashed) and the input (tau1 with
-//! its bound, and the disturbance tau2 with its estimate), as SVG and PNG. Several runs in one
-//! figure compare them (6.3: Q2 against Q3).
+//! theta0, theta0_dot, theta1, theta1_dot, with the reference dashed; the whole run on the
+//! left and the first [`ZOOM_SECONDS`] beside it, where the swing-up happens) and the input
+//! (tau1 with its bound, and the disturbance tau2 with its estimate), as SVG and PNG. Several
+//! runs in one figure compare them (6.3: Q2 against Q3).
+//!
+//! PNGs are 8-bit palette images (the 256 commonest colours; the rare anti-aliasing shades of
+//! text mapped to the nearest), about 45 KB instead of 700 KB as RGB. Tick labels never read
+//! `-0.0` ([`tick_label`]).
 //!
 //! Drawing is done once, generically, by `plotters` on either backend: SVG text, or an RGB
 //! buffer encoded as PNG with the `png` crate. Text in the PNG is rasterised by `ab_glyph` from
@@ -41,8 +46,13 @@ pub struct Trace<'a> {
     pub log: &'a ClosedLoopLog,
 }
 
-/// Size of the states figure [px].
-pub const STATES_SIZE: (u32, u32) = (900, 1000);
+/// Size of the states figure [px]: the whole run on the left, the first
+/// [`ZOOM_SECONDS`] on the right.
+pub const STATES_SIZE: (u32, u32) = (1200, 1000);
+/// Width of the states figure's left column (the whole run) [px].
+pub const STATES_MAIN_WIDTH: u32 = 760;
+/// The span of the states figure's zoomed column [s].
+pub const ZOOM_SECONDS: f64 = 3.0;
 /// Size of the input figure [px].
 pub const INPUT_SIZE: (u32, u32) = (900, 600);
 
@@ -111,17 +121,60 @@ struct Panel<'a> {
     hlines: Vec<(String, f64)>,
 }
 
+/// The part of a line inside `t_range`, cut exactly at its ends (no point drawn outside the
+/// panel, where the backend would pile them up on the border).
+fn visible(points: &[(f64, f64)], t_range: (f64, f64)) -> Vec<(f64, f64)> {
+    let (t0, t1) = t_range;
+    let mut out = Vec::with_capacity(points.len());
+    for (i, &(t, v)) in points.iter().enumerate() {
+        if t >= t0 && t <= t1 {
+            if out.is_empty() && i > 0 && points[i - 1].0 < t0 {
+                let (ta, va) = points[i - 1];
+                out.push((t0, va + (v - va) * (t0 - ta) / (t - ta)));
+            }
+            out.push((t, v));
+        } else if t > t1 {
+            if let Some(&(ta, va)) = i.checked_sub(1).map(|k| &points[k]) {
+                if ta <= t1 && t > ta {
+                    out.push((t1, va + (v - va) * (t1 - ta) / (t - ta)));
+                }
+            }
+            break;
+        }
+    }
+    out
+}
+
+/// Decimals for ticks about `span / 6` apart.
+fn tick_digits(span: f64) -> usize {
+    let step = span / 6.0;
+    if !(step.is_finite() && step > 0.0) {
+        return 1;
+    }
+    (-step.log10().floor()).clamp(0.0, 5.0) as usize
+}
+
 fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     panel: &Panel<'_>,
     t_range: (f64, f64),
     x_label: bool,
+    legend: bool,
 ) -> Result<(), PlotError> {
     let hl: Vec<f64> = panel.hlines.iter().map(|h| h.1).collect();
+    // The range of what is visible (a zoomed panel fills its height with its own span).
     let (lo, hi) = value_range(
-        panel.series.iter().flat_map(|s| s.1.iter().map(|p| p.1)),
+        panel.series.iter().flat_map(|s| {
+            s.1.iter()
+                .filter(|p| p.0 >= t_range.0 && p.0 <= t_range.1)
+                .map(|p| p.1)
+        }),
         &hl,
     );
+    let y_digits = tick_digits(hi - lo);
+    let x_digits = tick_digits(t_range.1 - t_range.0).min(1);
+    let y_fmt = move |v: &f64| tick_label(*v, y_digits);
+    let x_fmt = move |v: &f64| tick_label(*v, x_digits);
     let mut chart = ChartBuilder::on(area)
         .margin_left(10)
         .margin_right(20)
@@ -134,8 +187,11 @@ fn draw_panel<DB: DrawingBackend>(
     mesh.y_desc(panel.y_label)
         .label_style((FONT, 14))
         .axis_desc_style((FONT, 16))
-        .light_line_style(RGBColor(235, 235, 235))
-        .y_labels(6);
+        .light_line_style(RGBColor(238, 238, 238))
+        .max_light_lines(1)
+        .y_labels(6)
+        .y_label_formatter(&y_fmt)
+        .x_label_formatter(&x_fmt);
     if x_label {
         mesh.x_desc("t [s]");
     }
@@ -156,6 +212,7 @@ fn draw_panel<DB: DrawingBackend>(
     }
     for Line(label, points, color, dashed) in &panel.series {
         let color = *color;
+        let points = &visible(points, t_range);
         let anno = if *dashed {
             chart
                 .draw_series(DashedLineSeries::new(
@@ -176,6 +233,9 @@ fn draw_panel<DB: DrawingBackend>(
         anno.label(label.as_str()).legend(move |(x, y)| {
             PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2))
         });
+    }
+    if !legend {
+        return Ok(());
     }
     chart
         .configure_series_labels()
@@ -294,7 +354,43 @@ fn draw_figure<DB: DrawingBackend>(
     let body = root.titled(title, (FONT, 22)).map_err(err("title"))?;
     let areas = body.split_evenly((panels.len(), 1));
     for (i, (area, panel)) in areas.iter().zip(panels).enumerate() {
-        draw_panel(area, panel, t_range, i + 1 == panels.len())?;
+        draw_panel(area, panel, t_range, i + 1 == panels.len(), true)?;
+    }
+    root.present().map_err(err("finishing the figure"))?;
+    Ok(())
+}
+
+/// The states figure's layout: the whole run on the left, the first [`ZOOM_SECONDS`] (the
+/// swing-up) on the right, each column titled.
+fn draw_states<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    panels: &[Panel<'_>],
+    t_range: (f64, f64),
+) -> Result<(), PlotError> {
+    root.fill(&WHITE).map_err(err("background"))?;
+    let body = root.titled(title, (FONT, 22)).map_err(err("title"))?;
+    let (main, zoom) = body.split_horizontally(STATES_MAIN_WIDTH);
+    let zoom_range = (t_range.0, t_range.1.min(ZOOM_SECONDS));
+    for (col, range, legend, caption) in [
+        (
+            main,
+            t_range,
+            true,
+            format!("whole run ({:.0} s)", t_range.1),
+        ),
+        (
+            zoom,
+            zoom_range,
+            false,
+            format!("first {ZOOM_SECONDS:.0} s (the swing-up)"),
+        ),
+    ] {
+        let col = col.titled(&caption, (FONT, 16)).map_err(err("caption"))?;
+        let areas = col.split_evenly((panels.len(), 1));
+        for (i, (area, panel)) in areas.iter().zip(panels).enumerate() {
+            draw_panel(area, panel, range, i + 1 == panels.len(), legend)?;
+        }
     }
     root.present().map_err(err("finishing the figure"))?;
     Ok(())
@@ -323,15 +419,64 @@ fn to_png(
         let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
         draw(root)?;
     }
-    let mut png_bytes = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut png_bytes, size.0, size.1);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc.write_header().map_err(err("PNG header"))?;
-        w.write_image_data(&rgb).map_err(err("PNG data"))?;
+    encode_indexed(&rgb, size)
+}
+
+/// An RGB image as an 8-bit palette PNG: the 256 most frequent colours (the figure's flat
+/// colours and the commonest shades of its anti-aliased text), every other colour drawn as
+/// the nearest of them. A figure has a few hundred colours, nearly all text edges, so this
+/// keeps it legible at a fraction of the RGB file's size.
+fn encode_indexed(rgb: &[u8], size: (u32, u32)) -> Result<Vec<u8>, PlotError> {
+    use std::collections::HashMap;
+    let mut counts: HashMap<[u8; 3], usize> = HashMap::new();
+    for p in rgb.chunks_exact(3) {
+        *counts.entry([p[0], p[1], p[2]]).or_default() += 1;
     }
-    Ok(png_bytes)
+    let mut by_count: Vec<([u8; 3], usize)> = counts.into_iter().collect();
+    by_count.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+    let palette: Vec<[u8; 3]> = by_count.iter().take(256).map(|c| c.0).collect();
+    let mut index: HashMap<[u8; 3], u8> = palette
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (*c, i as u8))
+        .collect();
+    let nearest = |c: [u8; 3]| -> u8 {
+        let d = |p: &[u8; 3]| {
+            (0..3)
+                .map(|k| (i32::from(p[k]) - i32::from(c[k])).pow(2))
+                .sum::<i32>()
+        };
+        palette
+            .iter()
+            .enumerate()
+            .min_by_key(|(_, p)| d(p))
+            .map_or(0, |(i, _)| i as u8)
+    };
+    let mut data = Vec::with_capacity(rgb.len() / 3);
+    for p in rgb.chunks_exact(3) {
+        let c = [p[0], p[1], p[2]];
+        let i = match index.get(&c) {
+            Some(&i) => i,
+            None => {
+                let i = nearest(c);
+                index.insert(c, i);
+                i
+            }
+        };
+        data.push(i);
+    }
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, size.0, size.1);
+        enc.set_color(png::ColorType::Indexed);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.set_palette(palette.concat());
+        enc.set_compression(png::Compression::Best);
+        enc.set_filter(png::FilterType::NoFilter);
+        let mut w = enc.write_header().map_err(err("PNG header"))?;
+        w.write_image_data(&data).map_err(err("PNG data"))?;
+    }
+    Ok(out)
 }
 
 /// An axis label for `v` with `digits` decimals, never `-0.0` (a tick at zero computed as a
@@ -382,9 +527,9 @@ pub fn states_figure(
     let t = time_range(traces);
     match format {
         Format::Svg => {
-            to_svg(STATES_SIZE, |r| draw_figure(r, title, &panels, t)).map(String::into_bytes)
+            to_svg(STATES_SIZE, |r| draw_states(r, title, &panels, t)).map(String::into_bytes)
         }
-        Format::Png => to_png(STATES_SIZE, |r| draw_figure(r, title, &panels, t)),
+        Format::Png => to_png(STATES_SIZE, |r| draw_states(r, title, &panels, t)),
     }
 }
 

@@ -1,9 +1,12 @@
 //! Figures: the PNGs decode as images of the documented size with text drawn from the
-//! embedded font (no system font involved), the SVGs carry the panel labels, and
-//! `write_run_plots` writes the four files whole.
+//! embedded font (no system font involved) and weigh at most 150 KB, the SVGs carry the panel
+//! labels, a known data point is read back from the SVG through its axes' tick labels (in
+//! the whole-run and the zoomed column), no axis label reads `-0.0`, and `write_run_plots`
+//! writes the four files whole.
 
 use furuta::plot::{
-    input_figure, states_figure, write_run_plots, Format, Trace, INPUT_SIZE, STATES_SIZE,
+    input_figure, states_figure, tick_label, write_run_plots, Format, Trace, INPUT_SIZE,
+    STATES_MAIN_WIDTH, STATES_SIZE,
 };
 use runtime::log::{ClosedLoopLog, LogRow};
 use std::f64::consts::PI;
@@ -43,11 +46,18 @@ fn log(q: f64) -> ClosedLoopLog {
 }
 
 fn decode(png_bytes: &[u8]) -> (u32, u32, Vec<u8>) {
-    let decoder = png::Decoder::new(png_bytes);
+    let mut decoder = png::Decoder::new(png_bytes);
+    // The figures are palette PNGs: expanded to RGB here.
+    decoder.set_transformations(png::Transformations::EXPAND);
     let mut reader = decoder.read_info().expect("a valid PNG header");
     let mut buf = vec![0; reader.output_buffer_size()];
     let info = reader.next_frame(&mut buf).expect("valid PNG data");
     assert_eq!(info.color_type, png::ColorType::Rgb);
+    assert!(
+        png_bytes.len() <= 150_000,
+        "a figure of {} bytes (at most 150 KB)",
+        png_bytes.len()
+    );
     buf.truncate(info.buffer_size());
     (info.width, info.height, buf)
 }
@@ -172,5 +182,233 @@ fn run_plots_are_written_whole() {
         std::fs::remove_dir_all(&dir).unwrap();
     } else {
         println!("plots kept in {}", dir.display());
+    }
+}
+
+/// `<text>` elements of an SVG: (x, y, anchor, rotated, content).
+fn svg_texts(svg: &str) -> Vec<(f64, f64, String, bool, String)> {
+    let attr = |tag: &str, name: &str| -> Option<String> {
+        let key = format!(" {name}=\"");
+        let i = tag.find(&key)? + key.len();
+        Some(tag[i..i + tag[i..].find('"')?].to_string())
+    };
+    let mut out = Vec::new();
+    let mut rest = svg;
+    while let Some(i) = rest.find("<text") {
+        rest = &rest[i..];
+        let end = rest.find('>').unwrap();
+        let tag = &rest[..end];
+        let close = rest.find("</text>").unwrap();
+        let content = rest[end + 1..close].trim().to_string();
+        out.push((
+            attr(tag, "x").unwrap().parse().unwrap(),
+            attr(tag, "y").unwrap().parse().unwrap(),
+            attr(tag, "text-anchor").unwrap_or_default(),
+            tag.contains("transform="),
+            content,
+        ));
+        rest = &rest[close..];
+    }
+    out
+}
+
+/// `<polyline>`s of an SVG: (stroke, points).
+fn svg_polylines(svg: &str) -> Vec<(String, Vec<(f64, f64)>)> {
+    let mut out = Vec::new();
+    for part in svg.split("<polyline").skip(1) {
+        let tag = &part[..part.find("/>").unwrap()];
+        let get = |name: &str| {
+            let key = format!(" {name}=\"");
+            let i = tag.find(&key).unwrap() + key.len();
+            tag[i..i + tag[i..].find('"').unwrap()].to_string()
+        };
+        let points = get("points")
+            .split_whitespace()
+            .map(|p| {
+                let (x, y) = p.split_once(',').unwrap();
+                (x.parse().unwrap(), y.parse().unwrap())
+            })
+            .collect();
+        out.push((get("stroke").to_uppercase(), points));
+    }
+    out
+}
+
+/// Least-squares line through (pixel, value) pairs: value = a pixel + b.
+fn fit(pairs: &[(f64, f64)]) -> (f64, f64) {
+    assert!(pairs.len() >= 2, "need two tick labels, got {pairs:?}");
+    let n = pairs.len() as f64;
+    let (mx, my) = (
+        pairs.iter().map(|p| p.0).sum::<f64>() / n,
+        pairs.iter().map(|p| p.1).sum::<f64>() / n,
+    );
+    let sxy: f64 = pairs.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+    let sxx: f64 = pairs.iter().map(|p| (p.0 - mx) * (p.0 - mx)).sum();
+    let a = sxy / sxx;
+    (a, my - a * mx)
+}
+
+#[test]
+fn a_known_data_point_is_read_back_from_the_svg_through_its_axes() {
+    // theta1 peaks at exactly 4.0 at t = 2.0 s (a sample), everything else is smooth.
+    let ts = 0.05;
+    let rows = (0..400)
+        .map(|k| {
+            let t = k as f64 * ts;
+            let th1 = 3.0 + (-((t - 2.0) / 0.3).powi(2)).exp();
+            let x = [0.1 * (t / 3.0).sin(), 0.0, th1, 0.0];
+            LogRow {
+                t,
+                x,
+                u: 0.0,
+                tau2: 0.0,
+                y: x,
+                x_hat: x,
+                tau2_hat: 0.0,
+                status: "solved".into(),
+                ok: true,
+                iterations: 1,
+                solve_us: 30.0,
+                peak_abs_theta1_dot: 0.0,
+            }
+        })
+        .collect();
+    let l = ClosedLoopLog { ts, rows };
+    let svg = String::from_utf8(
+        states_figure(
+            &[Trace {
+                label: "run",
+                log: &l,
+            }],
+            &[0.0, 0.0, PI, 0.0],
+            "read back",
+            Format::Svg,
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let texts = svg_texts(&svg);
+    let lines = svg_polylines(&svg);
+    // The data series: the run's colour, many points; the four whole-run panels, then the
+    // four zoomed ones.
+    let series: Vec<&Vec<(f64, f64)>> = lines
+        .iter()
+        .filter(|(stroke, p)| stroke == "#1F77B4" && p.len() > 20)
+        .map(|(_, p)| p)
+        .collect();
+    assert_eq!(series.len(), 8, "{} series", series.len());
+    let number = |s: &str| s.parse::<f64>().ok();
+    for (column, theta1, dt_tol) in [("whole run", series[2], 0.07), ("zoom", series[6], 0.02)] {
+        let (x0, x1) = if column == "zoom" {
+            (STATES_MAIN_WIDTH as f64, STATES_SIZE.0 as f64)
+        } else {
+            (0.0, STATES_MAIN_WIDTH as f64)
+        };
+        let (ymin, ymax) = theta1
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                (a.min(p.1), b.max(p.1))
+            });
+        // The y tick labels of this panel: right-aligned numbers left of the data, level
+        // with it; the x tick labels: centred numbers just below it.
+        let y_ticks: Vec<(f64, f64)> = texts
+            .iter()
+            .filter(|t| t.2 == "end" && !t.3 && t.0 > x0 && t.0 < x1)
+            .filter(|t| t.1 >= ymin - 30.0 && t.1 <= ymax + 30.0)
+            .filter_map(|t| number(&t.4).map(|v| (t.1, v)))
+            .collect();
+        let x_ticks: Vec<(f64, f64)> = texts
+            .iter()
+            .filter(|t| t.2 == "middle" && !t.3 && t.0 > x0 && t.0 < x1)
+            .filter(|t| t.1 > ymax && t.1 < ymax + 40.0)
+            .filter_map(|t| number(&t.4).map(|v| (t.0, v)))
+            .collect();
+        let (ay, by) = fit(&y_ticks);
+        let (ax, bx) = fit(&x_ticks);
+        // The highest vertex (smallest SVG y) is the peak.
+        let top = theta1
+            .iter()
+            .copied()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap();
+        let (t, v) = (ax * top.0 + bx, ay * top.1 + by);
+        assert!(
+            (t - 2.0).abs() < dt_tol,
+            "{column}: the peak is drawn at t = {t}"
+        );
+        assert!(
+            (v - 4.0).abs() < 0.02,
+            "{column}: the peak is drawn at theta1 = {v}"
+        );
+        // And the first sample (t = 0, theta1 = 3 + e^-44.4) at the left end of the axis.
+        let first = theta1[0];
+        assert!(
+            (ax * first.0 + bx).abs() < dt_tol,
+            "{column}: starts at t = {}",
+            ax * first.0 + bx
+        );
+        assert!((ay * first.1 + by - 3.0).abs() < 0.02);
+    }
+    // The zoomed column ends at 3 s.
+    let last = series[6].last().unwrap();
+    assert!(last.0 <= STATES_SIZE.0 as f64);
+}
+
+#[test]
+fn no_axis_label_reads_minus_zero() {
+    assert_eq!(tick_label(-0.0, 1), "0.0");
+    assert_eq!(tick_label(-1e-17, 2), "0.00");
+    assert_eq!(tick_label(-0.004, 2), "0.00");
+    assert_eq!(tick_label(-0.5, 1), "-0.5");
+    assert_eq!(tick_label(0.0, 0), "0");
+    // Ranges symmetric about zero, where a tick computed as -1e-17 used to read -0.0.
+    let ts = 0.05;
+    let rows = (0..400)
+        .map(|k| {
+            let t = k as f64 * ts;
+            let x = [
+                0.3 * (t * 1.3).sin(),
+                -0.7 * (t * 0.9).cos(),
+                PI * (t * 0.4).sin(),
+                1e-3 * t.sin(),
+            ];
+            LogRow {
+                t,
+                x,
+                u: 0.1 * (t * 2.0).sin(),
+                tau2: -1e-3 * (t * 0.7).cos(),
+                y: x,
+                x_hat: x,
+                tau2_hat: 0.0,
+                status: "solved".into(),
+                ok: true,
+                iterations: 1,
+                solve_us: 30.0,
+                peak_abs_theta1_dot: x[3].abs(),
+            }
+        })
+        .collect();
+    let l = ClosedLoopLog { ts, rows };
+    let traces = [Trace {
+        label: "run",
+        log: &l,
+    }];
+    for svg in [
+        states_figure(&traces, &[0.0, 0.0, 0.0, 0.0], "t", Format::Svg).unwrap(),
+        input_figure(&traces, Some(0.35), true, "t", Format::Svg).unwrap(),
+    ] {
+        let svg = String::from_utf8(svg).unwrap();
+        let texts = svg_texts(&svg);
+        assert!(texts
+            .iter()
+            .any(|t| t.4 == "0.0" || t.4 == "0" || t.4 == "0.00" || t.4 == "0.000"));
+        for t in &texts {
+            let s = t.4.trim_start_matches('-');
+            assert!(
+                !(t.4.starts_with('-') && s.chars().all(|c| c == '0' || c == '.')),
+                "an axis label reads {}",
+                t.4
+            );
+        }
     }
 }
