@@ -3,7 +3,8 @@
 //! The page is written from short closed-loop runs (6.2 and its seed-settings run, 3 s), then
 //! opened from the file system with `--dump-dom` (after its script has run) and
 //! `--screenshot`, with the time in the query string. Checked: it loads offline and its script
-//! runs without an uncaught error (the page writes them into `<div id="errors">`, and a page
+//! runs without an uncaught error; playing, it advances with the page's (virtual) time at the
+//! speed asked for, and stays put when paused (the page writes them into `<div id="errors">`, and a page
 //! whose data is broken is seen to report one); the drawn pendulum tip moves between t = 0 and
 //! t = 1 s; the screenshot is not blank and shows the pendulum's bob where the page says it
 //! drew it.
@@ -104,17 +105,22 @@ fn base_args(cmd: &mut Command, profile: &Path) {
 
 /// The DOM after the page's script ran, and the browser's log (console messages included).
 fn dump_dom(browser: &Path, url: &str) -> (String, String) {
+    dump_dom_after(browser, url, 3000)
+}
+
+/// [`dump_dom`] after `budget_ms` of the page's (virtual) time.
+fn dump_dom_after(browser: &Path, url: &str, budget_ms: u32) -> (String, String) {
     let profile = scratch("profile");
     let mut cmd = Command::new(browser);
     base_args(&mut cmd, &profile);
     let out = cmd
         .args([
             "--window-size=1280,900",
-            "--virtual-time-budget=3000",
             "--enable-logging=stderr",
             "--v=0",
             "--dump-dom",
         ])
+        .arg(format!("--virtual-time-budget={budget_ms}"))
         .arg(url)
         .output()
         .expect("chromium runs");
@@ -227,6 +233,37 @@ fn page_loads_offline_without_errors_and_the_pendulum_moves() {
         "the pendulum's tip moved {moved:.1} px: {a:?} -> {b:?}"
     );
     assert!(b.1 < a.1 - 100.0, "the tip did not rise: {a:?} -> {b:?}");
+}
+
+#[test]
+fn the_animation_advances_with_time_and_speed_and_stays_when_paused() {
+    let Some(browser) = chromium() else { return };
+    let page = page();
+    // Playing from t = 0 for 1.5 s of the page's (virtual) time, at 1x and at 2x.
+    let (dom, _) = dump_dom_after(&browser, &url(page, "run=6.2-input-bounds&t=0"), 1500);
+    assert_eq!(page_errors(&dom).0, 0, "{}", page_errors(&dom).1);
+    let t1 = body_number(&dom, "data-t");
+    assert!(
+        (1.0..=2.0).contains(&t1),
+        "after 1.5 s at 1x the page shows t = {t1}"
+    );
+    let (dom, _) = dump_dom_after(
+        &browser,
+        &url(page, "run=6.2-input-bounds&t=0&speed=2"),
+        1000,
+    );
+    let t2 = body_number(&dom, "data-t");
+    assert!(
+        (1.5..=2.6).contains(&t2),
+        "after 1 s at 2x the page shows t = {t2}"
+    );
+    // Paused, the same budget leaves it where the query put it.
+    let (dom, _) = dump_dom_after(
+        &browser,
+        &url(page, "run=6.2-input-bounds&t=0.4&paused=1"),
+        1500,
+    );
+    assert_eq!(body_number(&dom, "data-t"), 0.4);
 }
 
 #[test]

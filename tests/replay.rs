@@ -142,3 +142,24 @@ fn a_script_end_tag_in_the_data_cannot_close_the_block() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn furuta_simulate_writes_the_page_and_adds_to_it() {
+    let dir = scratch("cli");
+    let d = dir.to_string_lossy().to_string();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for extra in [&[][..], &["--seed-settings"][..]] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_furuta"))
+            .args(["simulate", "scenarios/6.2-input-bounds.toml", "--out", &d])
+            .args(extra)
+            .current_dir(root)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{out:?}");
+    }
+    let html = std::fs::read_to_string(dir.join(INDEX)).unwrap();
+    let (_, runs) = read_page(&html).unwrap();
+    assert_eq!(names(&runs), ["6.2-input-bounds", "6.2-input-bounds-seed"]);
+    assert_eq!(runs[0]["t"].as_array().unwrap().len(), 400, "20 s at 50 ms");
+    let _ = std::fs::remove_dir_all(&dir);
+}

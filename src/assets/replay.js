@@ -415,6 +415,15 @@
     b.setAttribute("data-view-y", (rect.top + view.clientTop + window.scrollY).toFixed(1));
     b.setAttribute("data-ready", "1");
   }
+  // The next frame: at the display's next repaint, or after 40 ms if none comes first (a
+  // hidden tab or a headless browser running on virtual time paints no frames).
+  var frameId = 0;
+  function schedule() {
+    var id = ++frameId;
+    var run = function () { if (id === frameId) { frameId++; tick(performance.now()); } };
+    requestAnimationFrame(run);
+    setTimeout(run, 40);
+  }
   function tick(now) {
     if (!state.playing) { state.last = null; return; }
     if (state.last != null) {
@@ -424,13 +433,13 @@
     }
     state.last = now;
     render();
-    if (state.playing) requestAnimationFrame(tick);
+    if (state.playing) schedule();
   }
   function setPlaying(p) {
     state.playing = p;
     state.last = null;
     render();
-    if (p) requestAnimationFrame(tick);
+    if (p) schedule();
   }
   function select(name) {
     var r = byName[name];
