@@ -1,7 +1,8 @@
 //! Figures of closed-loop runs, laid out like the seed's: the states (four stacked panels
 //! theta0, theta0_dot, theta1, theta1_dot, with the reference dashed; the whole run on the
 //! left and the first [`ZOOM_SECONDS`] beside it, where the swing-up happens) and the input
-//! (tau1 with its bound, and the disturbance tau2 with its estimate), as SVG and PNG. Several
+//! (tau1 with its bound, and the disturbance tau2 with its estimate; the same two columns),
+//! as SVG and PNG. Several
 //! runs in one figure compare them (6.3: Q2 against Q3).
 //!
 //! PNGs are 8-bit palette images (the 256 commonest colours; the rare anti-aliasing shades of
@@ -53,8 +54,8 @@ pub const STATES_SIZE: (u32, u32) = (1200, 1000);
 pub const STATES_MAIN_WIDTH: u32 = 760;
 /// The span of the states figure's zoomed column [s].
 pub const ZOOM_SECONDS: f64 = 3.0;
-/// Size of the input figure [px].
-pub const INPUT_SIZE: (u32, u32) = (900, 600);
+/// Size of the input figure [px] (the same two columns as the states figure).
+pub const INPUT_SIZE: (u32, u32) = (1200, 600);
 
 const COLORS: [RGBColor; 4] = [
     RGBColor(31, 119, 180),
@@ -344,25 +345,9 @@ fn input_panels<'a>(
     vec![tau1, tau2]
 }
 
-fn draw_figure<DB: DrawingBackend>(
-    root: DrawingArea<DB, Shift>,
-    title: &str,
-    panels: &[Panel<'_>],
-    t_range: (f64, f64),
-) -> Result<(), PlotError> {
-    root.fill(&WHITE).map_err(err("background"))?;
-    let body = root.titled(title, (FONT, 22)).map_err(err("title"))?;
-    let areas = body.split_evenly((panels.len(), 1));
-    for (i, (area, panel)) in areas.iter().zip(panels).enumerate() {
-        draw_panel(area, panel, t_range, i + 1 == panels.len(), true)?;
-    }
-    root.present().map_err(err("finishing the figure"))?;
-    Ok(())
-}
-
-/// The states figure's layout: the whole run on the left, the first [`ZOOM_SECONDS`] (the
-/// swing-up) on the right, each column titled.
-fn draw_states<DB: DrawingBackend>(
+/// The states and input figures' layout: the whole run on the left, the first
+/// [`ZOOM_SECONDS`] (the swing-up) on the right, each column titled.
+fn draw_columns<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     title: &str,
     panels: &[Panel<'_>],
@@ -527,9 +512,9 @@ pub fn states_figure(
     let t = time_range(traces);
     match format {
         Format::Svg => {
-            to_svg(STATES_SIZE, |r| draw_states(r, title, &panels, t)).map(String::into_bytes)
+            to_svg(STATES_SIZE, |r| draw_columns(r, title, &panels, t)).map(String::into_bytes)
         }
-        Format::Png => to_png(STATES_SIZE, |r| draw_states(r, title, &panels, t)),
+        Format::Png => to_png(STATES_SIZE, |r| draw_columns(r, title, &panels, t)),
     }
 }
 
@@ -546,9 +531,9 @@ pub fn input_figure(
     let t = time_range(traces);
     match format {
         Format::Svg => {
-            to_svg(INPUT_SIZE, |r| draw_figure(r, title, &panels, t)).map(String::into_bytes)
+            to_svg(INPUT_SIZE, |r| draw_columns(r, title, &panels, t)).map(String::into_bytes)
         }
-        Format::Png => to_png(INPUT_SIZE, |r| draw_figure(r, title, &panels, t)),
+        Format::Png => to_png(INPUT_SIZE, |r| draw_columns(r, title, &panels, t)),
     }
 }
 
