@@ -358,6 +358,7 @@ fn main() {
         let names = furuta_full::PARAMETER_NAMES;
         let nominal = furuta_full::Params::NOMINAL.to_array();
         for scen in ["6.2-input-bounds", "6.3-q3", "6.4-disturbance"] {
+            if std::env::var("SCEN").is_ok_and(|v| v != scen) { continue; }
             let base = load(&format!("{scen}.toml"));
             for v in &variants {
                 for (a, n) in [(0.2, 100), (0.3, 50)] {
