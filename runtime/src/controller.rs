@@ -78,16 +78,11 @@ impl ControllerSettings {
     /// The longest dead time, in samples, that [`ControllerSettings::delay`] accepts.
     pub const MAX_DELAY_SAMPLES: f64 = 20.0;
 
-    /// The Furuta defaults: plain real-time iteration (one QP per sample, as acados's SQP-RTI),
-    /// a first call of up to 30 SQP iterations from a rollout, `theta1` (index 2) is an angle,
-    /// hysteresis 0.3 rad.
-    ///
-    /// Plain RTI swings up with the default OCP because its terminal cost is the LQR
-    /// cost-to-go times [`OcpDefinition::TERMINAL_SCALE`]: with the exact cost-to-go (factor 1)
-    /// every `Hp = 10` plan that Gauss-Newton reaches from hanging at rest is a "swing up
-    /// later" stationary point (the quadratic cost-to-go, extrapolated far from the upright,
-    /// prices an end state 1.8 rad short of it with a fast arm at a fraction of its true cost),
-    /// and no solve mode leaves it for Q1 or Q2.
+    /// The Furuta defaults: a first plan by SQP to convergence (full Gauss-Newton steps, up to
+    /// 200 iterations per candidate) from the hold-input rollout, the saturated-LQR rollout and,
+    /// after a fallback, the shifted plan; then plain real-time iteration (one QP per sample, as
+    /// acados's SQP-RTI); `theta1` (index 2) is an angle, hysteresis 0.3 rad; no dead time.
+    /// See the crate docs for the measurements behind each choice.
     pub fn furuta() -> Self {
         ControllerSettings {
             mode: SolveMode::RealTimeIteration,

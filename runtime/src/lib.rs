@@ -22,7 +22,10 @@
 //! Without a terminal cost, \\(\ell_T = \lVert x_{H_p} - r_{H_p}\rVert_Q^2\\) (the seed);
 //! with one, \\(\ell_T = z^\top P z\\), \\(z = [x_{H_p} - r_{H_p};\ u_{H_p-1} - u_{\mathrm{ref}}]\\),
 //! where `P` is given or is the discrete LQR cost-to-go of the move-penalised problem at the
-//! reference ([`lqr`]), optionally times a factor `lambda` ([`TerminalCost::ScaledLqr`]).
+//! reference ([`lqr`]), optionally times a factor `lambda` ([`TerminalCost::ScaledLqr`]); or
+//! (the default, [`TerminalCost::LqrPlusStage`]) \(\ell_T = \lVert x_{H_p} - r_{H_p}\rVert_Q^2 +
+//! z^\top P z\), the stage cost kept and the cost-to-go added, as CasADi and acados
+//! formulations write it.
 //!
 //! # Solution method
 //!
@@ -45,16 +48,40 @@
 //! # Defaults and why
 //!
 //! [`OcpDefinition::furuta_default`]: `Ts = 0.05 s`, `Hp = Hc = 10`, `Q = Q3`, `R = 0.01`,
-//! `|u| <= 0.35 N m`, LQR terminal cost times 2 (the exact cost-to-go leaves Q1 and Q2 at the
-//! bottom: see [`TerminalCost::ScaledLqr`]), 2 RK4 substeps per interval.
-//! [`ControllerSettings::furuta`]: plain real-time iteration (one QP per sample).
-//! [`OcpDefinition::seed_exact`]: the seed's `Hc = 2` without terminal cost.
+//! `|u| <= 0.35 N m`, the LQR cost-to-go added to the stage cost at `Hp`
+//! ([`TerminalCost::LqrPlusStage`] with factor 1), 2 RK4 substeps per interval.
+//! [`ControllerSettings::furuta`]: a first plan ([`NmpcController::warm_up`]) by SQP to
+//! convergence with full Gauss-Newton steps from several initial guesses, then plain
+//! real-time iteration (one QP per sample). [`OcpDefinition::seed_exact`]: the seed's `Hc = 2`
+//! without terminal cost.
 //!
-//! - *Terminal cost*: without it no `Hp = 10` controller swings up (the seed's settings settle
-//!   in a local minimum at the bottom); with the exact LQR cost-to-go (factor 1) Gauss-Newton
-//!   from hanging at rest reaches a "swing up later" stationary point and plain RTI follows it
-//!   (with Q3, SQP to convergence and [`SolveMode::AdvancedStep`] leave it; the scaled
-//!   cost-to-go makes plain RTI leave it for Q1, Q2 and Q3).
+//! Measured in closed loop on the seed's scenarios (full-model plant; `cargo run --release -p
+//! runtime --example quality`; t_up / settle = first sample after which |theta1 - pi| stays
+//! below 0.1 / 0.05 rad):
+//!
+//! | terminal cost | first plan | 6.3-q3 t_up / settle | 6.3-q2 | 6.2 | near-upright starts caught |
+//! |---|---|---|---|---|---|
+//! | cost-to-go x 2 in place of `Q` (earlier default) | line search, 30 iterations | 0.65 / 1.15 s | 0.70 / 1.15 | 0.70 / 0.75 | 2 of 11 |
+//! | cost-to-go x 2 in place of `Q` | full steps, converged, 2 guesses | 0.50 / 1.00 | 0.55 / 1.00 | 0.60 / 0.65 | 11 of 11 |
+//! | `P + Q` | line search, converged | 1.35 / 1.40 | 1.55 / 2.00 | 0.60 / 0.65 | |
+//! | **`P + Q` (default)** | **full steps, converged, 2 guesses** | **0.50 / 0.95** | **0.55 / 0.90** | **0.60 / 0.65** | **11 of 11** |
+//! | cost-to-go x 1 in place of `Q` | full steps, converged | 0.55 / 0.95 | 0.55 / 0.90 | never | |
+//!
+//! - *Terminal cost*: without one no `Hp = 10` controller swings up (the seed's settings
+//!   settle in a local minimum at the bottom). With the cost-to-go in place of the stage cost
+//!   at `Hp`, factor 1 stays at the bottom with Q1 (the quadratic cost-to-go, extrapolated far
+//!   from the upright, prices an end state short of it with a fast arm at a fraction of its
+//!   true cost); keeping the stage cost and adding `P` works with factor 1, so there is no
+//!   tuned factor, and it is the formulation of the CasADi reference, whose figures it
+//!   reproduces.
+//! - *First plan*: the L1-merit line search hurts there: from a rollout far from the optimum
+//!   it rejects the long steps that leave the rollout, so the plan stays near the falling
+//!   zero-input rollout (a pendulum held 0.2-0.5 rad from upright was dropped, the swing-up
+//!   started late); full Gauss-Newton steps converge in 20-250 iterations. The rollout of the
+//!   saturated LQR policy is the second candidate, the one chosen near upright. The line
+//!   search stays on for [`SolveMode::SqpToConvergence`] steps after the first.
+//! - *Dead time* ([`ControllerSettings::delay`]): the state is predicted over it with the
+//!   inputs already sent; 20, 30 and 50 ms then give the no-delay swing-up (0.50 s).
 //! - *2 substeps*: in closed loop 1, 2 and 4 substeps all swing up from every start tried;
 //!   2 give the same settle times as 4 at half the linearisation cost, while 1 is a little
 //!   slower. Along a swing-up the worst one-step prediction error over 50 ms is 3.4e-2 with 1

@@ -139,15 +139,18 @@ impl OcpDefinition<4, 1> {
     /// Default RK4 substeps per 50 ms interval (chosen by closed-loop effect, see the crate
     /// docs and BENCHMARKS-nmpc.md).
     pub const DEFAULT_SUBSTEPS: usize = 2;
-    /// Default factor on the LQR terminal cost ([`TerminalCost::ScaledLqr`]): the smallest
-    /// round factor with which plain RTI swings up with Q1, Q2 and Q3 (the exact cost-to-go,
-    /// factor 1, leaves Q1 and Q2 at the bottom, and Q3 with plain RTI too).
+    /// Factor of the scenario files' `terminal_cost = "lqr"` ([`TerminalCost::ScaledLqr`], the
+    /// cost-to-go *in place of* the stage cost at `Hp`, the earlier default): the smallest round
+    /// factor with which plain RTI swings up with Q1, Q2 and Q3 (factor 1 leaves Q1 at the
+    /// bottom). The default now keeps the stage cost and adds the cost-to-go
+    /// ([`TerminalCost::LqrPlusStage`]), which needs no factor.
     pub const TERMINAL_SCALE: f64 = 2.0;
 
     /// The default Furuta swing-up configuration: `Ts = 0.05`, `Hp = Hc = 10`, `Q = Q3`,
     /// `R = 0.01` on `du`, `|u| <= 0.35`, `r = [0, 0, pi, 0]`, and the discrete LQR cost-to-go
-    /// at the upright point, times [`Self::TERMINAL_SCALE`], as terminal cost. The seed's `Hc = 2` without terminal cost never
-    /// swings up (see [`Self::seed_exact`]).
+    /// at the upright point added to the stage cost at `Hp` ([`TerminalCost::LqrPlusStage`],
+    /// factor 1). The seed's `Hc = 2` without terminal cost never swings up (see
+    /// [`Self::seed_exact`]).
     pub fn furuta_default() -> Self {
         OcpDefinition {
             ts: 0.05,
