@@ -16,7 +16,9 @@
 //!   (all cores by default; `ThreadPool::install` picks another).
 //! - **Success**: the pendulum settles (`|e| < 0.05 rad` for good, `runtime::metrics`'s
 //!   settling time) at least 2 s before the run ends (before the pulse, if the scenario has
-//!   one), with no bound violated in the plant. `why` says what failed otherwise.
+//!   one), with no bound violated in the plant and no period-2 input oscillation over those
+//!   last 2 s ([`input_alternation`] at most [`ALTERNATION_LIMIT`]). `why` says what failed
+//!   otherwise.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -319,12 +321,37 @@ fn draw(
     (sc, factors)
 }
 
-fn outcome(sc: &Scenario) -> Result<(Metrics, f64), String> {
+/// The largest period-2 (alternating-sign) part of the input over the 2 s before `end` (the
+/// run's end, or its pulse's start), `max |u_k - 2 u_{k-1} + u_{k-2}| / 4`: zero for a smooth
+/// input, the amplitude of a bang-bang oscillation at half the sampling frequency.
+pub fn input_alternation(log: &runtime::log::ClosedLoopLog, end: f64) -> f64 {
+    let tail: Vec<f64> = log
+        .rows
+        .iter()
+        .filter(|r| r.t < end && r.t >= end - 2.0)
+        .map(|r| r.u)
+        .collect();
+    tail.windows(3)
+        .map(|w| (w[0] - 2.0 * w[1] + w[2]).abs() / 4.0)
+        .fold(0.0, f64::max)
+}
+
+/// Alternation of the input (see [`input_alternation`]) above which a run counts as
+/// oscillating [N m].
+pub const ALTERNATION_LIMIT: f64 = 1e-3;
+
+fn outcome(sc: &Scenario) -> Result<(Metrics, f64, f64), String> {
     let mut controller = ScenarioNmpc::new(sc).map_err(|e| format!("controller: {e}"))?;
     let log = run(sc, &mut controller, |_, _| {}).map_err(|e| e.to_string())?;
     let end = log.rows.last().map(|r| r.t).unwrap_or(0.0);
     let window_end = sc.disturbance.pulse.map(|p| p.start).unwrap_or(end);
-    Ok((compute(&log, &metrics_context(sc)), window_end))
+    // The alternation window includes the last sample of a run without a pulse.
+    let alternation_end = sc.disturbance.pulse.map_or(end + log.ts, |p| p.start);
+    Ok((
+        compute(&log, &metrics_context(sc)),
+        window_end,
+        input_alternation(&log, alternation_end),
+    ))
 }
 
 fn one_run(base: &Scenario, s: &SweepSettings, scaled: &[usize], index: usize) -> SweepRow {
@@ -343,7 +370,7 @@ fn one_run(base: &Scenario, s: &SweepSettings, scaled: &[usize], index: usize) -
     };
     match outcome(&sc) {
         Err(e) => row.why = e.replace([',', '\n'], ";"),
-        Ok((m, window_end)) => {
+        Ok((m, window_end, alternation)) => {
             row.t_up = m.swing_up_time;
             row.settle = m.settling_time;
             row.max_abs_u = m.max_abs_u;
@@ -360,6 +387,11 @@ fn one_run(base: &Scenario, s: &SweepSettings, scaled: &[usize], index: usize) -
             }
             if row.violations > 0 {
                 why.push(format!("{} bound violations", row.violations));
+            }
+            if alternation > ALTERNATION_LIMIT {
+                why.push(format!(
+                    "period-2 input oscillation ({alternation:.4} N m over the last 2 s)"
+                ));
             }
             row.success = why.is_empty();
             row.why = if why.is_empty() {

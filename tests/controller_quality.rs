@@ -210,49 +210,127 @@ fn alternation(rows: &[LogRow]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// `n` plants with every physical parameter of the full model (all but `g`) scaled by an
-/// independent factor U(1 - a, 1 + a), fixed seed; how many swing up within 5 s and hold
-/// (|e| < 0.05 from some time on), with |u| <= 0.35 and no period-2 input oscillation.
-fn mismatch_successes(name: &str, a: f64, n: usize, seed: u64) -> (usize, Vec<usize>) {
-    use generated::furuta_full::{Params, PARAMETER_NAMES};
-    let base = load(name);
-    let nominal = Params::NOMINAL.to_array();
-    let mut rng = runtime::plant::SplitMix64::new(seed);
-    let mut failed = Vec::new();
-    for i in 0..n {
-        let mut s = base.clone();
-        s.duration = 12.0;
-        s.disturbance.pulse = None;
-        s.plant.params = PARAMETER_NAMES
+/// `furuta sweep NAME --mismatch a --runs n --seed 7 --duration 12`: every physical parameter
+/// of the full model (all but g) scaled by an independent factor U(1 - a, 1 + a). A run
+/// succeeds when it settles (|e| < 0.05 for good) at least 2 s before its end (or its pulse),
+/// with no bound violated and no period-2 input oscillation over those 2 s. Returns the failed
+/// runs, after checking the success verdicts here from each run's own figures.
+fn mismatch_failures(base: &Scenario, a: f64, n: usize) -> Vec<usize> {
+    use furuta::sweep::{run_sweep, SweepSettings};
+    let settings = SweepSettings {
+        runs: n,
+        seed: 7,
+        mismatch: a,
+        duration: Some(12.0),
+        ..SweepSettings::default()
+    };
+    let rows = run_sweep(base, &settings, &|| {}).unwrap();
+    for r in &rows {
+        // Every factor in range, g never scaled.
+        assert!(r
+            .factors
             .iter()
-            .zip(nominal)
-            .map(|(name, v)| {
-                let f = 1.0 + rng.symmetric(a);
-                ParamOverride {
-                    name: name.to_string(),
-                    value: if *name == "g" { v } else { v * f },
-                    line: 0,
-                }
-            })
-            .collect();
-        let all = rows(&s);
-        let up = enters_for_good(&all, 0.1);
-        let ok = up.is_some_and(|t| t <= 5.0)
-            && enters_for_good(&all, 0.05).is_some()
-            && max_abs_u(&all) <= 0.35 + 1e-12
-            && alternation(&all) < 1e-3;
-        if !ok {
-            failed.push(i);
+            .all(|(name, f)| name != "g" && (f - 1.0).abs() <= a));
+        if r.success {
+            assert!(
+                r.t_up.is_some_and(|t| t <= 5.0),
+                "run {}: t_up {:?}",
+                r.index,
+                r.t_up
+            );
+            assert!(r.max_abs_u <= 0.35 + 1e-12);
         }
     }
-    (n - failed.len(), failed)
+    rows.iter()
+        .filter(|r| !r.success)
+        .map(|r| r.index)
+        .collect()
 }
 
 #[test]
 fn every_plant_within_20_percent_mismatch_swings_up_and_holds() {
-    for name in ["6.2-input-bounds", "6.4-disturbance"] {
-        let (ok, failed) = mismatch_successes(name, 0.2, 100, 7);
-        eprintln!("{name}, +-20 %: {ok}/100 (failed {failed:?})");
-        assert_eq!(ok, 100, "{name}: failed plants {failed:?}");
+    for name in ["6.2-input-bounds", "6.3-q3", "6.4-disturbance"] {
+        let failed = mismatch_failures(&load(name), 0.2, 100);
+        eprintln!(
+            "{name}, +-20 %: {}/100 (failed {failed:?})",
+            100 - failed.len()
+        );
+        assert!(failed.is_empty(), "{name}: failed plants {failed:?}");
     }
+}
+
+/// The sampled controller of the seed's weights, with the measured state: `u = clamp(-K e)`,
+/// `K` the discrete LQR gain of the simplified model at the upright point (R on u).
+struct SaturatedLqr {
+    k: Vec<f64>,
+    u_max: f64,
+}
+
+impl runtime::closed_loop::Controller for SaturatedLqr {
+    fn step(&mut self, _t: f64, x: &[f64; 4], _d: f64) -> runtime::closed_loop::ControlOutput {
+        let e = [x[0], x[1], upright_error(x[2]), x[3]];
+        let u = -(0..4).map(|i| self.k[i] * e[i]).sum::<f64>();
+        runtime::closed_loop::ControlOutput {
+            u: u.clamp(-self.u_max, self.u_max),
+            status: "lqr".into(),
+            ok: true,
+            iterations: 0,
+        }
+    }
+}
+
+#[test]
+fn at_30_percent_the_plants_lost_are_lost_by_the_saturated_lqr_too() {
+    use furuta::sweep::{run_scenario, SweepSettings, ALTERNATION_LIMIT};
+    // Measured (BENCHMARKS.md): 6.2 (Q1) 47/50, 6.3-q3 (Q3) 43/50 at Ts = 50 ms, 48/50 at
+    // Ts = 25 ms with Hp = 20. Regression guards at those figures.
+    let q1 = mismatch_failures(&load("6.2-input-bounds"), 0.3, 50);
+    eprintln!("6.2, +-30 %: {}/50 (failed {q1:?})", 50 - q1.len());
+    assert!(q1.len() <= 3, "6.2: failed plants {q1:?}");
+    let base = load("6.3-q3");
+    let failed = mismatch_failures(&base, 0.3, 50);
+    eprintln!(
+        "6.3-q3, +-30 %: {}/50 (failed {failed:?})",
+        50 - failed.len()
+    );
+    assert!(failed.len() <= 7, "6.3-q3: failed plants {failed:?}");
+    // Not the RTI, the terminal cost or the estimator (6.3-q3 has none): the saturated LQR of
+    // the same weights, started 0.1 rad from upright on the same plants, oscillates or falls
+    // too, for any R from 0.01 to 10.
+    let settings = SweepSettings {
+        runs: 50,
+        seed: 7,
+        mismatch: 0.3,
+        ..SweepSettings::default()
+    };
+    let model = generated::furuta_simplified::Nominal;
+    for &i in &failed {
+        let (mut s, _) = run_scenario(&base, &settings, i).unwrap();
+        s.initial_state = [0.0, 0.0, PI + 0.1, 0.0];
+        s.duration = 6.0;
+        for r in [0.01, 1.0, 10.0] {
+            let mut ocp = runtime::scenario_nmpc::ocp_from_config(&s.controller);
+            ocp.input_rate_weight = [[r]];
+            let k = runtime::lqr::state_feedback_gain(&model, &ocp, &[0.0]).unwrap();
+            let mut lqr = SaturatedLqr { k, u_max: 0.35 };
+            let log = runtime::closed_loop::run(&s, &mut lqr, |_, _| {}).unwrap();
+            let wobble = alternation(&log.rows);
+            let fell = peak_after(&log.rows, 0.0) > 1.0;
+            assert!(
+                wobble > ALTERNATION_LIMIT || fell,
+                "plant {i}: the saturated LQR (R = {r}) holds it (alternation {wobble})"
+            );
+        }
+    }
+    // Halving the sample time (Hp = 20 keeps the 0.5 s horizon) keeps most of them.
+    let mut fast = base.clone();
+    fast.controller.ts = 0.025;
+    fast.controller.hp = 20;
+    fast.controller.hc = 20;
+    let fast_failed = mismatch_failures(&fast, 0.3, 50);
+    eprintln!(
+        "6.3-q3, Ts = 25 ms, Hp = 20, +-30 %: {}/50 (failed {fast_failed:?})",
+        50 - fast_failed.len()
+    );
+    assert!(fast_failed.len() <= 2, "failed plants {fast_failed:?}");
 }

@@ -93,7 +93,9 @@ fn apply(v: &Variant, s: &Scenario) -> (Scenario, ControllerSettings) {
     if let Some(r) = std::env::var("SUB").ok().and_then(|v| v.parse().ok()) {
         s.controller.rk4_substeps = Some(r);
     }
-    if let Some(r) = std::env::var("TS").ok().and_then(|v| v.parse().ok()) { s.controller.ts = r; }
+    if let Some(r) = std::env::var("TS").ok().and_then(|v| v.parse().ok()) {
+        s.controller.ts = r;
+    }
     if std::env::var("SQP").is_ok() {
         s.controller.mode = Some(runtime::scenario::IterationMode::Sqp);
     }
@@ -130,6 +132,9 @@ fn sim(v: &Variant, s: &Scenario) -> Out {
     let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
     if let Some(tc) = env("TC") {
         c.disturbance_path.time_constant = tc;
+    }
+    if let Some(g) = env("GATE") {
+        c.disturbance_path.gate = g;
     }
     if let Some(w) = env("MEDIAN") {
         c.disturbance_path.median_window = w;
@@ -246,7 +251,9 @@ impl runtime::closed_loop::Controller for Lqr {
 
 fn lqr_osc(s: &Scenario) -> (f64, f64) {
     let mut ocp = runtime::scenario_nmpc::ocp_from_config(&s.controller);
-    if let Some(r) = std::env::var("LQR_R").ok().and_then(|v| v.parse().ok()) { ocp.input_rate_weight = [[r]]; }
+    if let Some(r) = std::env::var("LQR_R").ok().and_then(|v| v.parse().ok()) {
+        ocp.input_rate_weight = [[r]];
+    }
     let k = runtime::lqr::state_feedback_gain(&generated::furuta_simplified::Nominal, &ocp, &[0.0])
         .unwrap();
     let mut c = Lqr { k, umax: 0.35 };
@@ -275,7 +282,10 @@ fn f(o: Option<f64>) -> String {
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let what = args.first().cloned().unwrap_or("all".into());
-    if what == "model" { check_model(); return; }
+    if what == "model" {
+        check_model();
+        return;
+    }
     let variants: Vec<&Variant> = VARIANTS
         .iter()
         .filter(|v| args.len() < 2 || args[1..].iter().any(|a| a == v.name))
@@ -361,7 +371,9 @@ fn main() {
         let names = furuta_full::PARAMETER_NAMES;
         let nominal = furuta_full::Params::NOMINAL.to_array();
         for scen in ["6.2-input-bounds", "6.3-q3", "6.4-disturbance"] {
-            if std::env::var("SCEN").is_ok_and(|v| v != scen) { continue; }
+            if std::env::var("SCEN").is_ok_and(|v| v != scen) {
+                continue;
+            }
             let base = load(&format!("{scen}.toml"));
             for v in &variants {
                 for (a, n) in [(0.2, 100), (0.3, 50)] {
@@ -481,16 +493,22 @@ fn main() {
 
 #[allow(dead_code)]
 fn check_model() {
-    use generated::Model;
+    use generated::Model as _;
     let s = Scenario::load("/tmp/m30.toml").unwrap();
     let p = s.full_params().unwrap();
     let x = [0.0065, 3.39, 3.1499, 6.94];
     eprintln!("params {:?}", p);
     eprintln!("xdot {:?}", p.dynamics(&x, &[-0.2], &[0.0]));
-    let args: Vec<f64> = std::env::var("X").unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+    let args: Vec<f64> = std::env::var("X")
+        .unwrap()
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
     let mut x = [args[0], args[1], args[2], args[3]];
     for k in 0..50 {
         x = runtime::plant::rk4_step(&p, &x, &[args[4]], &[0.0], 0.001);
-        if k % 10 == 9 { eprintln!("  {k} {x:?}"); }
+        if k % 10 == 9 {
+            eprintln!("  {k} {x:?}");
+        }
     }
 }

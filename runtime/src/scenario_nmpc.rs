@@ -104,6 +104,10 @@ pub fn status_word(r: &StepReport<1>) -> String {
 /// 2 s, but 2 s leaves a 0.005 rad theta0 error 10 s after the pulse).
 pub const TARGET_TIME_CONSTANT: f64 = 0.25;
 
+/// Distance [rad] of the pendulum from its reference beyond which the disturbance estimate
+/// is taken as zero: see [`DisturbancePath::gate`].
+pub const DISTURBANCE_GATE: f64 = 0.5;
+
 /// Window [s] of the running median on the disturbance estimate, before the first-order
 /// filter: see [`DisturbancePath`].
 pub const MEDIAN_WINDOW: f64 = 1.0;
@@ -119,6 +123,9 @@ pub struct DisturbancePath {
     pub in_prediction: bool,
     /// The reference moves to the equilibrium the filtered estimate implies.
     pub in_target: bool,
+    /// Beyond this distance [rad] of the pendulum from its reference the estimate is taken
+    /// as zero (during the swing-up the estimate is model mismatch, not a torque).
+    pub gate: f64,
 }
 
 impl Default for DisturbancePath {
@@ -128,6 +135,7 @@ impl Default for DisturbancePath {
             median_window: MEDIAN_WINDOW,
             in_prediction: true,
             in_target: true,
+            gate: DISTURBANCE_GATE,
         }
     }
 }
@@ -223,6 +231,12 @@ impl Controller for ScenarioNmpc {
 
     fn step(&mut self, _t: f64, x: &[f64; 4], d: f64) -> ControlOutput {
         if self.use_disturbance && d.is_finite() {
+            // Far from the reference (the swing-up) the estimate is mostly model mismatch at
+            // high speed, not a torque to compensate: the disturbance path sees zero there.
+            let gate = self.disturbance_path.gate;
+            let e = (x[2] - self.reference[2]).rem_euclid(2.0 * core::f64::consts::PI);
+            let far = e.min(2.0 * core::f64::consts::PI - e) > gate;
+            let d = if far { 0.0 } else { d };
             let n = self.recent.len();
             self.recent.copy_within(0..n - 1, 1);
             self.recent[0] = d;
