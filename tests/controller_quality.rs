@@ -9,7 +9,7 @@
 use furuta::cli::sim_cmd::simulate_scenario;
 use runtime::log::LogRow;
 use runtime::metrics::upright_error;
-use runtime::scenario::{ParamOverride, Pulse, Scenario};
+use runtime::scenario::{Pulse, Scenario};
 use std::f64::consts::PI;
 use std::path::Path;
 

@@ -493,7 +493,6 @@ fn main() {
 
 #[allow(dead_code)]
 fn check_model() {
-    use generated::Model as _;
     let s = Scenario::load("/tmp/m30.toml").unwrap();
     let p = s.full_params().unwrap();
     let x = [0.0065, 3.39, 3.1499, 6.94];
