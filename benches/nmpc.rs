@@ -231,7 +231,8 @@ fn closed_loop_worst_step(_c: &mut Criterion) {
             v.sort();
             (v[v.len() / 2], v[v.len() * 99 / 100], *v.last().unwrap())
         };
-        // The first step (initialisation: rollout + up to 30 SQP iterations) is reported apart.
+        // The first step (the first plan: SQP to convergence from each initial guess) is
+        // reported apart; the closed loop of a scenario runs it as a warm-up before the loop.
         let first = (fb[0], total[0]);
         let (fb_rest, total_rest) = (&mut fb[1..].to_vec(), &mut total[1..].to_vec());
         let (f50, f99, fmax) = stats(fb_rest);
@@ -244,10 +245,62 @@ fn closed_loop_worst_step(_c: &mut Criterion) {
     }
 }
 
+/// The whole controller step (`NmpcController::step`: branch handling, dead-time prediction,
+/// RTI feedback, clamping, shift and preparation) along the recorded swing-up, with no dead
+/// time and with 30 ms; and the first plan (`warm_up`) from hanging and from near upright.
+fn bench_controller(c: &mut Criterion) {
+    let states = swing_up_states();
+    let mut g = c.benchmark_group("controller");
+    for delay in [0.0, 0.03] {
+        let settings = ControllerSettings {
+            delay,
+            ..ControllerSettings::furuta()
+        };
+        let mut ctl =
+            NmpcController::new(Nominal, OcpDefinition::furuta_default(), settings).unwrap();
+        let mut k = 0usize;
+        g.bench_function(format!("step_delay_{}ms", (delay * 1e3).round()), |b| {
+            b.iter_custom(|iters| {
+                let mut total = Duration::ZERO;
+                for _ in 0..iters {
+                    if k == 0 {
+                        ctl.reset();
+                        ctl.warm_up(&states[0].0);
+                    }
+                    let x = states[k].0;
+                    let t = Instant::now();
+                    black_box(ctl.step(&x));
+                    total += t.elapsed();
+                    k = (k + 1) % states.len();
+                }
+                total
+            })
+        });
+    }
+    for (name, x0) in [
+        ("warm_up_hanging", [0.0; 4]),
+        ("warm_up_near_upright", [0.0, 0.0, core::f64::consts::PI + 0.3, 0.0]),
+    ] {
+        let mut ctl = NmpcController::new(
+            Nominal,
+            OcpDefinition::furuta_default(),
+            ControllerSettings::furuta(),
+        )
+        .unwrap();
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                ctl.reset();
+                black_box(ctl.warm_up(&x0))
+            })
+        });
+    }
+    g.finish();
+}
+
 criterion_group! {
     name = benches;
     // No HTML plots: criterion's plotting backend needs system fonts a fresh machine lacks.
     config = Criterion::default().without_plots();
-    targets = closed_loop_worst_step, bench_interval, bench_parts, bench_horizon
+    targets = closed_loop_worst_step, bench_controller, bench_interval, bench_parts, bench_horizon
 }
 criterion_main!(benches);
