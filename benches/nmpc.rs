@@ -279,7 +279,10 @@ fn bench_controller(c: &mut Criterion) {
     }
     for (name, x0) in [
         ("warm_up_hanging", [0.0; 4]),
-        ("warm_up_near_upright", [0.0, 0.0, core::f64::consts::PI + 0.3, 0.0]),
+        (
+            "warm_up_near_upright",
+            [0.0, 0.0, core::f64::consts::PI + 0.3, 0.0],
+        ),
     ] {
         let mut ctl = NmpcController::new(
             Nominal,

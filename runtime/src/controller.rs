@@ -58,6 +58,11 @@ pub struct ControllerSettings {
     /// The candidate initial guesses of the first plan, tried in order; the converged plan of
     /// lowest cost is kept (an unconverged one only if none converged).
     pub initial_guesses: Vec<InitialGuess>,
+    /// SQP iterations, over all candidates, of a re-initialisation inside
+    /// [`NmpcController::step`] (after a fallback), so that such a step stays within about
+    /// 1 ms (an iteration is 10-20 us). [`NmpcController::warm_up`], and a first step without
+    /// a warm-up, make the first plan whole.
+    pub step_iteration_budget: usize,
     /// Dead time [s] from the instant a measurement describes to the instant the input
     /// computed from it takes effect (transport, computation, actuation). The controller
     /// predicts the state over it with the model and the inputs already sent (each held one
@@ -94,6 +99,7 @@ impl ControllerSettings {
                 InitialGuess::SaturatedLqr,
                 InitialGuess::ShiftedPlan,
             ],
+            step_iteration_budget: 60,
             delay: 0.0,
             angle_states: vec![2],
             shift_warm_start: true,
@@ -306,7 +312,7 @@ where
             return None;
         }
         let x = self.predict_over_delay(x_meas);
-        let report = self.first_plan(&x);
+        let report = self.first_plan(&x, usize::MAX);
         if report.report.status.is_usable() && self.solver.iterate_is_finite() {
             self.initialised = true;
             self.solver.prepare();
@@ -351,8 +357,10 @@ where
         self.sent[0] = u;
     }
 
-    /// The first plan: every candidate initial guess, SQP to convergence, best kept.
-    fn first_plan(&mut self, x: &[f64; NX]) -> FirstPlanReport {
+    /// The first plan: every candidate initial guess, SQP to convergence, best kept. At most
+    /// `budget` SQP iterations over all candidates (a step that has to re-initialise), the
+    /// shifted plan tried first then.
+    fn first_plan(&mut self, x: &[f64; NX], budget: usize) -> FirstPlanReport {
         let t0 = Instant::now();
         let had_plan = self.solver.iterate_is_finite() && self.has_plan;
         self.saved_xs.copy_from_slice(self.solver.states());
@@ -364,8 +372,22 @@ where
         let mut best: Option<(bool, f64, InitialGuess, crate::sqp::SqpReport)> = None;
         let mut failure: Option<crate::sqp::SqpReport> = None;
         let (mut candidates, mut converged, mut iterations) = (0, 0, 0);
-        let guesses = core::mem::take(&mut self.settings.initial_guesses);
+        let mut guesses = core::mem::take(&mut self.settings.initial_guesses);
+        // Within a step: the shifted plan (the likeliest to be near) first.
+        let shifted_at = guesses
+            .iter()
+            .position(|g| *g == InitialGuess::ShiftedPlan)
+            .filter(|_| budget != usize::MAX);
+        if let Some(p) = shifted_at {
+            guesses[..=p].rotate_right(1);
+        }
         for &guess in &guesses {
+            let left = budget.saturating_sub(iterations);
+            if left == 0 {
+                break;
+            }
+            self.solver.settings.max_iterations =
+                self.settings.initial_sqp_iterations.clamp(1, left);
             match guess {
                 InitialGuess::HoldInput => self.solver.initialise(x, &self.u_prev),
                 InitialGuess::SaturatedLqr => {
@@ -412,6 +434,9 @@ where
                 self.best_xs.copy_from_slice(self.solver.states());
                 self.best_vs.copy_from_slice(self.solver.moves());
             }
+        }
+        if let Some(p) = shifted_at {
+            guesses[..=p].rotate_left(1);
         }
         self.settings.initial_guesses = guesses;
         self.solver.settings = saved_settings;
@@ -587,7 +612,14 @@ where
         if !self.initialised || !self.solver.iterate_is_finite() {
             // Angles: the measurement's own branch; reference on the branch nearest it.
             let x = self.predict_over_delay(x_meas);
-            let first = self.first_plan(&x);
+            // The first plan ever (no warm-up) is made whole; a re-initialisation after a
+            // fallback keeps within the step's budget.
+            let budget = if self.has_plan {
+                self.settings.step_iteration_budget
+            } else {
+                usize::MAX
+            };
+            let first = self.first_plan(&x, budget);
             return self.finish(first.report, t0, true);
         }
         // Angles: the measurement on the branch nearest the prediction.

@@ -189,3 +189,44 @@ fn a_delay_beyond_the_limit_is_refused() {
         ));
     }
 }
+
+#[test]
+fn a_re_initialisation_inside_a_step_keeps_to_its_iteration_budget() {
+    use runtime::{FallbackReason, QpStatus, Softening, StateBound};
+    // A hard |theta1_dot| <= 20 bound (it does not bind in a swing-up, 14 rad/s at most): a
+    // measurement at 60 rad/s makes the QP infeasible (|u| <= 0.35 cannot brake that fast).
+    let ocp = OcpDefinition {
+        state_bounds: vec![StateBound {
+            index: 3,
+            lower: -20.0,
+            upper: 20.0,
+            softening: Softening::Hard,
+        }],
+        ..OcpDefinition::furuta_default()
+    };
+    let settings = ControllerSettings::furuta();
+    let budget = settings.step_iteration_budget;
+    let mut c = NmpcController::new(model(), ocp.clone(), settings).unwrap();
+    let calm = [0.0, 0.0, PI - 0.05, 0.0];
+    c.warm_up(&calm).unwrap();
+    assert_eq!(c.step(&calm).outcome, StepOutcome::Solved);
+    let r = c.step(&[0.0, 0.0, PI, 60.0]);
+    assert_eq!(
+        r.outcome,
+        StepOutcome::Fallback(FallbackReason::QpFailed(QpStatus::Infeasible))
+    );
+    // The next step re-initialises from every candidate, within the budget: from hanging the
+    // whole first plan takes far more iterations.
+    let hanging = [0.0; 4];
+    let r = c.step(&hanging);
+    assert_eq!(r.outcome, StepOutcome::Solved, "{r:?}");
+    assert!(
+        r.sqp_iterations <= budget,
+        "{} iterations",
+        r.sqp_iterations
+    );
+    assert!(r.input[0].abs() <= 0.35);
+    let mut fresh = NmpcController::new(model(), ocp, ControllerSettings::furuta()).unwrap();
+    let whole = fresh.warm_up(&hanging).unwrap();
+    assert!(whole.sqp_iterations > budget, "{whole:?}");
+}
