@@ -172,31 +172,28 @@ pub struct SweepRow {
     pub why: String,
 }
 
-/// A small, fast, well-mixed generator (splitmix64), one per run.
+/// A run's generator: the plant noise's splitmix64 ([`runtime::plant::SplitMix64`]), seeded
+/// per run from `(seed, index)`.
 #[derive(Debug, Clone)]
-pub struct SplitMix64(u64);
+pub struct SplitMix64(runtime::plant::SplitMix64);
 
 impl SplitMix64 {
     /// The generator of run `index` of a sweep seeded with `seed`.
     pub fn for_run(seed: u64, index: usize) -> Self {
-        let mut g = SplitMix64(seed ^ 0x6A09_E667_F3BC_C909);
-        let s = g.next_u64();
-        SplitMix64(s ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        let s = runtime::plant::SplitMix64::new(seed ^ 0x6A09_E667_F3BC_C909).next_u64();
+        SplitMix64(runtime::plant::SplitMix64::new(
+            s ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        ))
     }
 
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// A draw from `U(lo, hi)`.
     pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        let u = (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-        lo + (hi - lo) * u
+        lo + (hi - lo) * self.0.next_unit()
     }
 }
 

@@ -280,6 +280,15 @@ where
             return Err(EstimatorError::NonFinite("input"));
         }
         let (z, f_total) = self.transition(&self.z, u);
+        self.commit_prediction(z, &f_total)
+    }
+
+    /// `z <- z_next`, `P <- F P F' + Q`, unless something is non-finite.
+    fn commit_prediction(
+        &mut self,
+        z: SVector<f64, NZ>,
+        f_total: &SMatrix<f64, NZ, NZ>,
+    ) -> Result<(), EstimatorError> {
         let p_new = f_total * self.p * f_total.transpose() + self.q;
         if !z.iter().chain(p_new.iter()).all(|v| v.is_finite()) {
             return Err(EstimatorError::NonFinite("estimate after prediction"));
@@ -317,13 +326,7 @@ where
                 f_total = f_step * f_total;
             }
         }
-        let p_new = f_total * self.p * f_total.transpose() + self.q;
-        if !z.iter().chain(p_new.iter()).all(|v| v.is_finite()) {
-            return Err(EstimatorError::NonFinite("estimate after prediction"));
-        }
-        self.z = z;
-        self.p = 0.5 * (p_new + p_new.transpose());
-        Ok(())
+        self.commit_prediction(z, &f_total)
     }
 
     fn split(&self, z: &SVector<f64, NZ>) -> ([f64; NX], [f64; ND]) {

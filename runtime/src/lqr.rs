@@ -58,6 +58,25 @@ fn riccati_step(
     Ok((next, k))
 }
 
+/// The RK4 discretisation (the OCP's `Ts` and substeps) linearised at the OCP's reference.
+fn reference_linearisation<M, const NX: usize, const NU: usize, const ND: usize>(
+    model: &M,
+    ocp: &OcpDefinition<NX, NU>,
+    disturbance: &[f64; ND],
+) -> crate::discretisation::Discretised<NX, NU, ND>
+where
+    M: Model<NX, NU, ND> + ?Sized,
+{
+    rk4_with_sensitivities(
+        model,
+        &ocp.reference,
+        &ocp.input_reference,
+        disturbance,
+        ocp.ts,
+        ocp.substeps,
+    )
+}
+
 /// The LQR cost-to-go `P` ((NX+NU) x (NX+NU), row-major) on `z = [x - r; u - u_ref]` at the
 /// OCP's reference, for the OCP's `Q`, `R`, `Ts` and RK4 substeps: see the module docs.
 pub fn terminal_cost_to_go<M, const NX: usize, const NU: usize, const ND: usize>(
@@ -68,14 +87,7 @@ pub fn terminal_cost_to_go<M, const NX: usize, const NU: usize, const ND: usize>
 where
     M: Model<NX, NU, ND> + ?Sized,
 {
-    let lin = rk4_with_sensitivities(
-        model,
-        &ocp.reference,
-        &ocp.input_reference,
-        disturbance,
-        ocp.ts,
-        ocp.substeps,
-    );
+    let lin = reference_linearisation(model, ocp, disturbance);
     let n = NX + NU;
     let mut az = DMatrix::<f64>::zeros(n, n);
     let mut bz = DMatrix::<f64>::zeros(n, NU);
@@ -120,14 +132,7 @@ pub fn state_feedback_gain<M, const NX: usize, const NU: usize, const ND: usize>
 where
     M: Model<NX, NU, ND> + ?Sized,
 {
-    let lin = rk4_with_sensitivities(
-        model,
-        &ocp.reference,
-        &ocp.input_reference,
-        disturbance,
-        ocp.ts,
-        ocp.substeps,
-    );
+    let lin = reference_linearisation(model, ocp, disturbance);
     let a = DMatrix::<f64>::from_fn(NX, NX, |i, j| lin.a[i][j]);
     let b = DMatrix::<f64>::from_fn(NX, NU, |i, j| lin.b[i][j]);
     let q = DMatrix::<f64>::from_fn(NX, NX, |i, j| ocp.state_weight[i][j]);
