@@ -1,0 +1,74 @@
+//! A fixed workload for instruction counting (`scripts/instruction-counts`): `n` calls of one
+//! hot function on recorded swing-up data, after a setup that does not depend on `n`, so that
+//! the count of `n = 2000` minus that of `n = 1000` is the cost of 1000 calls.
+//!
+//! `icount_probe dynamics|jacobians|rk4_sensitivities|rti_step N` (`rti_step`: balancing at
+//! the upright after a swing-up, the plant's step included)
+
+use generated::furuta_simplified::Nominal;
+use generated::Model;
+use runtime::{rk4, rk4_with_sensitivities, ControllerSettings, NmpcController, OcpDefinition};
+use std::hint::black_box;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let (what, n) = match (
+        args.get(1),
+        args.get(2).and_then(|v| v.parse::<usize>().ok()),
+    ) {
+        (Some(w), Some(n)) => (w.as_str(), n),
+        _ => {
+            eprintln!("usage: icount_probe dynamics|jacobians|rk4_sensitivities|rti_step N");
+            std::process::exit(2);
+        }
+    };
+    // Setup (the same for every n): a default swing-up from hanging, 40 samples.
+    let mut c = NmpcController::new(
+        Nominal,
+        OcpDefinition::furuta_default(),
+        ControllerSettings::furuta(),
+    )
+    .expect("the default OCP is valid");
+    let mut x = [0.0; 4];
+    let mut states = Vec::new();
+    c.warm_up(&x);
+    for _ in 0..40 {
+        let r = c.step(&x);
+        states.push((x, r.input[0]));
+        x = rk4(&Nominal, &x, &r.input, &[0.0], 0.05, 50);
+    }
+    // The controller goes on balancing from where the swing-up ended (its own plant).
+    let mut acc = 0.0;
+    let mut plant = x;
+    for k in 0..n {
+        let (x, u) = states[k % states.len()];
+        acc += match what {
+            "dynamics" => black_box(Nominal.dynamics(black_box(&x), &[u], &[0.0]))[3],
+            "jacobians" => black_box(Nominal.jacobians(black_box(&x), &[u], &[0.0])).dfdx[3][2],
+            "rk4_sensitivities" => {
+                black_box(rk4_with_sensitivities(
+                    &Nominal,
+                    black_box(&x),
+                    &[u],
+                    &[0.0],
+                    0.05,
+                    2,
+                ))
+                .a[3][2]
+            }
+            // One controller step (RTI) balancing at the upright, on a plant of the same
+            // model: the plant's 50-substep RK4 is included (about 20 000 instructions).
+            "rti_step" => {
+                let _ = x;
+                let r = black_box(c.step(black_box(&plant)));
+                plant = rk4(&Nominal, &plant, &r.input, &[0.0], 0.05, 50);
+                r.input[0]
+            }
+            other => {
+                eprintln!("unknown workload `{other}`");
+                std::process::exit(2);
+            }
+        };
+    }
+    println!("{acc}");
+}
