@@ -592,6 +592,19 @@ impl Graph {
             .collect()
     }
 
+    /// The depth of `id`: 1 for a leaf, 1 + the deepest child otherwise (iterative).
+    pub fn depth(&self, id: ExprId) -> usize {
+        let order = self.reachable(&[id]);
+        let mut depth: std::collections::HashMap<ExprId, usize> =
+            std::collections::HashMap::with_capacity(order.len());
+        for &n in &order {
+            let mut d = 0;
+            self.node(n).for_each_child(|c| d = d.max(depth[&c]));
+            depth.insert(n, d + 1);
+        }
+        depth[&id]
+    }
+
     /// True when `id` depends on symbol `s`.
     pub fn depends_on(&self, id: ExprId, s: SymbolId) -> bool {
         self.reachable(&[id])

@@ -259,6 +259,10 @@ fn solve(g: &mut Graph, f: &Solver, rhs: &[ExprId]) -> Vec<ExprId> {
     x
 }
 
+/// The deepest energy or damping expression a spec may give (after its derived parameters are
+/// substituted): see [`crate::parse::MAX_NESTING`].
+pub const MAX_DEPTH: usize = 300;
+
 /// Derives one form of the model into `g`.
 pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation, SpecErrors> {
     let mut errors: Vec<SpecError> = Vec::new();
@@ -324,6 +328,30 @@ pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation,
             })
         })
         .collect();
+    // The later passes (the emitter, the printer) recurse over an expression's depth: bound it.
+    // Derived parameters substituted into each other can nest deeper than any one string.
+    let located = [(kinetic, &spec.kinetic), (potential, &spec.potential)]
+        .into_iter()
+        .chain(
+            damping
+                .iter()
+                .zip(&spec.damping)
+                .filter_map(|(e, l)| Some((*e, l.as_ref()?))),
+        );
+    for (e, loc) in located {
+        if let Some(e) = e {
+            let depth = g.depth(e);
+            if depth > MAX_DEPTH {
+                errors.push(spec.error_at(
+                    loc,
+                    format!(
+                        "the expression (with its derived parameters substituted) is {depth} \
+                         levels deep, more than the {MAX_DEPTH} this engine supports"
+                    ),
+                ));
+            }
+        }
+    }
     if !errors.is_empty() {
         return Err(SpecErrors(errors));
     }

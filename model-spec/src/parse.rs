@@ -29,9 +29,15 @@ pub struct ParseError {
 /// Turns an identifier at a byte offset into a node, or refuses it.
 pub type Resolver<'a> = dyn FnMut(&mut Graph, &str, usize) -> Result<ExprId, ParseError> + 'a;
 
+/// How deeply parentheses, function calls, unary signs and powers may nest in one expression.
+/// The parser is recursive; the limit keeps it (and the later passes over the expression) far
+/// from the end of the stack. Hand-written energies nest a few levels deep.
+pub const MAX_NESTING: usize = 200;
+
 struct Parser<'s, 'r, 'a> {
     src: &'s str,
     pos: usize,
+    depth: usize,
     g: &'s mut Graph,
     resolve: &'r mut Resolver<'a>,
 }
@@ -45,6 +51,7 @@ pub fn parse_expr_with(
     let mut p = Parser {
         src,
         pos: 0,
+        depth: 0,
         g,
         resolve,
     };
@@ -135,6 +142,22 @@ impl Parser<'_, '_, '_> {
     }
 
     fn unary(&mut self) -> Result<ExprId, ParseError> {
+        // Every level of nesting (a parenthesis, a function's argument, a sign, an exponent)
+        // passes here.
+        self.depth += 1;
+        if self.depth > MAX_NESTING {
+            self.skip_ws();
+            return Err(self.err(&format!(
+                "the expression nests more than {MAX_NESTING} levels deep (parentheses, \
+                 function calls, signs and powers)"
+            )));
+        }
+        let r = self.unary_inner();
+        self.depth -= 1;
+        r
+    }
+
+    fn unary_inner(&mut self) -> Result<ExprId, ParseError> {
         if self.eat("-") {
             let a = self.unary()?;
             Ok(self.g.neg(a))
@@ -335,6 +358,27 @@ mod tests {
             "0.1 * x + 1e-7",
         ] {
             roundtrip(s);
+        }
+    }
+
+    #[test]
+    fn deep_nesting_is_an_error_not_a_stack_overflow() {
+        let mut g = Graph::new();
+        let ok = format!(
+            "{}x{}",
+            "(".repeat(MAX_NESTING - 1),
+            ")".repeat(MAX_NESTING - 1)
+        );
+        assert!(parse_expr(&mut g, &ok).is_ok());
+        for deep in [
+            format!("{}x{}", "(".repeat(30_000), ")".repeat(30_000)),
+            format!("{}x", "-".repeat(50_000)),
+            format!("x{}", "^x".repeat(50_000)),
+            format!("{}x{}", "sin(".repeat(10_000), ")".repeat(10_000)),
+        ] {
+            let e = parse_expr(&mut g, &deep).unwrap_err();
+            assert!(e.message.contains("nests more than"), "{}", e.message);
+            assert!(e.offset > 0 && e.offset < deep.len());
         }
     }
 

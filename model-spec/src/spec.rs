@@ -91,7 +91,10 @@ pub struct Source {
 impl Source {
     /// 1-based `(line, column)` of a byte offset.
     pub fn line_col(&self, offset: usize) -> (usize, usize) {
-        let offset = offset.min(self.text.len());
+        let mut offset = offset.min(self.text.len());
+        while !self.text.is_char_boundary(offset) {
+            offset -= 1;
+        }
         let before = &self.text[..offset];
         let line = before.matches('\n').count() + 1;
         let line_start = before.rfind('\n').map_or(0, |i| i + 1);
@@ -110,10 +113,29 @@ impl Source {
         }
     }
 
+    /// A string value of the file as a [`Located`] expression.
+    fn locate(&self, s: Spanned<String>, field: &str) -> Located {
+        let span = s.span();
+        let offset = self.string_content_start(&span);
+        let basic = self
+            .text
+            .get(span.start..)
+            .is_some_and(|r| r.starts_with('"'));
+        let text = s.into_inner();
+        Located {
+            shifts: escape_shifts(&self.text, offset, &text, basic),
+            offset,
+            text,
+            field: field.to_string(),
+        }
+    }
+
     /// Byte offset of the first character of a string value's contents, given the span of the
     /// TOML string (which includes its quotes).
     fn string_content_start(&self, span: &Range<usize>) -> usize {
-        let raw = &self.text[span.start..span.end.min(self.text.len())];
+        let Some(raw) = self.text.get(span.start..span.end.min(self.text.len())) else {
+            return span.start.min(self.text.len());
+        };
         if raw.starts_with("\"\"\"") || raw.starts_with("'''") {
             let after = span.start + 3;
             let rest = &self.text[after..];
@@ -177,6 +199,76 @@ pub struct Located {
     pub offset: usize,
     /// The field it was given in.
     pub field: String,
+    /// Where the mapping from `text` to the file changes (after each escape such as `\"` or
+    /// `\u00e9`): `(offset in text, offset in the file)`, increasing. Empty: `text` is the
+    /// file's bytes from `offset` on.
+    shifts: Vec<(usize, usize)>,
+}
+
+impl Located {
+    /// The file's byte offset of byte `at` of `text` (escapes in the TOML string taken into
+    /// account, so an error's column is the column in the file).
+    pub fn file_offset(&self, at: usize) -> usize {
+        match self.shifts.iter().rev().find(|(t, _)| *t <= at) {
+            Some(&(t, f)) => f + (at - t),
+            None => self.offset + at,
+        }
+    }
+}
+
+/// The shifts of [`Located`] for a TOML string whose contents start at byte `start` of `file`
+/// and decode to `text`. Walks the raw contents and the decoded text side by side; where they
+/// cannot be matched (never expected) the rest maps linearly from the last matched point.
+fn escape_shifts(file: &str, start: usize, text: &str, basic: bool) -> Vec<(usize, usize)> {
+    let mut shifts = Vec::new();
+    let Some(raw) = file.get(start..) else {
+        return shifts;
+    };
+    let (mut i, mut j) = (0usize, 0usize);
+    while j < text.len() {
+        let (Some(rc), Some(tc)) = (raw[i..].chars().next(), text[j..].chars().next()) else {
+            break;
+        };
+        if rc == '\\' && basic {
+            let next = raw[i + 1..].chars().next();
+            let skip = match next {
+                Some('u') => 6,
+                Some('U') => 10,
+                Some('x') => 4,
+                Some(c) if c == ' ' || c == '\t' || c == '\n' || c == '\r' => {
+                    // A line-ending backslash: it and all whitespace up to the next
+                    // non-whitespace character produce nothing.
+                    let rest = &raw[i + 1..];
+                    let ws: usize = rest
+                        .chars()
+                        .take_while(|c| c.is_whitespace())
+                        .map(char::len_utf8)
+                        .sum();
+                    i += 1 + ws;
+                    shifts.push((j, start + i));
+                    continue;
+                }
+                Some(c) => 1 + c.len_utf8(),
+                None => break,
+            };
+            if i + skip > raw.len() || !raw.is_char_boundary(i + skip) {
+                break;
+            }
+            i += skip;
+            j += tc.len_utf8();
+            shifts.push((j, start + i));
+        } else if rc == '\r' && tc == '\n' && raw[i..].starts_with("\r\n") {
+            i += 2;
+            j += 1;
+            shifts.push((j, start + i));
+        } else if rc == tc {
+            i += rc.len_utf8();
+            j += tc.len_utf8();
+        } else {
+            break;
+        }
+    }
+    shifts
 }
 
 /// What kind of physical quantity a parameter's unit says it is (used for sanity checks).
@@ -498,15 +590,10 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
                 });
             }
             (None, Some(e)) => {
-                let offset = cx.source.string_content_start(&e.span());
                 taken.insert(pname.clone(), "parameter");
                 derived.push(Derived {
                     name: pname,
-                    expr: Located {
-                        text: e.into_inner(),
-                        offset,
-                        field: field.clone(),
-                    },
+                    expr: cx.source.locate(e, &field),
                     unit,
                     doc,
                 });
@@ -524,11 +611,7 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         }
     }
 
-    let locate = |cx: &Ctxt, s: Spanned<String>, field: &str| Located {
-        offset: cx.source.string_content_start(&s.span()),
-        text: s.into_inner(),
-        field: field.to_string(),
-    };
+    let locate = |cx: &Ctxt, s: Spanned<String>, field: &str| cx.source.locate(s, field);
     let energy = raw.energy.into_inner();
     let kinetic = locate(&cx, energy.kinetic, "energy.kinetic");
     let potential = locate(&cx, energy.potential, "energy.potential");
@@ -690,7 +773,7 @@ pub(crate) fn parse_located(
         Err(pe) => {
             errors.push(
                 spec.source
-                    .error(loc.offset + pe.offset, &loc.field, pe.message),
+                    .error(loc.file_offset(pe.offset), &loc.field, pe.message),
             );
             None
         }

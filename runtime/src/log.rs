@@ -76,17 +76,70 @@ impl ClosedLoopLog {
     }
 }
 
-/// Writes `contents` to `path` whole or not at all: into a temporary file in the same
-/// directory (`.NAME.tmp-PID`), flushed and synced, then renamed over `path` (atomic on POSIX
-/// file systems). On error the temporary file is removed and `path` is untouched.
+/// Writes `contents` to `path` whole or not at all, when `path` is (or will be) a regular file:
+/// into a temporary file in the same directory (`.NAME.tmp-PID`), with the mode of the file it
+/// replaces, flushed and synced, then renamed over it (atomic on POSIX file systems). On error
+/// the temporary file is removed and `path` is untouched.
+///
+/// A symbolic link is followed: its target is replaced, the link stays. Anything else that
+/// exists at `path` and is not a regular file (a device such as `/dev/null`, a named pipe, a
+/// terminal) is written through directly, never replaced. A file with several hard links is
+/// replaced like any other (the other links keep the old contents).
 pub fn write_atomic(path: impl AsRef<Path>, contents: &[u8]) -> std::io::Result<()> {
     let path = path.as_ref();
-    let name = path.file_name().ok_or_else(|| {
-        std::io::Error::new(
+    let with_path =
+        |e: std::io::Error| std::io::Error::new(e.kind(), format!("{}: {e}", path.display()));
+    let target = resolve_symlinks(path).map_err(with_path)?;
+    match std::fs::metadata(&target) {
+        Ok(m) if m.is_dir() => Err(std::io::Error::new(
             std::io::ErrorKind::InvalidInput,
-            format!("{}: not a file name", path.display()),
-        )
-    })?;
+            format!("{}: is a directory, not a file", path.display()),
+        )),
+        Ok(m) if !m.is_file() => {
+            // A device, a pipe, a socket: write to it, as a shell redirection would.
+            let mut f = std::fs::OpenOptions::new()
+                .write(true)
+                .open(&target)
+                .map_err(with_path)?;
+            f.write_all(contents)
+                .and_then(|_| f.flush())
+                .map_err(with_path)
+        }
+        Ok(m) => replace_regular(&target, contents, Some(m.permissions())).map_err(with_path),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            replace_regular(&target, contents, None).map_err(with_path)
+        }
+        Err(e) => Err(with_path(e)),
+    }
+}
+
+/// `path` with its symbolic links followed (the last component included; a dangling link gives
+/// the path it points to, where the file will be created).
+fn resolve_symlinks(path: &Path) -> std::io::Result<PathBuf> {
+    let mut p = path.to_path_buf();
+    for _ in 0..40 {
+        match std::fs::symlink_metadata(&p) {
+            Ok(m) if m.file_type().is_symlink() => {
+                let to = std::fs::read_link(&p)?;
+                p = match p.parent() {
+                    Some(dir) if to.is_relative() => dir.join(to),
+                    _ => to,
+                };
+            }
+            _ => return Ok(p),
+        }
+    }
+    Err(std::io::Error::other("too many levels of symbolic links"))
+}
+
+fn replace_regular(
+    path: &Path,
+    contents: &[u8],
+    permissions: Option<std::fs::Permissions>,
+) -> std::io::Result<()> {
+    let name = path
+        .file_name()
+        .ok_or_else(|| std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file name"))?;
     let dir = path.parent().unwrap_or_else(|| Path::new(""));
     let tmp: PathBuf = dir.join(format!(
         ".{}.tmp-{}",
@@ -94,7 +147,20 @@ pub fn write_atomic(path: impl AsRef<Path>, contents: &[u8]) -> std::io::Result<
         std::process::id()
     ));
     let result = (|| {
-        let mut file = std::fs::File::create(&tmp)?;
+        let mut options = std::fs::OpenOptions::new();
+        options.write(true).create(true).truncate(true);
+        #[cfg(unix)]
+        if let Some(p) = &permissions {
+            // Created with the old file's mode from the start: a mode-600 file's new contents
+            // are never readable by others, not even for a moment.
+            use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+            options.mode(p.mode() & 0o7777);
+        }
+        let mut file = options.open(&tmp)?;
+        if let Some(p) = permissions {
+            // The umask may have cleared bits of the mode given at creation.
+            file.set_permissions(p)?;
+        }
         file.write_all(contents)?;
         file.sync_all()?;
         drop(file);
@@ -103,7 +169,7 @@ pub fn write_atomic(path: impl AsRef<Path>, contents: &[u8]) -> std::io::Result<
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }
-    result.map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))
+    result
 }
 
 #[cfg(test)]

@@ -49,6 +49,11 @@
 //! state_noise = [1e-6, 1e-4, 1e-6, 1e-4]  # optional: process noise variances per state
 //! disturbance_noise = 1e-6  # optional: random-walk variance of tau2 per sample
 //! measurement_noise = [3.3e-5, 3.3e-5, 3.3e-5, 3.3e-5]  # optional: measurement variances
+//!
+//! [limits]                  # optional: raise the refusal of absurd sizes (defaults below)
+//! max_samples = 200000      # controller samples, duration / ts
+//! max_plant_steps = 20000000  # plant RK4 steps, duration / dt
+//! max_horizon_steps = 2000  # RK4 steps along the prediction, hp * rk4_substeps
 //! ```
 
 use std::ops::Range;
@@ -407,10 +412,12 @@ impl Scenario {
             std::f64::consts::PI,
             0.0,
         ]);
+        let mut rk4_span = None;
         let rk4_substeps = match c.usize("rk4_substeps")? {
             None => None,
             Some((n, span)) => {
                 c.check(n >= 1, "rk4_substeps", &span, || "must be >= 1".into())?;
+                rk4_span = Some(span);
                 Some(n)
             }
         };
@@ -583,6 +590,20 @@ impl Scenario {
             estimator.disturbance_noise = e.positive("disturbance_noise")?;
             e.finish()?;
         }
+        check_work_limits(
+            &mut top,
+            WorkAsked {
+                duration,
+                duration_span: &duration_span,
+                ts,
+                hp,
+                hp_span: &hp_span,
+                rk4_substeps,
+                rk4_span: rk4_span.as_ref(),
+                dt,
+                dt_span: &dt_span,
+            },
+        )?;
         top.finish()?;
 
         Ok(Scenario {
@@ -684,6 +705,101 @@ impl Scenario {
     pub fn samples(&self) -> usize {
         (self.duration / self.controller.ts).round() as usize
     }
+}
+
+/// The default limits on the work one scenario asks for (a user who really wants more raises
+/// them in the scenario's `[limits]` table, with the same key names).
+pub mod limits {
+    /// Controller samples in a run, `duration / ts` (`[limits] max_samples`).
+    pub const MAX_SAMPLES: usize = 200_000;
+    /// Plant integration steps in a run, `duration / dt` (`[limits] max_plant_steps`).
+    pub const MAX_PLANT_STEPS: usize = 20_000_000;
+    /// RK4 steps along the prediction horizon, `hp * rk4_substeps`
+    /// (`[limits] max_horizon_steps`).
+    pub const MAX_HORIZON_STEPS: usize = 2_000;
+}
+
+/// The sizes a scenario asks for, with where each was given.
+struct WorkAsked<'a> {
+    duration: f64,
+    duration_span: &'a Range<usize>,
+    ts: f64,
+    hp: usize,
+    hp_span: &'a Range<usize>,
+    rk4_substeps: Option<usize>,
+    rk4_span: Option<&'a Range<usize>>,
+    dt: f64,
+    dt_span: &'a Range<usize>,
+}
+
+/// Refuses, before anything is allocated or run, a scenario whose run would take absurdly many
+/// samples, plant steps or prediction steps; the limits come from `[limits]` (optional) or
+/// [`limits`].
+fn check_work_limits(top: &mut Table<'_, '_>, w: WorkAsked<'_>) -> Result<(), ScenarioError> {
+    let mut max_samples = limits::MAX_SAMPLES;
+    let mut max_plant_steps = limits::MAX_PLANT_STEPS;
+    let mut max_horizon_steps = limits::MAX_HORIZON_STEPS;
+    if let Some(mut l) = top.table("limits")? {
+        for (key, slot) in [
+            ("max_samples", &mut max_samples),
+            ("max_plant_steps", &mut max_plant_steps),
+            ("max_horizon_steps", &mut max_horizon_steps),
+        ] {
+            if let Some((n, span)) = l.usize(key)? {
+                l.check(n >= 1, key, &span, || "must be >= 1".into())?;
+                *slot = n;
+            }
+        }
+        l.finish()?;
+    }
+    let samples = w.duration / w.ts;
+    top.check(
+        samples <= max_samples as f64,
+        "duration",
+        w.duration_span,
+        || {
+            format!(
+                "{} s at ts = {} s is {samples:.3e} controller samples, more than the limit of \
+                 {max_samples} (raise it with `max_samples` in a `[limits]` table)",
+                w.duration, w.ts
+            )
+        },
+    )?;
+    let steps = w.duration / w.dt;
+    if steps > max_plant_steps as f64 {
+        return Err(top.src.error(
+            w.dt_span.clone(),
+            Some("plant.dt".into()),
+            ScenarioErrorKind::Invalid,
+            format!(
+                "{} s of simulated time at dt = {} s is {steps:.3e} plant steps, more than the \
+                 limit of {max_plant_steps} (raise it with `max_plant_steps` in a `[limits]` \
+                 table)",
+                w.duration, w.dt
+            ),
+        ));
+    }
+    let substeps = w.rk4_substeps.unwrap_or(1);
+    let horizon = (w.hp as f64) * (substeps as f64);
+    if horizon > max_horizon_steps as f64 {
+        // Name the key that is out of proportion: the substeps when they exceed hp.
+        let (span, key) = match w.rk4_span {
+            Some(span) if substeps > w.hp => (span, "controller.rk4_substeps"),
+            _ => (w.hp_span, "controller.hp"),
+        };
+        return Err(top.src.error(
+            span.clone(),
+            Some(key.into()),
+            ScenarioErrorKind::Invalid,
+            format!(
+                "hp = {} with rk4_substeps = {substeps} is {horizon} RK4 steps along the \
+                 prediction, more than the limit of {max_horizon_steps} (raise it with \
+                 `max_horizon_steps` in a `[limits]` table)",
+                w.hp
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The text being read, for turning spans into lines.

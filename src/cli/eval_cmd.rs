@@ -36,9 +36,14 @@ pub fn run<R: BufRead, W: Write, E: Write>(
     for (i, line) in crate::cli::lines(input).enumerate() {
         let lineno = i + 1;
         let line = match line {
-            Ok(l) => l,
+            Ok(crate::cli::Line::Text(l)) => l,
+            Ok(crate::cli::Line::NotUtf8(msg)) => {
+                let _ = writeln!(err, "line {lineno}: {msg}");
+                bad = true;
+                continue;
+            }
             Err(e) => {
-                let _ = writeln!(err, "line {lineno}: cannot read: {e}");
+                let _ = writeln!(err, "line {lineno}: cannot read standard input: {e}");
                 bad = true;
                 break;
             }

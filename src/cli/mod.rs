@@ -41,18 +41,26 @@ enum Command {
     /// Simulate the plant (full model, the spec's parameters) open loop under an input table;
     /// CSV t,theta0,theta0_dot,theta1,theta1_dot,tau1,tau2,energy at every integration step.
     Plant {
-        /// Initial state theta0,theta0_dot,theta1,theta1_dot [rad, rad/s].
+        /// Initial state theta0,theta0_dot,theta1,theta1_dot (rad, rad/s).
         #[arg(long, allow_hyphen_values = true, value_name = "a,b,c,d")]
         x0: String,
         /// Input table with columns t,tau1,tau2; each row's values held until the next row's time.
         #[arg(long, value_name = "FILE.csv")]
         input: PathBuf,
-        /// Simulated time [s].
-        #[arg(long, value_name = "T")]
+        /// Simulated time (s), >= 0.
+        #[arg(long, value_name = "T", allow_hyphen_values = true)]
         duration: f64,
-        /// Largest RK4 step [s].
-        #[arg(long, default_value_t = 0.001, value_name = "h")]
+        /// Largest RK4 step (s), from 1e-9 to 0.01.
+        #[arg(
+            long,
+            default_value_t = 0.001,
+            value_name = "h",
+            allow_hyphen_values = true
+        )]
         dt: f64,
+        /// Refuse a run of more than this many integration steps (duration / dt).
+        #[arg(long, default_value_t = plant_cmd::DEFAULT_MAX_STEPS, value_name = "N")]
+        max_steps: u64,
         /// Write the CSV here (whole or not at all) instead of standard output.
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
@@ -110,8 +118,9 @@ pub fn main() -> i32 {
             input,
             duration,
             dt,
+            max_steps,
             out,
-        }) => plant_cmd::run(&x0, &input, duration, dt, out.as_deref()),
+        }) => plant_cmd::run(&x0, &input, duration, dt, max_steps, out.as_deref()),
         Some(Command::Simulate {
             scenario,
             out,
@@ -170,7 +179,51 @@ fn codegen(spec: &Path, out: Option<&Path>, no_std: bool) -> i32 {
     }
 }
 
-/// Reads lines for `eval`; kept here so tests can drive it with in-memory buffers.
-pub fn lines<R: BufRead>(r: R) -> impl Iterator<Item = std::io::Result<String>> {
-    r.lines()
+/// One line of a JSON-lines stream: its text, or why it is not text.
+pub enum Line {
+    /// The line (without its `\n` or `\r\n`).
+    Text(String),
+    /// The line is not valid UTF-8; the message says at which byte.
+    NotUtf8(String),
+}
+
+/// Reads lines as bytes for `eval` and `control`, so that a line that is not UTF-8 is one bad
+/// line (reported, then the next line is read) instead of the end of the stream. An I/O error
+/// ends the stream (yielded once, then `None`).
+pub fn lines<R: BufRead>(mut r: R) -> impl Iterator<Item = std::io::Result<Line>> {
+    let mut done = false;
+    std::iter::from_fn(move || {
+        if done {
+            return None;
+        }
+        let mut buf = Vec::new();
+        loop {
+            match r.read_until(b'\n', &mut buf) {
+                Ok(0) if buf.is_empty() => {
+                    done = true;
+                    return None;
+                }
+                Ok(_) => break,
+                // Interrupted by a signal: what was read so far stays in `buf`; read on.
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => {
+                    done = true;
+                    return Some(Err(e));
+                }
+            }
+        }
+        if buf.last() == Some(&b'\n') {
+            buf.pop();
+            if buf.last() == Some(&b'\r') {
+                buf.pop();
+            }
+        }
+        Some(Ok(match String::from_utf8(buf) {
+            Ok(s) => Line::Text(s),
+            Err(e) => Line::NotUtf8(format!(
+                "not valid UTF-8 (invalid byte at byte {} of the line)",
+                e.utf8_error().valid_up_to() + 1
+            )),
+        }))
+    })
 }

@@ -20,14 +20,46 @@ pub fn parse_x0(text: &str) -> Result<[f64; 4], String> {
         .map_err(|v: Vec<f64>| format!("--x0 `{text}`: expected 4 numbers, found {}", v.len()))
 }
 
+/// The default of `--max-steps`: a million rows is about 120 MB of CSV.
+pub const DEFAULT_MAX_STEPS: u64 = 1_000_000;
+
+/// The range of `--dt` (s): below it the run is round-off, above it RK4 on the pendulum's
+/// fastest motions (a few rad/s, up to ~30 rad/s) is no longer accurate.
+pub const DT_RANGE: (f64, f64) = (1e-9, 0.01);
+
+/// Checks `--duration`, `--dt` and the number of steps they make, before anything runs.
+pub fn check_sizes(duration: f64, dt: f64, max_steps: u64) -> Result<(), String> {
+    if !(duration.is_finite() && duration >= 0.0) {
+        return Err(format!(
+            "--duration {duration}: must be a finite number of seconds >= 0"
+        ));
+    }
+    let (lo, hi) = DT_RANGE;
+    if !(dt.is_finite() && (lo..=hi).contains(&dt)) {
+        return Err(format!(
+            "--dt {dt}: the RK4 step must be from {lo} s to {hi} s"
+        ));
+    }
+    let steps = (duration / dt).ceil();
+    if steps > max_steps as f64 {
+        return Err(format!(
+            "--duration {duration} at --dt {dt} is {steps:.3e} integration steps, more than \
+             --max-steps {max_steps} (raise it with --max-steps if you mean it)"
+        ));
+    }
+    Ok(())
+}
+
 fn simulate(
     x0: &str,
     input: &Path,
     duration: f64,
     dt: f64,
+    max_steps: u64,
     out: Option<&Path>,
 ) -> Result<(), String> {
     let x0 = parse_x0(x0)?;
+    check_sizes(duration, dt, max_steps)?;
     let table = InputTable::load(input).map_err(|e| e.to_string())?;
     let rows =
         open_loop(furuta_full::Nominal, x0, &table, duration, dt).map_err(|e| e.to_string())?;
@@ -44,8 +76,15 @@ fn simulate(
 }
 
 /// Runs the subcommand; returns the exit code (1 with a message on stderr on any error).
-pub fn run(x0: &str, input: &Path, duration: f64, dt: f64, out: Option<&Path>) -> i32 {
-    match simulate(x0, input, duration, dt, out) {
+pub fn run(
+    x0: &str,
+    input: &Path,
+    duration: f64,
+    dt: f64,
+    max_steps: u64,
+    out: Option<&Path>,
+) -> i32 {
+    match simulate(x0, input, duration, dt, max_steps, out) {
         Ok(()) => 0,
         Err(e) => {
             eprintln!("furuta plant: {e}");

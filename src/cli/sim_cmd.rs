@@ -123,7 +123,14 @@ pub fn largest_rejected_pulse(base: &Scenario) -> Option<(f64, f64)> {
             Err(_) => false,
         }
     };
-    let (mut lo, mut hi) = (pulse.magnitude.abs(), pulse.magnitude.abs() * 2.0);
+    // A zero pulse is rejected trivially: start the doubling from a small torque instead (the
+    // doubling of zero would never end).
+    let start = if pulse.magnitude.abs() > 0.0 {
+        pulse.magnitude.abs()
+    } else {
+        0.001
+    };
+    let (mut lo, mut hi) = (start, start * 2.0);
     if !rejects(lo) {
         return Some((0.0, lo));
     }
@@ -241,13 +248,21 @@ pub fn control<R: BufRead, W: Write, E: Write>(
     let mut estimator = None;
     let mut u_prev = 0.0f64;
     let u_max = scenario.controller.u_max.unwrap_or(f64::INFINITY);
-    for (i, line) in input.lines().enumerate() {
-        let Ok(line) = line else { break };
-        if line.trim().is_empty() {
+    for (i, line) in crate::cli::lines(input).enumerate() {
+        let lineno = i + 1;
+        let line = match line {
+            Ok(crate::cli::Line::Text(l)) => Ok(l),
+            Ok(crate::cli::Line::NotUtf8(msg)) => Err(msg),
+            Err(e) => {
+                let _ = writeln!(err, "line {lineno}: cannot read standard input: {e}");
+                return 1;
+            }
+        };
+        if line.as_ref().is_ok_and(|l| l.trim().is_empty()) {
             continue;
         }
         let started = Instant::now();
-        let answer = match parse_sample(&line) {
+        let answer = match line.and_then(|l| parse_sample(&l)) {
             Ok((t, y)) => {
                 let est = estimator.get_or_insert_with(|| estimator_from_scenario(&scenario, y));
                 let (x, d) = match est {
@@ -265,6 +280,8 @@ pub fn control<R: BufRead, W: Write, E: Write>(
                 json!({"u": o.u, "status": o.status, "solve_us": started.elapsed().as_secs_f64() * 1e6})
             }
             Err(msg) => {
+                // Said on stderr too (the answer's status says it to the plant).
+                let _ = writeln!(err, "line {lineno}: {msg}");
                 // The previous plan's next input, bounded; the estimator is not advanced.
                 let planned = controller
                     .controller()
@@ -277,7 +294,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(
                 } else {
                     0.0
                 };
-                json!({"u": u, "status": format!("bad_input_line_{}: {msg}", i + 1), "solve_us": started.elapsed().as_secs_f64() * 1e6})
+                json!({"u": u, "status": format!("bad_input_line_{lineno}: {msg}"), "solve_us": started.elapsed().as_secs_f64() * 1e6})
             }
         };
         if writeln!(out, "{answer}").and_then(|_| out.flush()).is_err() {

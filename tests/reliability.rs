@@ -1,0 +1,681 @@
+//! Bad input of every kind, driven through the `furuta` binary as a user would: every bad
+//! line, file, value or stream gets a clear message (naming the line, the key, the limit) and
+//! loses nothing that was good.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+fn furuta() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_furuta"))
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("furuta-rel-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn scenario(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenarios")
+        .join(name)
+}
+
+/// Runs `cmd` with `input` on stdin; stdout and stderr captured.
+fn run_with_stdin(cmd: &mut Command, input: &[u8]) -> Output {
+    let mut child = cmd
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let input = input.to_vec();
+    // Written from a thread so a child that answers while reading cannot deadlock us.
+    let writer = std::thread::spawn(move || {
+        let _ = stdin.write_all(&input);
+    });
+    let o = child.wait_with_output().unwrap();
+    writer.join().unwrap();
+    o
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn json_lines(o: &Output) -> Vec<serde_json::Value> {
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}")))
+        .collect()
+}
+
+// ---- 1. A non-UTF-8 byte is one bad line, not the end of the stream -------------------------
+
+#[test]
+fn control_answers_every_line_after_a_non_utf8_byte() {
+    let mut input: Vec<u8> = Vec::new();
+    input.extend_from_slice(b"{\"t\":0.0,\"y\":[0,0,0,0]}\n");
+    input.extend_from_slice(b"{\"t\":0.05,\"y\":[0,0,0,0]}\xff\xfe\n");
+    input.extend_from_slice(b"{\"t\":0.1,\"y\":[0,0.1,0.02,0.3]}\r\n");
+    input.extend_from_slice(b"\xc3\n");
+    input.extend_from_slice(b"{\"t\":0.2,\"y\":[0.01,0.3,0.08,0.6]}\n");
+    let o = run_with_stdin(furuta().arg("control").arg(scenario("6.3-q3.toml")), &input);
+    let err = stderr(&o);
+    assert!(o.status.success(), "{err}");
+    let answers = json_lines(&o);
+    assert_eq!(answers.len(), 5, "one answer per line: {answers:?}");
+    for (i, a) in answers.iter().enumerate() {
+        let status = a["status"].as_str().unwrap();
+        let bad = i == 1 || i == 3;
+        assert_eq!(
+            status.contains(&format!("bad_input_line_{}", i + 1)),
+            bad,
+            "line {}: {status}",
+            i + 1
+        );
+        if bad {
+            assert!(status.contains("UTF-8"), "{status}");
+        }
+        assert!(a["u"].as_f64().unwrap().is_finite());
+    }
+    assert!(err.contains("line 2: not valid UTF-8"), "{err}");
+    assert!(err.contains("line 4: not valid UTF-8"), "{err}");
+}
+
+#[test]
+fn eval_answers_every_line_after_a_non_utf8_byte() {
+    let mut input: Vec<u8> = Vec::new();
+    input.extend_from_slice(b"{\"x\":[0,0,0.1,0]}\n");
+    input.extend_from_slice(b"{\"x\":[0,0,0.1,\x80]}\n");
+    input.extend_from_slice(b"{\"x\":[0,0,0.2,0]}\n");
+    let o = run_with_stdin(furuta().arg("eval"), &input);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    let answers = json_lines(&o);
+    assert_eq!(answers.len(), 2, "the two good lines are answered");
+    assert_ne!(answers[0]["xdot"], answers[1]["xdot"]);
+    assert!(err.contains("line 2: not valid UTF-8"), "{err}");
+}
+
+// ---- 2. Escapes in spec strings: no panic, and columns are the file's ----------------------
+
+fn write_spec(dir: &Path, name: &str, potential: &str) -> PathBuf {
+    let text = format!(
+        "name = \"pend\"\ncoordinates = [\"theta\"]\n[parameters]\nm = {{ value = 1.0, unit = \"kg\" }}\n\
+         [energy]\nkinetic = \"m*theta_dot^2/2\"\npotential = {potential}\n"
+    );
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// 1-based (line, column in characters) of the first `needle` at or after line `from_line`.
+fn line_col_of(text: &str, needle: &str, from_line: usize) -> (usize, usize) {
+    for (i, line) in text.lines().enumerate().skip(from_line - 1) {
+        if let Some(b) = line.find(needle) {
+            return (i + 1, line[..b].chars().count() + 1);
+        }
+    }
+    panic!("{needle} not in {text}");
+}
+
+#[test]
+fn spec_errors_after_escapes_name_the_files_column() {
+    let dir = temp_dir("escapes");
+    // (the TOML value of `potential`, the character the error is at, its message)
+    let cases = [
+        // An escape, then a 2-byte character: the error offset used to land inside it (panic).
+        ("\"1\\t\u{a0}$\"", "$", "unexpected `$`"),
+        ("\"theta\\t+ \\u0020 + ¤\"", "¤", "unexpected `¤`"),
+        ("\"theta + \\\"é\\\" \"", "\\\"é", "unexpected `\"`"),
+        (
+            "\"\\u00e9\\u00e9 * theta\"",
+            "\\u00e9",
+            "unknown symbol `éé`",
+        ),
+        ("\"theta\\t\\t*\\t(\\t%\"", "%", "unexpected `%`"),
+        // A line-ending backslash in a multi-line string.
+        (
+            "\"\"\"\ntheta + \\\n     ¤ + 1\"\"\"",
+            "¤",
+            "unexpected `¤`",
+        ),
+        // A literal string has no escapes: the backslash itself is the error.
+        ("'theta\\t'", "\\t", "unexpected `\\`"),
+    ];
+    for (k, (value, at, message)) in cases.iter().enumerate() {
+        let path = write_spec(&dir, &format!("s{k}.toml"), value);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let o = furuta().arg("codegen").arg(&path).output().unwrap();
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{value}: {err}");
+        assert!(!err.contains("panicked"), "{value}: {err}");
+        let (line, col) = line_col_of(&text, at, 7);
+        let want = format!(
+            "{}:{line}:{col}: energy.potential: {message}",
+            path.display()
+        );
+        assert!(err.contains(&want), "{value}:\n  got  {err}\n  want {want}");
+    }
+}
+
+// ---- 3. Deep expressions: an error naming line:column, not a stack overflow ---------------
+
+#[test]
+fn deeply_nested_expressions_are_refused_with_their_position() {
+    let dir = temp_dir("deep");
+    let cases = [
+        format!("\"{}theta{}\"", "(".repeat(30_000), ")".repeat(30_000)),
+        format!("\"{}theta\"", "-".repeat(50_000)),
+        format!("\"theta{}\"", "^theta".repeat(50_000)),
+        format!("\"{}theta{}\"", "sin(".repeat(5_000), ")".repeat(5_000)),
+    ];
+    for (k, value) in cases.iter().enumerate() {
+        let path = write_spec(&dir, &format!("deep{k}.toml"), value);
+        let o = furuta().arg("codegen").arg(&path).output().unwrap();
+        let err = stderr(&o);
+        // A stack overflow is a signal (no exit code).
+        assert_eq!(o.status.code(), Some(1), "case {k}: {err}");
+        let want = format!("{}:7:", path.display());
+        assert!(
+            err.contains(&want) && err.contains("energy.potential: the expression nests more than"),
+            "case {k}: {err}"
+        );
+        // The column is inside the string, past the opening quote.
+        let col: usize = err[err.find(&want).unwrap() + want.len()..]
+            .split(':')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(col > 13 && col < value.len() + 13, "case {k}: column {col}");
+    }
+    // Derived parameters nest into each other: each is shallow, their substitution is not.
+    let mut text = String::from(
+        "name = \"pend\"\ncoordinates = [\"theta\"]\n[parameters]\nm = { value = 1.0, unit = \"kg\" }\np0 = { value = 0.5 }\n",
+    );
+    for k in 1..=400 {
+        text.push_str(&format!("p{k} = {{ expr = \"sin(p{})\" }}\n", k - 1));
+    }
+    text.push_str("[energy]\nkinetic = \"m*theta_dot^2/2\"\npotential = \"p400*cos(theta)\"\n");
+    let path = dir.join("chain.toml");
+    std::fs::write(&path, &text).unwrap();
+    let o = furuta().arg("codegen").arg(&path).output().unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    let line = text
+        .lines()
+        .position(|l| l.starts_with("potential"))
+        .unwrap()
+        + 1;
+    assert!(
+        err.contains(&format!("{}:{line}:14: energy.potential:", path.display()))
+            && err.contains("levels deep"),
+        "{err}"
+    );
+}
+
+#[test]
+fn an_expression_just_under_the_nesting_limit_still_generates_code() {
+    let dir = temp_dir("deep-ok");
+    let value = format!("\"{}theta{}\"", "sin(".repeat(150), ")".repeat(150));
+    let path = write_spec(&dir, "ok.toml", &value);
+    let o = furuta().arg("codegen").arg(&path).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let code = String::from_utf8_lossy(&o.stdout);
+    assert!(code.matches("sin(").count() >= 150, "the nesting is kept");
+}
+
+// ---- 4. Absurd sizes are refused up front, naming the key and the limit ------------------
+
+/// A copy of a shipped scenario with `edits` (`(old, new)` text replacements) applied.
+fn edited_scenario(dir: &Path, base: &str, name: &str, edits: &[(&str, &str)]) -> PathBuf {
+    let mut text = std::fs::read_to_string(scenario(base)).unwrap();
+    for (old, new) in edits {
+        assert!(text.contains(old), "{base} has no `{old}`");
+        text = text.replacen(old, new, 1);
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Runs `cmd`, killing it (and failing) after `secs` seconds. Its output is drained while it
+/// runs (a full pipe would stall it).
+fn output_within(cmd: &mut Command, secs: u64) -> Output {
+    use std::io::Read;
+    let mut child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let drain = |mut r: Box<dyn Read + Send>| {
+        std::thread::spawn(move || {
+            let mut v = Vec::new();
+            let _ = r.read_to_end(&mut v);
+            v
+        })
+    };
+    let out = drain(Box::new(child.stdout.take().unwrap()));
+    let err = drain(Box::new(child.stderr.take().unwrap()));
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            let e = err.join().unwrap();
+            panic!(
+                "still running after {secs} s; stderr: {}",
+                String::from_utf8_lossy(&e)
+            );
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    Output {
+        status,
+        stdout: out.join().unwrap(),
+        stderr: err.join().unwrap(),
+    }
+}
+
+#[test]
+fn scenarios_asking_for_absurd_work_are_refused_naming_the_key_and_the_limit() {
+    let dir = temp_dir("sizes");
+    type Case<'a> = (&'a [(&'a str, &'a str)], &'a str, &'a str);
+    let cases: &[Case] = &[
+        (
+            &[("duration = 20.0", "duration = 1e300")],
+            "key `duration`",
+            "max_samples",
+        ),
+        (
+            &[("duration = 20.0", "duration = 1e9")],
+            "key `duration`",
+            "max_samples",
+        ),
+        (
+            &[("dt = 0.001 ", "dt = 1e-9 ")],
+            "key `plant.dt`",
+            "max_plant_steps",
+        ),
+        (
+            &[("dt = 0.001 ", "dt = 1e-300 ")],
+            "key `plant.dt`",
+            "max_plant_steps",
+        ),
+        (
+            &[("hp = 10 ", "hp = 100000 ")],
+            "key `controller.hp`",
+            "max_horizon_steps",
+        ),
+        (
+            &[("hp = 10 ", "hp = 9223372036854775807 ")],
+            "key `controller.hp`",
+            "max_horizon_steps",
+        ),
+        (
+            &[("hc = 10\n", "hc = 10\nrk4_substeps = 1000000\n")],
+            "key `controller.rk4_substeps`",
+            "max_horizon_steps",
+        ),
+    ];
+    for (k, (edits, key, limit)) in cases.iter().enumerate() {
+        let path = edited_scenario(&dir, "6.4-disturbance.toml", &format!("big{k}.toml"), edits);
+        let o = output_within(
+            furuta()
+                .arg("simulate")
+                .arg(&path)
+                .arg("--out")
+                .arg(dir.join("out")),
+            20,
+        );
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "case {k}: {err}");
+        assert!(
+            err.contains(&format!("big{k}.toml:"))
+                && err.contains(key)
+                && err.contains(limit)
+                && err.contains("more than the limit"),
+            "case {k}: {err}"
+        );
+        let o = output_within(furuta().arg("control").arg(&path), 20);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "control, case {k}: {err}");
+        assert!(
+            err.contains(key) && err.contains(limit),
+            "control, case {k}: {err}"
+        );
+    }
+    assert!(!dir.join("out").exists(), "nothing was written");
+}
+
+#[test]
+fn a_limits_table_raises_a_limit_and_is_itself_checked() {
+    let dir = temp_dir("limits");
+    let short = [("duration = 20.0", "duration = 1.0")];
+    // 20 samples against a limit of 10: refused; against 30: runs.
+    let low = edited_scenario(
+        &dir,
+        "6.4-disturbance.toml",
+        "low.toml",
+        &[
+            short[0],
+            (
+                "enabled = true",
+                "enabled = true\n[limits]\nmax_samples = 10",
+            ),
+        ],
+    );
+    let o = output_within(
+        furuta()
+            .arg("simulate")
+            .arg(&low)
+            .arg("--out")
+            .arg(dir.join("a")),
+        60,
+    );
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("limit of 10") && err.contains("2.000e1 controller samples"),
+        "{err}"
+    );
+    let high = edited_scenario(
+        &dir,
+        "6.4-disturbance.toml",
+        "high.toml",
+        &[
+            short[0],
+            (
+                "enabled = true",
+                "enabled = true\n[limits]\nmax_samples = 30",
+            ),
+        ],
+    );
+    let o = output_within(
+        furuta()
+            .arg("simulate")
+            .arg(&high)
+            .arg("--out")
+            .arg(dir.join("b")),
+        60,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let csv = std::fs::read_to_string(dir.join("b").join("high.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 20);
+    let bad = edited_scenario(
+        &dir,
+        "6.4-disturbance.toml",
+        "bad.toml",
+        &[(
+            "enabled = true",
+            "enabled = true\n[limits]\nmax_sampels = 30",
+        )],
+    );
+    let o = output_within(
+        furuta()
+            .arg("simulate")
+            .arg(&bad)
+            .arg("--out")
+            .arg(dir.join("c")),
+        60,
+    );
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("limits.max_sampels"), "{err}");
+}
+
+#[test]
+fn the_pulse_search_ends_on_a_zero_pulse() {
+    let dir = temp_dir("zero-pulse");
+    let scenarios = dir.join("scenarios");
+    std::fs::create_dir_all(&scenarios).unwrap();
+    edited_scenario(
+        &scenarios,
+        "6.4-disturbance.toml",
+        "zero.toml",
+        &[
+            ("duration = 20.0", "duration = 9.0"),
+            (
+                "pulse = { start = 10.0, duration = 0.1, magnitude = 0.01 }",
+                "pulse = { start = 4.0, duration = 0.1, magnitude = 0.0 }",
+            ),
+        ],
+    );
+    let out = dir.join("results");
+    let o = output_within(
+        furuta()
+            .arg("run-all")
+            .arg("--scenarios")
+            .arg(&scenarios)
+            .arg("--out")
+            .arg(&out),
+        300,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    let at = summary
+        .find("## Largest rejected pulse")
+        .unwrap_or_else(|| panic!("{summary}"));
+    let section = &summary[at..];
+    // "... up to LO N m; HI N m is not": LO > 0 (the search moved off zero) and LO < HI.
+    let num = |after: &str| -> f64 {
+        let i = section.find(after).unwrap() + after.len();
+        section[i..]
+            .split_whitespace()
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let lo = num("up to ");
+    let hi = num("N m; ");
+    assert!(lo > 0.0 && lo < hi, "{section}");
+}
+
+// ---- 13. `plant`: --dt and --duration checked, the step never grows past --dt -------------
+
+fn plant_input(dir: &Path) -> PathBuf {
+    let input = dir.join("input.csv");
+    std::fs::write(&input, "t,tau1,tau2\n0,0.01,0\n0.5,0,0\n").unwrap();
+    input
+}
+
+#[test]
+fn plant_refuses_bad_steps_and_durations_with_a_clear_message() {
+    let dir = temp_dir("plant-args");
+    let input = plant_input(&dir);
+    for (args, want) in [
+        (
+            ["--duration", "1", "--dt", "10"],
+            "--dt 10: the RK4 step must be from",
+        ),
+        (
+            ["--duration", "1", "--dt", "0"],
+            "--dt 0: the RK4 step must be from",
+        ),
+        (
+            ["--duration", "1", "--dt", "-0.001"],
+            "--dt -0.001: the RK4 step",
+        ),
+        (
+            ["--duration", "1", "--dt", "1e-12"],
+            "the RK4 step must be from",
+        ),
+        (
+            ["--duration", "-1", "--dt", "0.001"],
+            "--duration -1: must be a finite",
+        ),
+        (
+            ["--duration", "inf", "--dt", "0.001"],
+            "--duration inf: must be a finite",
+        ),
+        (["--duration", "10", "--dt", "1e-9"], "--max-steps 1000000"),
+        (
+            ["--duration", "1e12", "--dt", "0.01"],
+            "integration steps, more than",
+        ),
+    ] {
+        let o = output_within(
+            furuta()
+                .args(["plant", "--x0", "0,0,0.1,0", "--input"])
+                .arg(&input)
+                .args(args),
+            20,
+        );
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+        assert!(o.stdout.is_empty());
+    }
+    // --max-steps raises the limit.
+    let o = output_within(
+        furuta()
+            .args(["plant", "--x0", "0,0,0.1,0", "--input"])
+            .arg(&input)
+            .args([
+                "--duration",
+                "0.002",
+                "--dt",
+                "1e-7",
+                "--max-steps",
+                "30000",
+            ]),
+        60,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        String::from_utf8_lossy(&o.stdout).lines().count(),
+        1 + 1 + 20_000
+    );
+}
+
+#[test]
+fn plant_steps_never_exceed_dt_on_a_long_run() {
+    let dir = temp_dir("plant-long");
+    let input = plant_input(&dir);
+    let dt = 0.01;
+    let o = output_within(
+        furuta()
+            .args(["plant", "--x0", "0,0,0.1,0", "--input"])
+            .arg(&input)
+            .args(["--duration", "9999.99", "--dt", "0.01"]),
+        120,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8(o.stdout).unwrap();
+    let times: Vec<f64> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!((times.last().unwrap() - 9999.99).abs() < 1e-6);
+    let largest = times.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+    assert!(largest <= dt * (1.0 + 1e-6), "largest step {largest}");
+}
+
+// ---- 5. Output paths: write through devices, pipes and links; keep a file's mode ----------
+
+fn builtin_spec() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("model-spec/specs/furuta_simplified.toml")
+}
+
+#[cfg(unix)]
+#[test]
+fn codegen_out_writes_through_links_pipes_and_devices_and_keeps_the_mode() {
+    use std::os::unix::fs::{FileTypeExt, MetadataExt, PermissionsExt};
+    let dir = temp_dir("outputs");
+    let reference = furuta()
+        .arg("codegen")
+        .arg(builtin_spec())
+        .output()
+        .unwrap();
+    assert!(reference.status.success());
+    let code = reference.stdout;
+    assert!(code.len() > 1000);
+
+    // A mode-600 file stays mode 600 and gets the new contents.
+    let private = dir.join("private.rs");
+    std::fs::write(&private, "old").unwrap();
+    std::fs::set_permissions(&private, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let o = furuta()
+        .arg("codegen")
+        .arg(builtin_spec())
+        .arg("--out")
+        .arg(&private)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read(&private).unwrap(), code);
+    assert_eq!(std::fs::metadata(&private).unwrap().mode() & 0o777, 0o600);
+
+    // A symbolic link stays a link; its target gets the contents.
+    let target = dir.join("target.rs");
+    std::fs::write(&target, "old").unwrap();
+    let link = dir.join("link.rs");
+    std::os::unix::fs::symlink("target.rs", &link).unwrap();
+    let o = furuta()
+        .arg("codegen")
+        .arg(builtin_spec())
+        .arg("--out")
+        .arg(&link)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    assert_eq!(std::fs::read(&target).unwrap(), code);
+
+    // A named pipe is written through, not replaced by a file.
+    let fifo = dir.join("pipe");
+    let made = Command::new("mkfifo").arg(&fifo).status().unwrap();
+    assert!(made.success());
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || std::fs::read(&fifo).unwrap())
+    };
+    let o = output_within(
+        furuta()
+            .arg("codegen")
+            .arg(builtin_spec())
+            .arg("--out")
+            .arg(&fifo),
+        30,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(reader.join().unwrap(), code);
+    assert!(std::fs::symlink_metadata(&fifo)
+        .unwrap()
+        .file_type()
+        .is_fifo());
+
+    // A device: /dev/null stays a character device (as root it used to become a file).
+    let o = furuta()
+        .arg("codegen")
+        .arg(builtin_spec())
+        .arg("--out")
+        .arg("/dev/null")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::metadata("/dev/null")
+        .unwrap()
+        .file_type()
+        .is_char_device());
+    // No temporary files left behind.
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
+}
