@@ -679,3 +679,147 @@ fn codegen_out_writes_through_links_pipes_and_devices_and_keeps_the_mode() {
         .collect();
     assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
 }
+
+// ---- 6, 7. Specs whose code would not compile, or whose model would be wrong -------------
+
+/// A spec text with the given coordinates, extra parameter lines and energies.
+fn spec_text(coordinates: &str, params: &str, kinetic: &str, potential: &str) -> String {
+    format!(
+        "name = \"pend\"\ncoordinates = {coordinates}\n[parameters]\nm = {{ value = 1.0, unit = \"kg\" }}\n{params}\n\
+         [energy]\nkinetic = \"{kinetic}\"\npotential = \"{potential}\"\n"
+    )
+}
+
+#[test]
+fn codegen_refuses_names_that_would_not_compile_naming_the_place_and_the_reason() {
+    let dir = temp_dir("names");
+    let keyword = "is a Rust keyword";
+    let generated = "the generated code uses this name itself";
+    let cases: &[(&str, &str)] = &[
+        ("break", keyword),
+        ("continue", keyword),
+        ("extern", keyword),
+        ("abstract", keyword),
+        ("try", keyword),
+        ("yield", keyword),
+        ("gen", keyword),
+        ("_", "`_` alone is not a name"),
+        ("Some", generated),
+        ("None", generated),
+        ("Ok", generated),
+        ("Err", generated),
+        ("NP", generated),
+        ("STATE_NAMES", generated),
+        ("PARAMETER_NAMES", generated),
+        ("powi", generated),
+        ("u", generated),
+        ("sin", "function or constant of the expression language"),
+    ];
+    for (k, (name, why)) in cases.iter().enumerate() {
+        let text = spec_text(
+            "[\"theta\"]",
+            &format!("{name} = {{ value = 2.0 }}"),
+            "m*theta_dot^2/2",
+            "cos(theta)",
+        );
+        let path = dir.join(format!("n{k}.toml"));
+        std::fs::write(&path, &text).unwrap();
+        let o = furuta().arg("codegen").arg(&path).output().unwrap();
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{name}: {err}");
+        assert!(o.stdout.is_empty(), "{name}: no code on stdout");
+        let want = format!("{}:5:1: parameters.{name}: ", path.display());
+        assert!(err.contains(&want) && err.contains(why), "{name}: {err}");
+        assert!(!err.contains("not a valid"), "{name}: {err}");
+    }
+    // As a coordinate: the keyword, and the keyword its velocity would be.
+    let text = spec_text("[\"r#x\", \"mut\"]", "", "m*theta_dot^2/2", "0");
+    let path = dir.join("coords.toml");
+    std::fs::write(&path, &text).unwrap();
+    let err = stderr(&furuta().arg("codegen").arg(&path).output().unwrap());
+    assert!(
+        err.contains(":2:16: coordinates: `r#x` is not an identifier"),
+        "{err}"
+    );
+    assert!(
+        err.contains(":2:23: coordinates: `mut` is a Rust keyword"),
+        "{err}"
+    );
+}
+
+#[test]
+fn codegen_refuses_models_that_would_be_wrong() {
+    let dir = temp_dir("models");
+    let cases: &[(&str, String, &str)] = &[
+        (
+            "a coordinate named like another's velocity",
+            spec_text("[\"a_dot\", \"a\"]", "", "m*a_dot^2/2 + m*a_dot_dot^2/2", "cos(a)"),
+            ":2:25: coordinates: the velocity of `a` would be `a_dot`, which is already a coordinate",
+        ),
+        (
+            "the same the other way round",
+            spec_text("[\"a\", \"a_dot\"]", "", "m*a_dot^2/2 + m*a_dot_dot^2/2", "cos(a)"),
+            ":2:21: coordinates: `a_dot` is already the velocity of coordinate `a`",
+        ),
+        (
+            "a kinetic energy quartic in the velocity",
+            spec_text("[\"theta\"]", "", "m*theta_dot^4/2", "cos(theta)"),
+            ":7:12: energy.kinetic: the kinetic energy must be quadratic in the velocities",
+        ),
+        (
+            "a constant that overflows",
+            spec_text(
+                "[\"theta\"]",
+                "big = { value = 1e300 }",
+                "big*big*m*theta_dot^2/2",
+                "cos(theta)",
+            ),
+            ":7:12: energy.kinetic: the derived dynamics contain the constant inf",
+        ),
+        (
+            "a mass matrix singular only at pi/2",
+            spec_text("[\"theta\"]", "", "m*cos(theta)^2*theta_dot^2/2", "cos(theta)"),
+            ":7:12: energy.kinetic: the mass matrix d2T/dqdot2 is not positive definite at theta = ",
+        ),
+        (
+            "a division by zero in V",
+            spec_text("[\"theta\"]", "", "m*theta_dot^2/2", "1/theta"),
+            ":8:14: energy.potential: the potential energy is inf at theta = 0.0000",
+        ),
+        (
+            "sqrt of a negative in V",
+            spec_text("[\"theta\"]", "", "m*theta_dot^2/2", "sqrt(theta)"),
+            ":8:14: energy.potential: the potential energy is NaN at theta = -",
+        ),
+        (
+            "ln of a negative in V",
+            spec_text("[\"theta\"]", "", "m*theta_dot^2/2", "ln(cos(theta))"),
+            ":8:14: energy.potential: the potential energy is NaN at theta = ",
+        ),
+    ];
+    for (k, (what, text, want)) in cases.iter().enumerate() {
+        let path = dir.join(format!("m{k}.toml"));
+        std::fs::write(&path, text).unwrap();
+        let o = furuta().arg("codegen").arg(&path).output().unwrap();
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{what}: {err}");
+        assert!(
+            err.contains(&format!("{}{want}", path.display())),
+            "{what}:\n  got  {err}\n  want {want}"
+        );
+    }
+    // A Lagrangian with a term linear in the velocity (a gyroscopic term) is still a model.
+    let path = dir.join("linear.toml");
+    std::fs::write(
+        &path,
+        spec_text(
+            "[\"theta\"]",
+            "",
+            "m*theta_dot^2/2 + 0.1*theta_dot",
+            "cos(theta)",
+        ),
+    )
+    .unwrap();
+    let o = furuta().arg("codegen").arg(&path).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+}

@@ -29,6 +29,17 @@ pub struct EmitOptions {
 }
 
 fn lit(v: f64) -> TokenStream {
+    // Model::derive refuses non-finite constants; should one get here, it is still Rust.
+    if v.is_nan() {
+        return quote!(f64::NAN);
+    }
+    if v.is_infinite() {
+        return if v > 0.0 {
+            quote!(f64::INFINITY)
+        } else {
+            quote!((-f64::INFINITY))
+        };
+    }
     let s = format!("{:?}", v.abs());
     let t: TokenStream = s.parse().expect("f64 Debug output is a valid literal");
     if v < 0.0 || (v == 0.0 && v.is_sign_negative()) {

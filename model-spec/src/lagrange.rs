@@ -85,46 +85,149 @@ impl Model {
             folded,
             symbolic,
         };
-        model.check_mass_matrix()?;
+        model.check_quadratic_kinetic()?;
+        model.check_finite_constants()?;
+        model.check_sampled_configurations()?;
         Ok(model)
     }
 
-    /// Mass-matrix check: `M(q)` must be symmetric positive definite; tested by an LDLᵀ at the
-    /// points of a grid over `[-pi, pi]` per coordinate (5 values each, at most 625 points).
-    fn check_mass_matrix(&self) -> Result<(), SpecErrors> {
+    /// `T` must be quadratic in the velocities: `M = d2T/dqdot2` may depend on `q` only (the
+    /// generated `mass_matrix(q)` has no velocities to read).
+    fn check_quadratic_kinetic(&self) -> Result<(), SpecErrors> {
+        let d = &self.folded;
+        for (i, row) in d.mass.iter().enumerate() {
+            for (j, &m) in row.iter().enumerate() {
+                for k in 0..self.spec.coordinates.len() {
+                    if self.graph.depends_on(m, d.state[2 * k + 1]) {
+                        return Err(SpecErrors(vec![self.spec.error_at(
+                            &self.spec.kinetic,
+                            format!(
+                                "the kinetic energy must be quadratic in the velocities, but \
+                                 its second derivative d2T/(d{} d{}) depends on `{}`",
+                                self.spec.velocity(i),
+                                self.spec.velocity(j),
+                                self.spec.velocity(k)
+                            ),
+                        )]));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Every constant of the derived model must be finite (an overflow or a division by zero
+    /// among the parameters would be written into the code as infinity or NaN).
+    fn check_finite_constants(&self) -> Result<(), SpecErrors> {
+        let outputs = self.folded.all_outputs();
+        for n in self.graph.reachable(&outputs) {
+            if let Some(v) = self.graph.as_const(n) {
+                if !v.is_finite() {
+                    return Err(SpecErrors(vec![self.spec.error_at(
+                        &self.spec.kinetic,
+                        format!(
+                            "the derived dynamics contain the constant {v}: the energies' \
+                             coefficients overflow or divide by zero with these parameter values"
+                        ),
+                    )]));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The configurations the checks sample: a grid over `[-pi, pi]` per coordinate (5 values
+    /// each over the first 4 coordinates, at most 625 points, offset by 0.1 per coordinate),
+    /// and the special angles (multiples of pi/4, where `sin` and `cos` vanish or repeat) for
+    /// every coordinate at once and for each coordinate alone on 25 of the grid's points.
+    fn sample_configurations(&self) -> Vec<Vec<f64>> {
+        use std::f64::consts::PI;
         let n = self.spec.coordinates.len();
         let steps = 5usize;
         let total = steps.pow(n.min(4) as u32);
-        let flat: Vec<ExprId> = self.folded.mass.iter().flatten().copied().collect();
-        let ev = crate::eval::Evaluator::new(&self.graph, &flat);
-        let mut env = vec![0.0; self.graph.symbol_count()];
+        let mut points = Vec::new();
         for k in 0..total {
             let mut rest = k;
             let mut q = vec![0.0; n];
             for (i, qi) in q.iter_mut().enumerate().take(n.min(4)) {
                 let idx = rest % steps;
                 rest /= steps;
-                *qi = -std::f64::consts::PI
-                    + 2.0 * std::f64::consts::PI * idx as f64 / (steps - 1) as f64
-                    + 0.1 * i as f64;
+                *qi = -PI + 2.0 * PI * idx as f64 / (steps - 1) as f64 + 0.1 * i as f64;
             }
+            points.push(q);
+        }
+        let special: Vec<f64> = (-4..=4).map(|k| k as f64 * PI / 4.0).collect();
+        for &s in &special {
+            points.push(vec![s; n]);
+        }
+        let base: Vec<Vec<f64>> = points.iter().take(25).cloned().collect();
+        for q in &base {
+            for i in 0..n {
+                for &s in &special {
+                    let mut p = q.clone();
+                    p[i] = s;
+                    points.push(p);
+                }
+            }
+        }
+        points
+    }
+
+    /// At every sampled configuration: `M(q)` symmetric positive definite (an LDLᵀ, with its
+    /// pivots compared with the largest diagonal entry seen anywhere, so that a matrix that
+    /// only becomes singular at a point, like `cos(q)^2` at pi/2, is caught), and `V(q)` finite
+    /// (no division by zero, no `sqrt` or `ln` of a negative number).
+    fn check_sampled_configurations(&self) -> Result<(), SpecErrors> {
+        let n = self.spec.coordinates.len();
+        let mut flat: Vec<ExprId> = self.folded.mass.iter().flatten().copied().collect();
+        flat.push(self.folded.potential);
+        let ev = crate::eval::Evaluator::new(&self.graph, &flat);
+        let mut env = vec![0.0; self.graph.symbol_count()];
+        let points = self.sample_configurations();
+        let mut values = Vec::with_capacity(points.len());
+        for q in &points {
             for (i, qi) in q.iter().enumerate() {
                 env[self.folded.state[2 * i].index()] = *qi;
             }
-            let m = ev.run(&self.graph, &env);
-            if let Err(why) = ldl_check(&m, n) {
-                let at: Vec<String> = self
-                    .spec
-                    .coordinates
-                    .iter()
-                    .zip(&q)
-                    .map(|(c, v)| format!("{c} = {v:.3}"))
-                    .collect();
+            values.push(ev.run(&self.graph, &env));
+        }
+        let at = |q: &[f64]| -> String {
+            self.spec
+                .coordinates
+                .iter()
+                .zip(q)
+                .map(|(c, v)| format!("{c} = {v:.4}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        for (q, v) in points.iter().zip(&values) {
+            let potential = v[n * n];
+            if !potential.is_finite() {
+                return Err(SpecErrors(vec![self.spec.error_at(
+                    &self.spec.potential,
+                    format!(
+                        "the potential energy is {potential} at {} (a division by zero, or \
+                         sqrt or ln of a negative number)",
+                        at(q)
+                    ),
+                )]));
+            }
+        }
+        let mut scale = vec![0.0f64; n];
+        for v in &values {
+            for (j, s) in scale.iter_mut().enumerate() {
+                if v[j * n + j].is_finite() {
+                    *s = s.max(v[j * n + j].abs());
+                }
+            }
+        }
+        for (q, v) in points.iter().zip(&values) {
+            if let Err(why) = ldl_check(&v[..n * n], n, &scale) {
                 return Err(SpecErrors(vec![self.spec.error_at(
                     &self.spec.kinetic,
                     format!(
                         "the mass matrix d2T/dqdot2 is not positive definite at {}: {why}",
-                        at.join(", ")
+                        at(q)
                     ),
                 )]));
             }
@@ -133,7 +236,13 @@ impl Model {
     }
 }
 
-fn ldl_check(m: &[f64], n: usize) -> Result<(), String> {
+/// An LDLᵀ of the `n x n` matrix `m` (row-major); a pivot at or below `1e-10` times the scale
+/// of its diagonal entry (`scale[j]`, the largest seen over all the checked points) is a
+/// singular matrix.
+fn ldl_check(m: &[f64], n: usize, scale: &[f64]) -> Result<(), String> {
+    if let Some(k) = m.iter().position(|v| !v.is_finite()) {
+        return Err(format!("M[{}][{}] = {}", k / n, k % n, m[k]));
+    }
     let a = |i: usize, j: usize| m[i * n + j];
     for i in 0..n {
         for j in 0..i {
@@ -152,8 +261,8 @@ fn ldl_check(m: &[f64], n: usize) -> Result<(), String> {
         for k in 0..j {
             dj -= l[j * n + k] * l[j * n + k] * dvals[k];
         }
-        let scale = a(j, j).abs().max(1e-300);
-        if dj.is_nan() || dj <= 1e-12 * scale {
+        let scale = scale[j].max(a(j, j).abs()).max(1e-300);
+        if dj.is_nan() || dj <= 1e-10 * scale {
             return Err(format!("pivot {j} of its LDL^T factorisation is {dj:e}"));
         }
         dvals[j] = dj;
@@ -499,6 +608,14 @@ impl Derivation {
         v.push(&mut self.kinetic);
         v.push(&mut self.potential);
         v.push(&mut self.energy);
+        v
+    }
+
+    /// Every output: `xdot`, the Jacobians, `M`, `T`, `V` and `T + V`.
+    pub fn all_outputs(&self) -> Vec<ExprId> {
+        let mut v = self.jacobian_outputs();
+        v.extend(self.mass.iter().flatten().copied());
+        v.extend([self.kinetic, self.potential, self.energy]);
         v
     }
 

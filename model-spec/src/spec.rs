@@ -411,71 +411,151 @@ fn field_from_toml_message(message: &str) -> String {
     }
 }
 
-fn is_identifier(s: &str) -> bool {
+/// Why `s` cannot name a symbol of a spec (`None`: it can).
+fn identifier_problem(s: &str) -> Option<String> {
     let mut cs = s.chars();
-    matches!(cs.next(), Some(c) if c.is_ascii_alphabetic() || c == '_')
-        && cs.all(|c| c.is_ascii_alphanumeric() || c == '_')
-        && !RESERVED.contains(&s)
+    let syntax = matches!(cs.next(), Some(c) if c.is_ascii_alphabetic() || c == '_')
+        && cs.all(|c| c.is_ascii_alphanumeric() || c == '_');
+    if !syntax {
+        return Some(format!(
+            "`{s}` is not an identifier (ASCII letters, digits and `_`, not starting with a digit)"
+        ));
+    }
+    if s == "_" {
+        return Some("`_` alone is not a name".into());
+    }
+    if RUST_KEYWORDS.contains(&s) {
+        return Some(format!("`{s}` is a Rust keyword"));
+    }
+    if EXPRESSION_NAMES.contains(&s) {
+        return Some(format!(
+            "`{s}` is reserved: it is a function or constant of the expression language"
+        ));
+    }
+    if GENERATED_NAMES.contains(&s) {
+        return Some(format!(
+            "`{s}` is reserved: the generated code uses this name itself"
+        ));
+    }
+    None
 }
 
-/// Names a spec cannot use for its own symbols: function names, `pi`, and the identifiers the
-/// emitted code uses for its arguments.
-const RESERVED: &[&str] = &[
-    "sin",
-    "cos",
-    "tan",
-    "exp",
-    "ln",
-    "log",
-    "sqrt",
-    "pi",
+/// Rust's strict and reserved keywords (2021 and 2024 editions): never identifiers.
+const RUST_KEYWORDS: &[&str] = &[
+    "as",
+    "break",
+    "const",
+    "continue",
+    "crate",
+    "else",
+    "enum",
+    "extern",
+    "false",
+    "fn",
+    "for",
+    "if",
+    "impl",
+    "in",
+    "let",
+    "loop",
+    "match",
+    "mod",
+    "move",
+    "mut",
+    "pub",
+    "ref",
+    "return",
+    "self",
+    "Self",
+    "static",
+    "struct",
+    "super",
+    "trait",
+    "true",
+    "type",
+    "unsafe",
+    "use",
+    "where",
+    "while",
+    "async",
+    "await",
+    "dyn",
+    "abstract",
+    "become",
+    "box",
+    "do",
+    "final",
+    "macro",
+    "override",
+    "priv",
+    "typeof",
+    "unsized",
+    "virtual",
+    "yield",
+    "try",
+    "gen",
+    "union",
+    "macro_rules",
+    "raw",
+    "safe",
+];
+
+/// The expression language's own names.
+const EXPRESSION_NAMES: &[&str] = &["sin", "cos", "tan", "exp", "ln", "log", "sqrt", "pi"];
+
+/// Names the emitted code defines or uses next to the spec's symbols: function arguments, items,
+/// the math helpers, and the standard names it refers to.
+const GENERATED_NAMES: &[&str] = &[
     "x",
     "u",
     "d",
     "q",
     "p",
-    "self",
-    "Self",
-    "fn",
-    "let",
-    "mod",
-    "pub",
-    "use",
-    "type",
-    "struct",
-    "impl",
-    "in",
-    "as",
-    "move",
-    "ref",
-    "mut",
-    "crate",
-    "super",
-    "const",
-    "static",
-    "match",
-    "if",
-    "else",
-    "loop",
-    "while",
-    "for",
-    "return",
-    "true",
-    "false",
-    "where",
-    "trait",
-    "enum",
-    "unsafe",
-    "dyn",
-    "async",
-    "await",
-    "box",
     "Params",
     "Jacobians",
     "NX",
     "NQ",
     "NU",
     "ND",
+    "NP",
+    "NOMINAL",
+    "STATE_NAMES",
+    "INPUT_NAMES",
+    "DISTURBANCE_NAMES",
+    "PARAMETER_NAMES",
+    "dynamics",
+    "dynamics_jacobians",
+    "mass_matrix",
+    "energy",
+    "kinetic_energy",
+    "potential_energy",
+    "to_array",
+    "from_array",
+    "math",
+    "powi",
+    "powf",
+    "libm",
+    "core",
+    "std",
+    "alloc",
+    "f64",
+    "f32",
+    "i32",
+    "usize",
+    "bool",
+    "str",
+    "Some",
+    "None",
+    "Ok",
+    "Err",
+    "Option",
+    "Result",
+    "Default",
+    "Clone",
+    "Copy",
+    "Debug",
+    "PartialEq",
+    "Model",
 ];
 
 struct Ctxt {
@@ -506,12 +586,8 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
     let mut taken: HashMap<String, &'static str> = HashMap::new();
 
     let name = raw.name.get_ref().clone();
-    if !is_identifier(&name) {
-        cx.err(
-            raw.name.span().start,
-            "name",
-            format!("`{name}` is not a valid Rust identifier"),
-        );
+    if let Some(why) = identifier_problem(&name) {
+        cx.err(raw.name.span().start, "name", why);
     }
 
     let mut coordinates = Vec::new();
@@ -524,20 +600,36 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
     }
     for c in raw.coordinates.get_ref() {
         let n = c.get_ref().clone();
-        if !is_identifier(&n) {
+        let velocity = format!("{n}_dot");
+        if let Some(why) = identifier_problem(&n) {
+            cx.err(c.span().start, "coordinates", why);
+        } else if let Some(kind) = taken.get(&n) {
+            let message = if *kind == "velocity" {
+                format!(
+                    "`{n}` is already the velocity of coordinate `{}`",
+                    &n[..n.len() - 4]
+                )
+            } else {
+                format!("coordinate `{n}` declared twice")
+            };
+            cx.err(c.span().start, "coordinates", message);
+        } else if taken.contains_key(&velocity) {
             cx.err(
                 c.span().start,
                 "coordinates",
-                format!("`{n}` is not a valid identifier"),
+                format!(
+                    "the velocity of `{n}` would be `{velocity}`, which is already a coordinate"
+                ),
             );
-        } else if taken.insert(n.clone(), "coordinate").is_some() {
+        } else if let Some(why) = identifier_problem(&velocity) {
             cx.err(
                 c.span().start,
                 "coordinates",
-                format!("coordinate `{n}` declared twice"),
+                format!("its velocity: {why}"),
             );
         } else {
-            taken.insert(format!("{n}_dot"), "velocity");
+            taken.insert(n.clone(), "coordinate");
+            taken.insert(velocity, "velocity");
         }
         coordinates.push(n);
     }
@@ -548,8 +640,8 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         let pname = key.get_ref().clone();
         let field = format!("parameters.{pname}");
         let at = key.span().start;
-        if !is_identifier(&pname) {
-            cx.err(at, &field, format!("`{pname}` is not a valid identifier"));
+        if let Some(why) = identifier_problem(&pname) {
+            cx.err(at, &field, why);
             continue;
         }
         if let Some(kind) = taken.get(&pname) {
@@ -642,12 +734,8 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         for (key, val) in sorted_by_position(map) {
             let n = key.get_ref().clone();
             let field = format!("{section}.{n}");
-            if !is_identifier(&n) {
-                cx.err(
-                    key.span().start,
-                    &field,
-                    format!("`{n}` is not a valid identifier"),
-                );
+            if let Some(why) = identifier_problem(&n) {
+                cx.err(key.span().start, &field, why);
                 continue;
             }
             if let Some(k) = taken.get(&n) {
