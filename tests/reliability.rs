@@ -823,3 +823,125 @@ fn codegen_refuses_models_that_would_be_wrong() {
     let o = furuta().arg("codegen").arg(&path).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
 }
+
+// ---- 8. `eval`: a non-finite result is an error on stderr, not JSON null ------------------
+
+#[test]
+fn eval_reports_a_non_finite_result_with_its_line_and_exits_1() {
+    let input = b"{\"x\":[0,0,0.1,0]}\n{\"x\":[0,1e300,0.1,1e300]}\n{\"x\":[0,0,0.2,0]}\n";
+    let o = run_with_stdin(furuta().args(["eval", "--model", "full"]), input);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("line 2: the model is not finite at this point: "),
+        "{err}"
+    );
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(!out.contains("null"), "{out}");
+    assert_eq!(json_lines(&o).len(), 2, "lines 1 and 3 are answered");
+}
+
+// ---- 9. A closed or full standard output: a message and exit 1, never a panic ------------
+
+/// Runs `cmd` with its stdout on `/dev/full` (every write fails with ENOSPC).
+#[cfg(unix)]
+fn with_full_stdout(cmd: &mut Command, input: &[u8]) -> Output {
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .unwrap();
+    let mut child = cmd
+        .stdin(Stdio::piped())
+        .stdout(Stdio::from(full))
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let _ = stdin.write_all(input);
+    drop(stdin);
+    child.wait_with_output().unwrap()
+}
+
+/// Runs `cmd` with its stdout a pipe whose reading end is already closed (EPIPE).
+#[cfg(unix)]
+fn with_closed_stdout(cmd: &mut Command, input: &[u8]) -> Output {
+    let mut child = cmd
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let mut stdin = child.stdin.take().unwrap();
+    let _ = stdin.write_all(input);
+    drop(stdin);
+    child.wait_with_output().unwrap()
+}
+
+#[cfg(unix)]
+#[test]
+fn a_closed_or_full_stdout_is_reported_never_a_panic() {
+    let dir = temp_dir("stdout");
+    let sc = edited_scenario(
+        &dir,
+        "6.4-disturbance.toml",
+        "short.toml",
+        &[("duration = 20.0", "duration = 0.5")],
+    );
+    let scenarios = dir.join("scenarios");
+    std::fs::create_dir_all(&scenarios).unwrap();
+    std::fs::copy(&sc, scenarios.join("short.toml")).unwrap();
+    let control_input = b"{\"t\":0.0,\"y\":[0,0,0,0]}\n".repeat(3);
+    let eval_input = b"{\"x\":[0,0,0.1,0]}\n".repeat(3);
+    for how in ["full", "closed"] {
+        let run = |cmd: &mut Command, input: &[u8]| {
+            if how == "full" {
+                with_full_stdout(cmd, input)
+            } else {
+                with_closed_stdout(cmd, input)
+            }
+        };
+        let cases: Vec<(&str, Output)> = vec![
+            (
+                "simulate",
+                run(
+                    furuta()
+                        .arg("simulate")
+                        .arg(&sc)
+                        .arg("--out")
+                        .arg(dir.join(how)),
+                    b"",
+                ),
+            ),
+            (
+                "run-all",
+                run(
+                    furuta()
+                        .args(["run-all", "--no-pulse-search", "--scenarios"])
+                        .arg(&scenarios)
+                        .arg("--out")
+                        .arg(dir.join(format!("{how}-all"))),
+                    b"",
+                ),
+            ),
+            (
+                "codegen",
+                run(furuta().arg("codegen").arg(builtin_spec()), b""),
+            ),
+            ("eval", run(&mut furuta().arg("eval"), &eval_input)),
+            (
+                "control",
+                run(furuta().arg("control").arg(&sc), &control_input),
+            ),
+        ];
+        for (what, o) in cases {
+            let err = stderr(&o);
+            assert_eq!(o.status.code(), Some(1), "{what}, stdout {how}: {err}");
+            assert!(!err.contains("panicked"), "{what}, stdout {how}: {err}");
+            assert!(
+                err.contains("standard output"),
+                "{what}, stdout {how}: no message: {err}"
+            );
+        }
+    }
+}

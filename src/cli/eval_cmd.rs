@@ -53,7 +53,11 @@ pub fn run<R: BufRead, W: Write, E: Write>(
         }
         match answer(&evaluable, &line) {
             Ok(v) => {
-                if writeln!(out, "{v}").and_then(|_| out.flush()).is_err() {
+                if let Err(e) = writeln!(out, "{v}").and_then(|_| out.flush()) {
+                    let _ = writeln!(
+                        err,
+                        "furuta eval: cannot write the answer to line {lineno} to standard output: {e}"
+                    );
                     return 1;
                 }
             }
@@ -131,6 +135,31 @@ fn answer(model: &Evaluable, line: &str) -> Result<Value, String> {
         mass,
         energy,
     } = model.eval(&x, &u, &d).ok_or("dimension mismatch")?;
+    // A point where the model is not defined (a singular mass matrix, a division by zero):
+    // said, not printed as JSON null.
+    let named = [
+        ("xdot", vec![xdot.clone()]),
+        ("dfdx", dfdx.clone()),
+        ("dfdu", dfdu.clone()),
+        ("dfdd", dfdd.clone()),
+        ("M", mass.clone()),
+        ("energy", vec![vec![energy]]),
+    ];
+    for (what, m) in &named {
+        for (i, row) in m.iter().enumerate() {
+            if let Some(j) = row.iter().position(|v| !v.is_finite()) {
+                let at = match (m.len(), row.len()) {
+                    (1, 1) => String::new(),
+                    (1, _) => format!("[{j}]"),
+                    _ => format!("[{i}][{j}]"),
+                };
+                return Err(format!(
+                    "the model is not finite at this point: {what}{at} = {}",
+                    row[j]
+                ));
+            }
+        }
+    }
     Ok(json!({
         "xdot": xdot,
         "dfdx": dfdx,

@@ -169,14 +169,23 @@ fn codegen(spec: &Path, out: Option<&Path>, no_std: bool) -> i32 {
                 1
             }
         },
-        None => {
-            let mut o = std::io::stdout().lock();
-            if o.write_all(text.as_bytes()).is_err() {
-                return 1;
+        None => match print_stdout(&text) {
+            Ok(()) => 0,
+            Err(e) => {
+                eprintln!("furuta codegen: {e}");
+                1
             }
-            0
-        }
+        },
     }
+}
+
+/// Writes `text` to standard output and flushes it; a closed or full output (EPIPE, ENOSPC)
+/// is an error with a message instead of a panic.
+pub fn print_stdout(text: &str) -> Result<(), String> {
+    let mut o = std::io::stdout().lock();
+    o.write_all(text.as_bytes())
+        .and_then(|_| o.flush())
+        .map_err(|e| format!("cannot write to standard output: {e}"))
 }
 
 /// One line of a JSON-lines stream: its text, or why it is not text.

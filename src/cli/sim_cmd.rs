@@ -28,8 +28,10 @@ pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, Str
         .map_err(|e| format!("{}: controller: {e}", scenario.file.display()))?;
     let started = Instant::now();
     let name = scenario.name.clone();
+    let mut on_progress_line = false;
     let log = run(scenario, &mut controller, |k, n| {
         if progress && (k % 100 == 0 || k == n) {
+            on_progress_line = k != n;
             eprint!(
                 "\r  {name}: {:>5.1} s of {:.1} s simulated",
                 k as f64 * scenario.controller.ts,
@@ -40,7 +42,13 @@ pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, Str
             }
         }
     })
-    .map_err(|e| format!("{}: {e}", scenario.file.display()))?;
+    .map_err(|e| {
+        // End the progress line, so that the message starts a line of its own.
+        if on_progress_line {
+            eprintln!();
+        }
+        format!("{}: {e}", scenario.file.display())
+    })?;
     let metrics = runtime::metrics::compute(&log, &metrics_context(scenario));
     Ok(Run {
         scenario: scenario.clone(),
@@ -72,19 +80,22 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
     };
     match write_run(out, &r.scenario, &r.log) {
         Ok(m) => {
-            println!(
-                "{}",
+            let text = format!(
+                "{}\nwrote {}\n",
                 runtime::metrics::markdown_table(&[(
                     r.scenario.name.clone(),
                     limits(&r.scenario),
                     m
-                )])
-            );
-            println!(
-                "wrote {}",
+                )]),
                 out.join(format!("{}.csv", r.scenario.name)).display()
             );
-            0
+            match crate::cli::print_stdout(&text) {
+                Ok(()) => 0,
+                Err(e) => {
+                    eprintln!("furuta simulate: {e} (the results are written)");
+                    1
+                }
+            }
         }
         Err(e) => {
             eprintln!("{e}");
@@ -213,14 +224,13 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
         }
     }
     write_summary_with(out, &rows, &extra).map_err(|e| e.to_string())?;
-    println!("{}", runtime::metrics::markdown_table(&rows));
-    print!("{extra}");
-    println!(
-        "\nall scenarios in {:.1} s; results in {}",
+    crate::cli::print_stdout(&format!(
+        "{}\n{extra}\nall scenarios in {:.1} s; results in {}\n",
+        runtime::metrics::markdown_table(&rows),
         started.elapsed().as_secs_f64(),
         out.display()
-    );
-    Ok(())
+    ))
+    .map_err(|e| format!("furuta run-all: {e} (the results are written)"))
 }
 
 /// `furuta control SCENARIO`: the scenario's controller (and estimator) against an outside
@@ -297,7 +307,11 @@ pub fn control<R: BufRead, W: Write, E: Write>(
                 json!({"u": u, "status": format!("bad_input_line_{lineno}: {msg}"), "solve_us": started.elapsed().as_secs_f64() * 1e6})
             }
         };
-        if writeln!(out, "{answer}").and_then(|_| out.flush()).is_err() {
+        if let Err(e) = writeln!(out, "{answer}").and_then(|_| out.flush()) {
+            let _ = writeln!(
+                err,
+                "furuta control: cannot write the answer to line {lineno} to standard output: {e}"
+            );
             return 1;
         }
     }
