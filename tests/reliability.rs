@@ -928,7 +928,7 @@ fn a_closed_or_full_stdout_is_reported_never_a_panic() {
                 "codegen",
                 run(furuta().arg("codegen").arg(builtin_spec()), b""),
             ),
-            ("eval", run(&mut furuta().arg("eval"), &eval_input)),
+            ("eval", run(furuta().arg("eval"), &eval_input)),
             (
                 "control",
                 run(furuta().arg("control").arg(&sc), &control_input),
