@@ -945,3 +945,227 @@ fn a_closed_or_full_stdout_is_reported_never_a_panic() {
         }
     }
 }
+
+// ---- 11. One outlier measurement does not disable `control` with the EKF on --------------
+
+/// The measurements of a closed-loop run of `scenario` (simulated), as `control` input lines.
+fn recorded_measurements(dir: &Path, sc: &Path) -> Vec<(f64, [f64; 4])> {
+    let out = dir.join("recorded");
+    let o = furuta()
+        .arg("simulate")
+        .arg(sc)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let name = sc.file_stem().unwrap().to_string_lossy().into_owned();
+    let csv = std::fs::read_to_string(out.join(format!("{name}.csv"))).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let cols = [
+        col("t"),
+        col("y_theta0"),
+        col("y_theta0_dot"),
+        col("y_theta1"),
+        col("y_theta1_dot"),
+    ];
+    lines
+        .map(|l| {
+            let f: Vec<f64> = l
+                .split(',')
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect();
+            (f[cols[0]], [f[cols[1]], f[cols[2]], f[cols[3]], f[cols[4]]])
+        })
+        .collect()
+}
+
+fn control_replay(sc: &Path, samples: &[(f64, [f64; 4])]) -> Vec<serde_json::Value> {
+    let mut input = String::new();
+    for (t, y) in samples {
+        input.push_str(&serde_json::json!({"t": t, "y": y}).to_string());
+        input.push('\n');
+    }
+    let o = run_with_stdin(furuta().arg("control").arg(sc), input.as_bytes());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let answers = json_lines(&o);
+    assert_eq!(answers.len(), samples.len());
+    answers
+}
+
+#[test]
+fn control_with_the_ekf_recovers_within_a_few_lines_after_one_outlier() {
+    let dir = temp_dir("outlier");
+    let sc = edited_scenario(
+        &dir,
+        "6.4-disturbance.toml",
+        "ekf.toml",
+        &[("duration = 20.0", "duration = 12.0")],
+    );
+    let samples = recorded_measurements(&dir, &sc);
+    // Replayed unchanged: the reference answers.
+    let baseline = control_replay(&sc, &samples);
+    let k = 160; // t = 8 s: upright, before the pulse.
+    for (what, bad) in [
+        ("y = 1e6", [1e6; 4]),
+        ("theta1_dot = 1000", {
+            let mut y = samples[k].1;
+            y[3] = 1000.0;
+            y
+        }),
+    ] {
+        let mut s = samples.clone();
+        s[k].1 = bad;
+        let answers = control_replay(&sc, &s);
+        let est = answers[k]["estimator"].as_str().unwrap();
+        assert!(est.contains("rejected as an outlier"), "{what}: {est}");
+        // From the next line on the controller answers as without the outlier (it never saw
+        // it); a few lines of tolerance for the estimator's one skipped update.
+        let u = |a: &serde_json::Value| a["u"].as_f64().unwrap();
+        for j in k + 1..k + 40 {
+            assert_eq!(
+                answers[j]["status"],
+                baseline[j]["status"],
+                "{what}: line {}",
+                j + 1
+            );
+            if j >= k + 3 {
+                assert!(
+                    (u(&answers[j]) - u(&baseline[j])).abs() < 1e-3,
+                    "{what}: line {}: u = {} instead of {}",
+                    j + 1,
+                    u(&answers[j]),
+                    u(&baseline[j])
+                );
+            }
+        }
+        let fallbacks = |a: &[serde_json::Value]| {
+            a.iter()
+                .filter(|a| a["status"].as_str().unwrap().contains("fallback"))
+                .count()
+        };
+        assert_eq!(
+            fallbacks(&answers[k..]),
+            fallbacks(&baseline[k..]),
+            "{what}"
+        );
+    }
+}
+
+// ---- 10. `control` checks its input as `simulate` does --------------------------------
+
+#[test]
+fn control_refuses_time_going_backwards_and_says_so() {
+    let input = [
+        "{\"t\":0.0,\"y\":[0,0,0,0]}",
+        "{\"t\":0.05,\"y\":[0,0,0.01,0.1]}",
+        "{\"t\":0.05,\"y\":[0,0,0.02,0.2]}",
+        "{\"t\":0.01,\"y\":[0,0,0.02,0.2]}",
+        "{\"t\":0.1,\"y\":[0,0,0.03,0.3]}",
+    ]
+    .join("\n");
+    let o = run_with_stdin(
+        furuta()
+            .arg("control")
+            .arg(scenario("6.4-disturbance.toml")),
+        input.as_bytes(),
+    );
+    let err = stderr(&o);
+    assert!(o.status.success(), "{err}");
+    let answers = json_lines(&o);
+    assert_eq!(answers.len(), 5);
+    for (i, a) in answers.iter().enumerate() {
+        let status = a["status"].as_str().unwrap();
+        let backwards = i == 2 || i == 3;
+        assert_eq!(
+            status.contains("does not increase"),
+            backwards,
+            "line {}: {status}",
+            i + 1
+        );
+        if backwards {
+            assert!(
+                status.contains(&format!("bad_input_line_{}", i + 1)),
+                "{status}"
+            );
+            assert!(err.contains(&format!("line {}: `t` = ", i + 1)), "{err}");
+        }
+    }
+}
+
+#[test]
+fn control_refuses_a_scenario_whose_estimator_cannot_be_built_like_simulate() {
+    let dir = temp_dir("bad-ekf");
+    // Finite, so the scenario reads; its variance (a^2/3) overflows, so no EKF can be built.
+    let sc = edited_scenario(
+        &dir,
+        "6.4-disturbance.toml",
+        "huge-noise.toml",
+        &[(
+            "[estimator]",
+            "[noise]\namplitude = 1e200\nseed = 1\n\n[estimator]",
+        )],
+    );
+    let sim = furuta()
+        .arg("simulate")
+        .arg(&sc)
+        .arg("--out")
+        .arg(dir.join("o"))
+        .output()
+        .unwrap();
+    assert_eq!(sim.status.code(), Some(1), "{}", stderr(&sim));
+    let o = run_with_stdin(
+        furuta().arg("control").arg(&sc),
+        b"{\"t\":0.0,\"y\":[0,0,0,0]}\n",
+    );
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("huge-noise.toml") && err.contains("estimator"),
+        "{err}"
+    );
+    assert!(
+        o.stdout.is_empty(),
+        "no answer from a controller without its estimator"
+    );
+}
+
+#[test]
+fn control_reports_a_missed_sample_deadline() {
+    let dir = temp_dir("deadline");
+    // A 0.1 ms sample time: the first (cold) solve takes longer than that.
+    let sc = edited_scenario(
+        &dir,
+        "6.4-disturbance.toml",
+        "fast.toml",
+        &[
+            ("ts = 0.05 ", "ts = 0.0001 "),
+            ("dt = 0.001 ", "dt = 0.0001 "),
+        ],
+    );
+    let input = "{\"t\":0.0,\"y\":[0,0,0,0]}\n{\"t\":0.0001,\"y\":[0,0,0,0]}\n";
+    let o = run_with_stdin(furuta().arg("control").arg(&sc), input.as_bytes());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let answers = json_lines(&o);
+    for a in &answers {
+        let missed = a["deadline_missed"].as_bool().unwrap();
+        assert_eq!(missed, a["solve_us"].as_f64().unwrap() > 100.0, "{a}");
+    }
+    assert!(
+        answers[0]["deadline_missed"].as_bool().unwrap(),
+        "{}",
+        answers[0]
+    );
+    // At the shipped 50 ms the same two lines are answered in time.
+    let o = run_with_stdin(
+        furuta()
+            .arg("control")
+            .arg(scenario("6.4-disturbance.toml")),
+        input.as_bytes(),
+    );
+    for a in json_lines(&o) {
+        assert!(!a["deadline_missed"].as_bool().unwrap(), "{a}");
+    }
+}

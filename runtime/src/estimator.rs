@@ -60,6 +60,62 @@ pub enum EstimatorError {
     /// measurement noise unless `P` became non-finite).
     #[error("innovation covariance not positive definite")]
     Singular,
+    /// The measurement is too far from the prediction to be believed (its normalised
+    /// innovation exceeds the gate): it is not used, the estimate is the prior.
+    #[error(
+        "measurement rejected as an outlier (normalised innovation {nis:.3e} > {gate:.1e}; \
+         {in_a_row} in a row)"
+    )]
+    Outlier {
+        /// The normalised innovation squared `e' S^-1 e`.
+        nis: f64,
+        /// The gate it exceeded.
+        gate: f64,
+        /// Consecutive rejections so far, this one included.
+        in_a_row: usize,
+    },
+}
+
+/// Innovation gating of [`Ekf::update`]: a measurement whose normalised innovation squared
+/// `e' S^-1 e` (chi-square with `NX` degrees of freedom for a consistent filter) exceeds
+/// `nis_max` is rejected; after `reinit_after` rejections in a row the filter is restarted at
+/// the measurement (the plant really is elsewhere: a bump, a re-zeroed sensor), so rejection
+/// cannot go on forever.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Gate {
+    /// The largest normalised innovation squared that is believed.
+    pub nis_max: f64,
+    /// Consecutive rejections after which the filter restarts at the measurement (>= 1).
+    pub reinit_after: usize,
+}
+
+impl Default for Gate {
+    /// `nis_max = 1e8`: ten thousand standard deviations. Far beyond the model mismatch and
+    /// the disturbances of a normal run (the seed scenarios, noise-free or noisy, stay below
+    /// about 1.1e4, and the innovation grows with the square of a pulse's size: 1e8 is a pulse
+    /// a hundred times the 6.4 one), far below a wrong reading (a velocity off by 1000 rad/s
+    /// is about 1e10). Restart after 3 in a row.
+    fn default() -> Self {
+        Gate {
+            nis_max: 1e8,
+            reinit_after: 3,
+        }
+    }
+}
+
+/// What the gate has done so far.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct GateCounts {
+    /// Measurements rejected.
+    pub rejected: u64,
+    /// Rejections in a row up to the last update.
+    pub in_a_row: usize,
+    /// Restarts at the measurement.
+    pub restarts: u64,
+    /// Whether the last update restarted the filter.
+    pub last_restarted: bool,
+    /// The normalised innovation squared of the last update.
+    pub last_nis: f64,
 }
 
 /// Tuning of the EKF. Variances are per sample.
@@ -125,6 +181,8 @@ pub struct Ekf<M, const NX: usize, const NU: usize, const ND: usize, const NZ: u
     p: SMatrix<f64, NZ, NZ>,
     q: SMatrix<f64, NZ, NZ>,
     r: SMatrix<f64, NX, NX>,
+    gate: Option<Gate>,
+    counts: GateCounts,
 }
 
 /// The Furuta pendulum's EKF: 4 states, 1 input, 1 disturbance (tau2), 5 augmented states.
@@ -209,7 +267,38 @@ where
             p,
             q,
             r,
+            gate: Some(Gate::default()),
+            counts: GateCounts::default(),
         })
+    }
+
+    /// The same filter with another innovation gate (`None`: every finite measurement is
+    /// used, as a plain EKF does).
+    #[must_use]
+    pub fn with_gate(mut self, gate: Option<Gate>) -> Self {
+        self.gate = gate.map(|g| Gate {
+            reinit_after: g.reinit_after.max(1),
+            ..g
+        });
+        self
+    }
+
+    /// What the innovation gate has done.
+    pub fn gate_counts(&self) -> GateCounts {
+        self.counts
+    }
+
+    /// Restarts the filter at the measurement `y` with the initial variances; the disturbance
+    /// estimate is kept.
+    fn restart_at(&mut self, y: &[f64; NX]) {
+        self.p = SMatrix::<f64, NZ, NZ>::zeros();
+        for i in 0..NX {
+            self.z[i] = y[i];
+            self.p[(i, i)] = self.settings.initial_state_variance[i];
+        }
+        for j in 0..ND {
+            self.p[(NX + j, NX + j)] = self.settings.initial_disturbance_variance[j];
+        }
     }
 
     /// The settings.
@@ -235,11 +324,21 @@ where
         &self.p
     }
 
-    /// Measurement update with `y = x + v`. A non-finite measurement is refused and leaves the
-    /// estimate unchanged (the caller may go on with [`Ekf::estimate`], the prior).
+    /// Measurement update with `y = x + v`. A non-finite measurement, or one rejected by the
+    /// innovation gate ([`Gate`]), is refused and leaves the estimate unchanged (the caller may
+    /// go on with [`Ekf::estimate`], the prior); after the gate's `reinit_after` rejections in
+    /// a row the filter restarts at `y` and returns that.
     pub fn update(&mut self, y: &[f64; NX]) -> Result<Estimate<NX, ND>, EstimatorError> {
         if y.iter().any(|v| !v.is_finite()) {
             return Err(EstimatorError::NonFinite("measurement"));
+        }
+        self.counts.last_restarted = false;
+        if !self.z.iter().chain(self.p.iter()).all(|v| v.is_finite()) {
+            // Cannot happen (every step checks), but a filter that lost its state restarts.
+            self.restart_at(y);
+            self.counts.restarts += 1;
+            self.counts.last_restarted = true;
+            return Ok(self.estimate());
         }
         let mut innovation = SVector::<f64, NX>::zeros();
         for i in 0..NX {
@@ -254,6 +353,27 @@ where
         let pht: SMatrix<f64, NZ, NX> = self.p.fixed_view::<NZ, NX>(0, 0).into_owned();
         let s: SMatrix<f64, NX, NX> = self.p.fixed_view::<NX, NX>(0, 0) + self.r;
         let chol = s.cholesky().ok_or(EstimatorError::Singular)?;
+        let nis = innovation.dot(&chol.solve(&innovation));
+        self.counts.last_nis = nis;
+        if let Some(gate) = self.gate {
+            if nis.is_nan() || nis > gate.nis_max {
+                self.counts.rejected += 1;
+                self.counts.in_a_row += 1;
+                if self.counts.in_a_row >= gate.reinit_after {
+                    self.counts.in_a_row = 0;
+                    self.counts.restarts += 1;
+                    self.counts.last_restarted = true;
+                    self.restart_at(y);
+                    return Ok(self.estimate());
+                }
+                return Err(EstimatorError::Outlier {
+                    nis,
+                    gate: gate.nis_max,
+                    in_a_row: self.counts.in_a_row,
+                });
+            }
+        }
+        self.counts.in_a_row = 0;
         // K = P H' S^-1  <=>  S K' = H P (S symmetric).
         let k: SMatrix<f64, NZ, NX> = chol.solve(&pht.transpose()).transpose();
         let z_new = self.z + k * innovation;
@@ -500,6 +620,55 @@ mod tests {
         assert!((p[(0, 0)] - (1.0 - k0) * p00).abs() < 1e-12);
         assert!((p[(0, 1)] - (1.0 - k0) * p01).abs() < 1e-12);
         assert!((p[(1, 1)] - (p11 - k1 * p01)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_gate_rejects_an_outlier_and_restarts_after_repeated_ones() {
+        let s = integrator_settings();
+        let gate = Gate {
+            nis_max: 100.0,
+            reinit_after: 3,
+        };
+        let mut ekf: Ekf<_, 1, 1, 1, 2> = Ekf::new(Integrator, [1.0], [0.0], s)
+            .unwrap()
+            .with_gate(Some(gate));
+        ekf.update(&[1.1]).unwrap();
+        ekf.predict(&[0.0]).unwrap();
+        // S is about P + R ~ 1: an innovation of 1000 is NIS ~ 1e6 > 100.
+        let before = ekf.estimate();
+        let e = ekf.update(&[1000.0]).unwrap_err();
+        assert!(
+            matches!(e, EstimatorError::Outlier { in_a_row: 1, nis, .. } if nis > 1e5),
+            "{e:?}"
+        );
+        assert_eq!(
+            ekf.estimate(),
+            before,
+            "the rejected measurement is not used"
+        );
+        // A believable measurement resets the run of rejections.
+        ekf.update(&[1.2]).unwrap();
+        assert_eq!(ekf.gate_counts().in_a_row, 0);
+        assert_eq!(ekf.gate_counts().rejected, 1);
+        // The plant really is elsewhere: rejected twice, then restarted at the measurement.
+        for k in 1..=2 {
+            let e = ekf.update(&[500.0]).unwrap_err();
+            assert!(matches!(e, EstimatorError::Outlier { in_a_row, .. } if in_a_row == k));
+        }
+        let e = ekf.update(&[500.0]).unwrap();
+        assert_eq!(e.x, [500.0]);
+        let c = ekf.gate_counts();
+        assert!(c.last_restarted && c.restarts == 1 && c.rejected == 4 && c.in_a_row == 0);
+        assert_eq!(ekf.covariance()[(0, 0)], s.initial_state_variance[0]);
+        // From there on the measurements near 500 are believed again.
+        ekf.predict(&[0.0]).unwrap();
+        let e = ekf.update(&[500.1]).unwrap();
+        assert!((e.x[0] - 500.1).abs() < 0.1 && !ekf.gate_counts().last_restarted);
+        // Without a gate the same outlier is used.
+        let mut plain: Ekf<_, 1, 1, 1, 2> = Ekf::new(Integrator, [1.0], [0.0], s)
+            .unwrap()
+            .with_gate(None);
+        assert!(plain.update(&[1000.0]).unwrap().x[0] > 100.0);
     }
 
     #[test]

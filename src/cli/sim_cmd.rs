@@ -2,6 +2,7 @@
 
 use crate::report::{write_comparison, write_run, write_summary_with};
 use runtime::closed_loop::{estimator_from_scenario, metrics_context, run, Controller};
+use runtime::estimator::Estimator;
 use runtime::log::ClosedLoopLog;
 use runtime::metrics::{Limits, Metrics};
 use runtime::scenario::Scenario;
@@ -255,7 +256,16 @@ pub fn control<R: BufRead, W: Write, E: Write>(
             return 1;
         }
     };
-    let mut estimator = None;
+    // The estimator is built at the first measurement (it starts there); a scenario whose
+    // estimator cannot be built is refused now, as `simulate` refuses it.
+    if let Err(e) = estimator_from_scenario(&scenario, scenario.initial_state) {
+        let _ = writeln!(err, "{}: estimator: {e}", scenario.file.display());
+        return 1;
+    }
+    let mut estimator: Option<Estimator<_, 4, 1, 1, 5>> = None;
+    let mut t_prev: Option<f64> = None;
+    // An answer later than the sample time misses the next sample.
+    let deadline_us = scenario.controller.ts * 1e6;
     let mut u_prev = 0.0f64;
     let u_max = scenario.controller.u_max.unwrap_or(f64::INFINITY);
     for (i, line) in crate::cli::lines(input).enumerate() {
@@ -272,22 +282,60 @@ pub fn control<R: BufRead, W: Write, E: Write>(
             continue;
         }
         let started = Instant::now();
-        let answer = match line.and_then(|l| parse_sample(&l)) {
+        let sample = line
+            .and_then(|l| parse_sample(&l))
+            .and_then(|(t, y)| match t_prev {
+                Some(tp) if t <= tp => Err(format!(
+                    "`t` = {t} does not increase (the previous sample's t = {tp}): sample ignored"
+                )),
+                _ => Ok((t, y)),
+            });
+        let answer = match sample {
             Ok((t, y)) => {
-                let est = estimator.get_or_insert_with(|| estimator_from_scenario(&scenario, y));
-                let (x, d) = match est {
-                    Ok(e) => match e.update(&y) {
-                        Ok(v) => (v.x, v.d[0]),
-                        Err(_) => (y, 0.0),
+                t_prev = Some(t);
+                let est = match &mut estimator {
+                    Some(e) => e,
+                    None => match estimator_from_scenario(&scenario, y) {
+                        Ok(e) => estimator.insert(e),
+                        Err(e) => {
+                            let _ = writeln!(
+                                err,
+                                "line {lineno}: {}: estimator: {e}",
+                                scenario.file.display()
+                            );
+                            return 1;
+                        }
                     },
-                    Err(_) => (y, 0.0),
+                };
+                // A rejected measurement (an outlier, see runtime::estimator::Gate): the
+                // controller gets the prediction, never the measurement itself.
+                let (x, d, note) = match est.update(&y) {
+                    Ok(v) => {
+                        let note = match est {
+                            Estimator::Ekf(e) if e.gate_counts().last_restarted => {
+                                "restarted at the measurement (after repeated outliers)".into()
+                            }
+                            Estimator::Ekf(_) => "updated".to_string(),
+                            Estimator::Off => "off".to_string(),
+                        };
+                        (v.x, v.d[0], note)
+                    }
+                    Err(e) => match est.prior() {
+                        Some(p) => (p.x, p.d[0], e.to_string()),
+                        None => (y, 0.0, e.to_string()),
+                    },
                 };
                 let o = controller.step(t, &x, d);
-                if let Ok(e) = est {
-                    let _ = e.predict(&[o.u]);
-                }
+                let _ = est.predict(&[o.u]);
                 u_prev = o.u;
-                json!({"u": o.u, "status": o.status, "solve_us": started.elapsed().as_secs_f64() * 1e6})
+                let solve_us = started.elapsed().as_secs_f64() * 1e6;
+                json!({
+                    "u": o.u,
+                    "status": o.status,
+                    "solve_us": solve_us,
+                    "deadline_missed": solve_us > deadline_us,
+                    "estimator": note,
+                })
             }
             Err(msg) => {
                 // Said on stderr too (the answer's status says it to the plant).
@@ -304,7 +352,13 @@ pub fn control<R: BufRead, W: Write, E: Write>(
                 } else {
                     0.0
                 };
-                json!({"u": u, "status": format!("bad_input_line_{lineno}: {msg}"), "solve_us": started.elapsed().as_secs_f64() * 1e6})
+                let solve_us = started.elapsed().as_secs_f64() * 1e6;
+                json!({
+                    "u": u,
+                    "status": format!("bad_input_line_{lineno}: {msg}"),
+                    "solve_us": solve_us,
+                    "deadline_missed": solve_us > deadline_us,
+                })
             }
         };
         if let Err(e) = writeln!(out, "{answer}").and_then(|_| out.flush()) {
