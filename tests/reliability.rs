@@ -1169,3 +1169,153 @@ fn control_reports_a_missed_sample_deadline() {
         assert!(!a["deadline_missed"].as_bool().unwrap(), "{a}");
     }
 }
+
+// ---- 12. Result folders: one failing run keeps the others; dead runs' leftovers go -------
+
+#[test]
+fn run_all_keeps_the_finished_runs_when_one_fails_and_cleans_dead_runs_leftovers() {
+    let dir = temp_dir("run-all-fail");
+    let scenarios = dir.join("scenarios");
+    std::fs::create_dir_all(&scenarios).unwrap();
+    let short = ("duration = 20.0", "duration = 1.0");
+    edited_scenario(&scenarios, "6.4-disturbance.toml", "a-good.toml", &[short]);
+    // Reads, but its estimator cannot be built: the run fails.
+    edited_scenario(
+        &scenarios,
+        "6.4-disturbance.toml",
+        "b-bad.toml",
+        &[
+            short,
+            (
+                "[estimator]",
+                "[noise]\namplitude = 1e200\nseed = 1\n\n[estimator]",
+            ),
+        ],
+    );
+    let out = dir.join("results");
+    std::fs::create_dir_all(out.join(".staging-999999999")).unwrap();
+    std::fs::write(out.join(".staging-999999999").join("a-good.csv"), "half").unwrap();
+    std::fs::write(out.join(".a-good.csv.tmp-999999999"), "half").unwrap();
+    let mine = format!(".keep.csv.tmp-{}", std::process::id());
+    std::fs::write(out.join(&mine), "a live process's").unwrap();
+    let o = output_within(
+        furuta()
+            .args(["run-all", "--no-pulse-search", "--scenarios"])
+            .arg(&scenarios)
+            .arg("--out")
+            .arg(&out),
+        120,
+    );
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("b-bad failed:") && err.contains("estimator"),
+        "{err}"
+    );
+    assert!(
+        err.contains("2 of 4 runs failed (b-bad, b-bad-seed)"),
+        "{err}"
+    );
+    let csv = std::fs::read_to_string(out.join("a-good.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 20, "the good run is written whole");
+    assert!(out.join("a-good-seed.csv").exists());
+    assert!(!out.join("b-bad.csv").exists());
+    let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(
+        summary.contains("| a-good |") || summary.contains("a-good"),
+        "{summary}"
+    );
+    assert!(
+        summary.contains("## Failed runs") && summary.contains("`b-bad`"),
+        "{summary}"
+    );
+    let names: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        !names
+            .iter()
+            .any(|n| n.contains("999999999") || n.starts_with(".staging-")),
+        "dead runs' leftovers removed: {names:?}"
+    );
+    assert!(
+        names.contains(&mine),
+        "a live process's file is kept: {names:?}"
+    );
+}
+
+#[test]
+fn a_failed_rerun_leaves_the_previous_results_untouched() {
+    let dir = temp_dir("rerun");
+    let sc = edited_scenario(
+        &dir,
+        "6.4-disturbance.toml",
+        "run.toml",
+        &[("duration = 20.0", "duration = 1.0")],
+    );
+    let out = dir.join("results");
+    let o = furuta()
+        .arg("simulate")
+        .arg(&sc)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let snapshot = |d: &Path| -> Vec<(String, Vec<u8>)> {
+        let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| {
+                let e = e.unwrap();
+                (
+                    e.file_name().to_string_lossy().into_owned(),
+                    std::fs::read(e.path()).unwrap(),
+                )
+            })
+            .collect();
+        v.sort();
+        v
+    };
+    let before = snapshot(&out);
+    assert_eq!(before.len(), 5, "csv and 4 figures");
+    // The same scenario, now failing in the run.
+    edited_scenario(
+        &dir,
+        "6.4-disturbance.toml",
+        "run.toml",
+        &[
+            ("duration = 20.0", "duration = 1.0"),
+            (
+                "[estimator]",
+                "[noise]\namplitude = 1e200\nseed = 1\n\n[estimator]",
+            ),
+        ],
+    );
+    let o = furuta()
+        .arg("simulate")
+        .arg(&sc)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(snapshot(&out), before);
+    // --out naming a file: said so, and the file is left alone.
+    let file = dir.join("not-a-dir");
+    std::fs::write(&file, "mine").unwrap();
+    let o = furuta()
+        .arg("simulate")
+        .arg(scenario("6.4-disturbance.toml"))
+        .arg("--out")
+        .arg(&file)
+        .output()
+        .unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("is a file, not a directory") && !err.contains("File exists"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&file).unwrap(), b"mine");
+}

@@ -1,6 +1,6 @@
 //! `furuta simulate`, `furuta run-all` (also `furuta` with no subcommand) and `furuta control`.
 
-use crate::report::{write_comparison, write_run, write_summary_with};
+use crate::report::{write_comparison, write_run, write_summary_with, Staging};
 use runtime::closed_loop::{estimator_from_scenario, metrics_context, run, Controller};
 use runtime::estimator::Estimator;
 use runtime::log::ClosedLoopLog;
@@ -72,6 +72,10 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
             return 1;
         }
     };
+    if let Err(e) = crate::report::check_out_dir(out) {
+        eprintln!("{e}");
+        return 1;
+    }
     let r = match simulate_scenario(&scenario, true) {
         Ok(r) => r,
         Err(e) => {
@@ -79,7 +83,12 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
             return 1;
         }
     };
-    match write_run(out, &r.scenario, &r.log) {
+    let written = Staging::begin(out).and_then(|staging| {
+        let m = write_run(staging.dir(), &r.scenario, &r.log).map_err(|e| e.to_string())?;
+        staging.commit()?;
+        Ok(m)
+    });
+    match written {
         Ok(m) => {
             let text = format!(
                 "{}\nwrote {}\n",
@@ -177,6 +186,7 @@ pub fn run_all(scenarios: &Path, out: &Path, pulse_search: bool) -> i32 {
 }
 
 fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(), String> {
+    crate::report::check_out_dir(out)?;
     let files = scenario_files(scenarios)?;
     // Read every file first: a bad file is refused before anything runs.
     let loaded = files
@@ -184,21 +194,32 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
         .map(|f| Scenario::load(f).map_err(|e| e.to_string()))
         .collect::<Result<Vec<_>, _>>()?;
     let started = Instant::now();
+    let staging = Staging::begin(out)?;
     let total = loaded.len() * 2;
     let mut runs: Vec<Run> = Vec::new();
+    // A run that fails is reported and the others go on: their results are kept.
+    let mut failed: Vec<(String, String)> = Vec::new();
     for (i, s) in loaded
         .iter()
         .flat_map(|s| [s.clone(), s.with_seed_settings()])
         .enumerate()
     {
         eprintln!("[{}/{total}] {}", i + 1, s.name);
-        runs.push(simulate_scenario(&s, true)?);
+        match simulate_scenario(&s, true) {
+            Ok(r) => runs.push(r),
+            Err(e) => {
+                eprintln!("  {} failed: {e}", s.name);
+                failed.push((s.name.clone(), e));
+            }
+        }
     }
     let mut rows = Vec::new();
     for r in &runs {
-        let m = write_run(out, &r.scenario, &r.log).map_err(|e| e.to_string())?;
+        let m = write_run(staging.dir(), &r.scenario, &r.log).map_err(|e| e.to_string())?;
         rows.push((r.scenario.name.clone(), limits(&r.scenario), m));
     }
+    let out_final = out;
+    let out = staging.dir();
     let pair: Vec<(&str, &Scenario, &ClosedLoopLog)> = runs
         .iter()
         .filter(|r| r.scenario.name.starts_with("6.3-") && !r.scenario.name.ends_with("-seed"))
@@ -224,14 +245,35 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
             }
         }
     }
+    if !failed.is_empty() {
+        extra.push_str("\n## Failed runs\n\n");
+        for (name, e) in &failed {
+            extra.push_str(&format!("- `{name}`: {}\n", e.replace('\n', " ")));
+        }
+    }
     write_summary_with(out, &rows, &extra).map_err(|e| e.to_string())?;
+    staging.commit()?;
     crate::cli::print_stdout(&format!(
         "{}\n{extra}\nall scenarios in {:.1} s; results in {}\n",
         runtime::metrics::markdown_table(&rows),
         started.elapsed().as_secs_f64(),
-        out.display()
+        out_final.display()
     ))
-    .map_err(|e| format!("furuta run-all: {e} (the results are written)"))
+    .map_err(|e| format!("furuta run-all: {e} (the results are written)"))?;
+    if failed.is_empty() {
+        Ok(())
+    } else {
+        Err(format!(
+            "furuta run-all: {} of {total} runs failed ({}); the others' results are in {}",
+            failed.len(),
+            failed
+                .iter()
+                .map(|(n, _)| n.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+            out_final.display()
+        ))
+    }
 }
 
 /// `furuta control SCENARIO`: the scenario's controller (and estimator) against an outside
