@@ -1319,3 +1319,64 @@ fn a_failed_rerun_leaves_the_previous_results_untouched() {
     );
     assert_eq!(std::fs::read(&file).unwrap(), b"mine");
 }
+
+// ---- 14. Messages name the real field, the duplicate key, the real reason -----------------
+
+#[test]
+fn toml_mistakes_in_a_spec_name_the_field_not_a_token() {
+    let dir = temp_dir("toml-messages");
+    let head = "name = \"pend\"\ncoordinates = [\"theta\"]\n[parameters]\n";
+    let energy = "[energy]\nkinetic = \"m*theta_dot^2/2\"\npotential = \"cos(theta)\"\n";
+    let cases = [
+        (
+            format!("{head}m =: 1.0\n{energy}"),
+            ":4:4: parameters.m: string values must be quoted",
+        ),
+        (
+            format!("{head}m = 1.0\n{energy}"),
+            ":4:5: parameters.m: invalid type: floating point `1.0`, expected a table like { value",
+        ),
+        (
+            format!("{head}m = {{ value = 0.1: }}\n{energy}"),
+            ":4:18: parameters.m: invalid float",
+        ),
+        (
+            format!("{head}m = {{ value = 1.0 }}\nm = 2\n{energy}"),
+            ":5:1: parameters.m: duplicate key `m`: it is already defined above",
+        ),
+        (
+            format!("name = \"a\"\n{head}"),
+            ":2:1: name: duplicate key `name`",
+        ),
+        (
+            format!("{head}m = {{ value = 1.0, fo = 1 }}\n{energy}"),
+            ":4:20: parameters.m.fo: unknown field `fo`",
+        ),
+        (
+            format!("{head}m = {{ value = 1.0 }}\n[energy]\nkinetic = \"m\"\n"),
+            ":5:1: energy.potential: missing field `potential`",
+        ),
+    ];
+    for (k, (text, want)) in cases.iter().enumerate() {
+        let path = dir.join(format!("t{k}.toml"));
+        std::fs::write(&path, text).unwrap();
+        let err = stderr(&furuta().arg("codegen").arg(&path).output().unwrap());
+        assert!(
+            err.contains(&format!("{}{want}", path.display())),
+            "case {k}:\n  got  {err}\n  want {want}"
+        );
+        assert!(
+            !err.contains("RawParam") && !err.contains("(syntax)"),
+            "case {k}: {err}"
+        );
+    }
+    // The same for a scenario's duplicate key.
+    let sc = edited_scenario(
+        &dir,
+        "6.4-disturbance.toml",
+        "dup.toml",
+        &[("hc = 10\n", "hc = 10\nhc = 5\n")],
+    );
+    let err = stderr(&furuta().arg("simulate").arg(&sc).output().unwrap());
+    assert!(err.contains("duplicate key `hc`"), "{err}");
+}

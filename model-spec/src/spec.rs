@@ -390,8 +390,7 @@ impl Spec {
             Ok(r) => r,
             Err(e) => {
                 let offset = e.span().map_or(0, |s| s.start);
-                let message = e.message().trim().to_string();
-                let field = field_from_toml_message(&message);
+                let (field, message) = describe_toml_error(text, offset, e.message().trim());
                 return Err(SpecErrors(vec![source.error(offset, &field, message)]));
             }
         };
@@ -399,16 +398,85 @@ impl Spec {
     }
 }
 
-fn field_from_toml_message(message: &str) -> String {
-    // toml's messages look like "unknown field `foo`, expected one of ..." or
-    // "missing field `energy`": name the field when the message does.
-    match (
-        message.find('`'),
-        message[message.find('`').map_or(0, |i| i + 1)..].find('`'),
-    ) {
-        (Some(a), Some(b)) => message[a + 1..a + 1 + b].to_string(),
+/// The field and message of a TOML error at `offset`: the field is the one the message names
+/// (`unknown field `foo``, `missing field `energy``), else the key written on the error's
+/// line under its table header, else `(syntax)`; serde's type names are replaced by what the
+/// spec expects there, and a duplicate key is named.
+fn describe_toml_error(text: &str, offset: usize, message: &str) -> (String, String) {
+    let named = ["unknown field `", "missing field `", "duplicate field `"]
+        .iter()
+        .find_map(|p| {
+            let rest = &message[message.find(p)? + p.len()..];
+            Some(rest[..rest.find('`')?].to_string())
+        });
+    let at_line = key_at(text, offset);
+    let field = match (&named, &at_line) {
+        // An unknown field inside an inline table: `parameters.m = { foo = 1 }`.
+        (Some(f), Some((table, Some(key)))) if key != f && !message.contains("duplicate") => {
+            if table.is_empty() {
+                format!("{key}.{f}")
+            } else {
+                format!("{table}.{key}.{f}")
+            }
+        }
+        (Some(f), Some((table, _))) if !table.is_empty() && !message.contains("duplicate") => {
+            format!("{table}.{f}")
+        }
+        (Some(f), _) => f.clone(),
+        (None, Some((table, Some(key)))) if table.is_empty() => key.clone(),
+        (None, Some((table, Some(key)))) => format!("{table}.{key}"),
+        (None, Some((table, None))) if !table.is_empty() => table.clone(),
         _ => "(syntax)".to_string(),
+    };
+    let mut message = message
+        .replace(
+            "expected struct RawParam",
+            "expected a table like { value = 0.1, unit = \"kg\" } or { expr = \"m*l^2\" }",
+        )
+        .replace(
+            "expected struct RawEnergy",
+            "expected a table with `kinetic` and `potential` (expression strings)",
+        )
+        .replace("expected struct RawSpec", "expected a spec (a TOML table)");
+    if message == "duplicate key" {
+        if let Some((_, Some(key))) = &at_line {
+            message = format!("duplicate key `{key}`: it is already defined above");
+        }
     }
+    (field, message)
+}
+
+/// The table header in force at `offset` (dotted, `""` at the top) and the key written at the
+/// start of its line, if any.
+fn key_at(text: &str, offset: usize) -> Option<(String, Option<String>)> {
+    let mut table = String::new();
+    let mut start = 0;
+    for line in text.split_inclusive('\n') {
+        let end = start + line.len();
+        let trimmed = line.trim();
+        if offset < end || end == text.len() {
+            if let Some(h) = trimmed.strip_prefix('[') {
+                // On a header line: that table.
+                let h = h.trim_start_matches('[');
+                let name = h.find(']').map_or("", |c| h[..c].trim());
+                return Some((name.to_string(), None));
+            }
+            let key: String = trimmed
+                .chars()
+                .take_while(|c| c.is_ascii_alphanumeric() || *c == '_' || *c == '-')
+                .collect();
+            let is_key = !key.is_empty() && trimmed[key.len()..].trim_start().starts_with('=');
+            return Some((table, is_key.then_some(key)));
+        }
+        if let Some(h) = trimmed.strip_prefix('[') {
+            let h = h.trim_start_matches('[');
+            if let Some(close) = h.find(']') {
+                table = h[..close].trim().to_string();
+            }
+        }
+        start = end;
+    }
+    None
 }
 
 /// Why `s` cannot name a symbol of a spec (`None`: it can).

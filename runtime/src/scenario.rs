@@ -308,11 +308,27 @@ impl Scenario {
         };
         let doc = DeTable::parse(text).map_err(|e| {
             let span = e.span().unwrap_or(0..0);
+            let mut message = e.message().trim().to_string();
+            if message == "duplicate key" {
+                // Name it: the key written at the start of the error's line.
+                let line = text
+                    .get(span.start.min(text.len())..)
+                    .and_then(|rest| rest.lines().next())
+                    .unwrap_or("");
+                let key: String = line
+                    .trim_start()
+                    .chars()
+                    .take_while(|c| c.is_ascii_alphanumeric() || *c == '_' || *c == '-')
+                    .collect();
+                if !key.is_empty() {
+                    message = format!("duplicate key `{key}`: it is already defined above");
+                }
+            }
             src.error(
                 span,
                 None,
                 ScenarioErrorKind::Syntax,
-                format!("not valid TOML: {}", e.message().trim()),
+                format!("not valid TOML: {message}"),
             )
         })?;
         let name = src
