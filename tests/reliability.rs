@@ -1380,3 +1380,78 @@ fn toml_mistakes_in_a_spec_name_the_field_not_a_token() {
     let err = stderr(&furuta().arg("simulate").arg(&sc).output().unwrap());
     assert!(err.contains("duplicate key `hc`"), "{err}");
 }
+
+// ---- 15. Absurd but finite values are refused, naming the key ---------------------------
+
+#[test]
+fn absurd_but_finite_values_are_refused() {
+    let dir = temp_dir("absurd");
+    let cases: &[(&str, &str, &str, &str)] = &[
+        (
+            "u_max = 0.35",
+            "u_max = 0.35\nreference = [0.0, 0.0, 1e300, 0.0]",
+            "key `controller.reference`",
+            "within +-100",
+        ),
+        (
+            "initial_state = [0.0, 0.0, 0.0, 0.0]",
+            "initial_state = [0.0, 0.0, 0.0, -1e9]",
+            "key `initial_state`",
+            "within +-100",
+        ),
+        (
+            "pulse = { start = 10.0,",
+            "pulse = { start = 30.0,",
+            "key `disturbance.pulse.start`",
+            "not before the run ends (20 s)",
+        ),
+        (
+            "magnitude = 0.01 }",
+            "magnitude = 1e200 }",
+            "key `disturbance.pulse.magnitude`",
+            "must be within +-350 N m",
+        ),
+        (
+            "dt = 0.001 ",
+            "dt = 0.001\n[plant.params]\nb2 = -0.01\n",
+            "key `plant.params.b2`",
+            "must be >= 0",
+        ),
+    ];
+    for (k, (old, new, key, why)) in cases.iter().enumerate() {
+        let sc = edited_scenario(
+            &dir,
+            "6.4-disturbance.toml",
+            &format!("a{k}.toml"),
+            &[(old, new)],
+        );
+        let o = output_within(
+            furuta()
+                .arg("simulate")
+                .arg(&sc)
+                .arg("--out")
+                .arg(dir.join("o")),
+            30,
+        );
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "case {k}: {err}");
+        assert!(err.contains(key) && err.contains(why), "case {k}: {err}");
+    }
+    // A negative damping in a spec.
+    let text = spec_text(
+        "[\"theta\"]",
+        "b = { value = -0.1 }",
+        "m*theta_dot^2/2",
+        "cos(theta)",
+    ) + "[damping]\ntheta = \"b\"\n";
+    let path = dir.join("damping.toml");
+    std::fs::write(&path, &text).unwrap();
+    let err = stderr(&furuta().arg("codegen").arg(&path).output().unwrap());
+    assert!(
+        err.contains(&format!(
+            "{}:10:10: damping.theta: the damping coefficient is -0.1",
+            path.display()
+        )),
+        "{err}"
+    );
+}

@@ -461,6 +461,22 @@ pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation,
             }
         }
     }
+    // A negative damping coefficient creates energy: a sign mistake.
+    if mode == ParamMode::Folded {
+        for (d, loc) in damping.iter().zip(&spec.damping) {
+            if let (Some(d), Some(loc)) = (d, loc) {
+                if let Some(v) = g.as_const(*d).filter(|v| *v < 0.0) {
+                    errors.push(spec.error_at(
+                        loc,
+                        format!(
+                            "the damping coefficient is {v}: it must be >= 0 (a negative one \
+                             feeds energy into the motion)"
+                        ),
+                    ));
+                }
+            }
+        }
+    }
     if !errors.is_empty() {
         return Err(SpecErrors(errors));
     }

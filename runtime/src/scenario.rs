@@ -345,10 +345,15 @@ impl Scenario {
             &duration_span,
             || format!("must be finite and > 0, found {duration}"),
         )?;
-        let initial_state = top
-            .f64_array::<4>("initial_state")?
-            .map(|v| v.0)
-            .unwrap_or([0.0; 4]);
+        let initial_state = match top.f64_array::<4>("initial_state")? {
+            Some((v, span)) => {
+                top.check(plausible_state(&v), "initial_state", &span, || {
+                    format!("{v:?}: each value must be within +-{PLAUSIBLE_STATE} (rad, rad/s)")
+                })?;
+                v
+            }
+            None => [0.0; 4],
+        };
 
         // [controller]
         let mut c = top.required_table("controller")?;
@@ -422,12 +427,15 @@ impl Scenario {
                 ))
             }
         };
-        let reference = c.f64_array::<4>("reference")?.map(|v| v.0).unwrap_or([
-            0.0,
-            0.0,
-            std::f64::consts::PI,
-            0.0,
-        ]);
+        let reference = match c.f64_array::<4>("reference")? {
+            Some((v, span)) => {
+                c.check(plausible_state(&v), "reference", &span, || {
+                    format!("{v:?}: each value must be within +-{PLAUSIBLE_STATE} (rad, rad/s)")
+                })?;
+                v
+            }
+            None => [0.0, 0.0, std::f64::consts::PI, 0.0],
+        };
         let mut rk4_span = None;
         let rk4_substeps = match c.usize("rk4_substeps")? {
             None => None,
@@ -509,6 +517,11 @@ impl Scenario {
                 }
                 let (value, span) = pp.required_f64_dynamic(&name)?;
                 pp.check(value.is_finite(), &name, &span, || "must be finite".into())?;
+                // Every parameter of both models is a mass, a length, an inertia, a damping
+                // or gravity: a negative one (a damping that creates energy) is a mistake.
+                pp.check(value >= 0.0, &name, &span, || {
+                    format!("{value}: a physical parameter of the plant must be >= 0")
+                })?;
                 params.push(ParamOverride {
                     name,
                     value,
@@ -525,6 +538,9 @@ impl Scenario {
         if let Some(mut d) = top.table("disturbance")? {
             if let Some((v, span)) = d.f64("constant")? {
                 d.check(v.is_finite(), "constant", &span, || "must be finite".into())?;
+                d.check(v.abs() <= PLAUSIBLE_TORQUE, "constant", &span, || {
+                    format!("{v} N m: must be within +-{PLAUSIBLE_TORQUE} N m")
+                })?;
                 disturbance.constant = v;
             }
             if let Some(mut pulse) = d.table("pulse")? {
@@ -535,6 +551,11 @@ impl Scenario {
                     &start_span,
                     || format!("must be finite and >= 0, found {start}"),
                 )?;
+                // The run's duration (the pulse's own is read below).
+                let run_end = duration;
+                pulse.check(start < run_end, "start", &start_span, || {
+                    format!("the pulse starts at {start} s, not before the run ends ({run_end} s)")
+                })?;
                 let (duration, dur_span) = pulse.required_f64("duration")?;
                 pulse.check(
                     duration >= 0.0 && duration.is_finite(),
@@ -546,6 +567,12 @@ impl Scenario {
                 pulse.check(magnitude.is_finite(), "magnitude", &mag_span, || {
                     "must be finite".into()
                 })?;
+                pulse.check(
+                    magnitude.abs() <= PLAUSIBLE_TORQUE,
+                    "magnitude",
+                    &mag_span,
+                    || format!("{magnitude} N m: must be within +-{PLAUSIBLE_TORQUE} N m"),
+                )?;
                 pulse.finish()?;
                 disturbance.pulse = Some(Pulse {
                     start,
@@ -733,6 +760,17 @@ pub mod limits {
     /// RK4 steps along the prediction horizon, `hp * rk4_substeps`
     /// (`[limits] max_horizon_steps`).
     pub const MAX_HORIZON_STEPS: usize = 2_000;
+}
+
+/// The largest magnitude of an initial state or reference value (rad, rad/s): a pendulum a
+/// hundred radians (16 turns) from home, or spinning at 100 rad/s, is a typing mistake.
+pub const PLAUSIBLE_STATE: f64 = 100.0;
+
+/// The largest disturbance torque (N m), a thousand times the motor's 0.35 N m.
+pub const PLAUSIBLE_TORQUE: f64 = 350.0;
+
+fn plausible_state(v: &[f64; 4]) -> bool {
+    v.iter().all(|x| x.abs() <= PLAUSIBLE_STATE)
 }
 
 /// The sizes a scenario asks for, with where each was given.
