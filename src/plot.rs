@@ -41,9 +41,9 @@ pub struct Trace<'a> {
     pub log: &'a ClosedLoopLog,
 }
 
-/// Size of the states figure [px].
+/// Size of the states figure \[px\].
 pub const STATES_SIZE: (u32, u32) = (900, 1000);
-/// Size of the input figure [px].
+/// Size of the input figure \[px\].
 pub const INPUT_SIZE: (u32, u32) = (900, 600);
 
 const COLORS: [RGBColor; 4] = [

@@ -121,7 +121,7 @@ pub struct GateCounts {
 /// Tuning of the EKF. Variances are per sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EkfSettings<const NX: usize, const ND: usize> {
-    /// Sample time [s] (the controller's Ts).
+    /// Sample time \[s\] (the controller's Ts).
     pub ts: f64,
     /// RK4 substeps over one sample in the prediction (default 10: 5 ms steps at Ts = 50 ms).
     pub substeps: usize,

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 /// One controller sample of a closed-loop run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LogRow {
-    /// Time of the sample [s].
+    /// Time of the sample \[s\].
     pub t: f64,
     /// The plant's true state at `t`.
     pub x: [f64; 4],
@@ -27,7 +27,7 @@ pub struct LogRow {
     pub ok: bool,
     /// Solver iterations (SQP and QP as the controller counts them).
     pub iterations: u32,
-    /// Wall time of the controller's step [us].
+    /// Wall time of the controller's step \[us\].
     pub solve_us: f64,
     /// The largest |theta1_dot| of the plant over `[t, t + Ts]` at its integration steps (the
     /// plant can exceed a bound between samples where the controller does not look).
@@ -37,7 +37,7 @@ pub struct LogRow {
 /// A closed-loop run: the sample time and one row per sample.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ClosedLoopLog {
-    /// Controller sample time [s].
+    /// Controller sample time \[s\].
     pub ts: f64,
     /// The rows, in time order.
     pub rows: Vec<LogRow>,

@@ -69,15 +69,15 @@ pub struct MetricsContext {
 /// The summary of one run (see the module docs for the definitions).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Metrics {
-    /// Swing-up time [s].
+    /// Swing-up time \[s\].
     pub swing_up_time: Option<f64>,
-    /// Settling time [s].
+    /// Settling time \[s\].
     pub settling_time: Option<f64>,
-    /// Overshoot [rad].
+    /// Overshoot \[rad\].
     pub overshoot: Option<f64>,
-    /// Peak |e| from the disturbance's start on [rad].
+    /// Peak |e| from the disturbance's start on \[rad\].
     pub disturbance_peak: Option<f64>,
-    /// Time from the disturbance's start until |e| < 0.05 for good [s].
+    /// Time from the disturbance's start until |e| < 0.05 for good \[s\].
     pub recovery_time: Option<f64>,
     /// max |u| [N m].
     pub max_abs_u: f64,
@@ -93,13 +93,13 @@ pub struct Metrics {
     pub theta1_dot_violations: Violation,
     /// sum u^2 Ts.
     pub input_energy: f64,
-    /// Mean of theta0 - r0 over the last 2 s [rad].
+    /// Mean of theta0 - r0 over the last 2 s \[rad\].
     pub steady_state_theta0_error: f64,
-    /// RMS of e after settling [rad].
+    /// RMS of e after settling \[rad\].
     pub rms_after_settling: Option<f64>,
-    /// Median solve time [us].
+    /// Median solve time \[us\].
     pub solve_us_median: f64,
-    /// Max solve time [us].
+    /// Max solve time \[us\].
     pub solve_us_max: f64,
     /// Steps whose status was not ok.
     pub failed_steps: usize,

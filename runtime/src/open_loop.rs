@@ -122,7 +122,7 @@ impl InputTable {
 /// One output row of the open-loop simulation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OpenLoopRow {
-    /// Time [s].
+    /// Time \[s\].
     pub t: f64,
     /// The state at `t`.
     pub x: [f64; 4],

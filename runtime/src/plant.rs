@@ -48,7 +48,7 @@ pub enum PlantError {
 /// Plant settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlantSettings {
-    /// Largest RK4 step [s] (default 1 ms). A sample interval is split into
+    /// Largest RK4 step \[s\] (default 1 ms). A sample interval is split into
     /// `ceil(interval / dt)` equal steps.
     pub dt: f64,
 }
@@ -99,9 +99,9 @@ pub enum Disturbance<const ND: usize> {
     Constant([f64; ND]),
     /// A rectangular pulse: `magnitude` on `[start, start + duration)`, zero elsewhere.
     Pulse {
-        /// Start time [s].
+        /// Start time \[s\].
         start: f64,
-        /// Duration [s].
+        /// Duration \[s\].
         duration: f64,
         /// The value while on.
         magnitude: [f64; ND],
@@ -247,7 +247,7 @@ impl<const NX: usize> SensorNoise<NX> {
 /// One integration step's record, for open-loop output (`furuta plant`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlantSample<const NX: usize, const NU: usize, const ND: usize> {
-    /// Time at the end of the step [s].
+    /// Time at the end of the step \[s\].
     pub t: f64,
     /// The true state at `t`.
     pub x: [f64; NX],
@@ -318,7 +318,7 @@ where
         self.x
     }
 
-    /// Simulation time now [s].
+    /// Simulation time now \[s\].
     pub fn time(&self) -> f64 {
         self.t
     }

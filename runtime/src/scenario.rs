@@ -166,11 +166,11 @@ pub enum ModelKind {
 /// Controller settings of a scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ControllerConfig {
-    /// Sample time Ts [s].
+    /// Sample time Ts \[s\].
     pub ts: f64,
-    /// Prediction horizon Hp [samples].
+    /// Prediction horizon Hp \[samples\].
     pub hp: usize,
-    /// Control horizon Hc [samples] (`1 <= hc <= hp`); the input is held after Hc.
+    /// Control horizon Hc \[samples\] (`1 <= hc <= hp`); the input is held after Hc.
     pub hc: usize,
     /// diag(Q) on `x - r`.
     pub q: [f64; 4],
@@ -212,7 +212,7 @@ pub struct ParamOverride {
 pub struct PlantConfig {
     /// Which model simulates the plant.
     pub model: ModelKind,
-    /// RK4 step [s].
+    /// RK4 step \[s\].
     pub dt: f64,
     /// Parameter overrides (in file order).
     pub params: Vec<ParamOverride>,
@@ -221,9 +221,9 @@ pub struct PlantConfig {
 /// A rectangular disturbance pulse on the pendulum.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pulse {
-    /// Start [s].
+    /// Start \[s\].
     pub start: f64,
-    /// Duration [s].
+    /// Duration \[s\].
     pub duration: f64,
     /// Torque [N m].
     pub magnitude: f64,
@@ -269,7 +269,7 @@ pub struct Scenario {
     pub name: String,
     /// Free text.
     pub description: String,
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub duration: f64,
     /// Initial plant state.
     pub initial_state: [f64; 4],

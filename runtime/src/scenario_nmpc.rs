@@ -91,7 +91,7 @@ pub fn status_word(r: &StepReport<1>) -> String {
     }
 }
 
-/// Time constant [s] of the first-order filter between the EKF's disturbance estimate and the
+/// Time constant \[s\] of the first-order filter between the EKF's disturbance estimate and the
 /// NMPC. The NMPC holds the disturbance it is given constant over its horizon; given the raw
 /// estimate of a 0.1 s pulse it keeps pushing after the pulse has ended (measured on 6.4: peak
 /// deviation 0.39 rad, against 0.17 with the EKF off). Filtered, a constant torque still comes
