@@ -1,6 +1,11 @@
 //! The condensed QP and the sparse QP solve the same problem: the same Gauss-Newton step
 //! (states, moves, slacks) and the same KKT residual (which uses the multipliers the condensed
 //! form recovers by its adjoint recursion), with and without bounds and move blocking.
+//!
+//! The reference is always Clarabel on the sparse QP (`condensed_box` off: with it on, a QP
+//! without soft bounds goes to the active-set solver whatever the form, and the test would
+//! compare that solver with itself). It is compared with the default condensed solver (the
+//! active-set method where there are no soft bounds) and with Clarabel on the condensed QP.
 
 #![allow(clippy::needless_range_loop)]
 
@@ -11,10 +16,15 @@ use runtime::{
     Bounds, OcpDefinition, QpForm, QpSettings, Softening, SqpSettings, SqpSolver, StateBound,
 };
 
-fn solver(def: &OcpDefinition<4, 1>, form: QpForm) -> SqpSolver<common::ControllerModel, 4, 1, 1> {
+fn solver(
+    def: &OcpDefinition<4, 1>,
+    form: QpForm,
+    condensed_box: bool,
+) -> SqpSolver<common::ControllerModel, 4, 1, 1> {
     let settings = SqpSettings {
         qp: QpSettings {
             form,
+            condensed_box,
             ..QpSettings::default()
         },
         ..SqpSettings::default()
@@ -57,6 +67,7 @@ fn definitions() -> Vec<OcpDefinition<4, 1>> {
 #[test]
 fn condensed_and_sparse_give_the_same_step() {
     let mut rng = Rng(42);
+    let (mut compared, mut usable) = (0, 0);
     for def in definitions() {
         for _ in 0..6 {
             let x0 = [
@@ -67,43 +78,53 @@ fn condensed_and_sparse_give_the_same_step() {
             ];
             let u0 = rng.uniform(-0.1, 0.1);
             let x_hat: [f64; 4] = core::array::from_fn(|k| x0[k] + rng.uniform(-0.05, 0.05));
-            let mut sparse = solver(&def, QpForm::Sparse);
-            let mut cond = solver(&def, QpForm::Condensed);
-            for s in [&mut sparse, &mut cond] {
-                s.set_previous_input(&[0.01]);
-                s.initialise(&x0, &[u0]);
-            }
-            let (rs, rc) = (sparse.feedback(&x_hat), cond.feedback(&x_hat));
-            assert_eq!(rs.status, rc.status, "{def:?}");
-            if !rs.status.is_usable() {
-                continue;
-            }
-            let scale = 1.0 + rs.kkt_residual.abs();
-            assert!(
-                (rs.kkt_residual - rc.kkt_residual).abs() < 1e-6 * scale,
-                "KKT {} vs {}",
-                rs.kkt_residual,
-                rc.kkt_residual
-            );
-            for (a, b) in sparse.moves().iter().zip(cond.moves()) {
+            for condensed_box in [true, false] {
+                let mut sparse = solver(&def, QpForm::Sparse, false);
+                let mut cond = solver(&def, QpForm::Condensed, condensed_box);
+                for s in [&mut sparse, &mut cond] {
+                    s.set_previous_input(&[0.01]);
+                    s.initialise(&x0, &[u0]);
+                }
+                let (rs, rc) = (sparse.feedback(&x_hat), cond.feedback(&x_hat));
+                compared += 1;
+                assert_eq!(rs.status, rc.status, "{def:?}");
+                if !rs.status.is_usable() {
+                    continue;
+                }
+                usable += 1;
+                let scale = 1.0 + rs.kkt_residual.abs();
                 assert!(
-                    (a[0] - b[0]).abs() < 1e-6,
-                    "moves {:?} vs {:?}",
-                    sparse.moves(),
-                    cond.moves()
+                    (rs.kkt_residual - rc.kkt_residual).abs() < 1e-6 * scale,
+                    "KKT {} vs {}",
+                    rs.kkt_residual,
+                    rc.kkt_residual
                 );
-            }
-            for (a, b) in sparse.states().iter().zip(cond.states()) {
-                for k in 0..4 {
+                for (a, b) in sparse.moves().iter().zip(cond.moves()) {
                     assert!(
-                        (a[k] - b[k]).abs() < 1e-5 * (1.0 + a[k].abs()),
-                        "states differ"
+                        (a[0] - b[0]).abs() < 1e-6,
+                        "moves {:?} vs {:?}",
+                        sparse.moves(),
+                        cond.moves()
                     );
                 }
-            }
-            for (a, b) in sparse.slacks().iter().zip(cond.slacks()) {
-                assert!((a - b).abs() < 1e-6);
+                for (a, b) in sparse.states().iter().zip(cond.states()) {
+                    for k in 0..4 {
+                        assert!(
+                            (a[k] - b[k]).abs() < 1e-5 * (1.0 + a[k].abs()),
+                            "states differ"
+                        );
+                    }
+                }
+                for (a, b) in sparse.slacks().iter().zip(cond.slacks()) {
+                    assert!((a - b).abs() < 1e-6);
+                }
             }
         }
     }
+    assert_eq!(compared, 4 * 6 * 2);
+    eprintln!("{usable} of {compared} steps usable and compared");
+    assert!(
+        usable >= 40,
+        "only {usable} of {compared} steps were usable"
+    );
 }
