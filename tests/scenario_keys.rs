@@ -119,6 +119,10 @@ fn keys_without_a_shipped_scenario_change_the_closed_loop_as_they_say() {
         max_du(&base_u) > 0.1,
         "the weight reading moves u much faster"
     );
+    assert!(
+        !hb.upright_between(5.0, 12.0),
+        "no swing-up at 0.01 N m per sample"
+    );
 
     // A hard theta1_dot bound that binds: 10 rad/s, below the 13 rad/s of the free swing.
     let bound = (
@@ -189,7 +193,11 @@ fn keys_without_a_shipped_scenario_change_the_closed_loop_as_they_say() {
         "{converged} of {}",
         sqp.rows.len()
     );
-    assert!(!base.statuses().iter().any(|s| s == "converged") || converged > 0);
+    let base_converged = base.statuses().iter().filter(|s| *s == "converged").count();
+    assert!(
+        base_converged * 10 < base.rows.len(),
+        "RTI does not iterate to convergence"
+    );
 
     // A heavier pendulum in the plant only: the controller (nominal model) still swings it
     // up, along another trajectory.
