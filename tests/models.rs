@@ -122,10 +122,20 @@ fn full_model_reduces_to_the_simplified_one() {
         assert_close(&[f.energy(&x)], &[s.energy(&x)], 1e-12, "reduced energy");
     }
     // With the real (tiny) axial inertias the two differ, but only a little.
+    // At this state the accelerations differ by about 1.5e-4 and 1.8e-4 relative (J1xx and
+    // J2xx are 1e-7 against inertias of 1e-4 to 5e-4): more than 1e-5, less than 3e-4.
     let x = [0.0, 5.0, 1.0, 0.0];
     let a = furuta_full::dynamics(&x, &[0.0], &[0.0]);
     let b = furuta_simplified::dynamics(&x, &[0.0], &[0.0]);
-    assert!(a != b && (a[1] - b[1]).abs() < 1e-2 * b[1].abs().max(1.0));
+    for i in [1, 3] {
+        let rel = ((a[i] - b[i]) / b[i]).abs();
+        assert!(
+            rel > 1e-5 && rel < 3e-4,
+            "xdot[{i}]: {} vs {}: {rel:e}",
+            a[i],
+            b[i]
+        );
+    }
 }
 
 fn rk4<M: Model<4, 1, 1>>(m: &M, x: [f64; 4], h: f64) -> [f64; 4] {
@@ -217,6 +227,24 @@ fn central_columns<const N: usize>(
         .collect()
 }
 
+/// Element-wise: `|a_i - b_i| <= tol * max(|b_i|, floor)` for every entry, so that small
+/// entries are checked too (a norm-wise check lets them be off by `tol * ||b||`). `floor` is
+/// the size below which an entry is compared absolutely: the central differences' own
+/// rounding (about 1e-10 of the function's size) is not a relative error of a tiny entry.
+fn assert_close_each(a: &[f64], b: &[f64], tol: f64, floor: f64, what: &str) {
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(
+            (x - y).abs() <= tol * y.abs().max(floor),
+            "{what}: entry {i}: {x} vs {y} ({a:?} vs {b:?})"
+        );
+    }
+}
+
+/// Relative tolerance of each Jacobian entry against central differences, and the floor
+/// (relative to the size of `xdot`) below which entries are compared absolutely.
+const TOL: f64 = 1e-6;
+const FLOOR: f64 = 1e-3;
+
 fn check_jacobians<const NX: usize>(
     name: &str,
     model: &impl Model<NX, 1, 1>,
@@ -233,28 +261,32 @@ fn check_jacobians<const NX: usize>(
             1e-14,
             "xdot of jacobians()",
         );
+        let floor = FLOOR * inf_norm(&j.xdot).max(1.0);
         let cols = central_columns(x, |x| model.dynamics(&x, &u, &d).to_vec());
         for (c, col) in cols.iter().enumerate() {
             let exact: Vec<f64> = (0..NX).map(|i| j.dfdx[i][c]).collect();
-            assert_close(
+            assert_close_each(
                 &exact,
                 col,
-                1e-6,
+                TOL,
+                floor,
                 &format!("{name} dfdx column {c} at {x:?}"),
             );
         }
         let du = central_columns(u, |u| model.dynamics(&x, &u, &d).to_vec());
-        assert_close(
+        assert_close_each(
             &j.dfdu.iter().map(|r| r[0]).collect::<Vec<_>>(),
             &du[0],
-            1e-6,
+            TOL,
+            floor,
             &format!("{name} dfdu"),
         );
         let dd = central_columns(d, |d| model.dynamics(&x, &u, &d).to_vec());
-        assert_close(
+        assert_close_each(
             &j.dfdd.iter().map(|r| r[0]).collect::<Vec<_>>(),
             &dd[0],
-            1e-6,
+            TOL,
+            floor,
             &format!("{name} dfdd"),
         );
     }
