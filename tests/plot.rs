@@ -174,3 +174,119 @@ fn run_plots_are_written_whole() {
         println!("plots kept in {}", dir.display());
     }
 }
+
+/// The `<text>` elements of an SVG: (x, y, content).
+fn svg_texts(svg: &str) -> Vec<(f64, f64, String)> {
+    let mut out = Vec::new();
+    for part in svg.split("<text").skip(1) {
+        let attr = |name: &str| -> f64 {
+            let key = format!(" {name}=\"");
+            let i = part.find(&key).unwrap() + key.len();
+            part[i..i + part[i..].find('"').unwrap()].parse().unwrap()
+        };
+        let body = &part[part.find('>').unwrap() + 1..part.find("</text>").unwrap()];
+        out.push((attr("x"), attr("y"), body.trim().to_string()));
+    }
+    out
+}
+
+/// The `<polyline>` elements of an SVG: (stroke colour, stroke width, points).
+fn svg_polylines(svg: &str) -> Vec<(String, String, Vec<(f64, f64)>)> {
+    let mut out = Vec::new();
+    for part in svg.split("<polyline").skip(1) {
+        let attr = |name: &str| -> String {
+            let key = format!(" {name}=\"");
+            let i = part.find(&key).unwrap() + key.len();
+            part[i..i + part[i..].find('"').unwrap()].to_string()
+        };
+        let points = attr("points")
+            .split_whitespace()
+            .map(|p| {
+                let (x, y) = p.split_once(',').unwrap();
+                (x.parse().unwrap(), y.parse().unwrap())
+            })
+            .collect();
+        out.push((attr("stroke"), attr("stroke-width"), points));
+    }
+    out
+}
+
+#[test]
+fn the_legend_names_the_trace_that_is_plotted_at_its_values() {
+    // Two runs with constant, different inputs: Q2 at +0.1 N m, Q3 at -0.2 N m.
+    let with_u = |q: f64, u: f64| {
+        let mut l = log(q);
+        for r in &mut l.rows {
+            r.u = u;
+        }
+        l
+    };
+    let (a, b) = (with_u(1.0, 0.1), with_u(3.0, -0.2));
+    let traces = [
+        Trace {
+            label: "Q2",
+            log: &a,
+        },
+        Trace {
+            label: "Q3",
+            log: &b,
+        },
+    ];
+    // A title that names neither trace: the labels found below are the legend's.
+    let svg = String::from_utf8(
+        input_figure(&traces, Some(0.35), false, "comparison", Format::Svg).unwrap(),
+    )
+    .unwrap();
+    let texts = svg_texts(&svg);
+    let lines = svg_polylines(&svg);
+    // The tau1 panel's value axis: its first two tick labels, in document order.
+    let ticks: Vec<(f64, f64)> = texts
+        .iter()
+        .filter_map(|(_, y, t)| t.parse::<f64>().ok().map(|v| (v, *y)))
+        .take(2)
+        .collect();
+    let ((v0, y0), (v1, y1)) = (ticks[0], ticks[1]);
+    assert!(v0 != v1 && y0 != y1, "{ticks:?}");
+    let pixel_of = |v: f64| y0 + (v - v0) * (y1 - y0) / (v1 - v0);
+    for (label, value) in [("Q2", 0.1), ("Q3", -0.2)] {
+        let &(lx, ly, _) = texts
+            .iter()
+            .find(|(_, _, t)| t == label)
+            .unwrap_or_else(|| panic!("no legend entry {label}"));
+        // The legend's sample line: short, horizontal, just left of the text, level with the
+        // text's middle (the text's y is its top; the entries are 16 px apart).
+        let (colour, width, _) = lines
+            .iter()
+            .filter(|(_, _, p)| {
+                p.len() == 2
+                    && p[0].1 == p[1].1
+                    && (p[1].0 - p[0].0) < 40.0
+                    && (lx - p[1].0).abs() < 12.0
+            })
+            .min_by(|a, b| {
+                let d = |p: &[(f64, f64)]| (p[0].1 - (ly + 5.0)).abs();
+                d(&a.2).total_cmp(&d(&b.2))
+            })
+            .filter(|(_, _, p)| (p[0].1 - (ly + 5.0)).abs() < 6.0)
+            .unwrap_or_else(|| panic!("no legend line next to {label}"));
+        // The data drawn in that colour and width: many points, all at the value's pixel row.
+        let data = lines
+            .iter()
+            .find(|(c, w, p)| c == colour && w == width && p.len() > 100)
+            .unwrap_or_else(|| {
+                let all: Vec<_> = lines
+                    .iter()
+                    .filter(|(_, w, _)| w != "1")
+                    .map(|(c, w, p)| (c, w, p.len(), p.first()))
+                    .collect();
+                panic!("no data line in the colour of {label} ({colour}, {width}): {all:?}")
+            });
+        let want = pixel_of(value);
+        for &(_, y) in &data.2 {
+            assert!(
+                (y - want).abs() <= 1.5,
+                "{label}: plotted at pixel row {y}, its value {value} is at {want}"
+            );
+        }
+    }
+}
