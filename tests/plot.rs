@@ -190,8 +190,11 @@ fn svg_texts(svg: &str) -> Vec<(f64, f64, String)> {
     out
 }
 
-/// The `<polyline>` elements of an SVG: (stroke colour, stroke width, points).
-fn svg_polylines(svg: &str) -> Vec<(String, String, Vec<(f64, f64)>)> {
+/// A `<polyline>`: stroke colour, stroke width, points.
+type Polyline = (String, String, Vec<(f64, f64)>);
+
+/// The `<polyline>` elements of an SVG.
+fn svg_polylines(svg: &str) -> Vec<Polyline> {
     let mut out = Vec::new();
     for part in svg.split("<polyline").skip(1) {
         let attr = |name: &str| -> String {
