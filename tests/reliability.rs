@@ -1455,3 +1455,128 @@ fn absurd_but_finite_values_are_refused() {
         "{err}"
     );
 }
+
+// ---- 16. run-all's pulse search, --seed-settings and the -seed rows, exercised ------------
+
+/// The value of `column` in the row of `name` of a markdown metrics table.
+fn table_value(table: &str, name: &str, column: &str) -> String {
+    let header: Vec<&str> = table
+        .lines()
+        .find(|l| l.starts_with("| scenario |"))
+        .unwrap()
+        .split('|')
+        .map(str::trim)
+        .collect();
+    let i = header.iter().position(|h| h.starts_with(column)).unwrap();
+    let row: Vec<&str> = table
+        .lines()
+        .find(|l| l.starts_with(&format!("| {name} |")))
+        .unwrap_or_else(|| panic!("no row {name} in\n{table}"))
+        .split('|')
+        .map(str::trim)
+        .collect();
+    row[i].to_string()
+}
+
+#[test]
+fn the_largest_rejected_pulse_is_rejected_and_the_next_is_not() {
+    let dir = temp_dir("pulse-search");
+    let scenarios = dir.join("scenarios");
+    std::fs::create_dir_all(&scenarios).unwrap();
+    // The search runs to 4 s after the pulse: so does this scenario.
+    let edits = [("duration = 20.0", "duration = 14.1")];
+    edited_scenario(&scenarios, "6.4-disturbance.toml", "p.toml", &edits);
+    let out = dir.join("results");
+    let o = output_within(
+        furuta()
+            .arg("run-all")
+            .arg("--scenarios")
+            .arg(&scenarios)
+            .arg("--out")
+            .arg(&out),
+        300,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    // Both rows, the working settings swinging up and the seed's not.
+    assert!(table_value(&summary, "p", "swing-up")
+        .parse::<f64>()
+        .is_ok());
+    assert_eq!(table_value(&summary, "p-seed", "swing-up"), "never");
+    let section = &summary[summary.find("## Largest rejected pulse").unwrap()..];
+    let number_after = |after: &str| -> String {
+        let i = section.find(after).unwrap() + after.len();
+        section[i..].split_whitespace().next().unwrap().to_string()
+    };
+    let (lo, hi) = (number_after("up to "), number_after("N m; "));
+    let (lo_v, hi_v): (f64, f64) = (lo.parse().unwrap(), hi.parse().unwrap());
+    assert!(lo_v > 0.01 && lo_v < hi_v && hi_v < 2.0 * lo_v, "{section}");
+    // Rerun the scenario with each magnitude: LO recovers within 2 s, HI does not.
+    for (magnitude, recovers) in [(&lo, true), (&hi, false)] {
+        let name = if recovers { "lo" } else { "hi" };
+        let sc = edited_scenario(
+            &dir,
+            "6.4-disturbance.toml",
+            &format!("{name}.toml"),
+            &[
+                edits[0],
+                ("magnitude = 0.01 }", &format!("magnitude = {magnitude} }}")),
+            ],
+        );
+        let o = furuta()
+            .arg("simulate")
+            .arg(&sc)
+            .arg("--out")
+            .arg(dir.join("check"))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        let table = String::from_utf8_lossy(&o.stdout).into_owned();
+        let recovery = table_value(&table, name, "recovery");
+        let failed: u32 = table_value(&table, name, "failed steps").parse().unwrap();
+        let ok = recovery.parse::<f64>().is_ok_and(|r| r <= 2.0) && failed == 0;
+        assert_eq!(
+            ok, recovers,
+            "{magnitude} N m: recovery {recovery}, failed {failed}"
+        );
+    }
+}
+
+#[test]
+fn simulate_with_seed_settings_runs_the_seeds_controller() {
+    let dir = temp_dir("seed-settings");
+    let sc = edited_scenario(
+        &dir,
+        "6.3-q3.toml",
+        "q.toml",
+        &[("duration = 20.0", "duration = 6.0")],
+    );
+    let run = |seed: bool| {
+        let mut cmd = furuta();
+        cmd.arg("simulate")
+            .arg(&sc)
+            .arg("--out")
+            .arg(dir.join("out"));
+        if seed {
+            cmd.arg("--seed-settings");
+        }
+        let o = cmd.output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let (working, seed) = (run(false), run(true));
+    assert!(table_value(&working, "q", "swing-up")
+        .parse::<f64>()
+        .is_ok());
+    assert!(
+        seed.contains("| q-seed |"),
+        "the seed run is named so: {seed}"
+    );
+    assert_eq!(table_value(&seed, "q-seed", "swing-up"), "never");
+    let csv = std::fs::read_to_string(dir.join("out").join("q-seed.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 120);
+    assert!(
+        dir.join("out").join("q.csv").exists(),
+        "the working run's files stay"
+    );
+}
