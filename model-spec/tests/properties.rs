@@ -2,12 +2,16 @@
 //! here (no hash-consing, no simplification): differentiation against central finite
 //! differences, simplification and CSE preserving the value, and printing/parsing round trips.
 
+use model_spec::cse::{schedule, Schedule};
 use model_spec::diff::diff;
 use model_spec::eval::eval;
+use model_spec::eval::eval_node;
+use model_spec::graph::Node;
 use model_spec::graph::{ExprId, Graph};
 use model_spec::parse::{parse_expr, print};
-use model_spec::simplify::{simplify_all, Limits};
+use model_spec::simplify::{factor_sums, simplify_all, Limits};
 use proptest::prelude::*;
+use std::collections::HashMap;
 
 #[derive(Clone, Debug)]
 enum Tree {
@@ -27,6 +31,12 @@ enum Tree {
     SafeSqrt(Box<Tree>),
     /// ln(1 + a^2)
     SafeLn(Box<Tree>),
+    /// tan(a / (2 + a^2)): the argument stays within +-0.36, far from the poles.
+    SafeTan(Box<Tree>),
+    /// exp(sin(a)): bounded.
+    ExpSin(Box<Tree>),
+    /// (1 + a^2)^(-n), n = 1..3: a negative power.
+    InvPow(Box<Tree>, u8),
 }
 
 impl Tree {
@@ -45,6 +55,12 @@ impl Tree {
             Tree::Cos(a) => a.value(x, y).cos(),
             Tree::SafeSqrt(a) => (1.0 + a.value(x, y).powi(2)).sqrt(),
             Tree::SafeLn(a) => (1.0 + a.value(x, y).powi(2)).ln(),
+            Tree::SafeTan(a) => {
+                let v = a.value(x, y);
+                (v / (2.0 + v * v)).tan()
+            }
+            Tree::ExpSin(a) => a.value(x, y).sin().exp(),
+            Tree::InvPow(a, n) => (1.0 + a.value(x, y).powi(2)).powi(-(*n as i32)),
         }
     }
 
@@ -64,6 +80,9 @@ impl Tree {
             Tree::Cos(a) => format!("cos({})", a.text()),
             Tree::SafeSqrt(a) => format!("sqrt(1 + ({})^2)", a.text()),
             Tree::SafeLn(a) => format!("ln(1 + ({})^2)", a.text()),
+            Tree::SafeTan(a) => format!("tan(({}) / (2 + ({})^2))", a.text(), a.text()),
+            Tree::ExpSin(a) => format!("exp(sin({}))", a.text()),
+            Tree::InvPow(a, n) => format!("((1 + ({})^2)^(-{n}))", a.text()),
         }
     }
 
@@ -120,6 +139,26 @@ impl Tree {
                 };
                 g.func(f, s)
             }
+            Tree::SafeTan(a) => {
+                let a = a.build(g);
+                let a2 = g.powi(a, 2);
+                let two = g.constant(2.0);
+                let den = g.add(two, a2);
+                let q = g.div(a, den);
+                g.func(model_spec::graph::Func::Tan, q)
+            }
+            Tree::ExpSin(a) => {
+                let a = a.build(g);
+                let s = g.sin(a);
+                g.func(model_spec::graph::Func::Exp, s)
+            }
+            Tree::InvPow(a, n) => {
+                let a = a.build(g);
+                let a2 = g.powi(a, 2);
+                let one = g.one();
+                let b = g.add(one, a2);
+                g.powi(b, -(*n as i32))
+            }
         }
     }
 }
@@ -129,6 +168,9 @@ fn tree() -> impl Strategy<Value = Tree> {
         Just(Tree::X),
         Just(Tree::Y),
         (-3.0f64..3.0).prop_map(|v| Tree::Num((v * 8.0).round() / 8.0)),
+        // Constants that are not dyadic fractions (0.1, 1/3, ...): rounding in every fold.
+        (-3.0f64..3.0).prop_map(Tree::Num),
+        prop_oneof![Just(0.1), Just(1.0 / 3.0), Just(0.7), Just(-2.2)].prop_map(Tree::Num),
     ];
     leaf.prop_recursive(5, 40, 2, |inner| {
         prop_oneof![
@@ -141,7 +183,10 @@ fn tree() -> impl Strategy<Value = Tree> {
             inner.clone().prop_map(|a| Tree::Sin(a.into())),
             inner.clone().prop_map(|a| Tree::Cos(a.into())),
             inner.clone().prop_map(|a| Tree::SafeSqrt(a.into())),
-            inner.prop_map(|a| Tree::SafeLn(a.into())),
+            inner.clone().prop_map(|a| Tree::SafeLn(a.into())),
+            inner.clone().prop_map(|a| Tree::SafeTan(a.into())),
+            inner.clone().prop_map(|a| Tree::ExpSin(a.into())),
+            (inner, 1u8..4).prop_map(|(a, n)| Tree::InvPow(a.into(), n)),
         ]
     })
 }
@@ -207,6 +252,84 @@ proptest! {
         let printed = print(&g, built);
         let again = parse_expr(&mut g, &printed).unwrap();
         prop_assert_eq!(again, built, "{}", printed);
+    }
+
+    #[test]
+    fn factoring_sums_never_changes_values(t in tree(), u in tree(), x in -2.0f64..2.0, y in -2.0f64..2.0) {
+        let mut g = Graph::new();
+        // A sum with a common factor, so factor_common has something to pull out.
+        let (a, b) = (t.build(&mut g), u.build(&mut g));
+        let ab = g.mul(a, b);
+        let sa = g.sin(a);
+        let a_sa = g.mul(a, sa);
+        let e = g.add(ab, a_sa);
+        let want = eval(&g, &[e, a, b], &at(&g, x, y));
+        prop_assume!(want.iter().all(|v| v.is_finite() && v.abs() < 1e6));
+        let f = factor_sums(&mut g, &[e, a, b]);
+        let got = eval(&g, &f, &at(&g, x, y));
+        for (w, v) in want.iter().zip(&got) {
+            prop_assert!(close(*v, *w, 1e-9), "{} -> {}: {v} vs {w}", print(&g, e), print(&g, f[0]));
+        }
+    }
+
+    #[test]
+    fn the_cse_schedule_computes_the_outputs(t in tree(), u in tree(), x in -2.0f64..2.0, y in -2.0f64..2.0) {
+        // Evaluate the schedule as the emitted code runs: the `let`s in order, each from the
+        // names bound before it and its inlined subexpressions; then the outputs by name.
+        let mut g = Graph::new();
+        let (a, b) = (t.build(&mut g), u.build(&mut g));
+        let ab = g.mul(a, b);
+        let s = g.add(ab, a);
+        let roots = [s, ab, a, b];
+        let env = at(&g, x, y);
+        let want = eval(&g, &roots, &env);
+        prop_assume!(want.iter().all(|v| v.is_finite() && v.abs() < 1e6));
+        let plan = schedule(&g, &roots);
+        let mut bound: HashMap<ExprId, f64> = HashMap::new();
+        fn inline(
+            g: &Graph,
+            plan: &Schedule,
+            bound: &HashMap<ExprId, f64>,
+            env: &[f64],
+            n: ExprId,
+            top: bool,
+        ) -> Result<f64, String> {
+            if !top && plan.is_named(n) && !matches!(g.node(n), Node::Sym(_)) {
+                return bound
+                    .get(&n)
+                    .copied()
+                    .ok_or_else(|| format!("{:?} used before its let", plan.name(n)));
+            }
+            let mut kids = HashMap::new();
+            let mut err = None;
+            g.node(n).for_each_child(|c| match inline(g, plan, bound, env, c, false) {
+                Ok(v) => {
+                    kids.insert(c, v);
+                }
+                Err(e) => err = Some(e),
+            });
+            if let Some(e) = err {
+                return Err(e);
+            }
+            Ok(eval_node(g, g.node(n), env, |c| kids[&c]))
+        }
+        let mut names = std::collections::HashSet::new();
+        for &n in &plan.bound {
+            let v = inline(&g, &plan, &bound, &env, n, true);
+            prop_assert!(v.is_ok(), "{}", v.unwrap_err());
+            bound.insert(n, v.unwrap());
+            prop_assert!(names.insert(plan.name(n).unwrap().to_string()), "a name bound twice");
+        }
+        for (r, w) in roots.iter().zip(&want) {
+            let v = inline(&g, &plan, &bound, &env, *r, false).unwrap();
+            prop_assert!(close(v, *w, 1e-12), "{}: {v} vs {w}", print(&g, *r));
+        }
+        // Every shared node and every output is named.
+        for n in g.reachable(&roots) {
+            if plan.uses[n.index()] >= 2 && !matches!(g.node(n), Node::Const(_)) {
+                prop_assert!(plan.is_named(n), "shared {} not bound", print(&g, n));
+            }
+        }
     }
 
     #[test]
