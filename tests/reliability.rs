@@ -1400,12 +1400,6 @@ fn absurd_but_finite_values_are_refused() {
             "within +-100",
         ),
         (
-            "pulse = { start = 10.0,",
-            "pulse = { start = 30.0,",
-            "key `disturbance.pulse.start`",
-            "not before the run ends (20 s)",
-        ),
-        (
             "magnitude = 0.01 }",
             "magnitude = 1e200 }",
             "key `disturbance.pulse.magnitude`",
@@ -1437,6 +1431,27 @@ fn absurd_but_finite_values_are_refused() {
         assert_eq!(o.status.code(), Some(1), "case {k}: {err}");
         assert!(err.contains(key) && err.contains(why), "case {k}: {err}");
     }
+    // A pulse after the end is legal (a shortened copy keeps its pulse) but said.
+    let sc = edited_scenario(
+        &dir,
+        "6.4-disturbance.toml",
+        "late-pulse.toml",
+        &[("duration = 20.0", "duration = 2.0")],
+    );
+    let o = output_within(
+        furuta()
+            .arg("simulate")
+            .arg(&sc)
+            .arg("--out")
+            .arg(dir.join("o")),
+        30,
+    );
+    let err = stderr(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("late-pulse.toml: warning: key `disturbance.pulse.start`: the pulse starts at 10 s, after the run ends (2 s)"),
+        "{err}"
+    );
     // A negative damping in a spec.
     let text = spec_text(
         "[\"theta\"]",

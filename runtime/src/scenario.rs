@@ -551,11 +551,6 @@ impl Scenario {
                     &start_span,
                     || format!("must be finite and >= 0, found {start}"),
                 )?;
-                // The run's duration (the pulse's own is read below).
-                let run_end = duration;
-                pulse.check(start < run_end, "start", &start_span, || {
-                    format!("the pulse starts at {start} s, not before the run ends ({run_end} s)")
-                })?;
                 let (duration, dur_span) = pulse.required_f64("duration")?;
                 pulse.check(
                     duration >= 0.0 && duration.is_finite(),

@@ -62,6 +62,22 @@ fn limits(s: &Scenario) -> Limits {
     metrics_context(s).bounds
 }
 
+/// What is legal in a scenario but probably not meant, said on stderr before it runs: a
+/// pulse that starts after the run ends (a shortened copy of a scenario keeps its pulse).
+pub fn warn_about(s: &Scenario) {
+    if let Some(p) = s.disturbance.pulse {
+        if p.start >= s.duration {
+            eprintln!(
+                "{}: warning: key `disturbance.pulse.start`: the pulse starts at {} s, after \
+                 the run ends ({} s): it never acts",
+                s.file.display(),
+                p.start,
+                s.duration
+            );
+        }
+    }
+}
+
 /// `furuta simulate SCENARIO [--out DIR] [--seed-settings]`.
 pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
     let scenario = match Scenario::load(path) {
@@ -76,6 +92,7 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
         eprintln!("{e}");
         return 1;
     }
+    warn_about(&scenario);
     let r = match simulate_scenario(&scenario, true) {
         Ok(r) => r,
         Err(e) => {
@@ -193,6 +210,7 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
         .iter()
         .map(|f| Scenario::load(f).map_err(|e| e.to_string()))
         .collect::<Result<Vec<_>, _>>()?;
+    loaded.iter().for_each(warn_about);
     let started = Instant::now();
     let staging = Staging::begin(out)?;
     let total = loaded.len() * 2;
@@ -291,6 +309,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(
             return 1;
         }
     };
+    warn_about(&scenario);
     let mut controller = match ScenarioNmpc::new(&scenario) {
         Ok(c) => c,
         Err(e) => {
