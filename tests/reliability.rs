@@ -1595,3 +1595,40 @@ fn simulate_with_seed_settings_runs_the_seeds_controller() {
         "the working run's files stay"
     );
 }
+
+#[test]
+fn a_write_error_names_the_path_once() {
+    let dir = temp_dir("write-error");
+    // A path under a file: every write fails with "Not a directory".
+    let blocker = dir.join("file");
+    std::fs::write(&blocker, "x").unwrap();
+    let bad = blocker.join("model.rs");
+    let o = furuta().arg("codegen").arg(builtin_spec()).arg("--out").arg(&bad).output().unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(err.matches(&bad.display().to_string()).count(), 1, "{err}");
+    let input = dir.join("in.csv");
+    std::fs::write(&input, "t,tau1,tau2\n0,0,0\n").unwrap();
+    let bad = blocker.join("plant.csv");
+    let o = furuta()
+        .args(["plant", "--x0", "0,0,0.1,0", "--duration", "0.01", "--input"])
+        .arg(&input)
+        .arg("--out")
+        .arg(&bad)
+        .output()
+        .unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(err.matches(&bad.display().to_string()).count(), 1, "{err}");
+    let out = blocker.join("results");
+    let o = furuta()
+        .arg("simulate")
+        .arg(scenario("6.4-disturbance.toml"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(err.matches(&out.display().to_string()).count(), 1, "{err}");
+}

@@ -165,7 +165,8 @@ fn codegen(spec: &Path, out: Option<&Path>, no_std: bool) -> i32 {
         Some(path) => match runtime::log::write_atomic(path, text.as_bytes()) {
             Ok(()) => 0,
             Err(e) => {
-                eprintln!("{}: cannot write: {e}", path.display());
+                // write_atomic's error names the path already.
+                eprintln!("furuta codegen: cannot write the code: {e}");
                 1
             }
         },
