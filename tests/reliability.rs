@@ -1603,7 +1603,13 @@ fn a_write_error_names_the_path_once() {
     let blocker = dir.join("file");
     std::fs::write(&blocker, "x").unwrap();
     let bad = blocker.join("model.rs");
-    let o = furuta().arg("codegen").arg(builtin_spec()).arg("--out").arg(&bad).output().unwrap();
+    let o = furuta()
+        .arg("codegen")
+        .arg(builtin_spec())
+        .arg("--out")
+        .arg(&bad)
+        .output()
+        .unwrap();
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert_eq!(err.matches(&bad.display().to_string()).count(), 1, "{err}");
@@ -1611,7 +1617,14 @@ fn a_write_error_names_the_path_once() {
     std::fs::write(&input, "t,tau1,tau2\n0,0,0\n").unwrap();
     let bad = blocker.join("plant.csv");
     let o = furuta()
-        .args(["plant", "--x0", "0,0,0.1,0", "--duration", "0.01", "--input"])
+        .args([
+            "plant",
+            "--x0",
+            "0,0,0.1,0",
+            "--duration",
+            "0.01",
+            "--input",
+        ])
         .arg(&input)
         .arg("--out")
         .arg(&bad)
