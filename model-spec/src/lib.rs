@@ -17,6 +17,18 @@
 //! 5. [`cse`]: scheduling of shared nodes into `let`s; [`emit`]: `proc_macro2::TokenStream`.
 //!
 //! [`eval`] interprets the same graph numerically: `furuta eval --spec` and the tests use it.
+//!
+//! # What size of mechanism it is meant for
+//!
+//! A handful of coordinates: the Furuta pendulum (2) and the cart-pole (2) take a few
+//! milliseconds. The cost grows steeply with the number of coordinates `n` when every pair is
+//! coupled (a dense mass matrix: the symbolic `LDLᵀ` solve and the Jacobians of its solution).
+//! Measured end to end (`furuta codegen`, release build) on a chain whose every pair of
+//! coordinates is coupled by `c*cos(qi - qj)*qi_dot*qj_dot`: n = 8 in 0.2 s, 16 in 1.8 s,
+//! 24 in 10 s (330 MB), roughly `n^4`; an outside probe measured 231 s at n = 100. Up to about
+//! 15 coordinates it stays interactive. Expressions nest at most
+//! [`parse::MAX_NESTING`] levels deep in the spec and [`lagrange::MAX_DEPTH`] after derived
+//! parameters are substituted.
 #![warn(missing_docs)]
 
 pub mod cse;
