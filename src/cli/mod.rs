@@ -89,7 +89,8 @@ enum Command {
         no_pulse_search: bool,
     },
     /// Run a scenario's controller and estimator against an outside plant: JSON lines
-    /// {"t":number,"y":[4 numbers]} on stdin, {"u":number,"status":"...","solve_us":number} out.
+    /// {"t":number,"y":[4 numbers]} on stdin, one answer per line out:
+    /// {"u":number,"status":"...","solve_us":number,"deadline_missed":bool,"estimator":"..."}.
     Control {
         /// The scenario file.
         scenario: PathBuf,
