@@ -1645,3 +1645,65 @@ fn a_write_error_names_the_path_once() {
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert_eq!(err.matches(&out.display().to_string()).count(), 1, "{err}");
 }
+
+#[cfg(unix)]
+#[test]
+fn a_killed_run_leaves_whole_files_and_the_next_run_cleans_up() {
+    let dir = temp_dir("killed");
+    let scenarios = dir.join("scenarios");
+    std::fs::create_dir_all(&scenarios).unwrap();
+    for name in ["6.3-q2.toml", "6.3-q3.toml", "6.4-disturbance.toml"] {
+        edited_scenario(
+            &scenarios,
+            name,
+            name,
+            &[("duration = 20.0", "duration = 8.0")],
+        );
+    }
+    let out = dir.join("results");
+    let run_all = || {
+        let mut c = furuta();
+        c.args(["run-all", "--no-pulse-search", "--scenarios"])
+            .arg(&scenarios)
+            .arg("--out")
+            .arg(&out)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null());
+        c
+    };
+    // Every CSV in the folder is whole: a header and rows of the header's width.
+    let check_whole = |when: &str| {
+        for e in std::fs::read_dir(&out).into_iter().flatten() {
+            let p = e.unwrap().path();
+            if p.extension().is_some_and(|x| x == "csv") {
+                let text = std::fs::read_to_string(&p).unwrap();
+                let mut lines = text.lines();
+                let width = lines.next().unwrap().split(',').count();
+                assert!(text.ends_with('\n'), "{when}: {} cut short", p.display());
+                for l in lines {
+                    assert_eq!(l.split(',').count(), width, "{when}: {}", p.display());
+                }
+            }
+        }
+    };
+    for (k, after_ms) in [5u64, 40, 80, 150, 300].into_iter().enumerate() {
+        let mut child = run_all().spawn().unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(after_ms));
+        let _ = child.kill(); // SIGKILL
+        let _ = child.wait();
+        check_whole(&format!("kill {k} after {after_ms} ms"));
+    }
+    // A complete run: whole files, nothing of the killed runs left.
+    let status = run_all().status().unwrap();
+    assert!(status.success());
+    check_whole("after the complete run");
+    let names: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        !names.iter().any(|n| n.starts_with('.')),
+        "leftovers of killed runs: {names:?}"
+    );
+    assert_eq!(names.iter().filter(|n| n.ends_with(".csv")).count(), 6);
+}
