@@ -1707,3 +1707,33 @@ fn a_killed_run_leaves_whole_files_and_the_next_run_cleans_up() {
     );
     assert_eq!(names.iter().filter(|n| n.ends_with(".csv")).count(), 6);
 }
+
+#[test]
+fn an_error_during_a_run_starts_a_line_of_its_own_after_the_progress() {
+    let dir = temp_dir("progress");
+    // 350 N m on the pendulum at t = 10 s: the plant's state overflows mid-run.
+    let sc = edited_scenario(
+        &dir,
+        "6.4-disturbance.toml",
+        "blowup.toml",
+        &[("magnitude = 0.01 }", "magnitude = 350.0 }")],
+    );
+    let o = furuta()
+        .arg("simulate")
+        .arg(&sc)
+        .arg("--out")
+        .arg(dir.join("o"))
+        .output()
+        .unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("s simulated"), "progress was shown: {err:?}");
+    let line = err
+        .split('\n')
+        .find(|l| l.contains("non-finite"))
+        .unwrap_or_else(|| panic!("{err:?}"));
+    assert!(
+        line.starts_with(&sc.display().to_string()),
+        "the message shares a line with the progress: {line:?}"
+    );
+}
