@@ -47,14 +47,14 @@ pub struct Trace<'a> {
     pub log: &'a ClosedLoopLog,
 }
 
-/// Size of the states figure [px]: the whole run on the left, the first
+/// Size of the states figure \[px\]: the whole run on the left, the first
 /// [`ZOOM_SECONDS`] on the right.
 pub const STATES_SIZE: (u32, u32) = (1200, 1000);
-/// Width of the states figure's left column (the whole run) [px].
+/// Width of the states figure's left column (the whole run) \[px\].
 pub const STATES_MAIN_WIDTH: u32 = 760;
-/// The span of the states figure's zoomed column [s].
+/// The span of the states figure's zoomed column \[s\].
 pub const ZOOM_SECONDS: f64 = 3.0;
-/// Size of the input figure [px] (the same two columns as the states figure).
+/// Size of the input figure \[px\] (the same two columns as the states figure).
 pub const INPUT_SIZE: (u32, u32) = (1200, 600);
 
 const COLORS: [RGBColor; 4] = [

@@ -212,11 +212,12 @@ pub fn write_index(dir: &Path, runs: &[ReplayRun<'_>]) -> Result<PathBuf, Report
     write(dir, &page(&columns, &data))
 }
 
-/// Adds `run` to `DIR/index.html` (replacing a run of the same name; the other runs kept, in
-/// their order), or writes a page with `run` alone if there is no readable page yet.
-pub fn update_index(dir: &Path, run: &ReplayRun<'_>) -> Result<PathBuf, ReportError> {
+/// Writes `DIR/index.html`: the page of `from/index.html` with `run` added (replacing a run of
+/// the same name; the other runs kept, in their order), or a page with `run` alone if `from`
+/// has no readable page yet. `from` and `dir` may be the same folder.
+pub fn update_index(from: &Path, dir: &Path, run: &ReplayRun<'_>) -> Result<PathBuf, ReportError> {
     let (columns, new) = run_data(run);
-    let mut runs = std::fs::read_to_string(dir.join(INDEX))
+    let mut runs = std::fs::read_to_string(from.join(INDEX))
         .ok()
         .and_then(|html| read_page(&html))
         .filter(|(c, _)| *c == columns)

@@ -334,3 +334,67 @@ fn at_30_percent_the_plants_lost_are_lost_by_the_saturated_lqr_too() {
     );
     assert!(fast_failed.len() <= 2, "failed plants {fast_failed:?}");
 }
+
+#[test]
+fn furuta_control_compensates_the_scenarios_dead_time_for_an_outside_plant() {
+    use std::io::{BufRead, BufReader, Write};
+    use std::process::{Command, Stdio};
+    // The outside plant: the full model at 1 ms steps (runtime's RK4 on the generated model),
+    // its measurement 30 ms late; the scenario tells `control` about the 30 ms.
+    let delay = 0.03;
+    let dir = std::env::temp_dir().join(format!("furuta-control-delay-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/6.4-disturbance.toml"),
+    )
+    .unwrap()
+    .replace("hc = 10\n", &format!("hc = 10\ndelay = {delay}\n"));
+    let file = dir.join("delayed.toml");
+    std::fs::write(&file, text).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_furuta"))
+        .arg("control")
+        .arg(&file)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    let p = generated::furuta_full::Params::NOMINAL;
+    let mut x = [0.0f64; 4];
+    // (t, state) at every 1 ms step, for the late measurement.
+    let mut history: Vec<(f64, [f64; 4])> = vec![(0.0, x)];
+    let mut errors = Vec::new();
+    for k in 0..100 {
+        let t = k as f64 * 0.05;
+        let t_meas = (t - delay).max(0.0);
+        let y = history
+            .iter()
+            .min_by(|a, b| (a.0 - t_meas).abs().total_cmp(&(b.0 - t_meas).abs()))
+            .unwrap()
+            .1;
+        let line = serde_json::json!({"t": t, "y": y}).to_string();
+        writeln!(stdin, "{line}").unwrap();
+        stdin.flush().unwrap();
+        let mut answer = String::new();
+        stdout.read_line(&mut answer).unwrap();
+        let a: serde_json::Value = serde_json::from_str(&answer).unwrap();
+        let u = a["u"].as_f64().unwrap();
+        assert!(u.abs() <= 0.35);
+        for i in 1..=50 {
+            x = runtime::plant::rk4_step(&p, &x, &[u], &[0.0], 0.001);
+            history.push((t + i as f64 * 0.001, x));
+        }
+        errors.push((t + 0.05, upright_error(x[2]).abs()));
+    }
+    drop(stdin);
+    let _ = child.wait();
+    let _ = std::fs::remove_dir_all(&dir);
+    let up = errors
+        .iter()
+        .rposition(|(_, e)| *e >= 0.05)
+        .map_or(0.0, |i| errors[i].0);
+    eprintln!("control with 30 ms dead time: within 0.05 rad for good from {up:.2} s");
+    assert!(up <= 3.0, "settles at {up} s");
+}

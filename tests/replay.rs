@@ -99,12 +99,12 @@ fn update_index_adds_a_run_to_the_page_and_replaces_one_of_the_same_name() {
     let b = short("6.2-input-bounds", 1.0);
     let dir = scratch("update");
     // No page yet: a page with the run alone.
-    update_index(&dir, &replay(&a)).unwrap();
+    update_index(&dir, &dir, &replay(&a)).unwrap();
     let html = std::fs::read_to_string(dir.join(INDEX)).unwrap();
     assert_eq!(names(&read_page(&html).unwrap().1), ["6.4-disturbance"]);
-    update_index(&dir, &replay(&b)).unwrap();
+    update_index(&dir, &dir, &replay(&b)).unwrap();
     let a2 = short("6.4-disturbance", 1.5);
-    update_index(&dir, &replay(&a2)).unwrap();
+    update_index(&dir, &dir, &replay(&a2)).unwrap();
     let html = std::fs::read_to_string(dir.join(INDEX)).unwrap();
     let (_, runs) = read_page(&html).unwrap();
     assert_eq!(names(&runs), ["6.4-disturbance", "6.2-input-bounds"]);
@@ -115,7 +115,7 @@ fn update_index_adds_a_run_to_the_page_and_replaces_one_of_the_same_name() {
     );
     // A file that is not such a page is replaced by a page, not merged into.
     std::fs::write(dir.join(INDEX), "<html>something else</html>").unwrap();
-    update_index(&dir, &replay(&b)).unwrap();
+    update_index(&dir, &dir, &replay(&b)).unwrap();
     let html = std::fs::read_to_string(dir.join(INDEX)).unwrap();
     assert_eq!(names(&read_page(&html).unwrap().1), ["6.2-input-bounds"]);
     // No temporary file left behind.

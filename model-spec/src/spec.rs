@@ -91,7 +91,10 @@ pub struct Source {
 impl Source {
     /// 1-based `(line, column)` of a byte offset.
     pub fn line_col(&self, offset: usize) -> (usize, usize) {
-        let offset = offset.min(self.text.len());
+        let mut offset = offset.min(self.text.len());
+        while !self.text.is_char_boundary(offset) {
+            offset -= 1;
+        }
         let before = &self.text[..offset];
         let line = before.matches('\n').count() + 1;
         let line_start = before.rfind('\n').map_or(0, |i| i + 1);
@@ -110,10 +113,29 @@ impl Source {
         }
     }
 
+    /// A string value of the file as a [`Located`] expression.
+    fn locate(&self, s: Spanned<String>, field: &str) -> Located {
+        let span = s.span();
+        let offset = self.string_content_start(&span);
+        let basic = self
+            .text
+            .get(span.start..)
+            .is_some_and(|r| r.starts_with('"'));
+        let text = s.into_inner();
+        Located {
+            shifts: escape_shifts(&self.text, offset, &text, basic),
+            offset,
+            text,
+            field: field.to_string(),
+        }
+    }
+
     /// Byte offset of the first character of a string value's contents, given the span of the
     /// TOML string (which includes its quotes).
     fn string_content_start(&self, span: &Range<usize>) -> usize {
-        let raw = &self.text[span.start..span.end.min(self.text.len())];
+        let Some(raw) = self.text.get(span.start..span.end.min(self.text.len())) else {
+            return span.start.min(self.text.len());
+        };
         if raw.starts_with("\"\"\"") || raw.starts_with("'''") {
             let after = span.start + 3;
             let rest = &self.text[after..];
@@ -177,6 +199,76 @@ pub struct Located {
     pub offset: usize,
     /// The field it was given in.
     pub field: String,
+    /// Where the mapping from `text` to the file changes (after each escape such as `\"` or
+    /// `\u00e9`): `(offset in text, offset in the file)`, increasing. Empty: `text` is the
+    /// file's bytes from `offset` on.
+    shifts: Vec<(usize, usize)>,
+}
+
+impl Located {
+    /// The file's byte offset of byte `at` of `text` (escapes in the TOML string taken into
+    /// account, so an error's column is the column in the file).
+    pub fn file_offset(&self, at: usize) -> usize {
+        match self.shifts.iter().rev().find(|(t, _)| *t <= at) {
+            Some(&(t, f)) => f + (at - t),
+            None => self.offset + at,
+        }
+    }
+}
+
+/// The shifts of [`Located`] for a TOML string whose contents start at byte `start` of `file`
+/// and decode to `text`. Walks the raw contents and the decoded text side by side; where they
+/// cannot be matched (never expected) the rest maps linearly from the last matched point.
+fn escape_shifts(file: &str, start: usize, text: &str, basic: bool) -> Vec<(usize, usize)> {
+    let mut shifts = Vec::new();
+    let Some(raw) = file.get(start..) else {
+        return shifts;
+    };
+    let (mut i, mut j) = (0usize, 0usize);
+    while j < text.len() {
+        let (Some(rc), Some(tc)) = (raw[i..].chars().next(), text[j..].chars().next()) else {
+            break;
+        };
+        if rc == '\\' && basic {
+            let next = raw[i + 1..].chars().next();
+            let skip = match next {
+                Some('u') => 6,
+                Some('U') => 10,
+                Some('x') => 4,
+                Some(c) if c == ' ' || c == '\t' || c == '\n' || c == '\r' => {
+                    // A line-ending backslash: it and all whitespace up to the next
+                    // non-whitespace character produce nothing.
+                    let rest = &raw[i + 1..];
+                    let ws: usize = rest
+                        .chars()
+                        .take_while(|c| c.is_whitespace())
+                        .map(char::len_utf8)
+                        .sum();
+                    i += 1 + ws;
+                    shifts.push((j, start + i));
+                    continue;
+                }
+                Some(c) => 1 + c.len_utf8(),
+                None => break,
+            };
+            if i + skip > raw.len() || !raw.is_char_boundary(i + skip) {
+                break;
+            }
+            i += skip;
+            j += tc.len_utf8();
+            shifts.push((j, start + i));
+        } else if rc == '\r' && tc == '\n' && raw[i..].starts_with("\r\n") {
+            i += 2;
+            j += 1;
+            shifts.push((j, start + i));
+        } else if rc == tc {
+            i += rc.len_utf8();
+            j += tc.len_utf8();
+        } else {
+            break;
+        }
+    }
+    shifts
 }
 
 /// What kind of physical quantity a parameter's unit says it is (used for sanity checks).
@@ -298,8 +390,7 @@ impl Spec {
             Ok(r) => r,
             Err(e) => {
                 let offset = e.span().map_or(0, |s| s.start);
-                let message = e.message().trim().to_string();
-                let field = field_from_toml_message(&message);
+                let (field, message) = describe_toml_error(text, offset, e.message().trim());
                 return Err(SpecErrors(vec![source.error(offset, &field, message)]));
             }
         };
@@ -307,83 +398,232 @@ impl Spec {
     }
 }
 
-fn field_from_toml_message(message: &str) -> String {
-    // toml's messages look like "unknown field `foo`, expected one of ..." or
-    // "missing field `energy`": name the field when the message does.
-    match (
-        message.find('`'),
-        message[message.find('`').map_or(0, |i| i + 1)..].find('`'),
-    ) {
-        (Some(a), Some(b)) => message[a + 1..a + 1 + b].to_string(),
+/// The field and message of a TOML error at `offset`: the field is the one the message names
+/// (`unknown field `foo``, `missing field `energy``), else the key written on the error's
+/// line under its table header, else `(syntax)`; serde's type names are replaced by what the
+/// spec expects there, and a duplicate key is named.
+fn describe_toml_error(text: &str, offset: usize, message: &str) -> (String, String) {
+    let named = ["unknown field `", "missing field `", "duplicate field `"]
+        .iter()
+        .find_map(|p| {
+            let rest = &message[message.find(p)? + p.len()..];
+            Some(rest[..rest.find('`')?].to_string())
+        });
+    let at_line = key_at(text, offset);
+    let field = match (&named, &at_line) {
+        // An unknown field inside an inline table: `parameters.m = { foo = 1 }`.
+        (Some(f), Some((table, Some(key)))) if key != f && !message.contains("duplicate") => {
+            if table.is_empty() {
+                format!("{key}.{f}")
+            } else {
+                format!("{table}.{key}.{f}")
+            }
+        }
+        (Some(f), Some((table, _))) if !table.is_empty() && !message.contains("duplicate") => {
+            format!("{table}.{f}")
+        }
+        (Some(f), _) => f.clone(),
+        (None, Some((table, Some(key)))) if table.is_empty() => key.clone(),
+        (None, Some((table, Some(key)))) => format!("{table}.{key}"),
+        (None, Some((table, None))) if !table.is_empty() => table.clone(),
         _ => "(syntax)".to_string(),
+    };
+    let mut message = message
+        .replace(
+            "expected struct RawParam",
+            "expected a table like { value = 0.1, unit = \"kg\" } or { expr = \"m*l^2\" }",
+        )
+        .replace(
+            "expected struct RawEnergy",
+            "expected a table with `kinetic` and `potential` (expression strings)",
+        )
+        .replace("expected struct RawSpec", "expected a spec (a TOML table)");
+    if message == "duplicate key" {
+        if let Some((_, Some(key))) = &at_line {
+            message = format!("duplicate key `{key}`: it is already defined above");
+        }
     }
+    (field, message)
 }
 
-fn is_identifier(s: &str) -> bool {
+/// The table header in force at `offset` (dotted, `""` at the top) and the key written at the
+/// start of its line, if any.
+fn key_at(text: &str, offset: usize) -> Option<(String, Option<String>)> {
+    let mut table = String::new();
+    let mut start = 0;
+    for line in text.split_inclusive('\n') {
+        let end = start + line.len();
+        let trimmed = line.trim();
+        if offset < end || end == text.len() {
+            if let Some(h) = trimmed.strip_prefix('[') {
+                // On a header line: that table.
+                let h = h.trim_start_matches('[');
+                let name = h.find(']').map_or("", |c| h[..c].trim());
+                return Some((name.to_string(), None));
+            }
+            let key: String = trimmed
+                .chars()
+                .take_while(|c| c.is_ascii_alphanumeric() || *c == '_' || *c == '-')
+                .collect();
+            let is_key = !key.is_empty() && trimmed[key.len()..].trim_start().starts_with('=');
+            return Some((table, is_key.then_some(key)));
+        }
+        if let Some(h) = trimmed.strip_prefix('[') {
+            let h = h.trim_start_matches('[');
+            if let Some(close) = h.find(']') {
+                table = h[..close].trim().to_string();
+            }
+        }
+        start = end;
+    }
+    None
+}
+
+/// Why `s` cannot name a symbol of a spec (`None`: it can).
+fn identifier_problem(s: &str) -> Option<String> {
     let mut cs = s.chars();
-    matches!(cs.next(), Some(c) if c.is_ascii_alphabetic() || c == '_')
-        && cs.all(|c| c.is_ascii_alphanumeric() || c == '_')
-        && !RESERVED.contains(&s)
+    let syntax = matches!(cs.next(), Some(c) if c.is_ascii_alphabetic() || c == '_')
+        && cs.all(|c| c.is_ascii_alphanumeric() || c == '_');
+    if !syntax {
+        return Some(format!(
+            "`{s}` is not an identifier (ASCII letters, digits and `_`, not starting with a digit)"
+        ));
+    }
+    if s == "_" {
+        return Some("`_` alone is not a name".into());
+    }
+    if RUST_KEYWORDS.contains(&s) {
+        return Some(format!("`{s}` is a Rust keyword"));
+    }
+    if EXPRESSION_NAMES.contains(&s) {
+        return Some(format!(
+            "`{s}` is reserved: it is a function or constant of the expression language"
+        ));
+    }
+    if GENERATED_NAMES.contains(&s) {
+        return Some(format!(
+            "`{s}` is reserved: the generated code uses this name itself"
+        ));
+    }
+    None
 }
 
-/// Names a spec cannot use for its own symbols: function names, `pi`, and the identifiers the
-/// emitted code uses for its arguments.
-const RESERVED: &[&str] = &[
-    "sin",
-    "cos",
-    "tan",
-    "exp",
-    "ln",
-    "log",
-    "sqrt",
-    "pi",
+/// Rust's strict and reserved keywords (2021 and 2024 editions): never identifiers.
+const RUST_KEYWORDS: &[&str] = &[
+    "as",
+    "break",
+    "const",
+    "continue",
+    "crate",
+    "else",
+    "enum",
+    "extern",
+    "false",
+    "fn",
+    "for",
+    "if",
+    "impl",
+    "in",
+    "let",
+    "loop",
+    "match",
+    "mod",
+    "move",
+    "mut",
+    "pub",
+    "ref",
+    "return",
+    "self",
+    "Self",
+    "static",
+    "struct",
+    "super",
+    "trait",
+    "true",
+    "type",
+    "unsafe",
+    "use",
+    "where",
+    "while",
+    "async",
+    "await",
+    "dyn",
+    "abstract",
+    "become",
+    "box",
+    "do",
+    "final",
+    "macro",
+    "override",
+    "priv",
+    "typeof",
+    "unsized",
+    "virtual",
+    "yield",
+    "try",
+    "gen",
+    "union",
+    "macro_rules",
+    "raw",
+    "safe",
+];
+
+/// The expression language's own names.
+const EXPRESSION_NAMES: &[&str] = &["sin", "cos", "tan", "exp", "ln", "log", "sqrt", "pi"];
+
+/// Names the emitted code defines or uses next to the spec's symbols: function arguments, items,
+/// the math helpers, and the standard names it refers to.
+const GENERATED_NAMES: &[&str] = &[
     "x",
     "u",
     "d",
     "q",
     "p",
-    "self",
-    "Self",
-    "fn",
-    "let",
-    "mod",
-    "pub",
-    "use",
-    "type",
-    "struct",
-    "impl",
-    "in",
-    "as",
-    "move",
-    "ref",
-    "mut",
-    "crate",
-    "super",
-    "const",
-    "static",
-    "match",
-    "if",
-    "else",
-    "loop",
-    "while",
-    "for",
-    "return",
-    "true",
-    "false",
-    "where",
-    "trait",
-    "enum",
-    "unsafe",
-    "dyn",
-    "async",
-    "await",
-    "box",
     "Params",
     "Jacobians",
     "NX",
     "NQ",
     "NU",
     "ND",
+    "NP",
+    "NOMINAL",
+    "STATE_NAMES",
+    "INPUT_NAMES",
+    "DISTURBANCE_NAMES",
+    "PARAMETER_NAMES",
+    "dynamics",
+    "dynamics_jacobians",
+    "mass_matrix",
+    "energy",
+    "kinetic_energy",
+    "potential_energy",
+    "to_array",
+    "from_array",
+    "math",
+    "powi",
+    "powf",
+    "libm",
+    "core",
+    "std",
+    "alloc",
+    "f64",
+    "f32",
+    "i32",
+    "usize",
+    "bool",
+    "str",
+    "Some",
+    "None",
+    "Ok",
+    "Err",
+    "Option",
+    "Result",
+    "Default",
+    "Clone",
+    "Copy",
+    "Debug",
+    "PartialEq",
+    "Model",
 ];
 
 struct Ctxt {
@@ -414,12 +654,8 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
     let mut taken: HashMap<String, &'static str> = HashMap::new();
 
     let name = raw.name.get_ref().clone();
-    if !is_identifier(&name) {
-        cx.err(
-            raw.name.span().start,
-            "name",
-            format!("`{name}` is not a valid Rust identifier"),
-        );
+    if let Some(why) = identifier_problem(&name) {
+        cx.err(raw.name.span().start, "name", why);
     }
 
     let mut coordinates = Vec::new();
@@ -432,20 +668,36 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
     }
     for c in raw.coordinates.get_ref() {
         let n = c.get_ref().clone();
-        if !is_identifier(&n) {
+        let velocity = format!("{n}_dot");
+        if let Some(why) = identifier_problem(&n) {
+            cx.err(c.span().start, "coordinates", why);
+        } else if let Some(kind) = taken.get(&n) {
+            let message = if *kind == "velocity" {
+                format!(
+                    "`{n}` is already the velocity of coordinate `{}`",
+                    &n[..n.len() - 4]
+                )
+            } else {
+                format!("coordinate `{n}` declared twice")
+            };
+            cx.err(c.span().start, "coordinates", message);
+        } else if taken.contains_key(&velocity) {
             cx.err(
                 c.span().start,
                 "coordinates",
-                format!("`{n}` is not a valid identifier"),
+                format!(
+                    "the velocity of `{n}` would be `{velocity}`, which is already a coordinate"
+                ),
             );
-        } else if taken.insert(n.clone(), "coordinate").is_some() {
+        } else if let Some(why) = identifier_problem(&velocity) {
             cx.err(
                 c.span().start,
                 "coordinates",
-                format!("coordinate `{n}` declared twice"),
+                format!("its velocity: {why}"),
             );
         } else {
-            taken.insert(format!("{n}_dot"), "velocity");
+            taken.insert(n.clone(), "coordinate");
+            taken.insert(velocity, "velocity");
         }
         coordinates.push(n);
     }
@@ -456,8 +708,8 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         let pname = key.get_ref().clone();
         let field = format!("parameters.{pname}");
         let at = key.span().start;
-        if !is_identifier(&pname) {
-            cx.err(at, &field, format!("`{pname}` is not a valid identifier"));
+        if let Some(why) = identifier_problem(&pname) {
+            cx.err(at, &field, why);
             continue;
         }
         if let Some(kind) = taken.get(&pname) {
@@ -498,15 +750,10 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
                 });
             }
             (None, Some(e)) => {
-                let offset = cx.source.string_content_start(&e.span());
                 taken.insert(pname.clone(), "parameter");
                 derived.push(Derived {
                     name: pname,
-                    expr: Located {
-                        text: e.into_inner(),
-                        offset,
-                        field: field.clone(),
-                    },
+                    expr: cx.source.locate(e, &field),
                     unit,
                     doc,
                 });
@@ -524,11 +771,7 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         }
     }
 
-    let locate = |cx: &Ctxt, s: Spanned<String>, field: &str| Located {
-        offset: cx.source.string_content_start(&s.span()),
-        text: s.into_inner(),
-        field: field.to_string(),
-    };
+    let locate = |cx: &Ctxt, s: Spanned<String>, field: &str| cx.source.locate(s, field);
     let energy = raw.energy.into_inner();
     let kinetic = locate(&cx, energy.kinetic, "energy.kinetic");
     let potential = locate(&cx, energy.potential, "energy.potential");
@@ -559,12 +802,8 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         for (key, val) in sorted_by_position(map) {
             let n = key.get_ref().clone();
             let field = format!("{section}.{n}");
-            if !is_identifier(&n) {
-                cx.err(
-                    key.span().start,
-                    &field,
-                    format!("`{n}` is not a valid identifier"),
-                );
+            if let Some(why) = identifier_problem(&n) {
+                cx.err(key.span().start, &field, why);
                 continue;
             }
             if let Some(k) = taken.get(&n) {
@@ -690,7 +929,7 @@ pub(crate) fn parse_located(
         Err(pe) => {
             errors.push(
                 spec.source
-                    .error(loc.offset + pe.offset, &loc.field, pe.message),
+                    .error(loc.file_offset(pe.offset), &loc.field, pe.message),
             );
             None
         }

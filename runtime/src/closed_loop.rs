@@ -190,8 +190,7 @@ pub fn run(
     let mut plant = plant_from_scenario(scenario)?;
     let delay = scenario.plant.delay;
     let mut history = StateHistory::new(plant.state());
-    // Inputs applied, newest first (zero before the start), for the delayed estimator.
-    let mut applied = vec![0.0; (delay / ts).floor() as usize + 2];
+    let mut applied = AppliedInputs::new(scenario.controller.delay, ts);
     let mut y = plant.measure();
     let mut estimator = estimator_from_scenario(scenario, y)?;
     if let Ok(first) = estimator.update(&y) {
@@ -237,20 +236,8 @@ pub fn run(
             )
         };
         let x_now = plant.state();
-        // Estimator prediction failing (non-finite) leaves it at its last estimate. With a
-        // dead time the estimate describes `t - delay`: the next measured instant is a sample
-        // later, and the inputs over that interval are the ones applied `delay` earlier.
-        if delay > 0.0 {
-            let n_applied = applied.len();
-            applied.copy_within(0..n_applied - 1, 1);
-            applied[0] = u;
-            let whole = (delay / ts).floor() as usize;
-            let part = delay - whole as f64 * ts;
-            let _ = estimator
-                .predict_piecewise(&[([applied[whole + 1]], part), ([applied[whole]], ts - part)]);
-        } else {
-            let _ = estimator.predict(&[u]);
-        }
+        // Estimator prediction failing (non-finite) leaves it at its last estimate.
+        let _ = applied.advance(&mut estimator, u);
         let mut peak = x_now[3].abs();
         plant.advance_with(&[u], ts, |s| {
             peak = peak.max(s.x[3].abs());
@@ -276,6 +263,55 @@ pub fn run(
         progress(k + 1, n);
     }
     Ok(log)
+}
+
+/// The inputs applied, for the estimator's time update when the measurements describe an
+/// instant `delay` before the sample (the controller's dead time): the interval between two
+/// measured instants then spans two applied inputs, the one `delay` earlier for its first
+/// `delay mod Ts` and the next for the rest.
+#[derive(Debug, Clone)]
+pub struct AppliedInputs {
+    /// Newest first; zero before the start.
+    applied: Vec<f64>,
+    delay: f64,
+    ts: f64,
+}
+
+impl AppliedInputs {
+    /// No input applied yet; `delay` [s] >= 0, `ts` [s] > 0.
+    pub fn new(delay: f64, ts: f64) -> Self {
+        let n = if delay > 0.0 && ts > 0.0 {
+            (delay / ts).floor() as usize + 2
+        } else {
+            1
+        };
+        AppliedInputs {
+            applied: vec![0.0; n],
+            delay: delay.max(0.0),
+            ts,
+        }
+    }
+
+    /// Records `u` (applied from this sample on) and advances `estimator` from this measured
+    /// instant to the next.
+    pub fn advance<M: Model<4, 1, 1>>(
+        &mut self,
+        estimator: &mut Estimator<M, 4, 1, 1, 5>,
+        u: f64,
+    ) -> Result<(), crate::estimator::EstimatorError> {
+        let n = self.applied.len();
+        self.applied.copy_within(0..n - 1, 1);
+        self.applied[0] = u;
+        if self.delay <= 0.0 {
+            return estimator.predict(&[u]);
+        }
+        let whole = (self.delay / self.ts).floor() as usize;
+        let part = self.delay - whole as f64 * self.ts;
+        estimator.predict_piecewise(&[
+            ([self.applied[whole + 1]], part),
+            ([self.applied[whole]], self.ts - part),
+        ])
+    }
 }
 
 /// The plant's states at its integration steps over the last dead time, for a delayed

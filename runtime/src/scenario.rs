@@ -56,6 +56,11 @@
 //! state_noise = [1e-6, 1e-4, 1e-6, 1e-4]  # optional: process noise variances per state
 //! disturbance_noise = 1e-6  # optional: random-walk variance of tau2 per sample
 //! measurement_noise = [3.3e-5, 3.3e-5, 3.3e-5, 3.3e-5]  # optional: measurement variances
+//!
+//! [limits]                  # optional: raise the refusal of absurd sizes (defaults below)
+//! max_samples = 200000      # controller samples, duration / ts
+//! max_plant_steps = 20000000  # plant RK4 steps, duration / dt
+//! max_horizon_steps = 2000  # RK4 steps along the prediction, hp * rk4_substeps
 //! ```
 
 use std::ops::Range;
@@ -172,11 +177,11 @@ pub enum ModelKind {
 /// Controller settings of a scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ControllerConfig {
-    /// Sample time Ts [s].
+    /// Sample time Ts \[s\].
     pub ts: f64,
-    /// Prediction horizon Hp [samples].
+    /// Prediction horizon Hp \[samples\].
     pub hp: usize,
-    /// Control horizon Hc [samples] (`1 <= hc <= hp`); the input is held after Hc.
+    /// Control horizon Hc \[samples\] (`1 <= hc <= hp`); the input is held after Hc.
     pub hc: usize,
     /// diag(Q) on `x - r`.
     pub q: [f64; 4],
@@ -223,7 +228,7 @@ pub struct ParamOverride {
 pub struct PlantConfig {
     /// Which model simulates the plant.
     pub model: ModelKind,
-    /// RK4 step [s].
+    /// RK4 step \[s\].
     pub dt: f64,
     /// Measurement dead time [s] of the simulated rig: the controller at `t_k` gets the
     /// state of `t_k - delay` (default: the controller's `delay`).
@@ -235,9 +240,9 @@ pub struct PlantConfig {
 /// A rectangular disturbance pulse on the pendulum.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pulse {
-    /// Start [s].
+    /// Start \[s\].
     pub start: f64,
-    /// Duration [s].
+    /// Duration \[s\].
     pub duration: f64,
     /// Torque [N m].
     pub magnitude: f64,
@@ -283,7 +288,7 @@ pub struct Scenario {
     pub name: String,
     /// Free text.
     pub description: String,
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub duration: f64,
     /// Initial plant state.
     pub initial_state: [f64; 4],
@@ -322,11 +327,27 @@ impl Scenario {
         };
         let doc = DeTable::parse(text).map_err(|e| {
             let span = e.span().unwrap_or(0..0);
+            let mut message = e.message().trim().to_string();
+            if message == "duplicate key" {
+                // Name it: the key written at the start of the error's line.
+                let line = text
+                    .get(span.start.min(text.len())..)
+                    .and_then(|rest| rest.lines().next())
+                    .unwrap_or("");
+                let key: String = line
+                    .trim_start()
+                    .chars()
+                    .take_while(|c| c.is_ascii_alphanumeric() || *c == '_' || *c == '-')
+                    .collect();
+                if !key.is_empty() {
+                    message = format!("duplicate key `{key}`: it is already defined above");
+                }
+            }
             src.error(
                 span,
                 None,
                 ScenarioErrorKind::Syntax,
-                format!("not valid TOML: {}", e.message().trim()),
+                format!("not valid TOML: {message}"),
             )
         })?;
         let name = src
@@ -343,10 +364,15 @@ impl Scenario {
             &duration_span,
             || format!("must be finite and > 0, found {duration}"),
         )?;
-        let initial_state = top
-            .f64_array::<4>("initial_state")?
-            .map(|v| v.0)
-            .unwrap_or([0.0; 4]);
+        let initial_state = match top.f64_array::<4>("initial_state")? {
+            Some((v, span)) => {
+                top.check(plausible_state(&v), "initial_state", &span, || {
+                    format!("{v:?}: each value must be within +-{PLAUSIBLE_STATE} (rad, rad/s)")
+                })?;
+                v
+            }
+            None => [0.0; 4],
+        };
 
         // [controller]
         let mut c = top.required_table("controller")?;
@@ -435,16 +461,21 @@ impl Scenario {
                 ))
             }
         };
-        let reference = c.f64_array::<4>("reference")?.map(|v| v.0).unwrap_or([
-            0.0,
-            0.0,
-            std::f64::consts::PI,
-            0.0,
-        ]);
+        let reference = match c.f64_array::<4>("reference")? {
+            Some((v, span)) => {
+                c.check(plausible_state(&v), "reference", &span, || {
+                    format!("{v:?}: each value must be within +-{PLAUSIBLE_STATE} (rad, rad/s)")
+                })?;
+                v
+            }
+            None => [0.0, 0.0, std::f64::consts::PI, 0.0],
+        };
+        let mut rk4_span = None;
         let rk4_substeps = match c.usize("rk4_substeps")? {
             None => None,
             Some((n, span)) => {
                 c.check(n >= 1, "rk4_substeps", &span, || "must be >= 1".into())?;
+                rk4_span = Some(span);
                 Some(n)
             }
         };
@@ -531,6 +562,11 @@ impl Scenario {
                 }
                 let (value, span) = pp.required_f64_dynamic(&name)?;
                 pp.check(value.is_finite(), &name, &span, || "must be finite".into())?;
+                // Every parameter of both models is a mass, a length, an inertia, a damping
+                // or gravity: a negative one (a damping that creates energy) is a mistake.
+                pp.check(value >= 0.0, &name, &span, || {
+                    format!("{value}: a physical parameter of the plant must be >= 0")
+                })?;
                 params.push(ParamOverride {
                     name,
                     value,
@@ -552,6 +588,9 @@ impl Scenario {
         if let Some(mut d) = top.table("disturbance")? {
             if let Some((v, span)) = d.f64("constant")? {
                 d.check(v.is_finite(), "constant", &span, || "must be finite".into())?;
+                d.check(v.abs() <= PLAUSIBLE_TORQUE, "constant", &span, || {
+                    format!("{v} N m: must be within +-{PLAUSIBLE_TORQUE} N m")
+                })?;
                 disturbance.constant = v;
             }
             if let Some(mut pulse) = d.table("pulse")? {
@@ -573,6 +612,12 @@ impl Scenario {
                 pulse.check(magnitude.is_finite(), "magnitude", &mag_span, || {
                     "must be finite".into()
                 })?;
+                pulse.check(
+                    magnitude.abs() <= PLAUSIBLE_TORQUE,
+                    "magnitude",
+                    &mag_span,
+                    || format!("{magnitude} N m: must be within +-{PLAUSIBLE_TORQUE} N m"),
+                )?;
                 pulse.finish()?;
                 disturbance.pulse = Some(Pulse {
                     start,
@@ -633,6 +678,20 @@ impl Scenario {
             estimator.disturbance_noise = e.positive("disturbance_noise")?;
             e.finish()?;
         }
+        check_work_limits(
+            &mut top,
+            WorkAsked {
+                duration,
+                duration_span: &duration_span,
+                ts,
+                hp,
+                hp_span: &hp_span,
+                rk4_substeps,
+                rk4_span: rk4_span.as_ref(),
+                dt,
+                dt_span: &dt_span,
+            },
+        )?;
         top.finish()?;
 
         Ok(Scenario {
@@ -734,6 +793,112 @@ impl Scenario {
     pub fn samples(&self) -> usize {
         (self.duration / self.controller.ts).round() as usize
     }
+}
+
+/// The default limits on the work one scenario asks for (a user who really wants more raises
+/// them in the scenario's `[limits]` table, with the same key names).
+pub mod limits {
+    /// Controller samples in a run, `duration / ts` (`[limits] max_samples`).
+    pub const MAX_SAMPLES: usize = 200_000;
+    /// Plant integration steps in a run, `duration / dt` (`[limits] max_plant_steps`).
+    pub const MAX_PLANT_STEPS: usize = 20_000_000;
+    /// RK4 steps along the prediction horizon, `hp * rk4_substeps`
+    /// (`[limits] max_horizon_steps`).
+    pub const MAX_HORIZON_STEPS: usize = 2_000;
+}
+
+/// The largest magnitude of an initial state or reference value (rad, rad/s): a pendulum a
+/// hundred radians (16 turns) from home, or spinning at 100 rad/s, is a typing mistake.
+pub const PLAUSIBLE_STATE: f64 = 100.0;
+
+/// The largest disturbance torque (N m), a thousand times the motor's 0.35 N m.
+pub const PLAUSIBLE_TORQUE: f64 = 350.0;
+
+fn plausible_state(v: &[f64; 4]) -> bool {
+    v.iter().all(|x| x.abs() <= PLAUSIBLE_STATE)
+}
+
+/// The sizes a scenario asks for, with where each was given.
+struct WorkAsked<'a> {
+    duration: f64,
+    duration_span: &'a Range<usize>,
+    ts: f64,
+    hp: usize,
+    hp_span: &'a Range<usize>,
+    rk4_substeps: Option<usize>,
+    rk4_span: Option<&'a Range<usize>>,
+    dt: f64,
+    dt_span: &'a Range<usize>,
+}
+
+/// Refuses, before anything is allocated or run, a scenario whose run would take absurdly many
+/// samples, plant steps or prediction steps; the limits come from `[limits]` (optional) or
+/// [`limits`].
+fn check_work_limits(top: &mut Table<'_, '_>, w: WorkAsked<'_>) -> Result<(), ScenarioError> {
+    let mut max_samples = limits::MAX_SAMPLES;
+    let mut max_plant_steps = limits::MAX_PLANT_STEPS;
+    let mut max_horizon_steps = limits::MAX_HORIZON_STEPS;
+    if let Some(mut l) = top.table("limits")? {
+        for (key, slot) in [
+            ("max_samples", &mut max_samples),
+            ("max_plant_steps", &mut max_plant_steps),
+            ("max_horizon_steps", &mut max_horizon_steps),
+        ] {
+            if let Some((n, span)) = l.usize(key)? {
+                l.check(n >= 1, key, &span, || "must be >= 1".into())?;
+                *slot = n;
+            }
+        }
+        l.finish()?;
+    }
+    let samples = w.duration / w.ts;
+    top.check(
+        samples <= max_samples as f64,
+        "duration",
+        w.duration_span,
+        || {
+            format!(
+                "{} s at ts = {} s is {samples:.3e} controller samples, more than the limit of \
+                 {max_samples} (raise it with `max_samples` in a `[limits]` table)",
+                w.duration, w.ts
+            )
+        },
+    )?;
+    let steps = w.duration / w.dt;
+    if steps > max_plant_steps as f64 {
+        return Err(top.src.error(
+            w.dt_span.clone(),
+            Some("plant.dt".into()),
+            ScenarioErrorKind::Invalid,
+            format!(
+                "{} s of simulated time at dt = {} s is {steps:.3e} plant steps, more than the \
+                 limit of {max_plant_steps} (raise it with `max_plant_steps` in a `[limits]` \
+                 table)",
+                w.duration, w.dt
+            ),
+        ));
+    }
+    let substeps = w.rk4_substeps.unwrap_or(1);
+    let horizon = (w.hp as f64) * (substeps as f64);
+    if horizon > max_horizon_steps as f64 {
+        // Name the key that is out of proportion: the substeps when they exceed hp.
+        let (span, key) = match w.rk4_span {
+            Some(span) if substeps > w.hp => (span, "controller.rk4_substeps"),
+            _ => (w.hp_span, "controller.hp"),
+        };
+        return Err(top.src.error(
+            span.clone(),
+            Some(key.into()),
+            ScenarioErrorKind::Invalid,
+            format!(
+                "hp = {} with rk4_substeps = {substeps} is {horizon} RK4 steps along the \
+                 prediction, more than the limit of {max_horizon_steps} (raise it with \
+                 `max_horizon_steps` in a `[limits]` table)",
+                w.hp
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The text being read, for turning spans into lines.

@@ -1,7 +1,8 @@
 //! `furuta simulate`, `furuta run-all` (also `furuta` with no subcommand) and `furuta control`.
 
-use crate::report::{write_comparison, write_run, write_summary_with};
+use crate::report::{write_comparison, write_run, write_summary_with, Staging};
 use runtime::closed_loop::{estimator_from_scenario, metrics_context, run, Controller};
+use runtime::estimator::Estimator;
 use runtime::log::ClosedLoopLog;
 use runtime::metrics::{Limits, Metrics};
 use runtime::scenario::Scenario;
@@ -28,8 +29,10 @@ pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, Str
         .map_err(|e| format!("{}: controller: {e}", scenario.file.display()))?;
     let started = Instant::now();
     let name = scenario.name.clone();
+    let mut on_progress_line = false;
     let log = run(scenario, &mut controller, |k, n| {
         if progress && (k % 100 == 0 || k == n) {
+            on_progress_line = k != n;
             eprint!(
                 "\r  {name}: {:>5.1} s of {:.1} s simulated",
                 k as f64 * scenario.controller.ts,
@@ -40,7 +43,13 @@ pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, Str
             }
         }
     })
-    .map_err(|e| format!("{}: {e}", scenario.file.display()))?;
+    .map_err(|e| {
+        // End the progress line, so that the message starts a line of its own.
+        if on_progress_line {
+            eprintln!();
+        }
+        format!("{}: {e}", scenario.file.display())
+    })?;
     let metrics = runtime::metrics::compute(&log, &metrics_context(scenario));
     Ok(Run {
         scenario: scenario.clone(),
@@ -53,6 +62,22 @@ fn limits(s: &Scenario) -> Limits {
     metrics_context(s).bounds
 }
 
+/// What is legal in a scenario but probably not meant, said on stderr before it runs: a
+/// pulse that starts after the run ends (a shortened copy of a scenario keeps its pulse).
+pub fn warn_about(s: &Scenario) {
+    if let Some(p) = s.disturbance.pulse {
+        if p.start >= s.duration {
+            eprintln!(
+                "{}: warning: key `disturbance.pulse.start`: the pulse starts at {} s, after \
+                 the run ends ({} s): it never acts",
+                s.file.display(),
+                p.start,
+                s.duration
+            );
+        }
+    }
+}
+
 /// `furuta simulate SCENARIO [--out DIR] [--seed-settings]`.
 pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
     let scenario = match Scenario::load(path) {
@@ -63,6 +88,11 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
             return 1;
         }
     };
+    if let Err(e) = crate::report::check_out_dir(out) {
+        eprintln!("{e}");
+        return 1;
+    }
+    warn_about(&scenario);
     let r = match simulate_scenario(&scenario, true) {
         Ok(r) => r,
         Err(e) => {
@@ -70,29 +100,36 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
             return 1;
         }
     };
-    let written = write_run(out, &r.scenario, &r.log).and_then(|m| {
+    let written = Staging::begin(out).and_then(|staging| {
+        let m = write_run(staging.dir(), &r.scenario, &r.log).map_err(|e| e.to_string())?;
         let replay = crate::replay::ReplayRun {
             scenario: &r.scenario,
             log: &r.log,
             metrics: &m,
         };
-        crate::replay::update_index(out, &replay).map(|_| m)
+        // The page of the output folder, with this run added, written with the run's files.
+        crate::replay::update_index(out, staging.dir(), &replay).map_err(|e| e.to_string())?;
+        staging.commit()?;
+        Ok(m)
     });
     match written {
         Ok(m) => {
-            println!(
-                "{}",
+            let text = format!(
+                "{}\nwrote {}\n",
                 runtime::metrics::markdown_table(&[(
                     r.scenario.name.clone(),
                     limits(&r.scenario),
                     m
-                )])
-            );
-            println!(
-                "wrote {}",
+                )]),
                 out.join(format!("{}.csv", r.scenario.name)).display()
             );
-            0
+            match crate::cli::print_stdout(&text) {
+                Ok(()) => 0,
+                Err(e) => {
+                    eprintln!("furuta simulate: {e} (the results are written)");
+                    1
+                }
+            }
         }
         Err(e) => {
             eprintln!("{e}");
@@ -158,28 +195,41 @@ pub fn run_all(scenarios: &Path, out: &Path, pulse_search: bool) -> i32 {
 }
 
 fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(), String> {
+    crate::report::check_out_dir(out)?;
     let files = scenario_files(scenarios)?;
     // Read every file first: a bad file is refused before anything runs.
     let loaded = files
         .iter()
         .map(|f| Scenario::load(f).map_err(|e| e.to_string()))
         .collect::<Result<Vec<_>, _>>()?;
+    loaded.iter().for_each(warn_about);
     let started = Instant::now();
+    let staging = Staging::begin(out)?;
     let total = loaded.len() * 2;
     let mut runs: Vec<Run> = Vec::new();
+    // A run that fails is reported and the others go on: their results are kept.
+    let mut failed: Vec<(String, String)> = Vec::new();
     for (i, s) in loaded
         .iter()
         .flat_map(|s| [s.clone(), s.with_seed_settings()])
         .enumerate()
     {
         eprintln!("[{}/{total}] {}", i + 1, s.name);
-        runs.push(simulate_scenario(&s, true)?);
+        match simulate_scenario(&s, true) {
+            Ok(r) => runs.push(r),
+            Err(e) => {
+                eprintln!("  {} failed: {e}", s.name);
+                failed.push((s.name.clone(), e));
+            }
+        }
     }
     let mut rows = Vec::new();
     for r in &runs {
-        let m = write_run(out, &r.scenario, &r.log).map_err(|e| e.to_string())?;
+        let m = write_run(staging.dir(), &r.scenario, &r.log).map_err(|e| e.to_string())?;
         rows.push((r.scenario.name.clone(), limits(&r.scenario), m));
     }
+    let out_final = out;
+    let out = staging.dir();
     let pair: Vec<(&str, &Scenario, &ClosedLoopLog)> = runs
         .iter()
         .filter(|r| r.scenario.name.starts_with("6.3-") && !r.scenario.name.ends_with("-seed"))
@@ -198,7 +248,7 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
             if let Some((lo, hi)) = largest_rejected_pulse(base) {
                 let p = base.disturbance.pulse.map(|p| p.duration).unwrap_or(0.0);
                 extra = format!(
-                    "\n## Largest rejected pulse\n\nOn `{}` (a {p} s pulse on the pendulum at t = {} s), scanning the magnitude up in steps of {PULSE_SCAN_STEP} N m: every pulse up to {lo:.4} N m is rejected (back within 0.05 rad of upright within 2 s and staying, no fallback step); {hi:.4} N m is not.\n",
+                    "\n## Largest rejected pulse\n\nOn `{}` (a {p} s pulse on the pendulum at t = {} s), scanning the magnitude up in steps of {PULSE_SCAN_STEP} N m: every pulse is rejected (back within 0.05 rad of upright within 2 s and staying, no fallback step) up to {lo:.4} N m; {hi:.4} N m is not.\n",
                     base.name,
                     base.disturbance.pulse.map(|p| p.start).unwrap_or(0.0)
                 );
@@ -206,6 +256,12 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
         }
     }
     extra.push_str(&crate::sweep::run_all_section(&loaded, out).map_err(|e| e.to_string())?);
+    if !failed.is_empty() {
+        extra.push_str("\n## Failed runs\n\n");
+        for (name, e) in &failed {
+            extra.push_str(&format!("- `{name}`: {}\n", e.replace('\n', " ")));
+        }
+    }
     write_summary_with(out, &rows, &extra).map_err(|e| e.to_string())?;
     let replay: Vec<crate::replay::ReplayRun<'_>> = runs
         .iter()
@@ -217,14 +273,28 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
         })
         .collect();
     crate::replay::write_index(out, &replay).map_err(|e| e.to_string())?;
-    println!("{}", runtime::metrics::markdown_table(&rows));
-    print!("{extra}");
-    println!(
-        "\nall scenarios in {:.1} s; results in {}",
+    staging.commit()?;
+    crate::cli::print_stdout(&format!(
+        "{}\n{extra}\nall scenarios in {:.1} s; results in {}\n",
+        runtime::metrics::markdown_table(&rows),
         started.elapsed().as_secs_f64(),
-        out.display()
-    );
-    Ok(())
+        out_final.display()
+    ))
+    .map_err(|e| format!("furuta run-all: {e} (the results are written)"))?;
+    if failed.is_empty() {
+        Ok(())
+    } else {
+        Err(format!(
+            "furuta run-all: {} of {total} runs failed ({}); the others' results are in {}",
+            failed.len(),
+            failed
+                .iter()
+                .map(|(n, _)| n.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+            out_final.display()
+        ))
+    }
 }
 
 /// `furuta control SCENARIO`: the scenario's controller (and estimator) against an outside
@@ -242,6 +312,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(
             return 1;
         }
     };
+    warn_about(&scenario);
     let mut controller = match ScenarioNmpc::new(&scenario) {
         Ok(c) => c,
         Err(e) => {
@@ -249,33 +320,100 @@ pub fn control<R: BufRead, W: Write, E: Write>(
             return 1;
         }
     };
-    let mut estimator = None;
+    // The estimator is built at the first measurement (it starts there); a scenario whose
+    // estimator cannot be built is refused now, as `simulate` refuses it.
+    if let Err(e) = estimator_from_scenario(&scenario, scenario.initial_state) {
+        let _ = writeln!(err, "{}: estimator: {e}", scenario.file.display());
+        return 1;
+    }
+    let mut estimator: Option<Estimator<_, 4, 1, 1, 5>> = None;
+    let mut applied =
+        runtime::closed_loop::AppliedInputs::new(scenario.controller.delay, scenario.controller.ts);
+    let mut first = true;
+    let mut t_prev: Option<f64> = None;
+    // An answer later than the sample time misses the next sample.
+    let deadline_us = scenario.controller.ts * 1e6;
     let mut u_prev = 0.0f64;
     let u_max = scenario.controller.u_max.unwrap_or(f64::INFINITY);
-    for (i, line) in input.lines().enumerate() {
-        let Ok(line) = line else { break };
-        if line.trim().is_empty() {
+    for (i, line) in crate::cli::lines(input).enumerate() {
+        let lineno = i + 1;
+        let line = match line {
+            Ok(crate::cli::Line::Text(l)) => Ok(l),
+            Ok(crate::cli::Line::NotUtf8(msg)) => Err(msg),
+            Err(e) => {
+                let _ = writeln!(err, "line {lineno}: cannot read standard input: {e}");
+                return 1;
+            }
+        };
+        if line.as_ref().is_ok_and(|l| l.trim().is_empty()) {
             continue;
         }
         let started = Instant::now();
-        let answer = match parse_sample(&line) {
+        let sample = line
+            .and_then(|l| parse_sample(&l))
+            .and_then(|(t, y)| match t_prev {
+                Some(tp) if t <= tp => Err(format!(
+                    "`t` = {t} does not increase (the previous sample's t = {tp}): sample ignored"
+                )),
+                _ => Ok((t, y)),
+            });
+        let answer = match sample {
             Ok((t, y)) => {
-                let est = estimator.get_or_insert_with(|| estimator_from_scenario(&scenario, y));
-                let (x, d) = match est {
-                    Ok(e) => match e.update(&y) {
-                        Ok(v) => (v.x, v.d[0]),
-                        Err(_) => (y, 0.0),
+                t_prev = Some(t);
+                let est = match &mut estimator {
+                    Some(e) => e,
+                    None => match estimator_from_scenario(&scenario, y) {
+                        Ok(e) => estimator.insert(e),
+                        Err(e) => {
+                            let _ = writeln!(
+                                err,
+                                "line {lineno}: {}: estimator: {e}",
+                                scenario.file.display()
+                            );
+                            return 1;
+                        }
                     },
-                    Err(_) => (y, 0.0),
                 };
-                let o = controller.step(t, &x, d);
-                if let Ok(e) = est {
-                    let _ = e.predict(&[o.u]);
+                // A rejected measurement (an outlier, see runtime::estimator::Gate): the
+                // controller gets the prediction, never the measurement itself.
+                let (x, d, note) = match est.update(&y) {
+                    Ok(v) => {
+                        let note = match est {
+                            Estimator::Ekf(e) if e.gate_counts().last_restarted => {
+                                "restarted at the measurement (after repeated outliers)".into()
+                            }
+                            Estimator::Ekf(_) => "updated".to_string(),
+                            Estimator::Off => "off".to_string(),
+                        };
+                        (v.x, v.d[0], note)
+                    }
+                    Err(e) => match est.prior() {
+                        Some(p) => (p.x, p.d[0], e.to_string()),
+                        None => (y, 0.0, e.to_string()),
+                    },
+                };
+                if first {
+                    // The first plan, before the first answer (as the simulator's warm-up).
+                    controller.warm_up(&x, d);
+                    first = false;
                 }
+                let o = controller.step(t, &x, d);
+                // With a dead time the estimate describes t - delay: the update spans the
+                // inputs applied then (runtime::closed_loop::AppliedInputs).
+                let _ = applied.advance(est, o.u);
                 u_prev = o.u;
-                json!({"u": o.u, "status": o.status, "solve_us": started.elapsed().as_secs_f64() * 1e6})
+                let solve_us = started.elapsed().as_secs_f64() * 1e6;
+                json!({
+                    "u": o.u,
+                    "status": o.status,
+                    "solve_us": solve_us,
+                    "deadline_missed": solve_us > deadline_us,
+                    "estimator": note,
+                })
             }
             Err(msg) => {
+                // Said on stderr too (the answer's status says it to the plant).
+                let _ = writeln!(err, "line {lineno}: {msg}");
                 // The previous plan's next input, bounded; the estimator is not advanced.
                 let planned = controller
                     .controller()
@@ -288,10 +426,20 @@ pub fn control<R: BufRead, W: Write, E: Write>(
                 } else {
                     0.0
                 };
-                json!({"u": u, "status": format!("bad_input_line_{}: {msg}", i + 1), "solve_us": started.elapsed().as_secs_f64() * 1e6})
+                let solve_us = started.elapsed().as_secs_f64() * 1e6;
+                json!({
+                    "u": u,
+                    "status": format!("bad_input_line_{lineno}: {msg}"),
+                    "solve_us": solve_us,
+                    "deadline_missed": solve_us > deadline_us,
+                })
             }
         };
-        if writeln!(out, "{answer}").and_then(|_| out.flush()).is_err() {
+        if let Err(e) = writeln!(out, "{answer}").and_then(|_| out.flush()) {
+            let _ = writeln!(
+                err,
+                "furuta control: cannot write the answer to line {lineno} to standard output: {e}"
+            );
             return 1;
         }
     }
