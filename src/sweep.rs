@@ -36,7 +36,7 @@ use crate::plot::{png_bytes, svg_text, PlotError, FONT};
 /// The state names, in state order, as ranges name them.
 pub const STATE_NAMES: [&str; 4] = ["theta0", "theta0_dot", "theta1", "theta1_dot"];
 
-/// How long a run must stay settled before its end to count as a success [s].
+/// How long a run must stay settled before its end to count as a success \[s\].
 pub const HOLD: f64 = 2.0;
 
 /// A bad sweep setting, said plainly.
@@ -156,9 +156,9 @@ pub struct SweepRow {
     pub factors: Vec<(String, f64)>,
     /// The initial state.
     pub initial_state: [f64; 4],
-    /// Swing-up time (`|e| < 0.1` for good) [s].
+    /// Swing-up time (`|e| < 0.1` for good) \[s\].
     pub t_up: Option<f64>,
-    /// Settling time (`|e| < 0.05` for good) [s].
+    /// Settling time (`|e| < 0.05` for good) \[s\].
     pub settle: Option<f64>,
     /// max |u| [N m].
     pub max_abs_u: f64,
@@ -657,7 +657,7 @@ pub fn markdown(
     out
 }
 
-/// Size of the sweep figures [px].
+/// Size of the sweep figures \[px\].
 pub const FIGURE_SIZE: (u32, u32) = (800, 500);
 
 fn draw_histogram<DB: DrawingBackend>(

@@ -278,7 +278,7 @@ pub struct AppliedInputs {
 }
 
 impl AppliedInputs {
-    /// No input applied yet; `delay` [s] >= 0, `ts` [s] > 0.
+    /// No input applied yet; `delay` \[s\] >= 0, `ts` \[s\] > 0.
     pub fn new(delay: f64, ts: f64) -> Self {
         let n = if delay > 0.0 && ts > 0.0 {
             (delay / ts).floor() as usize + 2

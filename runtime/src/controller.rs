@@ -63,7 +63,7 @@ pub struct ControllerSettings {
     /// 1 ms (an iteration is 10-20 us). [`NmpcController::warm_up`], and a first step without
     /// a warm-up, make the first plan whole.
     pub step_iteration_budget: usize,
-    /// Dead time [s] from the instant a measurement describes to the instant the input
+    /// Dead time \[s\] from the instant a measurement describes to the instant the input
     /// computed from it takes effect (transport, computation, actuation). The controller
     /// predicts the state over it with the model and the inputs already sent (each held one
     /// sample, the newest ending when the new input takes effect), then optimises from the

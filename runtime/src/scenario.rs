@@ -195,7 +195,7 @@ pub struct ControllerConfig {
     pub terminal_cost: TerminalKind,
     /// Factor on the LQR cost-to-go (`None`: the terminal kind's default).
     pub terminal_scale: Option<f64>,
-    /// Dead time [s] the controller compensates (0: none); see
+    /// Dead time \[s\] the controller compensates (0: none); see
     /// [`crate::ControllerSettings::delay`].
     pub delay: f64,
     /// |u| <= u_max, if any.
@@ -230,7 +230,7 @@ pub struct PlantConfig {
     pub model: ModelKind,
     /// RK4 step \[s\].
     pub dt: f64,
-    /// Measurement dead time [s] of the simulated rig: the controller at `t_k` gets the
+    /// Measurement dead time \[s\] of the simulated rig: the controller at `t_k` gets the
     /// state of `t_k - delay` (default: the controller's `delay`).
     pub delay: f64,
     /// Parameter overrides (in file order).

@@ -104,26 +104,26 @@ pub fn status_word(r: &StepReport<1>) -> String {
 /// 2 s, but 2 s leaves a 0.005 rad theta0 error 10 s after the pulse).
 pub const TARGET_TIME_CONSTANT: f64 = 0.25;
 
-/// Distance [rad] of the pendulum from its reference beyond which the disturbance estimate
+/// Distance \[rad\] of the pendulum from its reference beyond which the disturbance estimate
 /// is taken as zero: see [`DisturbancePath::gate`].
 pub const DISTURBANCE_GATE: f64 = 0.5;
 
-/// Window [s] of the running median on the disturbance estimate, before the first-order
+/// Window \[s\] of the running median on the disturbance estimate, before the first-order
 /// filter: see [`DisturbancePath`].
 pub const MEDIAN_WINDOW: f64 = 1.0;
 
 /// How the estimator's disturbance estimate reaches the NMPC.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DisturbancePath {
-    /// Time constant [s] of the first-order filter on the estimate.
+    /// Time constant \[s\] of the first-order filter on the estimate.
     pub time_constant: f64,
-    /// Window [s] of the running median taken before the first-order filter (0: none).
+    /// Window \[s\] of the running median taken before the first-order filter (0: none).
     pub median_window: f64,
     /// The filtered estimate enters the prediction model (held over the horizon).
     pub in_prediction: bool,
     /// The reference moves to the equilibrium the filtered estimate implies.
     pub in_target: bool,
-    /// Beyond this distance [rad] of the pendulum from its reference the estimate is taken
+    /// Beyond this distance \[rad\] of the pendulum from its reference the estimate is taken
     /// as zero (during the swing-up the estimate is model mismatch, not a torque).
     pub gate: f64,
 }
