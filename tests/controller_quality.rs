@@ -398,3 +398,25 @@ fn furuta_control_compensates_the_scenarios_dead_time_for_an_outside_plant() {
     eprintln!("control with 30 ms dead time: within 0.05 rad for good from {up:.2} s");
     assert!(up <= 3.0, "settles at {up} s");
 }
+
+#[test]
+fn the_25_ms_variant_swings_up_as_fast_and_peaks_lower() {
+    let s = Scenario::load(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/variants/6.4-ts25.toml"),
+    )
+    .unwrap();
+    assert_eq!(
+        (s.controller.ts, s.controller.hp, s.controller.hc),
+        (0.025, 20, 20)
+    );
+    let pulse = s.disturbance.pulse.unwrap();
+    let all = rows(&s);
+    let window = before(&all, pulse.start);
+    let up = enters_for_good(&window, 0.1).unwrap();
+    let peak = peak_after(&all, pulse.start);
+    eprintln!("6.4 at 25 ms: t_up {up:.3} s, pulse peak {peak:.4} rad");
+    assert!(up <= 0.5 + 1e-9);
+    assert!(peak < 0.15, "peak {peak}");
+    assert!(recovers(&all, pulse.start));
+    assert!(max_abs_u(&all) <= 0.35);
+}
