@@ -1737,3 +1737,102 @@ fn an_error_during_a_run_starts_a_line_of_its_own_after_the_progress() {
         "the message shares a line with the progress: {line:?}"
     );
 }
+
+// ---- 17. Mutated specs through the binary: exit 0 or 1, never a crash; every line placed ---
+
+#[test]
+fn mutated_specs_through_codegen_exit_cleanly_with_placed_errors() {
+    let dir = temp_dir("fuzz-bin");
+    let bases: Vec<String> = [
+        "furuta_full.toml",
+        "furuta_simplified.toml",
+        "cartpole.toml",
+    ]
+    .iter()
+    .map(|n| {
+        std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("model-spec/specs")
+                .join(n),
+        )
+        .unwrap()
+    })
+    .collect();
+    let snippets = [
+        "(",
+        ")",
+        "^",
+        "\"",
+        "\\",
+        "\\\"é",
+        "\\u00e9",
+        "é",
+        "\u{a0}",
+        "[",
+        "]",
+        "=",
+        "\n",
+        "1e999",
+        "break",
+        "_dot",
+        "x",
+        &"(".repeat(300),
+        &"-".repeat(5000),
+    ];
+    let mut state = 0x0DDB_1A5E_5BAD_5EEDu64;
+    let mut next = move |n: usize| {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) % n as u64) as usize
+    };
+    let (mut ok, mut refused) = (0, 0);
+    for case in 0..150 {
+        let mut text = bases[case % bases.len()].clone();
+        for _ in 0..1 + next(3) {
+            let cuts: Vec<usize> = text
+                .char_indices()
+                .map(|(i, _)| i)
+                .chain([text.len()])
+                .collect();
+            let at = cuts[next(cuts.len())];
+            if next(2) == 0 {
+                text.insert_str(at, snippets[next(snippets.len())]);
+            } else {
+                let end = cuts[(cuts.iter().position(|&c| c == at).unwrap() + 1 + next(6))
+                    .min(cuts.len() - 1)];
+                text.replace_range(at..end, "");
+            }
+        }
+        let path = dir.join(format!("m{case}.toml"));
+        std::fs::write(&path, &text).unwrap();
+        let o = furuta().arg("codegen").arg(&path).output().unwrap();
+        let err = stderr(&o);
+        match o.status.code() {
+            Some(0) => {
+                ok += 1;
+                assert!(String::from_utf8_lossy(&o.stdout).contains("pub fn dynamics"));
+            }
+            Some(1) => {
+                refused += 1;
+                let prefix = format!("{}:", path.display());
+                for line in err.lines() {
+                    let rest = line
+                        .strip_prefix(&prefix)
+                        .unwrap_or_else(|| panic!("case {case}: unplaced line {line:?}"));
+                    let mut parts = rest.splitn(3, ':');
+                    let l: usize = parts.next().unwrap().parse().unwrap_or(0);
+                    let c: usize = parts.next().unwrap().parse().unwrap_or(0);
+                    assert!(l >= 1 && c >= 1, "case {case}: {line}");
+                    assert!(l <= text.split('\n').count(), "case {case}: {line}");
+                }
+            }
+            other => panic!("case {case}: exit {other:?}: {err}\n{text}"),
+        }
+    }
+    assert!(
+        ok >= 10 && refused >= 50,
+        "{ok} accepted, {refused} refused"
+    );
+}
