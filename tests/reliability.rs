@@ -1777,7 +1777,8 @@ fn mutated_specs_through_codegen_exit_cleanly_with_placed_errors() {
         "_dot",
         "x",
         &"(".repeat(300),
-        &"-".repeat(5000),
+        &"-".repeat(50_000),
+        &"^x".repeat(50_000),
     ];
     let mut state = 0x0DDB_1A5E_5BAD_5EEDu64;
     let mut next = move |n: usize| {
