@@ -21,6 +21,12 @@ pub struct Evaluation {
     pub mass: Vec<Vec<f64>>,
     /// Total energy.
     pub energy: f64,
+    /// The outputs `y(x, u)` (the energy first, then the spec's `[outputs]`).
+    pub y: Vec<f64>,
+    /// `d y / d x`, `NY x NX`.
+    pub dydx: Vec<Vec<f64>>,
+    /// `d y / d u`, `NY x NU`.
+    pub dydu: Vec<Vec<f64>>,
 }
 
 /// Dimensions of a model.
@@ -86,6 +92,7 @@ macro_rules! eval_builtin {
         for (i, qi) in q.iter_mut().enumerate() {
             *qi = x[2 * i];
         }
+        let y = $m::outputs_jacobians(&x, &u);
         Some(Evaluation {
             xdot: j.xdot.to_vec(),
             dfdx: rows(&j.dfdx),
@@ -93,6 +100,9 @@ macro_rules! eval_builtin {
             dfdd: rows(&j.dfdd),
             mass: rows(&$m::mass_matrix(&q)),
             energy: $m::energy(&x),
+            y: y.y.to_vec(),
+            dydx: rows(&y.dydx),
+            dydu: rows(&y.dydu),
         })
     }};
 }
@@ -111,6 +121,7 @@ impl SpecEvaluator {
         let mut roots: Vec<ExprId> = f.jacobian_outputs();
         roots.extend(f.mass.iter().flatten().copied());
         roots.push(f.energy);
+        roots.extend(f.output_jacobian_outputs());
         let plan = Evaluator::new(&model.graph, &roots);
         let dims = Dims {
             nq: model.spec.coordinates.len(),
@@ -150,6 +161,10 @@ impl SpecEvaluator {
         let dfdd = take(nx, nd);
         let mass = take(nq, nq);
         let energy = take(1, 1)[0][0];
+        let ny = f.outputs.len();
+        let y = take(1, ny).remove(0);
+        let dydx = take(ny, nx);
+        let dydu = take(ny, nu);
         Some(Evaluation {
             xdot,
             dfdx,
@@ -157,6 +172,9 @@ impl SpecEvaluator {
             dfdd,
             mass,
             energy,
+            y,
+            dydx,
+            dydu,
         })
     }
 }

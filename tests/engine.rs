@@ -37,6 +37,7 @@ macro_rules! emitted_vs_interpreter {
         let f = &model.folded;
         let mut roots = f.jacobian_outputs();
         roots.push(f.energy);
+        roots.extend(f.output_jacobian_outputs());
         let plan = Evaluator::new(&model.graph, &roots);
         let mut rng = Rng($seed);
         for _ in 0..200 {
@@ -59,6 +60,12 @@ macro_rules! emitted_vs_interpreter {
             emitted.extend(j.dfdu.as_flattened());
             emitted.extend(j.dfdd.as_flattened());
             emitted.push($module::energy(&x));
+            let y = $module::outputs_jacobians(&x, &u);
+            emitted.extend(y.y);
+            emitted.extend(y.dydx.as_flattened());
+            emitted.extend(y.dydu.as_flattened());
+            assert_close_elementwise(&y.y, &$module::outputs(&x, &u), 1e-15, "outputs()");
+            assert_eq!(interp.len(), emitted.len());
             assert_close_elementwise(
                 &emitted,
                 &interp,
@@ -201,6 +208,90 @@ fn spec_errors_name_the_place_and_the_problem() {
     );
 }
 
+#[test]
+fn output_spec_errors_name_the_place_and_the_problem() {
+    let base = spec_text("furuta_simplified.toml");
+    let tip = "tip_height = { expr = \"-L2*cos(theta1)\", unit = \"m\", doc = \"pendulum tip above the pivot: -L2 hanging, +L2 upright\" }";
+    assert!(base.contains(tip));
+    let with = |line: &str| base.replace(tip, line);
+
+    // An unknown symbol, at its exact line and column; in the string form too.
+    let text = with("tip_height = { expr = \"-L3*cos(theta1)\" }");
+    let e = first_error("bad.toml", &text);
+    assert_eq!((e.line, e.column), position_of(&text, "L3*cos"), "{e}");
+    assert_eq!(e.field, "outputs.tip_height");
+    assert!(e.message.contains("unknown symbol `L3`"), "{e}");
+    let text = with("tip_height = \"-L2*cos(theta9)\"");
+    let e = first_error("bad.toml", &text);
+    assert_eq!((e.line, e.column), position_of(&text, "theta9"), "{e}");
+    assert!(e.message.contains("unknown symbol `theta9`"), "{e}");
+
+    // A disturbance is not measured: refused in an output. An input is allowed.
+    let e = first_error("bad.toml", &with("tip_height = \"tau2*theta1_dot\""));
+    assert!(
+        e.message
+            .contains("disturbance `tau2` cannot appear in an output"),
+        "{e}"
+    );
+    assert!(compile_str("ok.toml", &with("tip_height = \"tau1*theta1_dot\"")).is_ok());
+
+    // `energy` is always there; other names may not clash either.
+    let text = with("energy = \"theta1\"");
+    let e = first_error("bad.toml", &text);
+    assert_eq!(e.field, "outputs.energy");
+    assert_eq!(
+        (e.line, e.column),
+        position_of(&text, "energy = \"theta1\""),
+        "{e}"
+    );
+    assert!(e.message.contains("always output 0"), "{e}");
+    let e = first_error("bad.toml", &with("m2 = \"theta1\""));
+    assert!(e.message.contains("`m2` is already a parameter"), "{e}");
+    let e = first_error("bad.toml", &with("\"tip height\" = \"theta1\""));
+    assert!(e.message.contains("not a valid identifier"), "{e}");
+
+    // A table without `expr`, and a table with an unknown key.
+    let text = with("tip_height = { unit = \"m\" }");
+    let e = first_error("bad.toml", &text);
+    assert!(e.message.contains("missing `expr`"), "{e}");
+    assert_eq!(e.line, position_of(&text, "tip_height = { unit").0, "{e}");
+    let text = with("tip_height = { expr = \"theta1\", units = \"m\" }");
+    let e = first_error("bad.toml", &text);
+    assert!(e.message.contains("unknown field `units`"), "{e}");
+    assert_eq!(e.line, position_of(&text, "tip_height = { expr").0, "{e}");
+
+    // An output error is reported together with an energy error.
+    let text = with("tip_height = \"-L3*cos(theta1)\"").replace(
+        "+ 1/2 * J2hat * theta1_dot^2",
+        "+ 1/2 * J2hat * theta2_dot^2",
+    );
+    let errors = compile_str("bad.toml", &text).unwrap_err().0;
+    assert!(
+        errors.iter().any(|e| e.message.contains("`theta2_dot`"))
+            && errors.iter().any(|e| e.message.contains("`L3`")),
+        "{errors:?}"
+    );
+
+    // Without an [outputs] section the energy is still output 0, T + V.
+    let bare = base[..base.find("[outputs]").unwrap()].to_string();
+    let model = compile_str("bare.toml", &bare).unwrap();
+    let f = &model.folded;
+    assert_eq!(f.outputs.len(), 1);
+    assert_eq!(f.dydx.len(), 1);
+    let mut rng = Rng(21);
+    for _ in 0..20 {
+        let x = rng.state(5.0);
+        let mut env = vec![0.0; model.graph.symbol_count()];
+        for (s, v) in f.state.iter().zip(&x) {
+            env[s.index()] = *v;
+        }
+        let v = Evaluator::new(&model.graph, &[f.outputs[0], f.kinetic, f.potential])
+            .run(&model.graph, &env);
+        assert!((v[0] - v[1] - v[2]).abs() <= 1e-15 * v[0].abs().max(1e-300));
+        assert!((v[0] - furuta_simplified::energy(&x)).abs() <= 1e-13 * v[0].abs());
+    }
+}
+
 fn furuta_bin() -> &'static str {
     env!("CARGO_BIN_EXE_furuta")
 }
@@ -288,6 +379,60 @@ fn codegen_output_compiles_with_plain_rustc_std_and_no_std() {
             );
         }
     }
+    // The standalone file exposes the outputs: a program built against it prints them, and
+    // they are the tip's position written here from the kinematics and the energy, with the
+    // macro-generated Jacobians.
+    let main = dir.join("use_outputs.rs");
+    std::fs::write(
+        &main,
+        "fn main() {\n\
+         let (x, u) = ([0.3, -1.2, 2.0, 0.7], [0.1]);\n\
+         let j = furuta_full::outputs_jacobians(&x, &u);\n\
+         let p = furuta_full::Params::default().outputs(&x, &u);\n\
+         println!(\"{}\", furuta_full::OUTPUT_NAMES.join(\",\"));\n\
+         for v in j.y.iter().chain(j.dydx.as_flattened()).chain(j.dydu.as_flattened()).chain(p.iter()) { println!(\"{v:?}\"); }\n\
+         }\n",
+    )
+    .unwrap();
+    let exe = dir.join("use_outputs");
+    let o = Command::new(std::env::var("RUSTC").unwrap_or_else(|_| "rustc".into()))
+        .args(["--edition", "2021", "-D", "warnings", "-o"])
+        .arg(&exe)
+        .arg("--extern")
+        .arg(format!(
+            "furuta_full={}",
+            dir.join("libfuruta_full.rlib").display()
+        ))
+        .arg(&main)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = Command::new(&exe).output().unwrap();
+    let text = String::from_utf8(o.stdout).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next(),
+        Some("energy,tip_x,tip_y,tip_height,motor_power")
+    );
+    let v: Vec<f64> = lines.map(|l| l.parse().unwrap()).collect();
+    let (x, u): ([f64; 4], [f64; 1]) = ([0.3, -1.2, 2.0, 0.7], [0.1]);
+    let (big_l1, big_l2) = (0.25, 0.25);
+    let (s0, c0, s1, c1) = (x[0].sin(), x[0].cos(), x[2].sin(), x[2].cos());
+    let want_y = [
+        furuta_full::energy(&x),
+        big_l1 * c0 - big_l2 * s0 * s1,
+        big_l1 * s0 + big_l2 * c0 * s1,
+        -big_l2 * c1,
+        u[0] * x[1],
+    ];
+    let j = furuta_full::outputs_jacobians(&x, &u);
+    let mut want: Vec<f64> = want_y.to_vec();
+    want.extend(j.dydx.as_flattened());
+    want.extend(j.dydu.as_flattened());
+    want.extend(want_y);
+    assert_eq!(v.len(), want.len());
+    assert_close_elementwise(&v, &want, 1e-14, "standalone outputs");
+
     // The same spec gives the same bytes.
     let a = Command::new(furuta_bin())
         .arg("codegen")
@@ -435,7 +580,34 @@ fn eval_command_answers_each_line_and_flags_bad_ones() {
         assert_close_elementwise(&flat(x), &flat(y), 1e-12, "builtin vs --spec");
         assert_eq!(x["dfdx"].as_array().unwrap().len(), 4);
         assert_eq!(x["M"].as_array().unwrap().len(), 2);
+        assert_eq!(x["y"].as_array().unwrap().len(), furuta_full::NY);
+        assert_eq!(x["dydx"].as_array().unwrap().len(), furuta_full::NY);
+        assert_eq!(x["dydu"].as_array().unwrap().len(), furuta_full::NY);
+        assert_eq!(x["y"][0], x["energy"]);
     }
+    // The outputs are the generated code's, to full precision.
+    let (x, u) = ([0.1, 0.2, 3.0, -0.4], [0.05]);
+    let j = furuta_full::outputs_jacobians(&x, &u);
+    let nums = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|e| match e {
+                serde_json::Value::Array(r) => r.iter().map(|n| n.as_f64().unwrap()).collect(),
+                n => vec![n.as_f64().unwrap()],
+            })
+            .collect()
+    };
+    assert_eq!(nums(&a[0]["y"]), j.y.to_vec());
+    assert_eq!(nums(&a[0]["dydx"]), j.dydx.as_flattened().to_vec());
+    assert_eq!(nums(&a[0]["dydu"]), j.dydu.as_flattened().to_vec());
+    assert_close_elementwise(&nums(&b[0]["y"]), &j.y, 1e-13, "--spec y");
+    assert_close_elementwise(
+        &nums(&b[0]["dydx"]),
+        j.dydx.as_flattened(),
+        1e-13,
+        "--spec dydx",
+    );
     // And the first answer is the generated code's.
     let xdot = furuta_full::dynamics(&[0.1, 0.2, 3.0, -0.4], &[0.05], &[0.001]);
     let got: Vec<f64> = a[0]["xdot"]

@@ -1,11 +1,14 @@
 //! The generated Furuta models against independent references: the hand-solved closed form of
 //! the corrected eq. 18, the full-to-simplified reduction, energy conservation, and central
-//! finite differences for every Jacobian.
+//! finite differences for every Jacobian; the outputs (energy, tip position, power) against the
+//! kinematics of eq. 1-13 written here, differentiated by forward-mode AD, and against
+//! Richardson-extrapolated central differences.
 
 mod common;
 
 use common::{Rng, Simplified};
-use generated::{cartpole, furuta_full, furuta_simplified, Model};
+use generated::{cartpole, furuta_full, furuta_simplified, Model, Outputs};
+use num_dual::{DualNum, DualSVec64};
 
 fn inf_norm(v: &[f64]) -> f64 {
     v.iter().fold(0.0f64, |a, b| a.max(b.abs()))
@@ -375,4 +378,366 @@ fn parameters_by_name_follow_the_spec_order() {
         .position(|n| *n == "l2")
         .unwrap()] = 0.2;
     assert_eq!(furuta_simplified::Params::from_array(w).l2, 0.2);
+}
+
+// ---- Outputs ---------------------------------------------------------------------------
+
+/// Dual numbers over `z = (x, u)`: values and exact derivatives of the closed forms below.
+type D = DualSVec64<5>;
+
+/// A Furuta pendulum's parameters as the kinematics need them (diagonal inertia tensors about
+/// each arm's centre of mass, in the arm's own frame, x along the arm).
+#[derive(Clone, Copy, Debug)]
+struct Arms {
+    m1: f64,
+    big_l1: f64,
+    l1: f64,
+    j1: [f64; 3],
+    m2: f64,
+    big_l2: f64,
+    l2: f64,
+    j2: [f64; 3],
+    g: f64,
+}
+
+impl Arms {
+    fn full(p: &furuta_full::Params) -> Arms {
+        Arms {
+            m1: p.m1,
+            big_l1: p.L1,
+            l1: p.l1,
+            // ERRATA: axial inertias of solid rods of thickness d, m d^2 / 8.
+            j1: [p.m1 * p.d1 * p.d1 / 8.0, p.J1yy, p.J1zz],
+            m2: p.m2,
+            big_l2: p.L2,
+            l2: p.l2,
+            j2: [p.m2 * p.d2 * p.d2 / 8.0, p.J2yy, p.J2zz],
+            g: p.g,
+        }
+    }
+
+    /// Section 2.4: J1 = diag(0, J1, J1), J2 = diag(0, J2, J2); the pendulum is a uniform rod,
+    /// so its length is twice the distance to its centre of mass.
+    fn simplified(p: &furuta_simplified::Params) -> Arms {
+        Arms {
+            m1: p.m1,
+            big_l1: p.L1,
+            l1: p.l1,
+            j1: [0.0, p.J1, p.J1],
+            m2: p.m2,
+            big_l2: 2.0 * p.l2,
+            l2: p.l2,
+            j2: [0.0, p.J2, p.J2],
+            g: p.g,
+        }
+    }
+
+    /// Base-frame position (z up, zero at the pivot's height) of the point at distance `r`
+    /// along arm 2: `R1' ([L1, 0, 0] + R2' [r, 0, 0])` with eq. 1 and 2.
+    fn point_on_arm2(&self, th0: D, th1: D, r: f64) -> [D; 3] {
+        let zero = th0 * 0.0;
+        let one = zero + 1.0;
+        let (s0, c0, s1, c1) = (th0.sin(), th0.cos(), th1.sin(), th1.cos());
+        let r1 = [[c0, s0, zero], [-s0, c0, zero], [zero, zero, one]];
+        let r2 = [[zero, s1, -c1], [zero, c1, s1], [one, zero, zero]];
+        let transpose_times = |m: &[[D; 3]; 3], v: [D; 3]| -> [D; 3] {
+            std::array::from_fn(|i| m[0][i] * v[0] + m[1][i] * v[1] + m[2][i] * v[2])
+        };
+        let in_arm1 = transpose_times(&r2, [one * r, zero, zero]);
+        let in_arm1 = [in_arm1[0] + self.big_l1, in_arm1[1], in_arm1[2]];
+        transpose_times(&r1, in_arm1)
+    }
+
+    /// Total energy from eq. 5-13 (corrected per ERRATA.md): the centre-of-mass velocities and
+    /// angular velocities in each arm's frame, `T = sum 1/2 m |v_c|^2 + 1/2 w' J w`, and the
+    /// potential energy of the pendulum's centre of mass, zero hanging.
+    fn energy(&self, z: [D; 5]) -> D {
+        let [th0, th0d, th1, th1d, _] = z;
+        let (s, c) = (th1.sin(), th1.cos());
+        let zero = th0 * 0.0;
+        let v1c = [zero, th0d * self.l1, zero];
+        let w1 = [zero, zero, th0d];
+        let v2c = [
+            th0d * s * self.big_l1,
+            th0d * c * self.big_l1 + th1d * self.l2,
+            -(th0d * s * self.l2),
+        ];
+        let w2 = [-(c * th0d), s * th0d, th1d];
+        let sq =
+            |v: &[D; 3], w: [f64; 3]| v[0] * v[0] * w[0] + v[1] * v[1] * w[1] + v[2] * v[2] * w[2];
+        let t = sq(&v1c, [self.m1; 3]) * 0.5
+            + sq(&w1, self.j1) * 0.5
+            + sq(&v2c, [self.m2; 3]) * 0.5
+            + sq(&w2, self.j2) * 0.5;
+        let height = self.point_on_arm2(th0, th1, self.l2)[2];
+        t + (height + self.l2) * (self.m2 * self.g)
+    }
+
+    /// The spec's outputs in order: energy, tip x, y, height, motor power.
+    fn outputs(&self, z: [D; 5]) -> [D; 5] {
+        let tip = self.point_on_arm2(z[0], z[2], self.big_l2);
+        [self.energy(z), tip[0], tip[1], tip[2], z[4] * z[1]]
+    }
+}
+
+/// The cart-pole's outputs written from its kinematics: the pole's centre of mass at
+/// `(s + l sin(phi), -l cos(phi))`.
+fn cartpole_outputs(p: &cartpole::Params, z: [D; 5]) -> [D; 5] {
+    let [s, sd, phi, phid, force] = z;
+    let (sp, cp) = (phi.sin(), phi.cos());
+    let (x, h) = (s + sp * p.l, -(cp * p.l));
+    let (vx, vy) = (sd + cp * phid * p.l, sp * phid * p.l);
+    let energy = sd * sd * (0.5 * p.mc)
+        + (vx * vx + vy * vy) * (0.5 * p.mp)
+        + phid * phid * (0.5 * p.Jp)
+        + (h + p.l) * (p.mp * p.g);
+    [energy, x, h, force * sd, zero_pad(s)]
+}
+
+/// Pads a 4-output model to the 5 slots of the closed-form signature.
+fn zero_pad(any: D) -> D {
+    any * 0.0
+}
+
+/// Values and Jacobian (rows: outputs, columns: `x` then `u`) of a closed form.
+fn closed_form(f: impl Fn([D; 5]) -> [D; 5], z: [f64; 5]) -> ([f64; 5], [[f64; 5]; 5]) {
+    let (v, j) = num_dual::jacobian(
+        |x: nalgebra::SVector<D, 5>| nalgebra::SVector::<D, 5>::from(f(x.into())),
+        &nalgebra::SVector::<f64, 5>::from(z),
+    );
+    (
+        std::array::from_fn(|i| v[i]),
+        std::array::from_fn(|i| std::array::from_fn(|k| j[(i, k)])),
+    )
+}
+
+/// Central differences with two Richardson steps on `D(h), D(h/2), D(h/4)`: error O(h^6), so
+/// the comparison can be as tight as the closed form's.
+fn richardson_columns<const N: usize>(
+    at: [f64; N],
+    f: impl Fn([f64; N]) -> Vec<f64>,
+) -> Vec<Vec<f64>> {
+    let central = |j: usize, h: f64| -> Vec<f64> {
+        let (mut p, mut m) = (at, at);
+        p[j] += h;
+        m[j] -= h;
+        f(p).iter()
+            .zip(f(m))
+            .map(|(a, b)| (a - b) / (2.0 * h))
+            .collect()
+    };
+    let step = |fine: &[f64], coarse: &[f64], k: f64| -> Vec<f64> {
+        fine.iter()
+            .zip(coarse)
+            .map(|(f, c)| (k * f - c) / (k - 1.0))
+            .collect()
+    };
+    (0..N)
+        .map(|j| {
+            let h = 1e-2 * at[j].abs().max(1.0);
+            let (d1, d2, d4) = (central(j, h), central(j, h / 2.0), central(j, h / 4.0));
+            let (r1, r2) = (step(&d2, &d1, 4.0), step(&d4, &d2, 4.0));
+            step(&r2, &r1, 16.0)
+        })
+        .collect()
+}
+
+/// One model's outputs at `points` random points: `outputs` against `outputs_jacobians`, both
+/// against the closed form and its AD Jacobian (1e-10), and the Jacobians against
+/// Richardson-extrapolated central differences of `outputs`.
+fn check_outputs<const NY: usize, M: Outputs<4, 1, NY>>(
+    name: &str,
+    model: &M,
+    closed: impl Fn([D; 5]) -> [D; 5],
+    rng: &mut Rng,
+    state: impl Fn(&mut Rng) -> [f64; 4],
+    points: usize,
+) {
+    for _ in 0..points {
+        let x = state(rng);
+        let u = [rng.uniform(-0.5, 0.5)];
+        let y = model.outputs(&x, &u);
+        let j = model.output_jacobians(&x, &u);
+        assert_close(&j.y, &y, 1e-14, &format!("{name}: y of output_jacobians()"));
+        let (want, want_jac) = closed_form(&closed, [x[0], x[1], x[2], x[3], u[0]]);
+        for k in 0..NY {
+            let what = format!("{name} output {} at {x:?}, u = {u:?}", M::NAMES[k]);
+            assert_close(&[y[k]], &[want[k]], 1e-10, &what);
+            let mut row = j.dydx[k].to_vec();
+            row.push(j.dydu[k][0]);
+            // Judged against the row's size and the output's own scale (a row of zeros, e.g.
+            // the height's dependence on the rates, must come out as zeros).
+            let scale = inf_norm(&want_jac[k]).max(1e-3 * want[k].abs()).max(1e-12);
+            let err = inf_norm(
+                &row.iter()
+                    .zip(&want_jac[k])
+                    .map(|(a, b)| a - b)
+                    .collect::<Vec<_>>(),
+            );
+            assert!(
+                err <= 1e-10 * scale,
+                "{what}: d/d(x,u) {row:?} vs {:?}",
+                want_jac[k]
+            );
+        }
+        let cols = richardson_columns(x, |x| model.outputs(&x, &u).to_vec());
+        let ucol = richardson_columns(u, |u| model.outputs(&x, &u).to_vec());
+        for k in 0..NY {
+            let mut fd: Vec<f64> = cols.iter().map(|c| c[k]).collect();
+            fd.push(ucol[0][k]);
+            let mut row = j.dydx[k].to_vec();
+            row.push(j.dydu[k][0]);
+            let scale = inf_norm(&row).max(1e-3 * y[k].abs()).max(1e-9);
+            let err = inf_norm(&row.iter().zip(&fd).map(|(a, b)| a - b).collect::<Vec<_>>());
+            assert!(
+                err <= 1e-10 * scale,
+                "{name} d{}/d(x,u) at {x:?}: {row:?} vs central differences {fd:?}",
+                M::NAMES[k]
+            );
+        }
+    }
+}
+
+#[test]
+fn outputs_match_the_kinematics_and_central_differences() {
+    assert_eq!(
+        furuta_full::OUTPUT_NAMES,
+        ["energy", "tip_x", "tip_y", "tip_height", "motor_power"]
+    );
+    assert_eq!(furuta_simplified::OUTPUT_NAMES, furuta_full::OUTPUT_NAMES);
+    assert_eq!(
+        cartpole::OUTPUT_NAMES,
+        ["energy", "pole_x", "pole_height", "power"]
+    );
+    assert_eq!(furuta_full::Nominal::output_index("tip_height"), Some(3));
+    assert_eq!(furuta_full::Nominal::output_index("nothing"), None);
+
+    let mut rng = Rng(30);
+    let furuta_state = |r: &mut Rng| r.state(8.0);
+    let full = furuta_full::Params::default();
+    check_outputs(
+        "full",
+        &furuta_full::Nominal,
+        |z| Arms::full(&full).outputs(z),
+        &mut rng,
+        furuta_state,
+        150,
+    );
+    let simplified = furuta_simplified::Params::default();
+    check_outputs(
+        "simplified",
+        &furuta_simplified::Nominal,
+        |z| Arms::simplified(&simplified).outputs(z),
+        &mut rng,
+        furuta_state,
+        150,
+    );
+    // Parameters given at run time (the `Params` methods), drawn at random.
+    for _ in 0..30 {
+        let p = furuta_full::Params {
+            m1: rng.uniform(0.01, 0.2),
+            L1: rng.uniform(0.1, 0.4),
+            l1: rng.uniform(0.05, 0.2),
+            d1: rng.uniform(0.0, 0.02),
+            J1yy: rng.uniform(1e-5, 1e-3),
+            J1zz: rng.uniform(1e-5, 1e-3),
+            m2: rng.uniform(0.01, 0.1),
+            L2: rng.uniform(0.1, 0.4),
+            l2: rng.uniform(0.05, 0.2),
+            d2: rng.uniform(0.0, 0.02),
+            J2yy: rng.uniform(1e-5, 1e-3),
+            J2zz: rng.uniform(1e-5, 1e-3),
+            g: rng.uniform(9.0, 10.0),
+            ..Default::default()
+        };
+        check_outputs(
+            "full params",
+            &p,
+            |z| Arms::full(&p).outputs(z),
+            &mut rng,
+            furuta_state,
+            5,
+        );
+        let q = furuta_simplified::Params {
+            m1: rng.uniform(0.01, 0.2),
+            L1: rng.uniform(0.1, 0.4),
+            l1: rng.uniform(0.05, 0.2),
+            J1: rng.uniform(1e-5, 1e-3),
+            m2: rng.uniform(0.01, 0.1),
+            l2: rng.uniform(0.05, 0.2),
+            J2: rng.uniform(1e-5, 1e-3),
+            g: rng.uniform(9.0, 10.0),
+            ..Default::default()
+        };
+        check_outputs(
+            "simplified params",
+            &q,
+            |z| Arms::simplified(&q).outputs(z),
+            &mut rng,
+            furuta_state,
+            5,
+        );
+    }
+    let cp = cartpole::Params::default();
+    check_outputs(
+        "cartpole",
+        &cartpole::Nominal,
+        |z| cartpole_outputs(&cp, z),
+        &mut rng,
+        |r| {
+            [
+                r.uniform(-1.0, 1.0),
+                r.uniform(-2.0, 2.0),
+                r.uniform(-4.0, 4.0),
+                r.uniform(-8.0, 8.0),
+            ]
+        },
+        150,
+    );
+}
+
+#[test]
+fn energy_output_is_the_energy_and_the_tip_moves_as_eq_8_says() {
+    let mut rng = Rng(31);
+    let p = furuta_full::Params::default();
+    let arms = Arms::full(&p);
+    for _ in 0..200 {
+        let x = rng.state(8.0);
+        // Output 0 is the model's own energy function, exactly the same expression.
+        let y = furuta_full::outputs(&x, &[0.0]);
+        assert_close(&[y[0]], &[furuta_full::energy(&x)], 1e-15, "y[0] = energy");
+        assert_close(
+            &[p.outputs(&x, &[0.0])[0]],
+            &[p.energy(&x)],
+            1e-15,
+            "Params y[0]",
+        );
+        // The velocity of the point of arm 2 at r = l2, by AD of the position along the motion
+        // (d/dt = sum_i dq_i/dt d/dq_i), has eq. 8's magnitude: the kinematics of the tip are
+        // those of the kinetic energy.
+        let z = [x[0], x[1], x[2], x[3], 0.0];
+        let (_, jac) = closed_form(
+            |z| {
+                let p = arms.point_on_arm2(z[0], z[2], arms.l2);
+                [p[0], p[1], p[2], z[0] * 0.0, z[0] * 0.0]
+            },
+            z,
+        );
+        let v: Vec<f64> = (0..3)
+            .map(|i| jac[i][0] * x[1] + jac[i][2] * x[3])
+            .collect();
+        let (s, c) = x[2].sin_cos();
+        let v2c = [
+            x[1] * p.L1 * s,
+            x[1] * p.L1 * c + x[3] * p.l2,
+            -x[1] * p.l2 * s,
+        ];
+        let norm2 = |v: &[f64]| v.iter().map(|a| a * a).sum::<f64>();
+        assert_close(&[norm2(&v)], &[norm2(&v2c)], 1e-12, "|v_2c|^2 (eq. 8)");
+    }
+    // Upright and hanging, the tip is at +-L2 above the pivot, over the end of arm 1.
+    let up = furuta_full::outputs(&[0.0, 0.0, std::f64::consts::PI, 0.0], &[0.0]);
+    assert!((up[3] - p.L2).abs() < 1e-15 && (up[1] - p.L1).abs() < 1e-15 && up[2].abs() < 1e-15);
+    let down = furuta_full::outputs(&[0.0, 0.0, 0.0, 0.0], &[0.0]);
+    assert!((down[3] + p.L2).abs() < 1e-15 && down[0] == 0.0);
 }

@@ -1,6 +1,6 @@
 //! `model!("path/to/spec.toml")`: reads a Lagrangian spec file at compile time and expands to
 //! the model's items (dimensions, `Params`, `Jacobians`, `dynamics`, `dynamics_jacobians`,
-//! `mass_matrix`, `energy`, ...) in the module where it is called.
+//! `mass_matrix`, `energy`, `outputs`, `outputs_jacobians`, ...) in the module where it is called.
 //!
 //! The path is relative to the calling crate's `CARGO_MANIFEST_DIR`. The expansion includes
 //! the spec with `include_bytes!`, so cargo rebuilds when the spec changes. A spec error
@@ -64,6 +64,8 @@ fn fallback() -> proc_macro2::TokenStream {
         pub const NX: usize = 0;
         pub const NU: usize = 0;
         pub const ND: usize = 0;
+        pub const NY: usize = 0;
+        pub const OUTPUT_NAMES: [&str; NY] = [];
         #[derive(Clone, Copy, Debug, PartialEq, Default)]
         pub struct Params {}
         #[derive(Clone, Copy, Debug, PartialEq)]
@@ -72,6 +74,10 @@ fn fallback() -> proc_macro2::TokenStream {
         pub fn dynamics_jacobians(_x: &[f64; NX], _u: &[f64; NU], _d: &[f64; ND]) -> Jacobians { unimplemented!("the spec has errors") }
         pub fn mass_matrix(_q: &[f64; NQ]) -> [[f64; NQ]; NQ] { unimplemented!("the spec has errors") }
         pub fn energy(_x: &[f64; NX]) -> f64 { unimplemented!("the spec has errors") }
+        #[derive(Clone, Copy, Debug, PartialEq)]
+        pub struct OutputJacobians { pub y: [f64; NY], pub dydx: [[f64; NX]; NY], pub dydu: [[f64; NU]; NY] }
+        pub fn outputs(_x: &[f64; NX], _u: &[f64; NU]) -> [f64; NY] { unimplemented!("the spec has errors") }
+        pub fn outputs_jacobians(_x: &[f64; NX], _u: &[f64; NU]) -> OutputJacobians { unimplemented!("the spec has errors") }
     }
 }
 

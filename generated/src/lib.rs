@@ -4,9 +4,10 @@
 //! - [`furuta_simplified`]: the simplified model of the seed's section 2.4 (the controller's);
 //! - [`cartpole`]: an unrelated mechanism, to show nothing is Furuta-specific.
 //!
-//! Each module has `dynamics`, `dynamics_jacobians`, `mass_matrix`, `energy` as free functions
+//! Each module has `dynamics`, `dynamics_jacobians`, `mass_matrix`, `energy`, `outputs`,
+//! `outputs_jacobians` (the spec's named outputs, [`Outputs`]) as free functions
 //! with the spec's parameters folded in (fastest), the same as methods of `Params` (parameters
-//! given at run time), and two zero-cost handles implementing [`Model`]: `Nominal` (folded) and
+//! given at run time), and two zero-cost handles implementing [`Model`] and [`Outputs`]: `Nominal` (folded) and
 //! `Params` itself. Editing a spec file and running `cargo build` regenerates the code.
 //!
 //! `no_std` with `libm` when the default `std` feature is off; with `std`, the platform's
@@ -40,6 +41,34 @@ pub trait Model<const NX: usize, const NU: usize, const ND: usize> {
     fn jacobians(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> Jacobians<NX, NU, ND>;
     /// Total mechanical energy `T + V` (zero at the spec's rest configuration).
     fn energy(&self, x: &[f64; NX]) -> f64;
+}
+
+/// Outputs `y(x, u)` with their exact Jacobians, row-major: `dydx[k][j] = d y_k / d x_j`,
+/// `dydu[k][j] = d y_k / d u_j`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OutputJacobians<const NX: usize, const NU: usize, const NY: usize> {
+    /// The outputs, in [`Outputs::NAMES`] order.
+    pub y: [f64; NY],
+    /// `d y / d x`.
+    pub dydx: [[f64; NX]; NY],
+    /// `d y / d u`.
+    pub dydu: [[f64; NU]; NY],
+}
+
+/// The named outputs `y(x, u)` of a model (output 0 is always the energy `T + V`, the others
+/// come from the spec's `[outputs]`), with exact Jacobians: what nonlinear least-squares costs
+/// and output constraints need. Implemented by the same handles as [`Model`].
+pub trait Outputs<const NX: usize, const NU: usize, const NY: usize> {
+    /// The outputs' names, in output order (`"energy"` first).
+    const NAMES: [&'static str; NY];
+    /// `y(x, u)`.
+    fn outputs(&self, x: &[f64; NX], u: &[f64; NU]) -> [f64; NY];
+    /// `y` with `dy/dx` and `dy/du`, sharing subexpressions.
+    fn output_jacobians(&self, x: &[f64; NX], u: &[f64; NU]) -> OutputJacobians<NX, NU, NY>;
+    /// The index of the output called `name`.
+    fn output_index(name: &str) -> Option<usize> {
+        Self::NAMES.iter().position(|n| *n == name)
+    }
 }
 
 /// Declares a generated model module and its [`Model`] handles.
@@ -83,6 +112,32 @@ macro_rules! generated_model {
                 #[inline]
                 fn energy(&self, x: &[f64; NX]) -> f64 {
                     Params::energy(self, x)
+                }
+            }
+
+            impl crate::Outputs<NX, NU, NY> for Nominal {
+                const NAMES: [&'static str; NY] = OUTPUT_NAMES;
+                #[inline]
+                fn outputs(&self, x: &[f64; NX], u: &[f64; NU]) -> [f64; NY] {
+                    outputs(x, u)
+                }
+                #[inline]
+                fn output_jacobians(&self, x: &[f64; NX], u: &[f64; NU]) -> crate::OutputJacobians<NX, NU, NY> {
+                    let j = outputs_jacobians(x, u);
+                    crate::OutputJacobians { y: j.y, dydx: j.dydx, dydu: j.dydu }
+                }
+            }
+
+            impl crate::Outputs<NX, NU, NY> for Params {
+                const NAMES: [&'static str; NY] = OUTPUT_NAMES;
+                #[inline]
+                fn outputs(&self, x: &[f64; NX], u: &[f64; NU]) -> [f64; NY] {
+                    Params::outputs(self, x, u)
+                }
+                #[inline]
+                fn output_jacobians(&self, x: &[f64; NX], u: &[f64; NU]) -> crate::OutputJacobians<NX, NU, NY> {
+                    let j = Params::outputs_jacobians(self, x, u);
+                    crate::OutputJacobians { y: j.y, dydx: j.dydx, dydu: j.dydu }
                 }
             }
         }

@@ -117,6 +117,12 @@ fn spec_name(g: &Graph, id: ExprId) -> Option<String> {
 
 /// Plans the printing of `roots`.
 pub fn schedule(g: &Graph, roots: &[ExprId]) -> Schedule {
+    schedule_named(g, roots, &[])
+}
+
+/// Plans the printing of `roots`, giving the nodes in `preferred` the names beside them when
+/// they get a `let` (a name that is a symbol's, or given twice, is not used).
+pub fn schedule_named(g: &Graph, roots: &[ExprId], preferred: &[(ExprId, String)]) -> Schedule {
     let order = g.reachable(roots);
     let mut uses = vec![0u32; g.len()];
     for &n in &order {
@@ -132,6 +138,13 @@ pub fn schedule(g: &Graph, roots: &[ExprId]) -> Schedule {
     let mut taken: std::collections::HashSet<String> = (0..g.symbol_count())
         .map(|i| g.symbol_name(crate::graph::SymbolId(i as u32)).to_string())
         .collect();
+    let mut wanted: std::collections::HashMap<ExprId, String> = std::collections::HashMap::new();
+    for (id, name) in preferred {
+        if !taken.contains(name) && !wanted.contains_key(id) {
+            taken.insert(name.clone());
+            wanted.insert(*id, name.clone());
+        }
+    }
     for &n in &order {
         match g.node(n) {
             Node::Sym(s) => {
@@ -151,9 +164,10 @@ pub fn schedule(g: &Graph, roots: &[ExprId]) -> Schedule {
         let is_root = roots.contains(&n);
         let shared = uses[n.index()] >= 2;
         if shared || is_root || s > INLINE_LIMIT {
-            let name = match spec_name(g, n) {
-                Some(nm) if !taken.contains(&nm) => nm,
-                _ => loop {
+            let name = match (wanted.remove(&n), spec_name(g, n)) {
+                (Some(nm), _) => nm,
+                (None, Some(nm)) if !taken.contains(&nm) => nm,
+                (None, _) => loop {
                     let nm = format!("t{counter}");
                     counter += 1;
                     if !taken.contains(&nm) {

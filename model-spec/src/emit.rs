@@ -1,7 +1,7 @@
 //! Emission of a derived model as straight-line Rust (`proc_macro2::TokenStream`): one `let`
 //! per common subexpression, fixed-size arrays, no heap, no loops or branches.
 
-use crate::cse::{schedule, Schedule};
+use crate::cse::{schedule_named, Schedule};
 use crate::graph::{ExprId, Func, Graph, Node, SymbolId};
 use crate::lagrange::{Derivation, Model};
 use proc_macro2::{Ident, Span, TokenStream};
@@ -304,7 +304,18 @@ fn function_body(
     roots: &[ExprId],
     shape: impl FnOnce(&[TokenStream]) -> TokenStream,
 ) -> TokenStream {
-    let sched = schedule(g, roots);
+    function_body_named(g, bind, roots, &[], shape)
+}
+
+/// [`function_body`] with names for some nodes (the outputs' names from the spec).
+fn function_body_named(
+    g: &Graph,
+    bind: &Bindings,
+    roots: &[ExprId],
+    names: &[(ExprId, String)],
+    shape: impl FnOnce(&[TokenStream]) -> TokenStream,
+) -> TokenStream {
+    let sched = schedule_named(g, roots, names);
     let p = Printer { g, s: &sched };
     let prelude = bind.prelude(g, roots);
     let lets = p.lets();
@@ -372,6 +383,7 @@ fn functions(model: &Model, der: &Derivation, methods: bool) -> TokenStream {
     let d_e = format!(" energy: (x[{nx}]) -> T + V, with {src}.");
     let d_t = format!(" kinetic_energy: (x[{nx}]) -> T, with {src}.");
     let d_v = format!(" potential_energy: (x[{nx}]) -> V, with {src}.");
+    let outputs = output_functions(model, der, &bind_x, methods, src);
     let attrs = quote! {
         #[inline]
         #[must_use]
@@ -396,6 +408,80 @@ fn functions(model: &Model, der: &Derivation, methods: bool) -> TokenStream {
         #[doc = #d_v]
         #attrs
         #vis fn potential_energy(#recv x: &[f64; NX]) -> f64 { #v_body }
+        #outputs
+    }
+}
+
+/// The output names in output order: the energy, then the spec's `[outputs]`.
+fn output_names(model: &Model) -> Vec<String> {
+    std::iter::once(crate::spec::ENERGY_OUTPUT.to_string())
+        .chain(model.spec.outputs.iter().map(|o| o.name.clone()))
+        .collect()
+}
+
+/// `outputs` and `outputs_jacobians` of one derivation.
+fn output_functions(
+    model: &Model,
+    der: &Derivation,
+    bind_x: &Bindings,
+    methods: bool,
+    src: &str,
+) -> TokenStream {
+    let g = &model.graph;
+    let (nx, nu, ny) = (der.state.len(), der.inputs.len(), der.outputs.len());
+    let recv = if methods { quote!(&self,) } else { quote!() };
+    let names: Vec<(ExprId, String)> = der
+        .outputs
+        .iter()
+        .copied()
+        .zip(output_names(model))
+        .collect();
+    let y_body = function_body_named(g, bind_x, &der.outputs, &names, |o| quote!([#(#o),*]));
+    let roots = der.output_jacobian_outputs();
+    let jac_body = function_body_named(g, bind_x, &roots, &names, |o| {
+        let y = &o[..ny];
+        let a = matrix(&o[ny..ny + ny * nx], ny, nx);
+        let b = matrix(&o[ny + ny * nx..], ny, nu);
+        quote!(OutputJacobians { y: [#(#y),*], dydx: #a, dydu: #b })
+    });
+    let mut d_y = vec![format!(
+        " outputs: (x[{nx}], u[{nu}]) -> y[{ny}], with {src}:"
+    )];
+    d_y.push(String::new());
+    d_y.push(" - `y[0]` `energy`: T + V".to_string());
+    for (k, o) in model.spec.outputs.iter().enumerate() {
+        let unit = if o.unit.is_empty() {
+            String::new()
+        } else {
+            format!(" [{}]", o.unit)
+        };
+        let doc = if o.doc.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", o.doc)
+        };
+        d_y.push(format!(
+            " - `y[{}]` `{}` = `{}`{unit}{doc}",
+            k + 1,
+            o.name,
+            o.expr.text.trim().replace('\n', " ")
+        ));
+    }
+    let d_jac = format!(
+        " outputs_jacobians: (x[{nx}], u[{nu}]) -> y[{ny}], dydx[{ny}x{nx}], dydu[{ny}x{nu}] (row-major, exact), with {src}."
+    );
+    let attrs = quote! {
+        #[inline]
+        #[must_use]
+        #[allow(unused_variables, unused_parens, clippy::all)]
+    };
+    quote! {
+        #(#[doc = #d_y])*
+        #attrs
+        pub fn outputs(#recv x: &[f64; NX], u: &[f64; NU]) -> [f64; NY] { #y_body }
+        #[doc = #d_jac]
+        #attrs
+        pub fn outputs_jacobians(#recv x: &[f64; NX], u: &[f64; NU]) -> OutputJacobians { #jac_body }
     }
 }
 
@@ -489,6 +575,8 @@ pub fn emit_items(model: &Model, opts: &EmitOptions) -> TokenStream {
             .map(|(s, _)| s.clone())
             .collect::<Vec<_>>(),
     );
+    let ny = proc_macro2::Literal::usize_unsuffixed(model.folded.outputs.len());
+    let out_names = str_array(&output_names(model));
     let pnames: Vec<String> = spec.parameters.iter().map(|p| p.name.clone()).collect();
     let np = proc_macro2::Literal::usize_unsuffixed(pnames.len());
     let param_names = str_array(&pnames);
@@ -573,6 +661,10 @@ derived parameters are computed from these inside each function.";
         pub const DISTURBANCE_NAMES: [&str; ND] = #dist_names;
         /// Parameter names, in [`Params`] field order.
         pub const PARAMETER_NAMES: [&str; NP] = #param_names;
+        /// Number of outputs `y(x, u)` (the energy and the spec's `[outputs]`).
+        pub const NY: usize = #ny;
+        /// Output names, in output order (`energy` first).
+        pub const OUTPUT_NAMES: [&str; NY] = #out_names;
 
         #[doc = #params_doc]
         #[doc = #derived_header]
@@ -607,6 +699,17 @@ derived parameters are computed from these inside each function.";
             pub dfdu: [[f64; NU]; NX],
             /// `d xdot / d d`.
             pub dfdd: [[f64; ND]; NX],
+        }
+
+        /// The outputs `y` with their exact Jacobians, row-major (`dydx[k][j] = d y_k / d x_j`).
+        #[derive(Clone, Copy, Debug, PartialEq)]
+        pub struct OutputJacobians {
+            /// The outputs, in [`OUTPUT_NAMES`] order.
+            pub y: [f64; NY],
+            /// `d y / d x`.
+            pub dydx: [[f64; NX]; NY],
+            /// `d y / d u`.
+            pub dydu: [[f64; NU]; NY],
         }
 
         #folded

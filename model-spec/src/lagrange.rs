@@ -57,6 +57,13 @@ pub struct Derivation {
     pub potential: ExprId,
     /// `T + V`.
     pub energy: ExprId,
+    /// The outputs `y(x, u)`: the energy (output 0, the same node as `energy`), then the spec's
+    /// `[outputs]` in file order. Filled by [`derive_outputs`].
+    pub outputs: Vec<ExprId>,
+    /// `d y / d x`, `NY x NX`.
+    pub dydx: Vec<Vec<ExprId>>,
+    /// `d y / d u`, `NY x NU`.
+    pub dydu: Vec<Vec<ExprId>>,
 }
 
 /// Both derivations of a spec in one graph, plus the spec.
@@ -77,8 +84,22 @@ impl Model {
     /// of the mass matrix over a grid of configurations).
     pub fn derive(spec: Spec) -> Result<Model, SpecErrors> {
         let mut g = Graph::new();
-        let folded = derive(&spec, &mut g, ParamMode::Folded)?;
-        let symbolic = derive(&spec, &mut g, ParamMode::Symbolic)?;
+        // The outputs' errors are reported with the energies' (all errors of a file together).
+        let out_errors = output_errors(&spec);
+        let mut folded = match derive(&spec, &mut g, ParamMode::Folded) {
+            Ok(d) => d,
+            Err(SpecErrors(mut e)) => {
+                e.extend(out_errors);
+                e.sort_by_key(|e| (e.line, e.column));
+                e.dedup();
+                return Err(SpecErrors(e));
+            }
+        };
+        let mut symbolic = derive(&spec, &mut g, ParamMode::Symbolic)?;
+        // After both dynamics, so that the dynamics' nodes (and the code printed from them) are
+        // the same with or without outputs.
+        derive_outputs(&spec, &mut g, &mut folded)?;
+        derive_outputs(&spec, &mut g, &mut symbolic)?;
         let model = Model {
             spec,
             graph: g,
@@ -259,12 +280,14 @@ fn solve(g: &mut Graph, f: &Solver, rhs: &[ExprId]) -> Vec<ExprId> {
     x
 }
 
-/// Derives one form of the model into `g`.
-pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation, SpecErrors> {
-    let mut errors: Vec<SpecError> = Vec::new();
-    let n = spec.coordinates.len();
-
-    // Parameters: constants (folded) or symbols; derived ones expanded in terms of them.
+/// Parameters as graph nodes: constants (folded) or symbols; derived ones expanded in terms of
+/// them. Returns the map by name and the base parameters' symbols (empty when folded).
+fn parameter_nodes(
+    spec: &Spec,
+    g: &mut Graph,
+    mode: ParamMode,
+    errors: &mut Vec<SpecError>,
+) -> (HashMap<String, ExprId>, Vec<SymbolId>) {
     let mut params: HashMap<String, ExprId> = HashMap::new();
     let mut param_syms = Vec::new();
     for p in &spec.parameters {
@@ -279,7 +302,7 @@ pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation,
         params.insert(p.name.clone(), e);
     }
     for dp in &spec.derived {
-        if let Some(e) = parse_located(spec, g, &dp.expr, Scope::Parameters, &params, &mut errors) {
+        if let Some(e) = parse_located(spec, g, &dp.expr, Scope::Parameters, &params, errors) {
             if mode == ParamMode::Folded {
                 let v = g.as_const(e);
                 let q = crate::spec::Quantity::of_unit(&dp.unit);
@@ -306,6 +329,15 @@ pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation,
             params.insert(dp.name.clone(), e);
         }
     }
+    (params, param_syms)
+}
+
+/// Derives one form of the model into `g`.
+pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation, SpecErrors> {
+    let mut errors: Vec<SpecError> = Vec::new();
+    let n = spec.coordinates.len();
+
+    let (params, param_syms) = parameter_nodes(spec, g, mode, &mut errors);
     let kinetic = parse_located(spec, g, &spec.kinetic, Scope::State, &params, &mut errors);
     let potential = parse_located(
         spec,
@@ -448,6 +480,9 @@ pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation,
         kinetic,
         potential,
         energy,
+        outputs: Vec::new(),
+        dydx: Vec::new(),
+        dydu: Vec::new(),
     };
     crate::simplify::simplify_derivation(g, &mut der);
     Ok(der)
@@ -471,6 +506,19 @@ impl Derivation {
         v.push(&mut self.kinetic);
         v.push(&mut self.potential);
         v.push(&mut self.energy);
+        v.extend(self.outputs.iter_mut());
+        for row in self.dydx.iter_mut().chain(self.dydu.iter_mut()) {
+            v.extend(row.iter_mut());
+        }
+        v
+    }
+
+    /// `y` followed by `dydx` and `dydu`, row-major: the outputs of `outputs_jacobians`.
+    pub fn output_jacobian_outputs(&self) -> Vec<ExprId> {
+        let mut v = self.outputs.clone();
+        for m in [&self.dydx, &self.dydu] {
+            v.extend(m.iter().flatten().copied());
+        }
         v
     }
 
@@ -482,4 +530,61 @@ impl Derivation {
         }
         v
     }
+}
+
+/// The errors of the spec's `[outputs]` expressions alone (unknown symbols, a disturbance in an
+/// output, syntax), found by parsing them into a scratch graph.
+pub fn output_errors(spec: &Spec) -> Vec<SpecError> {
+    let mut g = Graph::new();
+    let mut ignored = Vec::new();
+    let (params, _) = parameter_nodes(spec, &mut g, ParamMode::Symbolic, &mut ignored);
+    let mut errors = Vec::new();
+    for o in &spec.outputs {
+        parse_located(spec, &mut g, &o.expr, Scope::Output, &params, &mut errors);
+    }
+    errors
+}
+
+/// Derives the outputs `y(x, u)` of one form of the model and their exact Jacobians `dy/dx`,
+/// `dy/du` (symbolic derivatives, simplified like the dynamics): the energy first, then the
+/// spec's `[outputs]`.
+pub fn derive_outputs(spec: &Spec, g: &mut Graph, der: &mut Derivation) -> Result<(), SpecErrors> {
+    let mut errors = Vec::new();
+    let (params, _) = parameter_nodes(spec, g, der.mode, &mut errors);
+    let mut y = vec![der.energy];
+    for o in &spec.outputs {
+        if let Some(e) = parse_located(spec, g, &o.expr, Scope::Output, &params, &mut errors) {
+            y.push(e);
+        }
+    }
+    if !errors.is_empty() {
+        return Err(SpecErrors(errors));
+    }
+    let mut memo_by_sym: HashMap<SymbolId, HashMap<ExprId, ExprId>> = HashMap::new();
+    let mut d = |g: &mut Graph, e: ExprId, s: SymbolId| {
+        diff_memo(g, e, s, memo_by_sym.entry(s).or_default())
+    };
+    let dydx: Vec<Vec<ExprId>> = y
+        .iter()
+        .map(|&yk| der.state.iter().map(|&s| d(g, yk, s)).collect())
+        .collect();
+    let dydu: Vec<Vec<ExprId>> = y
+        .iter()
+        .map(|&yk| der.inputs.iter().map(|&s| d(g, yk, s)).collect())
+        .collect();
+    let (nx, nu) = (der.state.len(), der.inputs.len());
+    let mut roots = y.clone();
+    roots.extend(dydx.iter().flatten());
+    roots.extend(dydu.iter().flatten());
+    let (new, _) = crate::simplify::simplify_all(g, &roots, &crate::simplify::Limits::default());
+    let new = crate::simplify::factor_sums(g, &new);
+    let ny = y.len();
+    der.outputs = new[..ny].to_vec();
+    der.dydx = (0..ny)
+        .map(|k| new[ny + k * nx..ny + (k + 1) * nx].to_vec())
+        .collect();
+    der.dydu = (0..ny)
+        .map(|k| new[ny + ny * nx + k * nu..ny + ny * nx + (k + 1) * nu].to_vec())
+        .collect();
+    Ok(())
 }

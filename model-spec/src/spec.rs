@@ -23,7 +23,15 @@
 //!
 //! [disturbances]
 //! w = "theta"
+//!
+//! [outputs]                          # y(q, q_dot, u): an expression, or a table
+//! bob_height = { expr = "-l*cos(theta)", unit = "m", doc = "height of the mass above the pivot" }
+//! speed = "l*theta_dot"
 //! ```
+//!
+//! The total energy `T + V` is always output 0 under the name `energy`; the `[outputs]` follow in
+//! the order they are written. Output expressions may use the parameters, the coordinates, the
+//! velocities and the inputs (not the disturbances, which are not measured).
 //!
 //! Every error names the file, the line and column, and the field, and all errors of a file
 //! are reported together.
@@ -146,6 +154,8 @@ struct RawSpec {
     inputs: BTreeMap<Spanned<String>, Spanned<String>>,
     #[serde(default)]
     disturbances: BTreeMap<Spanned<String>, Spanned<String>>,
+    #[serde(default)]
+    outputs: BTreeMap<Spanned<String>, Spanned<RawOutput>>,
 }
 
 #[derive(Deserialize)]
@@ -258,6 +268,9 @@ pub struct Spec {
     pub inputs: Vec<(String, usize)>,
     /// Disturbances: name and coordinate.
     pub disturbances: Vec<(String, usize)>,
+    /// The declared outputs `y(q, q_dot, u)`, in file order; the generated code puts the energy
+    /// ([`ENERGY_OUTPUT`]) before them.
+    pub outputs: Vec<Output>,
 }
 
 impl Spec {
@@ -384,6 +397,8 @@ const RESERVED: &[&str] = &[
     "NQ",
     "NU",
     "ND",
+    "NY",
+    "OutputJacobians",
 ];
 
 struct Ctxt {
@@ -598,6 +613,8 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         "disturbance",
     );
 
+    let outputs = check_outputs(&mut cx, &taken, raw.outputs);
+
     let spec = Spec {
         source: cx.source.clone(),
         name,
@@ -610,6 +627,7 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         damping,
         inputs,
         disturbances,
+        outputs,
     };
     if cx.errors.is_empty() {
         return Ok(spec);
@@ -623,6 +641,7 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
     ) {
         errors.extend(more.0);
     }
+    errors.extend(crate::lagrange::output_errors(&spec));
     errors.sort_by_key(|e| (e.line, e.column));
     errors.dedup();
     Err(SpecErrors(errors))
@@ -637,6 +656,8 @@ pub(crate) enum Scope {
     Configuration,
     /// Parameters, coordinates and velocities (kinetic energy).
     State,
+    /// Parameters, coordinates, velocities and inputs (outputs `y(q, q_dot, u)`).
+    Output,
 }
 
 /// Parses a located expression of the spec into `g`, resolving names in `scope`; each
@@ -657,10 +678,12 @@ pub(crate) fn parse_located(
         }
         let is_coord = coords.iter().any(|c| c == name);
         let is_vel = vels.iter().any(|c| c == name);
+        let is_input = spec.inputs.iter().any(|(n, _)| n == name);
         let allowed = match scope {
             Scope::Parameters => false,
             Scope::Configuration => is_coord,
             Scope::State => is_coord || is_vel,
+            Scope::Output => is_coord || is_vel || is_input,
         };
         if allowed {
             return Ok(g.sym(name));
@@ -670,13 +693,17 @@ pub(crate) fn parse_located(
             let place = match scope {
                 Scope::Parameters => "a parameter's definition",
                 Scope::Configuration => "an expression of the configuration only",
-                Scope::State => unreachable!("every state symbol is allowed in State scope"),
+                Scope::State | Scope::Output => {
+                    unreachable!("every state symbol is allowed in State and Output scope")
+                }
             };
             format!("the {what} `{name}` cannot appear in {place}")
         } else if spec.parameters.iter().any(|p| p.name == name)
             || spec.derived.iter().any(|p| p.name == name)
         {
             format!("parameter `{name}` is used before it is defined")
+        } else if spec.disturbances.iter().any(|(n, _)| n == name) && scope == Scope::Output {
+            format!("the disturbance `{name}` cannot appear in an output (it is not measured)")
         } else {
             format!("unknown symbol `{name}`")
         };
@@ -712,4 +739,136 @@ impl Spec {
     ) -> SpecError {
         self.source.error(offset, field, message)
     }
+}
+
+/// The name of the output that is always there: the total energy `T + V`, output 0.
+pub const ENERGY_OUTPUT: &str = "energy";
+
+/// A declared output `y_k(q, q_dot, u)`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Output {
+    /// Its name (an identifier, unique among the spec's names).
+    pub name: String,
+    /// The expression.
+    pub expr: Located,
+    /// The unit as written.
+    pub unit: String,
+    /// Free text.
+    pub doc: String,
+}
+
+/// An `[outputs]` entry as written: `name = "expression"` or
+/// `name = { expr = "expression", unit = "...", doc = "..." }`.
+enum RawOutput {
+    Text(String),
+    Table {
+        expr: Option<Spanned<String>>,
+        unit: Option<String>,
+        doc: Option<String>,
+    },
+}
+
+impl<'de> Deserialize<'de> for RawOutput {
+    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = RawOutput;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("an expression string or a table { expr, unit, doc }")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<RawOutput, E> {
+                Ok(RawOutput::Text(v.to_string()))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> Result<RawOutput, A::Error> {
+                let (mut expr, mut unit, mut doc) = (None, None, None);
+                while let Some(key) = map.next_key::<String>()? {
+                    match key.as_str() {
+                        "expr" => expr = Some(map.next_value::<Spanned<String>>()?),
+                        "unit" => unit = Some(map.next_value::<String>()?),
+                        "doc" => doc = Some(map.next_value::<String>()?),
+                        other => {
+                            return Err(serde::de::Error::unknown_field(
+                                other,
+                                &["expr", "unit", "doc"],
+                            ))
+                        }
+                    }
+                }
+                Ok(RawOutput::Table { expr, unit, doc })
+            }
+        }
+        de.deserialize_any(V)
+    }
+}
+
+/// Checks the `[outputs]` section: names are identifiers not used by anything else (nor
+/// `energy`, which is always there), each entry has an expression.
+fn check_outputs(
+    cx: &mut Ctxt,
+    taken: &HashMap<String, &'static str>,
+    raw: BTreeMap<Spanned<String>, Spanned<RawOutput>>,
+) -> Vec<Output> {
+    let mut out = Vec::new();
+    for (key, val) in sorted_by_position(raw) {
+        let n = key.get_ref().clone();
+        let field = format!("outputs.{n}");
+        let at = key.span().start;
+        if !is_identifier(&n) {
+            cx.err(at, &field, format!("`{n}` is not a valid identifier"));
+            continue;
+        }
+        if n == ENERGY_OUTPUT {
+            cx.err(
+                at,
+                &field,
+                "`energy` (T + V) is always output 0; give this output another name",
+            );
+            continue;
+        }
+        if let Some(k) = taken.get(&n) {
+            cx.err(at, &field, format!("`{n}` is already a {k}"));
+            continue;
+        }
+        let span = val.span();
+        let (expr, unit, doc) = match val.into_inner() {
+            RawOutput::Text(text) => (
+                Located {
+                    text,
+                    offset: cx.source.string_content_start(&span),
+                    field: field.clone(),
+                },
+                String::new(),
+                String::new(),
+            ),
+            RawOutput::Table { expr, unit, doc } => match expr {
+                Some(e) => (
+                    Located {
+                        offset: cx.source.string_content_start(&e.span()),
+                        text: e.into_inner(),
+                        field: field.clone(),
+                    },
+                    unit.unwrap_or_default(),
+                    doc.unwrap_or_default(),
+                ),
+                None => {
+                    cx.err(
+                        span.start,
+                        &field,
+                        "missing `expr` (an expression of the parameters, coordinates, velocities and inputs)",
+                    );
+                    continue;
+                }
+            },
+        };
+        out.push(Output {
+            name: n,
+            expr,
+            unit,
+            doc,
+        });
+    }
+    out
 }

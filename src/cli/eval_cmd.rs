@@ -125,6 +125,9 @@ fn answer(model: &Evaluable, line: &str) -> Result<Value, String> {
         dfdd,
         mass,
         energy,
+        y,
+        dydx,
+        dydu,
     } = model.eval(&x, &u, &d).ok_or("dimension mismatch")?;
     Ok(json!({
         "xdot": xdot,
@@ -133,5 +136,8 @@ fn answer(model: &Evaluable, line: &str) -> Result<Value, String> {
         "dfdd": flat_or_matrix(&dfdd),
         "M": mass,
         "energy": energy,
+        "y": y,
+        "dydx": dydx,
+        "dydu": flat_or_matrix(&dydu),
     }))
 }
