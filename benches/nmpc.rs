@@ -40,7 +40,7 @@ fn ocp(substeps: usize, hp: usize, hc: usize) -> OcpDefinition<4, 1> {
     OcpDefinition {
         substeps,
         prediction_horizon: hp,
-        control_horizon: hc,
+        control_horizon: hc.into(),
         ..OcpDefinition::furuta_default()
     }
 }

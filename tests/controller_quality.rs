@@ -326,7 +326,7 @@ fn at_30_percent_the_plants_lost_are_lost_by_the_saturated_lqr_too() {
     let mut fast = base.clone();
     fast.controller.ts = 0.025;
     fast.controller.hp = 20;
-    fast.controller.hc = 20;
+    fast.controller.hc = runtime::ControlHorizon::Moves(20);
     let fast_failed = mismatch_failures(&fast, 0.3, 50);
     eprintln!(
         "6.3-q3, Ts = 25 ms, Hp = 20, +-30 %: {}/50 (failed {fast_failed:?})",

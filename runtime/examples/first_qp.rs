@@ -22,7 +22,7 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(10);
-    ocp.control_horizon = ocp.prediction_horizon;
+    ocp.control_horizon = ocp.prediction_horizon.into();
     if std::env::var("NOBOUND").is_ok() {
         ocp.input_bounds = None;
     }

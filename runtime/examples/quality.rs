@@ -88,7 +88,7 @@ fn apply(v: &Variant, s: &Scenario) -> (Scenario, ControllerSettings) {
     }
     if let Some(r) = std::env::var("HP").ok().and_then(|v| v.parse().ok()) {
         s.controller.hp = r;
-        s.controller.hc = r;
+        s.controller.hc = runtime::ControlHorizon::Moves(r);
     }
     if let Some(r) = std::env::var("SUB").ok().and_then(|v| v.parse().ok()) {
         s.controller.rk4_substeps = Some(r);

@@ -22,7 +22,7 @@ fn main() {
         2 => diag(OcpDefinition::Q2),
         _ => diag(OcpDefinition::Q3),
     };
-    ocp.control_horizon = env("HC", ocp.control_horizon);
+    ocp.control_horizon = env("HC", ocp.moves()).into();
     ocp.substeps = env("SUB", ocp.substeps);
     if std::env::var("TERM_STD").is_ok() {
         let lin = runtime::rk4_with_sensitivities(
@@ -73,7 +73,7 @@ fn main() {
     }
     ocp.prediction_horizon = env("HP", ocp.prediction_horizon);
     if std::env::var("HC").is_err() {
-        ocp.control_horizon = ocp.prediction_horizon;
+        ocp.control_horizon = ocp.prediction_horizon.into();
     }
     let mut s = ControllerSettings::furuta();
     s.shift_warm_start = env("SHIFT", 1) == 1;

@@ -98,7 +98,9 @@ pub(crate) enum CondensedStatus {
 }
 
 impl CondensedBox {
-    pub fn new(nx: usize, nu: usize, hp: usize, hc: usize, m_rows: usize) -> Self {
+    /// `stage_moves[i]`: the free move of stage `i` (move blocking), nondecreasing from 0.
+    pub fn new(nx: usize, nu: usize, hp: usize, stage_moves: &[usize], m_rows: usize) -> Self {
+        let hc = stage_moves.last().map_or(0, |&j| j + 1);
         let n = hc * nu;
         let n_eq = nx * (hp + 1);
         let n_var = (hp + 1) * nx + n;
@@ -107,7 +109,7 @@ impl CondensedBox {
             hp,
             n,
             n_var,
-            block: (0..hp).map(|i| i.min(hc - 1)).collect(),
+            block: stage_moves.to_vec(),
             nu,
             m: vec![0.0; n_var * n],
             e: vec![0.0; n_var],

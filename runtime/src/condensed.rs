@@ -25,7 +25,8 @@ pub(crate) struct SparseView<'a> {
     pub idx_b: &'a [usize],
     /// Index of the first non-state variable (`(Hp+1) NX`).
     pub v_offset: usize,
-    pub hc: usize,
+    /// The free move of each stage `0..Hp` (move blocking).
+    pub stage_moves: &'a [usize],
 }
 
 /// Workspace of the condensed solve (all buffers allocated once).
@@ -89,13 +90,14 @@ impl Condensed {
     /// Allocates the workspace; the pattern of `A_in S` follows from the sparse `a`'s pattern
     /// (a row on the state of stage `i` depends on the moves of stages `0..i`).
     pub fn new(
-        dims: (usize, usize, usize, usize),
+        dims: (usize, usize, usize),
+        stage_moves: &[usize],
         a: &CscMatrix<f64>,
         n_var: usize,
         n_in: usize,
         n_eq: usize,
     ) -> Self {
-        let (nx, nu, hp, hc) = dims;
+        let (nx, nu, hp) = dims;
         let x_end = (hp + 1) * nx;
         let n_y = n_var - x_end;
         let mut mask = vec![false; n_in * n_y];
@@ -109,7 +111,7 @@ impl Condensed {
                 if c < x_end {
                     let stage = c / nx;
                     if stage > 0 {
-                        let last_move = (stage - 1).min(hc - 1);
+                        let last_move = stage_moves[stage - 1];
                         for k in 0..(last_move + 1) * nu {
                             mask[k * n_in + ri] = true;
                         }
@@ -179,7 +181,7 @@ impl Condensed {
         self.t_mat[..nx * n_y].iter_mut().for_each(|e| *e = 0.0);
         self.t_vec[..nx].copy_from_slice(&v.b[..nx]);
         for i in 0..hp {
-            let bj = i.min(v.hc - 1);
+            let bj = v.stage_moves[i];
             for k in 0..nx {
                 let row = (i + 1) * nx + k;
                 let mut tv = v.b[nx + i * nx + k];

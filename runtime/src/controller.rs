@@ -210,7 +210,7 @@ where
                 return Err(crate::error::OcpError::StateIndex { index: k, nx: NX }.into());
             }
         }
-        let (hp, hc) = (ocp.prediction_horizon, ocp.control_horizon);
+        let (hp, hc) = (ocp.prediction_horizon, ocp.moves());
         let n_sent = (settings.delay / ocp.ts).ceil() as usize + 1;
         // The solver validates the OCP before anything is computed from it.
         let solver = SqpSolver::new(model, ocp, settings.sqp)?;
@@ -237,7 +237,7 @@ where
             best_vs: vec![[0.0; NU]; hc],
             saved_xs: vec![[0.0; NX]; hp + 1],
             saved_vs: vec![[0.0; NU]; hc],
-            guess_xs: vec![[0.0; NX]; hc],
+            guess_xs: vec![[0.0; NX]; hp],
             guess_vs: vec![[0.0; NU]; hc],
             sent: vec![[0.0; NU]; n_sent],
             last_first_plan: None,
@@ -480,7 +480,7 @@ where
             return false;
         };
         let ocp = self.solver.ocp();
-        let (hc, ts, substeps) = (ocp.control_horizon, ocp.ts, ocp.substeps);
+        let (hc, ts, substeps) = (ocp.moves(), ocp.ts, ocp.substeps);
         let bounds = ocp.input_bounds;
         let u_ref = ocp.input_reference;
         let mut r = self.solver.reference()[0];
@@ -489,6 +489,9 @@ where
         }
         let d = *self.solver.disturbance();
         let mut xi = *x;
+        // States up to the start of the last block (its interior is rolled out by
+        // `set_iterate` with the last move).
+        let mut n_states = 0;
         for j in 0..hc {
             let mut u = u_ref;
             for m in 0..NU {
@@ -503,10 +506,18 @@ where
                 }
             }
             self.guess_vs[j] = u;
-            self.guess_xs[j] = xi;
-            xi = rk4(self.solver.model(), &xi, &u, &d, ts, substeps);
+            let len = if j + 1 < hc {
+                self.solver.ocp().block_len(j)
+            } else {
+                1
+            };
+            for _ in 0..len {
+                self.guess_xs[n_states] = xi;
+                n_states += 1;
+                xi = rk4(self.solver.model(), &xi, &u, &d, ts, substeps);
+            }
         }
-        let (xs, vs) = (&self.guess_xs, &self.guess_vs);
+        let (xs, vs) = (&self.guess_xs[..n_states], &self.guess_vs);
         self.solver.set_iterate(xs, |j| vs[j]);
         true
     }

@@ -19,6 +19,14 @@ pub enum OcpError {
         /// Control horizon.
         hc: usize,
     },
+    /// Move-blocking block lengths that are not a partition of the prediction horizon.
+    #[error("control horizon blocks {blocks:?}: {why}")]
+    Blocks {
+        /// The lengths given.
+        blocks: Vec<usize>,
+        /// What is wrong.
+        why: String,
+    },
     /// A weight matrix is not finite, symmetric and (semi)definite on its diagonal.
     #[error("{0} must be finite and symmetric with a nonnegative (R: positive) diagonal")]
     Weight(&'static str),

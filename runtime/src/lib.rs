@@ -14,7 +14,9 @@
 //! \\]
 //!
 //! subject to \\(x_0 = \hat x\\), \\(x_{i+1} = \Phi(x_i, u_i, d)\\) (RK4 over \\(T_s\\) with
-//! \\(N\\) substeps), \\(u_i = v_{\min(i, H_c-1)}\\) (move blocking), \\(v_{-1} = u_{-1}\\),
+//! \\(N\\) substeps), \\(u_i = v_{b(i)}\\) (move blocking, [`ControlHorizon`]: for a scalar
+//! \\(H_c\\), \\(b(i) = \min(i, H_c-1)\\), MATLAB's blocks \\(1, \dots, 1, H_p - H_c + 1\\);
+//! for block lengths, \\(b(i)\\) is the block holding stage \\(i\\)), \\(v_{-1} = u_{-1}\\),
 //! \\(\underline u \le v_j \le \overline u\\), \\(\underline{\Delta u} \le v_j - v_{j-1} \le
 //! \overline{\Delta u}\\), and for each state bound on stages \\(1..H_p\\):
 //! hard \\(\underline x \le x_{i,k} \le \overline x\\) or soft
@@ -145,6 +147,6 @@ pub use controller::{
 };
 pub use discretisation::{rk4, rk4_with_sensitivities, Discretised};
 pub use error::{LqrError, NmpcError, OcpError};
-pub use problem::{Bounds, OcpDefinition, Softening, StateBound, TerminalCost};
+pub use problem::{Bounds, ControlHorizon, OcpDefinition, Softening, StateBound, TerminalCost};
 pub use qp::{QpForm, QpSettings, QpStatus};
 pub use sqp::{SqpReport, SqpSettings, SqpSolver, SqpStatus};

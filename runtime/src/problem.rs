@@ -89,9 +89,86 @@ pub enum TerminalCost {
     Matrix(Vec<f64>),
 }
 
+/// The control horizon as move blocking (MATLAB `nlmpc`'s `ControlHorizon`): which stages share
+/// one free input move.
+///
+/// The input is constant within each block and changes only at block starts. The input-rate
+/// weight `R` and bound apply to the changes between consecutive moves (at the block starts),
+/// the first one against the input applied last.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum ControlHorizon {
+    /// `m` free moves (`1 <= m <= Hp`), MATLAB's scalar form: blocks of lengths
+    /// `1, ..., 1, Hp - m + 1` (the input is held from stage `m - 1` on).
+    Moves(usize),
+    /// The block lengths, MATLAB's vector form: each `>= 1`, summing to `Hp`; one free move per
+    /// block. `Moves(m)` is `Blocks([1, ..., 1, Hp - m + 1])`.
+    Blocks(Vec<usize>),
+}
+
+impl From<usize> for ControlHorizon {
+    fn from(m: usize) -> Self {
+        ControlHorizon::Moves(m)
+    }
+}
+
+impl ControlHorizon {
+    /// Number of free moves.
+    pub fn moves(&self) -> usize {
+        match self {
+            ControlHorizon::Moves(m) => *m,
+            ControlHorizon::Blocks(b) => b.len(),
+        }
+    }
+
+    /// The block lengths for prediction horizon `hp` (of a validated layout).
+    pub fn block_lengths(&self, hp: usize) -> Vec<usize> {
+        match self {
+            ControlHorizon::Moves(m) => {
+                let mut b = vec![1; m.saturating_sub(1)];
+                b.push(hp + 1 - (*m).min(hp));
+                b
+            }
+            ControlHorizon::Blocks(b) => b.clone(),
+        }
+    }
+
+    /// Checks the layout against `hp`.
+    pub fn validate(&self, hp: usize) -> Result<(), OcpError> {
+        match self {
+            ControlHorizon::Moves(hc) => {
+                if hp == 0 || *hc == 0 || *hc > hp {
+                    return Err(OcpError::Horizons { hp, hc: *hc });
+                }
+            }
+            ControlHorizon::Blocks(b) => {
+                let why = if b.is_empty() {
+                    Some("at least one block is needed".to_string())
+                } else if let Some(k) = b.iter().position(|&l| l == 0) {
+                    Some(format!(
+                        "block {k} has length 0 (each block needs >= 1 sample)"
+                    ))
+                } else {
+                    let sum = b.iter().fold(0usize, |a, &l| a.saturating_add(l));
+                    (sum != hp).then(|| {
+                        format!("the block lengths sum to {sum}, not to the prediction horizon Hp = {hp}")
+                    })
+                };
+                if let Some(why) = why {
+                    return Err(OcpError::Blocks {
+                        blocks: b.clone(),
+                        why,
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The OCP (seed eq. 22 with an optional terminal term):
-/// `J = sum_{i=1}^{Hp} ||x(i) - r(i)||_Q^2 + sum_{i=0}^{Hc-1} ||du(i)||_R^2`, `du(i) = u(i) -
-/// u(i-1)`, `u(-1)` the input applied last, `u(i) = u(Hc-1)` for `i >= Hc`, subject to the
+/// `J = sum_{i=1}^{Hp} ||x(i) - r(i)||_Q^2 + sum_{j=0}^{Hc-1} ||dv(j)||_R^2`, `dv(j) = v(j) -
+/// v(j-1)`, `v(-1)` the input applied last, `u(i) = v(b(i))` with `b(i)` the block of stage `i`
+/// ([`ControlHorizon`]; for a scalar `Hc`, `b(i) = min(i, Hc - 1)`), subject to the
 /// RK4-discretised dynamics and the bounds. See the crate docs for the full statement.
 #[derive(Clone, Debug, PartialEq)]
 pub struct OcpDefinition<const NX: usize, const NU: usize> {
@@ -101,8 +178,9 @@ pub struct OcpDefinition<const NX: usize, const NU: usize> {
     pub substeps: usize,
     /// Prediction horizon `Hp` (samples).
     pub prediction_horizon: usize,
-    /// Control horizon `Hc` (free input moves; `1 <= Hc <= Hp`).
-    pub control_horizon: usize,
+    /// Control horizon: the number of free input moves `Hc` (`1 <= Hc <= Hp`) or the block
+    /// lengths (move blocking, [`ControlHorizon`]).
+    pub control_horizon: ControlHorizon,
     /// `Q`, symmetric positive semidefinite, row-major.
     pub state_weight: [[f64; NX]; NX],
     /// `R` on `du`, symmetric positive definite.
@@ -156,7 +234,7 @@ impl OcpDefinition<4, 1> {
             ts: 0.05,
             substeps: Self::DEFAULT_SUBSTEPS,
             prediction_horizon: 10,
-            control_horizon: 10,
+            control_horizon: ControlHorizon::Moves(10),
             state_weight: diag(Self::Q3),
             input_rate_weight: [[0.01]],
             terminal_cost: TerminalCost::LqrPlusStage(1.0),
@@ -172,7 +250,7 @@ impl OcpDefinition<4, 1> {
     /// on `du`, `|u| <= 0.35`. From hanging at rest it stays near the bottom.
     pub fn seed_exact() -> Self {
         OcpDefinition {
-            control_horizon: 2,
+            control_horizon: ControlHorizon::Moves(2),
             terminal_cost: TerminalCost::None,
             ..Self::furuta_default()
         }
@@ -194,10 +272,55 @@ impl OcpDefinition<4, 1> {
 }
 
 impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
-    /// Stage `i`'s free input index under move blocking: `min(i, Hc - 1)`.
+    /// Number of free input moves `Hc` (one per block).
+    #[inline]
+    pub fn moves(&self) -> usize {
+        self.control_horizon.moves()
+    }
+
+    /// Stage `i`'s free input index under move blocking: `min(i, Hc - 1)` for a scalar `Hc`,
+    /// the block holding stage `i` for block lengths (the last block for `i >= Hp`).
     #[inline]
     pub fn block_of(&self, i: usize) -> usize {
-        i.min(self.control_horizon - 1)
+        match &self.control_horizon {
+            ControlHorizon::Moves(m) => i.min(m - 1),
+            ControlHorizon::Blocks(b) => {
+                let mut end = 0;
+                for (k, &len) in b.iter().enumerate() {
+                    end += len;
+                    if i < end {
+                        return k;
+                    }
+                }
+                b.len() - 1
+            }
+        }
+    }
+
+    /// First stage of block `j` (`0..Hc`).
+    #[inline]
+    pub fn block_start(&self, j: usize) -> usize {
+        match &self.control_horizon {
+            ControlHorizon::Moves(m) => j.min(m - 1),
+            ControlHorizon::Blocks(b) => b[..j.min(b.len())].iter().sum(),
+        }
+    }
+
+    /// Number of stages of block `j` (`0..Hc`).
+    #[inline]
+    pub fn block_len(&self, j: usize) -> usize {
+        match &self.control_horizon {
+            ControlHorizon::Moves(m) if j + 1 < *m => 1,
+            ControlHorizon::Moves(m) => self.prediction_horizon + 1 - m,
+            ControlHorizon::Blocks(b) => b[j],
+        }
+    }
+
+    /// The move of every stage `0..Hp` (`block_of` as a table).
+    pub fn stage_moves(&self) -> Vec<usize> {
+        (0..self.prediction_horizon)
+            .map(|i| self.block_of(i))
+            .collect()
     }
 
     /// Checks every field; the solver and controller constructors call it.
@@ -208,10 +331,14 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
         if self.substeps == 0 {
             return Err(OcpError::Substeps);
         }
-        let (hp, hc) = (self.prediction_horizon, self.control_horizon);
-        if hp == 0 || hc == 0 || hc > hp {
-            return Err(OcpError::Horizons { hp, hc });
+        let hp = self.prediction_horizon;
+        if hp == 0 {
+            return Err(OcpError::Horizons {
+                hp,
+                hc: self.moves(),
+            });
         }
+        self.control_horizon.validate(hp)?;
         check_weight(&self.state_weight, "state_weight Q", false)?;
         check_weight(&self.input_rate_weight, "input_rate_weight R", true)?;
         if let TerminalCost::ScaledLqr(f) | TerminalCost::LqrPlusStage(f) = self.terminal_cost {

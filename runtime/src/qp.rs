@@ -234,6 +234,8 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     idx_a: Vec<usize>,
     /// `nzval` index of `B(i)[k][m]`, flat `(i * NX + k) * NU + m`.
     idx_b: Vec<usize>,
+    /// The free move of each stage `0..Hp` (move blocking).
+    stage_moves: Vec<usize>,
     /// Per-stage cost weights used by `q`.
     q_weight: [[f64; NX]; NX],
     r_weight: [[f64; NU]; NU],
@@ -260,7 +262,8 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
     /// Builds the pattern for `ocp` (validated) and the resolved terminal matrix.
     pub fn new(ocp: &OcpDefinition<NX, NU>, terminal: Option<Vec<f64>>, qp: &QpSettings) -> Self {
         let hp = ocp.prediction_horizon;
-        let hc = ocp.control_horizon;
+        let hc = ocp.moves();
+        let stage_moves = ocp.stage_moves();
         let soft: Vec<_> = ocp
             .state_bounds
             .iter()
@@ -489,7 +492,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             })
             .collect();
         let dense = (qp.condensed_box && layout.n_soft == 0)
-            .then(|| CondensedBox::new(NX, NU, hp, hc, m_rows));
+            .then(|| CondensedBox::new(NX, NU, hp, &stage_moves, m_rows));
         // The box method only when every inequality is an input bound; else the general one.
         let box_rows = if box_rows.len() == rows.len() {
             box_rows
@@ -498,7 +501,8 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         };
         let condensed = (qp.form == QpForm::Condensed).then(|| {
             crate::condensed::Condensed::new(
-                (NX, NU, hp, hc),
+                (NX, NU, hp),
+                &stage_moves,
                 &a,
                 layout.n_var(),
                 m_rows - n_eq,
@@ -522,6 +526,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             .build()
             .expect("static Clarabel settings are valid");
         SparseQp {
+            stage_moves,
             layout,
             p,
             a,
@@ -710,7 +715,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     idx_a: &self.idx_a,
                     idx_b: &self.idx_b,
                     v_offset: self.layout.v(0),
-                    hc: self.layout.hc,
+                    stage_moves: &self.stage_moves,
                 },
                 &self.settings,
             );

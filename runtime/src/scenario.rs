@@ -16,7 +16,8 @@
 //! [controller]
 //! ts = 0.05                 # sample time [s], > 0
 //! hp = 10                   # prediction horizon [samples], >= 1
-//! hc = 10                   # control horizon [samples], 1 <= hc <= hp (move blocking after hc)
+//! hc = 10                   # control horizon: free moves, 1 <= hc <= hp (blocks 1, ..., 1,
+//!                           # hp - hc + 1), or block lengths, each >= 1, summing to hp: [5, 5]
 //! q = [4.0, 0.9, 9.0, 1.0]  # diag(Q), each >= 0
 //! r = 0.01                  # weight R on du, >= 0
 //! du_reading = "weight"     # how the seed's "du = 0.01" is read: "weight" (R) or "hard-bound" (du_max)
@@ -63,6 +64,8 @@ use std::path::{Path, PathBuf};
 
 use toml::de::{DeTable, DeValue};
 use toml::Spanned;
+
+use crate::problem::ControlHorizon;
 
 /// What kind of mistake a scenario file has.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -176,8 +179,9 @@ pub struct ControllerConfig {
     pub ts: f64,
     /// Prediction horizon Hp [samples].
     pub hp: usize,
-    /// Control horizon Hc [samples] (`1 <= hc <= hp`); the input is held after Hc.
-    pub hc: usize,
+    /// Control horizon: `Moves(Hc)` (`1 <= Hc <= Hp`; the input is held from stage `Hc - 1`
+    /// on) or the block lengths (move blocking, each >= 1, summing to Hp).
+    pub hc: ControlHorizon,
     /// diag(Q) on `x - r`.
     pub q: [f64; 4],
     /// Weight R on du.
@@ -356,11 +360,7 @@ impl Scenario {
         })?;
         let (hp, hp_span) = c.required_usize("hp")?;
         c.check(hp >= 1, "hp", &hp_span, || "must be >= 1".into())?;
-        let (hc, hc_span) = c.required_usize("hc")?;
-        c.check(hc >= 1, "hc", &hc_span, || "must be >= 1".into())?;
-        c.check(hc <= hp, "hc", &hc_span, || {
-            format!("the control horizon Hc = {hc} exceeds the prediction horizon Hp = {hp}")
-        })?;
+        let hc = c.required_control_horizon("hc", hp)?;
         let (q, q_span) = c.required_f64_array::<4>("q")?;
         c.check(
             q.iter().all(|w| *w >= 0.0 && w.is_finite()),
@@ -655,7 +655,7 @@ impl Scenario {
     #[must_use]
     pub fn with_seed_settings(&self) -> Scenario {
         let mut s = self.clone();
-        s.controller.hc = 2.min(s.controller.hp);
+        s.controller.hc = ControlHorizon::Moves(2.min(s.controller.hp));
         s.controller.terminal_cost = TerminalKind::None;
         s.controller.du_reading = DuReading::Weight;
         s.controller.r = 0.01;
@@ -938,6 +938,58 @@ impl<'s, 'i> Table<'s, 'i> {
 
     fn required_usize(&mut self, key: &str) -> Result<(usize, Range<usize>), ScenarioError> {
         self.usize(key)?.ok_or_else(|| self.missing(key))
+    }
+
+    /// A control horizon: an integer `1 <= hc <= hp` (free moves) or an array of block lengths,
+    /// each an integer >= 1, summing to `hp`.
+    fn required_control_horizon(
+        &mut self,
+        key: &str,
+        hp: usize,
+    ) -> Result<ControlHorizon, ScenarioError> {
+        let Some(v) = self.get(key) else {
+            return Err(self.missing(key));
+        };
+        let DeValue::Array(items) = v.get_ref() else {
+            if !matches!(v.get_ref(), DeValue::Integer(_)) {
+                return Err(self.wrong_type(
+                    key,
+                    v,
+                    "an integer (free moves) or an array of block lengths",
+                ));
+            }
+            let (hc, span) = self.required_usize(key)?;
+            self.check(hc >= 1, key, &span, || "must be >= 1".into())?;
+            self.check(hc <= hp, key, &span, || {
+                format!("the control horizon Hc = {hc} exceeds the prediction horizon Hp = {hp}")
+            })?;
+            return Ok(ControlHorizon::Moves(hc));
+        };
+        let mut blocks = Vec::new();
+        for item in items.iter() {
+            if !matches!(item.get_ref(), DeValue::Integer(_)) {
+                return Err(self.wrong_type(
+                    key,
+                    item,
+                    "an integer or an array of block lengths (integers >= 1)",
+                ));
+            }
+            let n = self.integer(key, item)?;
+            self.check(n >= 1, key, &item.span(), || {
+                format!("each block length must be >= 1, found {n}")
+            })?;
+            blocks.push(usize::try_from(n).unwrap_or(usize::MAX));
+        }
+        self.check(!blocks.is_empty(), key, &v.span(), || {
+            "an array of block lengths needs at least one block".into()
+        })?;
+        let sum = blocks.iter().fold(0usize, |a, &b| a.saturating_add(b));
+        self.check(sum == hp, key, &v.span(), || {
+            format!(
+                "the block lengths {blocks:?} sum to {sum}, not to the prediction horizon Hp = {hp}"
+            )
+        })?;
+        Ok(ControlHorizon::Blocks(blocks))
     }
 
     fn required_bool(&mut self, key: &str) -> Result<(bool, Range<usize>), ScenarioError> {

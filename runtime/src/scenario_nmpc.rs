@@ -22,7 +22,7 @@ pub fn ocp_from_config(c: &ControllerConfig) -> OcpDefinition<4, 1> {
     let mut ocp = OcpDefinition::furuta_default();
     ocp.ts = c.ts;
     ocp.prediction_horizon = c.hp;
-    ocp.control_horizon = c.hc;
+    ocp.control_horizon = c.hc.clone();
     ocp.state_weight = [
         [c.q[0], 0.0, 0.0, 0.0],
         [0.0, c.q[1], 0.0, 0.0],

@@ -159,7 +159,7 @@ where
             }
         };
         let qp = SparseQp::new(&ocp, terminal.clone(), &settings.qp);
-        let (hp, hc) = (ocp.prediction_horizon, ocp.control_horizon);
+        let (hp, hc) = (ocp.prediction_horizon, ocp.moves());
         let n_slack = qp.layout.n_slack();
         let n_var = qp.layout.n_var();
         Ok(SqpSolver {
@@ -339,7 +339,8 @@ where
     }
 
     /// Warm start for the next sample: drops stage 0, appends a rollout of the last stage with
-    /// the last move, and shifts the moves (the last one is repeated).
+    /// the last move, and shifts the moves: move `j` becomes the old plan's input one sample
+    /// after block `j` starts (for a scalar `Hc`, move `j + 1`; the last one is repeated).
     pub fn shift(&mut self) {
         let hp = self.ocp.prediction_horizon;
         self.xs.copy_within(1.., 0);
@@ -352,7 +353,11 @@ where
             self.ocp.ts,
             self.ocp.substeps,
         );
-        self.vs.copy_within(1.., 0);
+        for j in 0..self.vs.len() {
+            // The old move read is at index >= j, not yet overwritten.
+            let from = self.ocp.block_of((self.ocp.block_start(j) + 1).min(hp - 1));
+            self.vs[j] = self.vs[from];
+        }
         let n_soft = self.qp.layout.n_soft;
         if n_soft > 0 {
             self.slacks.copy_within(n_soft.., 0);
@@ -660,7 +665,7 @@ where
 
     /// `J(x, v, s)`: stage costs, terminal cost, input-move costs and slack penalties.
     fn cost(&self, xs: &[[f64; NX]], vs: &[[f64; NU]], slacks: &[f64]) -> f64 {
-        let (hp, hc) = (self.ocp.prediction_horizon, self.ocp.control_horizon);
+        let (hp, hc) = (self.ocp.prediction_horizon, self.ocp.moves());
         let q = &self.ocp.state_weight;
         let mut j = 0.0;
         for i in 1..=hp {

@@ -28,7 +28,7 @@ fn condensed_box_qp_equals_sparse_clarabel_qp() {
         let hc = if case % 3 == 0 { 2 } else { hp };
         let def = OcpDefinition {
             prediction_horizon: hp,
-            control_horizon: hc,
+            control_horizon: hc.into(),
             input_bounds: Some(runtime::Bounds::symmetric([[0.35, 0.1, 0.05][case % 3]])),
             ..OcpDefinition::furuta_default()
         };
@@ -124,7 +124,7 @@ fn condensed_general_qp_equals_sparse_clarabel_qp() {
         let limit = [6.0, 3.0, 1.5][case % 3];
         let def = OcpDefinition {
             prediction_horizon: hp,
-            control_horizon: hc,
+            control_horizon: hc.into(),
             input_rate_bounds: (case % 2 == 0).then(|| runtime::Bounds::symmetric([0.05])),
             state_bounds: vec![runtime::StateBound {
                 index: 3,

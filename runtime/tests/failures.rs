@@ -101,7 +101,7 @@ fn invalid_definitions_are_rejected_with_typed_errors() {
     let cases: Vec<(OcpDefinition<4, 1>, OcpError)> = vec![
         (
             OcpDefinition {
-                control_horizon: 11,
+                control_horizon: 11.into(),
                 ..base()
             },
             OcpError::Horizons { hp: 10, hc: 11 },
@@ -109,7 +109,7 @@ fn invalid_definitions_are_rejected_with_typed_errors() {
         (
             OcpDefinition {
                 prediction_horizon: 0,
-                control_horizon: 0,
+                control_horizon: 0.into(),
                 ..base()
             },
             OcpError::Horizons { hp: 0, hc: 0 },

@@ -17,7 +17,7 @@ const U_PREV: f64 = 0.05;
 fn ocp(hp: usize, hc: usize, terminal: TerminalCost, substeps: usize) -> OcpDefinition<4, 1> {
     OcpDefinition {
         prediction_horizon: hp,
-        control_horizon: hc,
+        control_horizon: hc.into(),
         terminal_cost: terminal,
         reference: [0.0; 4],
         input_bounds: None,
@@ -84,8 +84,17 @@ fn riccati_first_move(hp: usize, substeps: usize, terminal: Option<&[f64]>) -> f
     U_PREV + du0
 }
 
-/// Dense least squares over the Hc free moves (condensed by hand).
+/// Dense least squares over the Hc free moves (condensed by hand), scalar Hc: stage `i` uses
+/// move `min(i, Hc - 1)`.
 fn dense_moves(hp: usize, hc: usize, substeps: usize, terminal: Option<&[f64]>) -> Vec<f64> {
+    let stage_move: Vec<usize> = (0..hp).map(|i| i.min(hc - 1)).collect();
+    dense_moves_of(&stage_move, substeps, terminal)
+}
+
+/// Dense least squares with stage `i` using move `stage_move[i]` (the moves' count is the last
+/// entry plus one; their changes are penalised by `R`).
+fn dense_moves_of(stage_move: &[usize], substeps: usize, terminal: Option<&[f64]>) -> Vec<f64> {
+    let (hp, hc) = (stage_move.len(), stage_move[stage_move.len() - 1] + 1);
     let (m, n) = rk4_linear_map(&LinearModel::upright(), 0.05, substeps);
     let x0 = DMatrix::from_column_slice(4, 1, &X0);
     let q = DMatrix::from_fn(4, 4, |i, j| if i == j { OcpDefinition::Q3[i] } else { 0.0 });
@@ -95,7 +104,7 @@ fn dense_moves(hp: usize, hc: usize, substeps: usize, terminal: Option<&[f64]>) 
     let mut a = x0.clone();
     let mut gm = DMatrix::<f64>::zeros(4, hc);
     for i in 0..hp {
-        let blk = i.min(hc - 1);
+        let blk = stage_move[i];
         let mut e = DMatrix::<f64>::zeros(1, hc);
         e[(0, blk)] = 1.0;
         a = &m * &a;
@@ -195,4 +204,39 @@ fn lqr_terminal_cost_gives_the_infinite_horizon_move() {
     );
     let short = riccati_first_move(10, 2, Some(&t));
     assert!((u0 - short).abs() < 1e-6 * (1.0 + short.abs()));
+}
+
+/// Block-length vectors (MATLAB's move blocking): the plan equals the dense least-squares
+/// solution whose stage-to-move map is written out here from the lengths.
+#[test]
+fn block_vector_plan_equals_dense_least_squares() {
+    let t = some_terminal();
+    for (blocks, term) in [
+        (vec![5, 5], None),
+        (vec![1, 9], Some(t.clone())),
+        (vec![9, 1], None),
+        (vec![3, 3, 4], Some(t.clone())),
+        (vec![2, 2, 2, 2, 2], None),
+        (vec![4, 1, 1, 6], Some(t.clone())),
+    ] {
+        let hp: usize = blocks.iter().sum();
+        let mut stage_move = Vec::new();
+        for (k, len) in blocks.iter().enumerate() {
+            stage_move.extend(std::iter::repeat_n(k, *len));
+        }
+        let tc = term
+            .clone()
+            .map_or(TerminalCost::None, TerminalCost::Matrix);
+        let mut def = ocp(hp, 1, tc, 2);
+        def.control_horizon = runtime::ControlHorizon::Blocks(blocks.clone());
+        let (_, moves) = nmpc_first_move(def);
+        let reference = dense_moves_of(&stage_move, 2, term.as_deref());
+        assert_eq!(moves.len(), blocks.len());
+        for (a, b) in moves.iter().zip(&reference) {
+            assert!(
+                (a - b).abs() < 1e-6 * (1.0 + b.abs()),
+                "blocks {blocks:?}: {moves:?} vs {reference:?}"
+            );
+        }
+    }
 }

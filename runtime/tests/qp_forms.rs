@@ -46,7 +46,7 @@ fn definitions() -> Vec<OcpDefinition<4, 1>> {
             ..OcpDefinition::furuta_default()
         },
         OcpDefinition {
-            control_horizon: 3,
+            control_horizon: 3.into(),
             input_rate_bounds: Some(Bounds::symmetric([0.05])),
             state_bounds: vec![soft, hard],
             ..OcpDefinition::furuta_default()

@@ -5,6 +5,7 @@ use runtime::scenario::{
     BoundKind, DuReading, IterationMode, ModelKind, Scenario, ScenarioError, ScenarioErrorKind,
     TerminalKind,
 };
+use runtime::ControlHorizon;
 
 const DIR: &str = "../scenarios";
 
@@ -33,7 +34,11 @@ fn shipped_scenarios_carry_the_seeds_settings_cumulatively() {
         let s = load(name);
         assert_eq!(s.name, name);
         let c = &s.controller;
-        assert_eq!((c.ts, c.hp, c.hc), (0.05, 10, 10), "{name}");
+        assert_eq!(
+            (c.ts, c.hp, &c.hc),
+            (0.05, 10, &ControlHorizon::Moves(10)),
+            "{name}"
+        );
         assert_eq!(c.q, q, "{name}");
         assert_eq!(
             (c.r, c.du_reading, c.du_max),
@@ -60,7 +65,7 @@ fn shipped_scenarios_carry_the_seeds_settings_cumulatively() {
         let seed = s.with_seed_settings();
         assert_eq!(
             (seed.controller.hc, seed.controller.terminal_cost),
-            (2, TerminalKind::None)
+            (ControlHorizon::Moves(2), TerminalKind::None)
         );
     }
 }
@@ -190,6 +195,79 @@ fn control_horizon_longer_than_prediction_horizon_is_refused() {
         "controller.hc",
         7,
         "Hc = 12 exceeds the prediction horizon Hp = 10",
+    );
+}
+
+#[test]
+fn control_horizon_block_lengths_are_read_and_checked() {
+    // A vector of block lengths (MATLAB's move blocking) is read as such and runs.
+    let text = with("hc = 2", "hc = [5, 5]");
+    let s = Scenario::parse(&text, "scenarios/blocks.toml").unwrap();
+    assert_eq!(s.controller.hc, ControlHorizon::Blocks(vec![5, 5]));
+    let ocp = runtime::scenario_nmpc::ocp_from_config(&s.controller);
+    assert_eq!(ocp.moves(), 2);
+    assert_eq!(
+        (0..10).map(|i| ocp.block_of(i)).collect::<Vec<_>>(),
+        [0, 0, 0, 0, 0, 1, 1, 1, 1, 1]
+    );
+    let c = runtime::scenario_nmpc::ScenarioNmpc::new(&s).unwrap();
+    assert_eq!(c.controller().solver().moves().len(), 2);
+    // The scalar form still means free moves.
+    let s = Scenario::parse(GOOD, "scenarios/good.toml").unwrap();
+    assert_eq!(s.controller.hc, ControlHorizon::Moves(2));
+
+    // Lengths that do not sum to Hp, a zero length (named at its column), a non-integer, an
+    // empty array, a wrong type.
+    let e = refuse(&with("hc = 2", "hc = [5, 4]"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.hc",
+        7,
+        "the block lengths [5, 4] sum to 9, not to the prediction horizon Hp = 10",
+    );
+    assert_eq!(e.column, Some(6), "{e}");
+    let e = refuse(&with("hc = 2", "hc = [5, 0, 5]"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.hc",
+        7,
+        "each block length must be >= 1, found 0",
+    );
+    assert_eq!(e.column, Some(10), "{e}");
+    let e = refuse(&with("hc = 2", "hc = [5, -5, 10]"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.hc",
+        7,
+        "found -5",
+    );
+    let e = refuse(&with("hc = 2", "hc = [5.0, 5]"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::WrongType,
+        "controller.hc",
+        7,
+        "array of block lengths",
+    );
+    assert_eq!(e.column, Some(7), "{e}");
+    let e = refuse(&with("hc = 2", "hc = []"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.hc",
+        7,
+        "at least one block",
+    );
+    let e = refuse(&with("hc = 2", "hc = \"two\""));
+    assert_names(
+        &e,
+        ScenarioErrorKind::WrongType,
+        "controller.hc",
+        7,
+        "expected an integer (free moves) or an array of block lengths, found string",
     );
 }
 

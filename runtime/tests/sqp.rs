@@ -36,7 +36,7 @@ fn rk4_own(x: [f64; 4], u: f64, ts: f64, n: usize) -> [f64; 4] {
 
 /// The OCP's cost by single shooting, written from the crate docs' statement.
 fn cost_own(def: &OcpDefinition<4, 1>, terminal: &[f64], moves: &[f64], u_prev: f64) -> f64 {
-    let (hp, hc) = (def.prediction_horizon, def.control_horizon);
+    let (hp, hc) = (def.prediction_horizon, def.moves());
     let mut x = X0;
     let mut j = 0.0;
     for i in 0..hp {
