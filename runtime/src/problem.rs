@@ -283,7 +283,7 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
     #[inline]
     pub fn block_of(&self, i: usize) -> usize {
         match &self.control_horizon {
-            ControlHorizon::Moves(m) => i.min(m - 1),
+            ControlHorizon::Moves(m) => i.min(m.saturating_sub(1)),
             ControlHorizon::Blocks(b) => {
                 let mut end = 0;
                 for (k, &len) in b.iter().enumerate() {
@@ -292,7 +292,7 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
                         return k;
                     }
                 }
-                b.len() - 1
+                b.len().saturating_sub(1)
             }
         }
     }
@@ -301,7 +301,7 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
     #[inline]
     pub fn block_start(&self, j: usize) -> usize {
         match &self.control_horizon {
-            ControlHorizon::Moves(m) => j.min(m - 1),
+            ControlHorizon::Moves(m) => j.min(m.saturating_sub(1)),
             ControlHorizon::Blocks(b) => b[..j.min(b.len())].iter().sum(),
         }
     }
@@ -311,8 +311,8 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
     pub fn block_len(&self, j: usize) -> usize {
         match &self.control_horizon {
             ControlHorizon::Moves(m) if j + 1 < *m => 1,
-            ControlHorizon::Moves(m) => self.prediction_horizon + 1 - m,
-            ControlHorizon::Blocks(b) => b[j],
+            ControlHorizon::Moves(m) => (self.prediction_horizon + 1).saturating_sub(*m),
+            ControlHorizon::Blocks(b) => b.get(j).copied().unwrap_or(0),
         }
     }
 

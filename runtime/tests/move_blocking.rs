@@ -77,6 +77,12 @@ fn the_plan_has_exactly_the_given_blocks() {
         for (i, b) in stage_blocks(&lengths).into_iter().enumerate() {
             assert_eq!(def.block_of(i), b, "{lengths:?} stage {i}");
         }
+        let mut start = 0;
+        for (j, &len) in lengths.iter().enumerate() {
+            assert_eq!((def.block_start(j), def.block_len(j)), (start, len));
+            start += len;
+        }
+        assert_eq!(def.control_horizon.block_lengths(10), lengths);
         // The SQP solution: one move per block, the stage inputs are the block's move.
         let mut s = SqpSolver::new(model(), def.clone(), SqpSettings::default()).unwrap();
         // Near the upright, where SQP to convergence converges for every layout (far from it
@@ -310,6 +316,19 @@ fn bad_block_vectors_are_refused_with_a_clear_error() {
             .err()
             .unwrap();
         assert!(err.to_string().contains(says), "{err}");
+    }
+    // Before validation the layout queries answer without panicking.
+    for hc in [
+        ControlHorizon::Moves(0),
+        ControlHorizon::Moves(40),
+        ControlHorizon::Blocks(vec![]),
+    ] {
+        let def = ocp(hc);
+        for i in 0..12 {
+            let _ = (def.block_of(i), def.block_start(i), def.block_len(i));
+        }
+        let _ = (def.stage_moves(), def.control_horizon.block_lengths(10));
+        assert!(def.validate().is_err());
     }
     // The scalar form keeps its check.
     let e = ocp(ControlHorizon::Moves(11)).validate().unwrap_err();
