@@ -134,6 +134,9 @@ fn answer(model: &Evaluable, line: &str) -> Result<Value, String> {
         dfdd,
         mass,
         energy,
+        y,
+        dydx,
+        dydu,
     } = model.eval(&x, &u, &d).ok_or("dimension mismatch")?;
     // A point where the model is not defined (a singular mass matrix, a division by zero):
     // said, not printed as JSON null.
@@ -167,5 +170,8 @@ fn answer(model: &Evaluable, line: &str) -> Result<Value, String> {
         "dfdd": flat_or_matrix(&dfdd),
         "M": mass,
         "energy": energy,
+        "y": y,
+        "dydx": dydx,
+        "dydu": flat_or_matrix(&dydu),
     }))
 }
