@@ -63,8 +63,7 @@ impl Replay {
             ..SqpSettings::default()
         };
         let mut solver = SqpSolver::new(Nominal, def, settings).unwrap();
-        solver.initialise(&states[0].0, &[0.0]);
-        let _ = solver.solve(&states[0].0);
+        first_plan(&mut solver, &states[0].0);
         Replay {
             solver,
             states: states.to_vec(),
@@ -76,9 +75,8 @@ impl Replay {
     fn next(&mut self) -> [f64; 4] {
         self.k = (self.k + 1) % self.states.len();
         if self.k == 0 {
-            self.solver.initialise(&self.states[0].0, &[0.0]);
             self.solver.set_previous_input(&[0.0]);
-            let _ = self.solver.solve(&self.states[0].0);
+            first_plan(&mut self.solver, &self.states[0].0);
             self.k = 1;
         }
         let (_, u_prev) = self.states[self.k - 1];
@@ -86,6 +84,18 @@ impl Replay {
         self.solver.shift();
         self.states[self.k].0
     }
+}
+
+/// The controller's first plan from the hold-input rollout: SQP to convergence with full
+/// Gauss-Newton steps (with the merit line search it stays near the falling rollout, away from
+/// the recorded swing-up, and every replayed QP then corrects a different plan).
+fn first_plan(solver: &mut SqpSolver<Nominal, 4, 1, 1>, x0: &[f64; 4]) {
+    let saved = solver.settings;
+    solver.settings.line_search = false;
+    solver.settings.max_iterations = 200;
+    solver.initialise(x0, &[0.0]);
+    let _ = solver.solve(x0);
+    solver.settings = saved;
 }
 
 fn timed<F: FnMut(&mut Replay, [f64; 4]) -> Duration>(
