@@ -1,6 +1,11 @@
 //! Controller-quality experiments (issue: beat the reference on the seed's metrics): every
 //! variant of terminal cost and first plan on the seed scenarios, cold starts near upright,
-//! pulses and dead time. `cargo run --release -p runtime --example quality [variant...]`.
+//! pulses, dead time and parameter mismatch.
+//!
+//! `cargo run --release -p runtime --example quality -- all|scenarios|cold|delay|pulse|mismatch
+//! [variant...]`; environment knobs for the disturbance path and the OCP (TC, MEDIAN, GATE,
+//! INPRED, INTARGET, DNOISE, CONST, R, HP, TS, SUB, SQP, CLARABEL) and diagnostics (SCEN, RUN,
+//! DUMP, SHOWFAIL, ABLATE, LQRCHECK, LQR_R) are read in `sim`, `apply` and `main`.
 
 use runtime::closed_loop::run;
 use runtime::metrics::upright_error;
@@ -282,10 +287,6 @@ fn f(o: Option<f64>) -> String {
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let what = args.first().cloned().unwrap_or("all".into());
-    if what == "model" {
-        check_model();
-        return;
-    }
     let variants: Vec<&Variant> = VARIANTS
         .iter()
         .filter(|v| args.len() < 2 || args[1..].iter().any(|a| a == v.name))
@@ -487,27 +488,6 @@ fn main() {
                     f(first_fail)
                 );
             }
-        }
-    }
-}
-
-#[allow(dead_code)]
-fn check_model() {
-    let s = Scenario::load("/tmp/m30.toml").unwrap();
-    let p = s.full_params().unwrap();
-    let x = [0.0065, 3.39, 3.1499, 6.94];
-    eprintln!("params {:?}", p);
-    eprintln!("xdot {:?}", p.dynamics(&x, &[-0.2], &[0.0]));
-    let args: Vec<f64> = std::env::var("X")
-        .unwrap()
-        .split(',')
-        .map(|v| v.parse().unwrap())
-        .collect();
-    let mut x = [args[0], args[1], args[2], args[3]];
-    for k in 0..50 {
-        x = runtime::plant::rk4_step(&p, &x, &[args[4]], &[0.0], 0.001);
-        if k % 10 == 9 {
-            eprintln!("  {k} {x:?}");
         }
     }
 }
