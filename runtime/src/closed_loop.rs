@@ -193,12 +193,10 @@ pub fn run(
     let mut applied = AppliedInputs::new(scenario.controller.delay, ts);
     let mut y = plant.measure();
     let mut estimator = estimator_from_scenario(scenario, y)?;
-    if let Ok(first) = estimator.update(&y) {
-        // The first estimate is the measurement itself (the EKF starts there); the warm-up
-        // sees what the first step will see.
-        controller.warm_up(&first.x, first.d[0]);
-        estimator = estimator_from_scenario(scenario, y)?;
-    }
+    // The first estimate is the measurement itself with no disturbance (the EKF starts at
+    // `y` with `d = 0`, so its first update leaves both): the warm-up sees what the first
+    // step will see.
+    controller.warm_up(&y, 0.0);
     let mut log = ClosedLoopLog {
         ts,
         rows: Vec::with_capacity(n),
@@ -305,8 +303,7 @@ impl AppliedInputs {
         if self.delay <= 0.0 {
             return estimator.predict(&[u]);
         }
-        let whole = (self.delay / self.ts).floor() as usize;
-        let part = self.delay - whole as f64 * self.ts;
+        let (whole, part) = crate::controller::dead_time_split(self.delay, self.ts);
         estimator.predict_piecewise(&[
             ([self.applied[whole + 1]], part),
             ([self.applied[whole]], self.ts - part),

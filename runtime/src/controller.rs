@@ -108,6 +108,14 @@ impl ControllerSettings {
     }
 }
 
+/// A dead time as whole samples and the rest: `delay = whole * ts + part`, `0 <= part < ts`
+/// (up to round-off). The controller's prediction over the delay and the simulator's delayed
+/// estimator ([`crate::closed_loop::AppliedInputs`]) both split it so.
+pub fn dead_time_split(delay: f64, ts: f64) -> (usize, f64) {
+    let whole = (delay / ts).floor() as usize;
+    (whole, delay - whole as f64 * ts)
+}
+
 /// Why the controller applied a fallback input.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FallbackReason {
@@ -330,8 +338,7 @@ where
         let ocp = self.solver.ocp();
         let ts = ocp.ts;
         let d = *self.solver.disturbance();
-        let whole = (delay / ts).floor() as usize;
-        let part = delay - whole as f64 * ts;
+        let (whole, part) = dead_time_split(delay, ts);
         let mut x = *x_meas;
         // Oldest first: the partial sample (if any), then whole samples up to the newest.
         let segments = (part > 1e-12 * ts)
@@ -350,8 +357,10 @@ where
         }
     }
 
-    /// Records `u` as sent (newest first).
+    /// Records `u` as sent: the previous input of the next step and the newest entry of the
+    /// dead-time prediction's history.
     fn record_sent(&mut self, u: [f64; NU]) {
+        self.u_prev = u;
         let n = self.sent.len();
         self.sent.copy_within(0..n - 1, 1);
         self.sent[0] = u;
@@ -557,7 +566,6 @@ where
         };
         self.plan_age += 1;
         let input = self.clamp(candidate);
-        self.u_prev = input;
         self.record_sent(input);
         let feedback_time = t0.elapsed();
         StepReport {
@@ -689,7 +697,6 @@ where
         self.has_plan = true;
         self.plan_age = 0;
         let input = self.clamp(self.plan[0]);
-        self.u_prev = input;
         self.record_sent(input);
         let feedback_time = t0.elapsed();
         let t1 = Instant::now();

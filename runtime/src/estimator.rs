@@ -439,12 +439,7 @@ where
             if n == 0 {
                 continue;
             }
-            let h = duration / n as f64;
-            for _ in 0..n {
-                let (z_next, f_step) = self.rk4_with_sensitivity(&z, u, h);
-                z = z_next;
-                f_total = f_step * f_total;
-            }
+            self.integrate(&mut z, &mut f_total, u, duration / n as f64, n);
         }
         self.commit_prediction(z, &f_total)
     }
@@ -514,12 +509,25 @@ where
         let h = self.settings.ts / self.settings.substeps as f64;
         let mut f_total = SMatrix::<f64, NZ, NZ>::identity();
         let mut z = *z;
-        for _ in 0..self.settings.substeps {
-            let (z_next, f_step) = self.rk4_with_sensitivity(&z, u, h);
-            z = z_next;
-            f_total = f_step * f_total;
-        }
+        self.integrate(&mut z, &mut f_total, u, h, self.settings.substeps);
         (z, f_total)
+    }
+
+    /// `n` RK4 steps of `h` with `u` held: `z` advanced, the steps' Jacobians multiplied onto
+    /// `f_total`.
+    fn integrate(
+        &self,
+        z: &mut SVector<f64, NZ>,
+        f_total: &mut SMatrix<f64, NZ, NZ>,
+        u: &[f64; NU],
+        h: f64,
+        n: usize,
+    ) {
+        for _ in 0..n {
+            let (z_next, f_step) = self.rk4_with_sensitivity(z, u, h);
+            *z = z_next;
+            *f_total = f_step * *f_total;
+        }
     }
 
     /// The one-sample prediction of the state alone (no covariance), e.g. for checks.

@@ -129,26 +129,20 @@ where
         settings: SqpSettings,
     ) -> Result<Self, NmpcError> {
         ocp.validate()?;
+        // The LQR cost-to-go at the reference times a factor.
+        let cost_to_go = |factor: f64| -> Result<Vec<f64>, crate::error::OcpError> {
+            Ok(lqr::terminal_cost_to_go(&model, &ocp, &[0.0; ND])?
+                .into_iter()
+                .map(|v| factor * v)
+                .collect())
+        };
         let terminal = match &ocp.terminal_cost {
             TerminalCost::None => None,
             TerminalCost::Matrix(m) => Some(m.clone()),
-            TerminalCost::Lqr => Some(
-                lqr::terminal_cost_to_go(&model, &ocp, &[0.0; ND])
-                    .map_err(crate::error::OcpError::from)?,
-            ),
-            TerminalCost::ScaledLqr(factor) => Some(
-                lqr::terminal_cost_to_go(&model, &ocp, &[0.0; ND])
-                    .map_err(crate::error::OcpError::from)?
-                    .into_iter()
-                    .map(|v| factor * v)
-                    .collect(),
-            ),
+            TerminalCost::Lqr => Some(cost_to_go(1.0)?),
+            TerminalCost::ScaledLqr(factor) => Some(cost_to_go(*factor)?),
             TerminalCost::LqrPlusStage(factor) => {
-                let mut m: Vec<f64> = lqr::terminal_cost_to_go(&model, &ocp, &[0.0; ND])
-                    .map_err(crate::error::OcpError::from)?
-                    .into_iter()
-                    .map(|v| factor * v)
-                    .collect();
+                let mut m = cost_to_go(*factor)?;
                 let nz = NX + NU;
                 for r in 0..NX {
                     for c in 0..NX {
