@@ -2,25 +2,15 @@
 //! (whole CSVs with the documented columns, valid PNGs, SVGs, summary.md), and `control`'s
 //! answers to good and bad lines.
 
+mod support;
+use support::{furuta, scenario};
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-
-fn furuta() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_furuta"))
-}
+use std::process::Stdio;
 
 fn temp_dir(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("furuta-loop-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn scenario(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("scenarios")
-        .join(name)
+    support::temp_dir("loop", tag)
 }
 
 /// A copy of a shipped scenario with a shorter duration, in `dir`.

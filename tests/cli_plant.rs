@@ -1,11 +1,8 @@
 //! `furuta plant`: the CSV on stdout or in a file, and clear errors for bad arguments and
 //! input tables (exit status 1, message naming the file and line), never a panic.
 
-use std::process::Command;
-
-fn furuta() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_furuta"))
-}
+mod support;
+use support::furuta;
 
 fn temp_dir(tag: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("furuta-cli-{tag}-{}", std::process::id()));

@@ -4,33 +4,12 @@
 //! workspace's `generated` crate gives at random points, in the std form and in the no_std
 //! form (libm's functions instead of std's), which nothing else evaluates.
 
+mod support;
+use support::{furuta_bin, libm_rlib, scratch};
+
 use generated::furuta_full as reference;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
-
-fn furuta_bin() -> &'static str {
-    env!("CARGO_BIN_EXE_furuta")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-/// The libm rlib that cargo built for the workspace (`generated` without std uses it).
-fn libm_rlib() -> PathBuf {
-    let deps = Path::new(furuta_bin()).parent().unwrap().join("deps");
-    std::fs::read_dir(&deps)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .find(|p| {
-            let n = p.file_name().unwrap().to_string_lossy().to_string();
-            n.starts_with("liblibm-") && n.ends_with(".rlib")
-        })
-        .expect("libm rlib in target/*/deps")
-}
 
 /// A program that prints, for 40 pseudo-random points, the inputs and every output of the
 /// generated file, as numbers in shortest round-trip form separated by spaces.

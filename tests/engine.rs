@@ -4,6 +4,9 @@
 
 mod common;
 
+mod support;
+use support::{furuta_bin, libm_rlib, scratch};
+
 use common::Rng;
 use generated::{cartpole, furuta_full, furuta_simplified};
 use model_spec::eval::Evaluator;
@@ -290,30 +293,6 @@ fn output_spec_errors_name_the_place_and_the_problem() {
         assert!((v[0] - v[1] - v[2]).abs() <= 1e-15 * v[0].abs().max(1e-300));
         assert!((v[0] - furuta_simplified::energy(&x)).abs() <= 1e-13 * v[0].abs());
     }
-}
-
-fn furuta_bin() -> &'static str {
-    env!("CARGO_BIN_EXE_furuta")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-/// The libm rlib that cargo built for `generated`, to link the no_std file against.
-fn libm_rlib() -> PathBuf {
-    let deps = Path::new(furuta_bin()).parent().unwrap().join("deps");
-    std::fs::read_dir(&deps)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .find(|p| {
-            let n = p.file_name().unwrap().to_string_lossy().to_string();
-            n.starts_with("liblibm-") && n.ends_with(".rlib")
-        })
-        .expect("libm rlib in target/*/deps")
 }
 
 #[test]

@@ -2,25 +2,15 @@
 //! line, file, value or stream gets a clear message (naming the line, the key, the limit) and
 //! loses nothing that was good.
 
+mod support;
+use support::{furuta, scenario};
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-fn furuta() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_furuta"))
-}
-
 fn temp_dir(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("furuta-rel-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn scenario(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("scenarios")
-        .join(name)
+    support::temp_dir("rel", tag)
 }
 
 /// Runs `cmd` with `input` on stdin; stdout and stderr captured.

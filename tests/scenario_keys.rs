@@ -4,18 +4,13 @@
 //! `rk4_substeps`, `mode = "sqp"` and `[plant.params]`. Each must change the run the way the
 //! key says, and the runs that should swing up must.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod support;
+use support::furuta;
 
-fn furuta() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_furuta"))
-}
+use std::path::{Path, PathBuf};
 
 fn temp_dir(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("furuta-keys-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    support::temp_dir("keys", tag)
 }
 
 /// One column of a run's CSV, by name.

@@ -1,0 +1,54 @@
+//! Helpers of the root package's integration tests that drive the `furuta` binary: the
+//! command, scratch folders, the shipped scenarios, and the libm rlib to link a no_std
+//! codegen file against. Each test file uses a part of them.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The path of the `furuta` binary cargo built for the tests.
+pub fn furuta_bin() -> &'static str {
+    env!("CARGO_BIN_EXE_furuta")
+}
+
+/// A command running the `furuta` binary.
+pub fn furuta() -> Command {
+    Command::new(furuta_bin())
+}
+
+/// A fresh (emptied) folder `furuta-PREFIX-TAG-PID` in the system's temp folder.
+pub fn temp_dir(prefix: &str, tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("furuta-{prefix}-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A fresh (emptied) folder `name` in cargo's temp folder for integration tests.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A shipped scenario file, `scenarios/NAME`.
+pub fn scenario(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenarios")
+        .join(name)
+}
+
+/// The libm rlib that cargo built for the workspace (`generated` without std uses it), to
+/// link a no_std codegen file against.
+pub fn libm_rlib() -> PathBuf {
+    let deps = Path::new(furuta_bin()).parent().unwrap().join("deps");
+    std::fs::read_dir(&deps)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| {
+            let n = p.file_name().unwrap().to_string_lossy().to_string();
+            n.starts_with("liblibm-") && n.ends_with(".rlib")
+        })
+        .expect("libm rlib in target/*/deps")
+}
