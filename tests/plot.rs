@@ -212,8 +212,11 @@ fn svg_texts(svg: &str) -> Vec<(f64, f64, String, bool, String)> {
     out
 }
 
-/// `<polyline>`s of an SVG: (stroke, points).
-fn svg_polylines(svg: &str) -> Vec<(String, Vec<(f64, f64)>)> {
+/// A `<polyline>`: stroke colour (upper case), stroke width, points.
+type Polyline = (String, String, Vec<(f64, f64)>);
+
+/// The `<polyline>` elements of an SVG.
+fn svg_polylines(svg: &str) -> Vec<Polyline> {
     let mut out = Vec::new();
     for part in svg.split("<polyline").skip(1) {
         let tag = &part[..part.find("/>").unwrap()];
@@ -229,7 +232,7 @@ fn svg_polylines(svg: &str) -> Vec<(String, Vec<(f64, f64)>)> {
                 (x.parse().unwrap(), y.parse().unwrap())
             })
             .collect();
-        out.push((get("stroke").to_uppercase(), points));
+        out.push((get("stroke").to_uppercase(), get("stroke-width"), points));
     }
     out
 }
@@ -293,8 +296,8 @@ fn a_known_data_point_is_read_back_from_the_svg_through_its_axes() {
     // four zoomed ones.
     let series: Vec<&Vec<(f64, f64)>> = lines
         .iter()
-        .filter(|(stroke, p)| stroke == "#1F77B4" && p.len() > 20)
-        .map(|(_, p)| p)
+        .filter(|(stroke, _, p)| stroke == "#1F77B4" && p.len() > 20)
+        .map(|(_, _, p)| p)
         .collect();
     assert_eq!(series.len(), 8, "{} series", series.len());
     let number = |s: &str| s.parse::<f64>().ok();
@@ -413,45 +416,6 @@ fn no_axis_label_reads_minus_zero() {
     }
 }
 
-/// The `<text>` elements of an SVG: (x, y, content) (the legend test's reading).
-fn svg_texts_plain(svg: &str) -> Vec<(f64, f64, String)> {
-    let mut out = Vec::new();
-    for part in svg.split("<text").skip(1) {
-        let attr = |name: &str| -> f64 {
-            let key = format!(" {name}=\"");
-            let i = part.find(&key).unwrap() + key.len();
-            part[i..i + part[i..].find('"').unwrap()].parse().unwrap()
-        };
-        let body = &part[part.find('>').unwrap() + 1..part.find("</text>").unwrap()];
-        out.push((attr("x"), attr("y"), body.trim().to_string()));
-    }
-    out
-}
-
-/// A `<polyline>`: stroke colour, stroke width, points.
-type Polyline = (String, String, Vec<(f64, f64)>);
-
-/// The `<polyline>` elements of an SVG.
-fn svg_polylines_with_width(svg: &str) -> Vec<Polyline> {
-    let mut out = Vec::new();
-    for part in svg.split("<polyline").skip(1) {
-        let attr = |name: &str| -> String {
-            let key = format!(" {name}=\"");
-            let i = part.find(&key).unwrap() + key.len();
-            part[i..i + part[i..].find('"').unwrap()].to_string()
-        };
-        let points = attr("points")
-            .split_whitespace()
-            .map(|p| {
-                let (x, y) = p.split_once(',').unwrap();
-                (x.parse().unwrap(), y.parse().unwrap())
-            })
-            .collect();
-        out.push((attr("stroke"), attr("stroke-width"), points));
-    }
-    out
-}
-
 #[test]
 fn the_legend_names_the_trace_that_is_plotted_at_its_values() {
     // Two runs with constant, different inputs: Q2 at +0.1 N m, Q3 at -0.2 N m.
@@ -478,8 +442,11 @@ fn the_legend_names_the_trace_that_is_plotted_at_its_values() {
         input_figure(&traces, Some(0.35), false, "comparison", Format::Svg).unwrap(),
     )
     .unwrap();
-    let texts = svg_texts_plain(&svg);
-    let lines = svg_polylines_with_width(&svg);
+    let texts: Vec<(f64, f64, String)> = svg_texts(&svg)
+        .into_iter()
+        .map(|(x, y, _, _, content)| (x, y, content))
+        .collect();
+    let lines = svg_polylines(&svg);
     // The tau1 panel's value axis: its first two tick labels, in document order.
     let ticks: Vec<(f64, f64)> = texts
         .iter()
