@@ -6,8 +6,8 @@ use std::path::Path;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use furuta::scenario::Scenario;
 use furuta::sweep::{run_sweep, SweepSettings};
-use runtime::scenario::Scenario;
 
 fn sweep_100_runs(c: &mut Criterion) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));

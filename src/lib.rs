@@ -13,6 +13,15 @@ pub use generated;
 pub use model_spec;
 pub use runtime;
 
+// The simulator: plant, scenario files, closed and open loop, logs and metrics.
+pub mod closed_loop;
+pub mod log;
+pub mod metrics;
+pub mod open_loop;
+pub mod plant;
+pub mod scenario;
+pub mod scenario_nmpc;
+
 pub mod cli;
 pub mod eval;
 pub mod plot;

@@ -17,10 +17,10 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+use crate::log::{write_atomic, ClosedLoopLog, LogRow};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
-use runtime::log::{write_atomic, ClosedLoopLog, LogRow};
 
 /// A plotting or writing failure, with what was being drawn or written.
 #[derive(Debug, Clone, PartialEq, Eq)]

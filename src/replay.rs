@@ -15,10 +15,10 @@
 
 use std::path::{Path, PathBuf};
 
-use runtime::closed_loop::metrics_context;
-use runtime::log::{write_atomic, ClosedLoopLog};
-use runtime::metrics::{markdown_table, Metrics};
-use runtime::scenario::{ModelKind, Scenario};
+use crate::closed_loop::metrics_context;
+use crate::log::{write_atomic, ClosedLoopLog};
+use crate::metrics::{markdown_table, Metrics};
+use crate::scenario::{ModelKind, Scenario};
 use serde_json::{json, Value};
 
 use crate::report::ReportError;

@@ -2,21 +2,21 @@
 //! `DIR/NAME-input.{svg,png}`, comparison figures of several runs, and `DIR/summary.md`.
 //! Every file is written whole or not at all.
 //!
-//! With a controller (anything implementing [`runtime::closed_loop::Controller`]):
+//! With a controller (anything implementing [`crate::closed_loop::Controller`]):
 //!
 //! ```text
 //! let scenario = Scenario::load("scenarios/6.4-disturbance.toml")?;
-//! let log = runtime::closed_loop::run(&scenario, &mut controller, |k, n| progress(k, n))?;
+//! let log = crate::closed_loop::run(&scenario, &mut controller, |k, n| progress(k, n))?;
 //! let metrics = report::write_run(Path::new("results"), &scenario, &log)?;
 //! report::write_summary(Path::new("results"), &[(scenario.name.clone(), limits, metrics)])?;
 //! ```
 
 use std::path::{Path, PathBuf};
 
-use runtime::closed_loop::metrics_context;
-use runtime::log::{write_atomic, ClosedLoopLog};
-use runtime::metrics::{compute, summary_document, Limits, Metrics};
-use runtime::scenario::Scenario;
+use crate::closed_loop::metrics_context;
+use crate::log::{write_atomic, ClosedLoopLog};
+use crate::metrics::{compute, summary_document, Limits, Metrics};
+use crate::scenario::Scenario;
 
 use crate::plot::{write_run_plots, PlotError, Trace};
 

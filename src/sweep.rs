@@ -14,7 +14,7 @@
 //!   then the states in order), so the rows depend on the seed only, never on the number of
 //!   threads or the order the runs finish in. The runs go to rayon's current thread pool
 //!   (all cores by default; `ThreadPool::install` picks another).
-//! - **Success**: the pendulum settles (`|e| < 0.05 rad` for good, `runtime::metrics`'s
+//! - **Success**: the pendulum settles (`|e| < 0.05 rad` for good, `crate::metrics`'s
 //!   settling time) at least 2 s before the run ends (before the pulse, if the scenario has
 //!   one), with no bound violated in the plant and no period-2 input oscillation over those
 //!   last 2 s ([`input_alternation`] at most [`ALTERNATION_LIMIT`]). `why` says what failed
@@ -23,13 +23,13 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use crate::closed_loop::{metrics_context, run};
+use crate::log::write_atomic;
+use crate::metrics::{compute, Metrics};
+use crate::scenario::{ModelKind, ParamOverride, Scenario};
+use crate::scenario_nmpc::ScenarioNmpc;
 use plotters::prelude::*;
 use rayon::prelude::*;
-use runtime::closed_loop::{metrics_context, run};
-use runtime::log::write_atomic;
-use runtime::metrics::{compute, Metrics};
-use runtime::scenario::{ModelKind, ParamOverride, Scenario};
-use runtime::scenario_nmpc::ScenarioNmpc;
 
 use crate::plot::{png_bytes, svg_text, PlotError, FONT};
 
@@ -172,16 +172,16 @@ pub struct SweepRow {
     pub why: String,
 }
 
-/// A run's generator: the plant noise's splitmix64 ([`runtime::plant::SplitMix64`]), seeded
+/// A run's generator: the plant noise's splitmix64 ([`crate::plant::SplitMix64`]), seeded
 /// per run from `(seed, index)`.
 #[derive(Debug, Clone)]
-pub struct SplitMix64(runtime::plant::SplitMix64);
+pub struct SplitMix64(crate::plant::SplitMix64);
 
 impl SplitMix64 {
     /// The generator of run `index` of a sweep seeded with `seed`.
     pub fn for_run(seed: u64, index: usize) -> Self {
-        let s = runtime::plant::SplitMix64::new(seed ^ 0x6A09_E667_F3BC_C909).next_u64();
-        SplitMix64(runtime::plant::SplitMix64::new(
+        let s = crate::plant::SplitMix64::new(seed ^ 0x6A09_E667_F3BC_C909).next_u64();
+        SplitMix64(crate::plant::SplitMix64::new(
             s ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
         ))
     }
@@ -199,7 +199,7 @@ impl SplitMix64 {
 
 /// The plant model's parameter names and the scenario's values of them (its overrides applied).
 fn plant_params(base: &Scenario) -> Result<(Vec<&'static str>, Vec<f64>), SweepError> {
-    let e = |e: runtime::scenario::ScenarioError| SweepError(e.to_string());
+    let e = |e: crate::scenario::ScenarioError| SweepError(e.to_string());
     Ok(match base.plant.model {
         ModelKind::Full => (
             generated::furuta_full::PARAMETER_NAMES.to_vec(),
@@ -321,7 +321,7 @@ fn draw(
 /// The largest period-2 (alternating-sign) part of the input over the 2 s before `end` (the
 /// run's end, or its pulse's start), `max |u_k - 2 u_{k-1} + u_{k-2}| / 4`: zero for a smooth
 /// input, the amplitude of a bang-bang oscillation at half the sampling frequency.
-pub fn input_alternation(log: &runtime::log::ClosedLoopLog, end: f64) -> f64 {
+pub fn input_alternation(log: &crate::log::ClosedLoopLog, end: f64) -> f64 {
     let tail: Vec<f64> = log
         .rows
         .iter()

@@ -20,7 +20,7 @@ use std::sync::OnceLock;
 
 use furuta::cli::sim_cmd::simulate_scenario;
 use furuta::replay::{write_index, ReplayRun};
-use runtime::scenario::Scenario;
+use furuta::scenario::Scenario;
 
 static COUNTER: AtomicUsize = AtomicUsize::new(0);
 

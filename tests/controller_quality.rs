@@ -7,9 +7,9 @@
 //! controller sample), not from the metrics module.
 
 use furuta::cli::sim_cmd::simulate_scenario;
-use runtime::log::LogRow;
-use runtime::metrics::upright_error;
-use runtime::scenario::{Pulse, Scenario};
+use furuta::log::LogRow;
+use furuta::metrics::upright_error;
+use furuta::scenario::{Pulse, Scenario};
 use std::f64::consts::PI;
 use std::path::Path;
 
@@ -266,11 +266,11 @@ struct SaturatedLqr {
     u_max: f64,
 }
 
-impl runtime::closed_loop::Controller for SaturatedLqr {
-    fn step(&mut self, _t: f64, x: &[f64; 4], _d: f64) -> runtime::closed_loop::ControlOutput {
+impl furuta::closed_loop::Controller for SaturatedLqr {
+    fn step(&mut self, _t: f64, x: &[f64; 4], _d: f64) -> furuta::closed_loop::ControlOutput {
         let e = [x[0], x[1], upright_error(x[2]), x[3]];
         let u = -(0..4).map(|i| self.k[i] * e[i]).sum::<f64>();
-        runtime::closed_loop::ControlOutput {
+        furuta::closed_loop::ControlOutput {
             u: u.clamp(-self.u_max, self.u_max),
             status: "lqr".into(),
             ok: true,
@@ -309,11 +309,11 @@ fn at_30_percent_the_plants_lost_are_lost_by_the_saturated_lqr_too() {
         s.initial_state = [0.0, 0.0, PI + 0.1, 0.0];
         s.duration = 6.0;
         for r in [0.01, 1.0, 10.0] {
-            let mut ocp = runtime::scenario_nmpc::ocp_from_config(&s.controller);
+            let mut ocp = furuta::scenario_nmpc::ocp_from_config(&s.controller);
             ocp.input_rate_weight = [[r]];
             let k = runtime::lqr::state_feedback_gain(&model, &ocp, &[0.0]).unwrap();
             let mut lqr = SaturatedLqr { k, u_max: 0.35 };
-            let log = runtime::closed_loop::run(&s, &mut lqr, |_, _| {}).unwrap();
+            let log = furuta::closed_loop::run(&s, &mut lqr, |_, _| {}).unwrap();
             let wobble = alternation(&log.rows);
             let fell = peak_after(&log.rows, 0.0) > 1.0;
             assert!(
@@ -383,7 +383,7 @@ fn furuta_control_compensates_the_scenarios_dead_time_for_an_outside_plant() {
         let u = a["u"].as_f64().unwrap();
         assert!(u.abs() <= 0.35);
         for i in 1..=50 {
-            x = runtime::plant::rk4_step(&p, &x, &[u], &[0.0], 0.001);
+            x = furuta::plant::rk4_step(&p, &x, &[u], &[0.0], 0.001);
             history.push((t + i as f64 * 0.001, x));
         }
         errors.push((t + 0.05, upright_error(x[2]).abs()));

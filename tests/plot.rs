@@ -4,11 +4,11 @@
 //! the whole-run and the zoomed column), no axis label reads `-0.0`, and `write_run_plots`
 //! writes the four files whole.
 
+use furuta::log::{ClosedLoopLog, LogRow};
 use furuta::plot::{
     input_figure, states_figure, tick_label, write_run_plots, Format, Trace, INPUT_SIZE,
     STATES_MAIN_WIDTH, STATES_SIZE,
 };
-use runtime::log::{ClosedLoopLog, LogRow};
 use std::f64::consts::PI;
 
 /// A made-up run: theta1 rises to pi with a damped overshoot, the input saturates briefly.

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use furuta::cli::sim_cmd::{simulate_scenario, Run};
 use furuta::replay::{read_page, run_data, update_index, write_index, ReplayRun, INDEX};
-use runtime::scenario::Scenario;
+use furuta::scenario::Scenario;
 use serde_json::Value;
 
 fn short(name: &str, seconds: f64) -> Run {

@@ -2,9 +2,9 @@
 //! check the files): the CSV has a header and one row per sample, the figures decode, the
 //! comparison and the summary are written, nothing half-written is left behind.
 
+use furuta::closed_loop::{metrics_context, run, ControlOutput, Controller};
 use furuta::report::{write_comparison, write_run, write_summary};
-use runtime::closed_loop::{metrics_context, run, ControlOutput, Controller};
-use runtime::scenario::Scenario;
+use furuta::scenario::Scenario;
 
 struct Zero;
 impl Controller for Zero {

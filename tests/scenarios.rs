@@ -5,8 +5,8 @@
 //! computed from the plant's logged states here (not from the metrics module alone).
 
 use furuta::cli::sim_cmd::simulate_scenario;
-use runtime::metrics::upright_error;
-use runtime::scenario::Scenario;
+use furuta::metrics::upright_error;
+use furuta::scenario::Scenario;
 use std::path::Path;
 
 fn load(name: &str) -> Scenario {
@@ -19,7 +19,7 @@ fn load(name: &str) -> Scenario {
 }
 
 /// Time after which |theta1 - pi| < `band` for the rest of the rows from `rows`.
-fn settled_after(rows: &[runtime::log::LogRow], band: f64) -> Option<f64> {
+fn settled_after(rows: &[furuta::log::LogRow], band: f64) -> Option<f64> {
     let last_out = rows
         .iter()
         .rposition(|r| upright_error(r.x[2]).abs() >= band);

@@ -4,8 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use furuta::scenario::Scenario;
 use furuta::sweep::{csv, run_sweep, write_sweep, StartRange, SweepSettings};
-use runtime::scenario::Scenario;
 
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -110,7 +110,7 @@ impl ControllerSettings {
 
 /// A dead time as whole samples and the rest: `delay = whole * ts + part`, `0 <= part < ts`
 /// (up to round-off). The controller's prediction over the delay and the simulator's delayed
-/// estimator ([`crate::closed_loop::AppliedInputs`]) both split it so.
+/// estimator (the simulator's `closed_loop::AppliedInputs`) both split it so.
 pub fn dead_time_split(delay: f64, ts: f64) -> (usize, f64) {
     let whole = (delay / ts).floor() as usize;
     (whole, delay - whole as f64 * ts)

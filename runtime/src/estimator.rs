@@ -35,7 +35,7 @@
 use generated::Model;
 use nalgebra::{SMatrix, SVector};
 
-use crate::plant::rk4_step;
+use crate::discretisation::rk4;
 
 /// Errors of the estimator.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -532,12 +532,14 @@ where
 
     /// The one-sample prediction of the state alone (no covariance), e.g. for checks.
     pub fn predict_state(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
-        let h = self.settings.ts / self.settings.substeps as f64;
-        let mut x = *x;
-        for _ in 0..self.settings.substeps {
-            x = rk4_step(&self.model, &x, u, d, h);
-        }
-        x
+        rk4(
+            &self.model,
+            x,
+            u,
+            d,
+            self.settings.ts,
+            self.settings.substeps,
+        )
     }
 }
 

@@ -57,8 +57,8 @@
 //! real-time iteration (one QP per sample). [`OcpDefinition::seed_exact`]: the seed's `Hc = 2`
 //! without terminal cost.
 //!
-//! Measured in closed loop on the seed's scenarios (full-model plant; `cargo run --release -p
-//! runtime --example quality`; t_up / settle = first sample after which |theta1 - pi| stays
+//! Measured in closed loop on the seed's scenarios (full-model plant; `cargo run --release
+//! --example quality` in the root package; t_up / settle = first sample after which |theta1 - pi| stays
 //! below 0.1 / 0.05 rad):
 //!
 //! | terminal cost | first plan | 6.3-q3 t_up / settle | 6.3-q2 | 6.2 | near-upright starts caught |
@@ -111,11 +111,12 @@
 //! }
 //! ```
 //!
-//! # Closed loop
+//! # What is not here
 //!
-//! [`plant`] (full model, fine RK4, zero-order hold, disturbances, sensor noise), [`estimator`]
-//! (EKF with an augmented disturbance state), [`scenario`] (the seed's simulations as files),
-//! [`closed_loop`], [`log`] and [`metrics`]; [`open_loop`] for `furuta plant`.
+//! This crate is the controller and only the controller: the OCP, its discretisation, the
+//! condensing and the QP solvers, SQP/RTI, the controller, LQR and the [`estimator`]. The
+//! simulator around it (plant, scenario files, closed and open loop, logs, metrics) is the
+//! root package `furuta`, which depends on this one and never the other way.
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 // Index loops over small fixed-size blocks read like the math (A[i][j], rows/columns at once).
@@ -126,20 +127,11 @@ mod condensed;
 pub mod controller;
 pub mod discretisation;
 pub mod error;
+pub mod estimator;
 pub mod lqr;
 pub mod problem;
 pub mod qp;
 pub mod sqp;
-
-// The closed loop around the NMPC: plant, estimator, scenarios, logs and metrics.
-pub mod closed_loop;
-pub mod estimator;
-pub mod log;
-pub mod metrics;
-pub mod open_loop;
-pub mod plant;
-pub mod scenario;
-pub mod scenario_nmpc;
 
 pub use controller::{
     ControllerSettings, FallbackReason, FirstPlanReport, InitialGuess, NmpcController, SolveMode,

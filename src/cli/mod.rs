@@ -227,7 +227,7 @@ fn codegen(spec: &Path, out: Option<&Path>, no_std: bool) -> i32 {
     };
     let text = model_spec::standalone_file(&model, &opts, no_std);
     match out {
-        Some(path) => match runtime::log::write_atomic(path, text.as_bytes()) {
+        Some(path) => match crate::log::write_atomic(path, text.as_bytes()) {
             Ok(()) => 0,
             Err(e) => {
                 // write_atomic's error names the path already.

@@ -4,9 +4,9 @@
 use std::io::Write;
 use std::path::Path;
 
+use crate::log::write_atomic;
+use crate::open_loop::{open_loop, open_loop_csv, InputTable};
 use generated::furuta_full;
-use runtime::log::write_atomic;
-use runtime::open_loop::{open_loop, open_loop_csv, InputTable};
 
 /// Parses `a,b,c,d` into a state.
 pub fn parse_x0(text: &str) -> Result<[f64; 4], String> {

@@ -1,12 +1,12 @@
 //! `furuta simulate`, `furuta run-all` (also `furuta` with no subcommand) and `furuta control`.
 
+use crate::closed_loop::{estimator_from_scenario, metrics_context, run, Controller};
+use crate::log::ClosedLoopLog;
+use crate::metrics::{Limits, Metrics};
 use crate::report::{write_comparison, write_run, write_summary_with, Staging};
-use runtime::closed_loop::{estimator_from_scenario, metrics_context, run, Controller};
+use crate::scenario::Scenario;
+use crate::scenario_nmpc::ScenarioNmpc;
 use runtime::estimator::Estimator;
-use runtime::log::ClosedLoopLog;
-use runtime::metrics::{Limits, Metrics};
-use runtime::scenario::Scenario;
-use runtime::scenario_nmpc::ScenarioNmpc;
 use serde_json::{json, Value};
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
@@ -50,7 +50,7 @@ pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, Str
         }
         format!("{}: {e}", scenario.file.display())
     })?;
-    let metrics = runtime::metrics::compute(&log, &metrics_context(scenario));
+    let metrics = crate::metrics::compute(&log, &metrics_context(scenario));
     Ok(Run {
         scenario: scenario.clone(),
         log,
@@ -116,7 +116,7 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
         Ok(m) => {
             let text = format!(
                 "{}\nwrote {}\n",
-                runtime::metrics::markdown_table(&[(
+                crate::metrics::markdown_table(&[(
                     r.scenario.name.clone(),
                     limits(&r.scenario),
                     m
@@ -157,7 +157,7 @@ pub const PULSE_SCAN_STEP: f64 = 0.0005;
 
 /// The largest pulse magnitude (same start and duration as the scenario's pulse) below which
 /// every tested magnitude is rejected (the pendulum back within 0.05 rad of upright within
-/// 2 s and staying, no fallback step: [`runtime::metrics::rejects_pulse`]), scanning up from
+/// 2 s and staying, no fallback step: [`crate::metrics::rejects_pulse`]), scanning up from
 /// [`PULSE_SCAN_STEP`] in steps of it; returns (largest rejected, first not rejected). A scan
 /// rather than a bisection: the rejected set need not be an interval (a bisection steps over
 /// a hole). `None` without a pulse; the scan stops at 1 N m.
@@ -165,10 +165,10 @@ pub fn largest_rejected_pulse(base: &Scenario) -> Option<(f64, f64)> {
     let pulse = base.disturbance.pulse?;
     let rejects = |magnitude: f64| -> bool {
         let mut s = base.clone();
-        s.disturbance.pulse = Some(runtime::scenario::Pulse { magnitude, ..pulse });
+        s.disturbance.pulse = Some(crate::scenario::Pulse { magnitude, ..pulse });
         // Enough time after the pulse to see recovery (or a fall).
         s.duration = (pulse.start + pulse.duration + 4.0).min(base.duration);
-        simulate_scenario(&s, false).is_ok_and(|r| runtime::metrics::rejects_pulse(&r.metrics))
+        simulate_scenario(&s, false).is_ok_and(|r| crate::metrics::rejects_pulse(&r.metrics))
     };
     let sign = if pulse.magnitude < 0.0 { -1.0 } else { 1.0 };
     let mut last_rejected = 0.0;
@@ -276,7 +276,7 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
     staging.commit()?;
     crate::cli::print_stdout(&format!(
         "{}\n{extra}\nall scenarios in {:.1} s; results in {}\n",
-        runtime::metrics::markdown_table(&rows),
+        crate::metrics::markdown_table(&rows),
         started.elapsed().as_secs_f64(),
         out_final.display()
     ))
@@ -328,7 +328,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(
     }
     let mut estimator: Option<Estimator<_, 4, 1, 1, 5>> = None;
     let mut applied =
-        runtime::closed_loop::AppliedInputs::new(scenario.controller.delay, scenario.controller.ts);
+        crate::closed_loop::AppliedInputs::new(scenario.controller.delay, scenario.controller.ts);
     let mut first = true;
     let mut t_prev: Option<f64> = None;
     // An answer later than the sample time misses the next sample.
@@ -399,7 +399,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(
                 }
                 let o = controller.step(t, &x, d);
                 // With a dead time the estimate describes t - delay: the update spans the
-                // inputs applied then (runtime::closed_loop::AppliedInputs).
+                // inputs applied then (crate::closed_loop::AppliedInputs).
                 let _ = applied.advance(est, o.u);
                 u_prev = o.u;
                 let solve_us = started.elapsed().as_secs_f64() * 1e6;

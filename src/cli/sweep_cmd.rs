@@ -3,8 +3,8 @@
 use std::path::Path;
 use std::time::Instant;
 
+use crate::scenario::Scenario;
 use indicatif::{ProgressBar, ProgressStyle};
-use runtime::scenario::Scenario;
 
 use crate::sweep::{run_sweep, write_sweep, StartRange, SweepError, SweepSettings};
 

@@ -3,12 +3,12 @@
 //! of its prediction, a constant disturbance torque is found within 1 s, and with sensor noise
 //! the estimate is closer to the truth than the measurement.
 
-mod support;
+mod common;
 
+use furuta::plant::{Disturbance, Plant, PlantSettings, SensorNoise};
 use generated::{furuta_full, furuta_simplified};
 use nalgebra::SVector;
 use runtime::estimator::{EkfSettings, FurutaEkf};
-use runtime::plant::{Disturbance, Plant, PlantSettings, SensorNoise};
 
 const TS: f64 = 0.05;
 
@@ -21,7 +21,7 @@ fn transition_jacobian_matches_finite_differences_of_the_prediction() {
         EkfSettings::furuta(TS, 0.01),
     )
     .unwrap();
-    let mut rng = support::Rng(11);
+    let mut rng = common::Rng(11);
     for _ in 0..20 {
         let x = rng.state(5.0);
         let z = SVector::<f64, 5>::from([x[0], x[1], x[2], x[3], rng.uniform(-0.01, 0.01)]);

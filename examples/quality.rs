@@ -2,15 +2,15 @@
 //! variant of terminal cost and first plan on the seed scenarios, cold starts near upright,
 //! pulses, dead time and parameter mismatch.
 //!
-//! `cargo run --release -p runtime --example quality -- all|scenarios|cold|delay|pulse|mismatch
+//! `cargo run --release --example quality -- all|scenarios|cold|delay|pulse|mismatch
 //! [variant...]`; environment knobs for the disturbance path and the OCP (TC, MEDIAN, GATE,
 //! INPRED, INTARGET, DNOISE, CONST, R, HP, TS, SUB, SQP, CLARABEL) and diagnostics (SCEN, RUN,
 //! DUMP, SHOWFAIL, ABLATE, LQRCHECK, LQR_R) are read in `sim`, `apply` and `main`.
 
-use runtime::closed_loop::run;
-use runtime::metrics::upright_error;
-use runtime::scenario::{Scenario, TerminalKind};
-use runtime::scenario_nmpc::{settings_from_config, ScenarioNmpc};
+use furuta::closed_loop::run;
+use furuta::metrics::upright_error;
+use furuta::scenario::{Scenario, TerminalKind};
+use furuta::scenario_nmpc::{settings_from_config, ScenarioNmpc};
 use runtime::{ControllerSettings, InitialGuess};
 use std::path::Path;
 
@@ -78,7 +78,7 @@ const VARIANTS: &[Variant] = &[
 fn load(name: &str) -> Scenario {
     Scenario::load(
         Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../scenarios")
+            .join("scenarios")
             .join(name),
     )
     .unwrap()
@@ -102,7 +102,7 @@ fn apply(v: &Variant, s: &Scenario) -> (Scenario, ControllerSettings) {
         s.controller.ts = r;
     }
     if std::env::var("SQP").is_ok() {
-        s.controller.mode = Some(runtime::scenario::IterationMode::Sqp);
+        s.controller.mode = Some(furuta::scenario::IterationMode::Sqp);
     }
     let mut set = settings_from_config(&s.controller);
     set.initial_line_search = v.line_search_first;
@@ -183,7 +183,7 @@ fn sim(v: &Variant, s: &Scenario) -> Out {
             };
         }
     };
-    let m = runtime::metrics::compute(&log, &runtime::closed_loop::metrics_context(&s));
+    let m = furuta::metrics::compute(&log, &furuta::closed_loop::metrics_context(&s));
     if std::env::var("DUMP").is_ok() {
         for r in log.rows.iter().step_by(1).take(240) {
             eprintln!(
@@ -241,11 +241,11 @@ struct Lqr {
     umax: f64,
 }
 
-impl runtime::closed_loop::Controller for Lqr {
-    fn step(&mut self, _t: f64, x: &[f64; 4], _d: f64) -> runtime::closed_loop::ControlOutput {
+impl furuta::closed_loop::Controller for Lqr {
+    fn step(&mut self, _t: f64, x: &[f64; 4], _d: f64) -> furuta::closed_loop::ControlOutput {
         let e = [x[0], x[1], upright_error(x[2]), x[3]];
         let u: f64 = -(0..4).map(|i| self.k[i] * e[i]).sum::<f64>();
-        runtime::closed_loop::ControlOutput {
+        furuta::closed_loop::ControlOutput {
             u: u.clamp(-self.umax, self.umax),
             status: "lqr".into(),
             ok: true,
@@ -255,7 +255,7 @@ impl runtime::closed_loop::Controller for Lqr {
 }
 
 fn lqr_osc(s: &Scenario) -> (f64, f64) {
-    let mut ocp = runtime::scenario_nmpc::ocp_from_config(&s.controller);
+    let mut ocp = furuta::scenario_nmpc::ocp_from_config(&s.controller);
     if let Some(r) = std::env::var("LQR_R").ok().and_then(|v| v.parse().ok()) {
         ocp.input_rate_weight = [[r]];
     }
@@ -378,7 +378,7 @@ fn main() {
             let base = load(&format!("{scen}.toml"));
             for v in &variants {
                 for (a, n) in [(0.2, 100), (0.3, 50)] {
-                    let mut rng = runtime::plant::SplitMix64::new(7);
+                    let mut rng = furuta::plant::SplitMix64::new(7);
                     let mut ok = 0;
                     let mut worst_up: f64 = 0.0;
                     let mut fails = String::new();
@@ -391,7 +391,7 @@ fn main() {
                         s.plant.params = names
                             .iter()
                             .zip(nominal)
-                            .map(|(name, v0)| runtime::scenario::ParamOverride {
+                            .map(|(name, v0)| furuta::scenario::ParamOverride {
                                 name: name.to_string(),
                                 value: if *name == "g" && std::env::var("SCALEG").is_err() {
                                     v0

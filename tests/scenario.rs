@@ -1,13 +1,13 @@
 //! Scenario files: the shipped ones load with the values the seed's section 6 gives, and each
 //! kind of mistake is refused with a message naming the file, the key and the line.
 
-use runtime::scenario::{
+use furuta::scenario::{
     BoundKind, DuReading, IterationMode, ModelKind, Scenario, ScenarioError, ScenarioErrorKind,
     TerminalKind,
 };
 use runtime::ControlHorizon;
 
-const DIR: &str = "../scenarios";
+const DIR: &str = "scenarios";
 
 fn load(name: &str) -> Scenario {
     Scenario::load(format!("{DIR}/{name}.toml")).unwrap_or_else(|e| panic!("{e}"))
@@ -204,13 +204,13 @@ fn control_horizon_block_lengths_are_read_and_checked() {
     let text = with("hc = 2", "hc = [5, 5]");
     let s = Scenario::parse(&text, "scenarios/blocks.toml").unwrap();
     assert_eq!(s.controller.hc, ControlHorizon::Blocks(vec![5, 5]));
-    let ocp = runtime::scenario_nmpc::ocp_from_config(&s.controller);
+    let ocp = furuta::scenario_nmpc::ocp_from_config(&s.controller);
     assert_eq!(ocp.moves(), 2);
     assert_eq!(
         (0..10).map(|i| ocp.block_of(i)).collect::<Vec<_>>(),
         [0, 0, 0, 0, 0, 1, 1, 1, 1, 1]
     );
-    let c = runtime::scenario_nmpc::ScenarioNmpc::new(&s).unwrap();
+    let c = furuta::scenario_nmpc::ScenarioNmpc::new(&s).unwrap();
     assert_eq!(c.controller().solver().moves().len(), 2);
     // The scalar form still means free moves.
     let s = Scenario::parse(GOOD, "scenarios/good.toml").unwrap();
@@ -359,12 +359,12 @@ fn syntax_error_is_refused_with_file_and_line() {
 
 #[test]
 fn unreadable_file_is_refused_naming_the_file() {
-    let e = Scenario::load("../scenarios/no-such-scenario.toml").unwrap_err();
+    let e = Scenario::load("scenarios/no-such-scenario.toml").unwrap_err();
     assert_eq!(e.kind, ScenarioErrorKind::Unreadable);
     assert_eq!((e.line, e.key.as_deref()), (None, None));
     let msg = e.to_string();
     assert!(
-        msg.starts_with("../scenarios/no-such-scenario.toml: cannot read"),
+        msg.starts_with("scenarios/no-such-scenario.toml: cannot read"),
         "{msg}"
     );
 }

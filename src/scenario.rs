@@ -70,7 +70,7 @@ use std::path::{Path, PathBuf};
 use toml::de::{DeTable, DeValue};
 use toml::Spanned;
 
-use crate::problem::ControlHorizon;
+use runtime::problem::ControlHorizon;
 
 /// What kind of mistake a scenario file has.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -131,10 +131,10 @@ pub enum TerminalKind {
     /// None (the seed's eq. 22).
     None,
     /// The discrete LQR cost-to-go at the upright point in place of the stage cost at `Hp`
-    /// (times `terminal_scale`, default [`crate::OcpDefinition::TERMINAL_SCALE`]).
+    /// (times `terminal_scale`, default [`runtime::OcpDefinition::TERMINAL_SCALE`]).
     Lqr,
     /// The discrete LQR cost-to-go added to the stage cost at `Hp` (times `terminal_scale`,
-    /// default 1): [`crate::TerminalCost::LqrPlusStage`].
+    /// default 1): [`runtime::TerminalCost::LqrPlusStage`].
     LqrPlusStage,
 }
 
@@ -200,7 +200,7 @@ pub struct ControllerConfig {
     /// Factor on the LQR cost-to-go (`None`: the terminal kind's default).
     pub terminal_scale: Option<f64>,
     /// Dead time \[s\] the controller compensates (0: none); see
-    /// [`crate::ControllerSettings::delay`].
+    /// [`runtime::ControllerSettings::delay`].
     pub delay: f64,
     /// |u| <= u_max, if any.
     pub u_max: Option<f64>,
@@ -431,14 +431,14 @@ impl Scenario {
             }
         };
         let terminal_scale = c.positive("terminal_scale")?;
-        let max_delay = crate::ControllerSettings::MAX_DELAY_SAMPLES * ts;
+        let max_delay = runtime::ControllerSettings::MAX_DELAY_SAMPLES * ts;
         let delay = match c.f64("delay")? {
             None => 0.0,
             Some((d, span)) => {
                 c.check(d >= 0.0 && d <= max_delay, "delay", &span, || {
                     format!(
                         "the dead time must be in [0, {max_delay}] s ({} samples), found {d}",
-                        crate::ControllerSettings::MAX_DELAY_SAMPLES
+                        runtime::ControllerSettings::MAX_DELAY_SAMPLES
                     )
                 })?;
                 d

@@ -4,11 +4,11 @@
 
 use std::f64::consts::PI;
 
+use furuta::closed_loop::{run, ControlOutput, Controller};
+use furuta::metrics::compute;
+use furuta::scenario::Scenario;
 use generated::{furuta_simplified, Model};
 use nalgebra::{SMatrix, SVector};
-use runtime::closed_loop::{run, ControlOutput, Controller};
-use runtime::metrics::compute;
-use runtime::scenario::Scenario;
 
 struct Lqr {
     k: SMatrix<f64, 1, 4>,
@@ -106,7 +106,7 @@ fn lqr_holds_the_full_plant_upright_and_the_log_has_every_sample() {
     assert!((last.x[2] - PI).abs() < 1e-3, "{:?}", last.x);
     // No noise, no estimator: the controller saw the true state.
     assert_eq!(log.rows[10].x_hat, log.rows[10].x);
-    let m = compute(&log, &runtime::closed_loop::metrics_context(&s));
+    let m = compute(&log, &furuta::closed_loop::metrics_context(&s));
     assert!(m.settling_time.unwrap() < 2.0, "{m:?}");
     assert_eq!(m.u_violations.count, 0);
 }

@@ -18,11 +18,11 @@ use std::time::Instant;
 
 use generated::{furuta_full, furuta_simplified, Jacobians, Model};
 
-use crate::estimator::{EkfSettings, Estimator, FurutaEkf};
 use crate::log::{ClosedLoopLog, LogRow};
 use crate::metrics::{Limits, MetricsContext};
 use crate::plant::{Disturbance, Plant, PlantError, PlantSettings, SensorNoise};
 use crate::scenario::{ModelKind, Scenario, ScenarioError};
+use runtime::estimator::{EkfSettings, Estimator, FurutaEkf};
 
 /// What a controller returns for one sample.
 #[derive(Debug, Clone, PartialEq)]
@@ -44,7 +44,7 @@ pub trait Controller {
     fn step(&mut self, t: f64, x: &[f64; 4], d: f64) -> ControlOutput;
 
     /// Called once before the loop with the first estimate: time to make a first plan (the
-    /// NMPC's [`crate::NmpcController::warm_up`]) so that the first sample is not late.
+    /// NMPC's [`runtime::NmpcController::warm_up`]) so that the first sample is not late.
     fn warm_up(&mut self, _x: &[f64; 4], _d: f64) {}
 }
 
@@ -99,7 +99,7 @@ pub enum ClosedLoopError {
     Plant(#[from] PlantError),
     /// The estimator's settings are invalid.
     #[error("estimator: {0}")]
-    Estimator(#[from] crate::estimator::EstimatorError),
+    Estimator(#[from] runtime::estimator::EstimatorError),
 }
 
 /// The plant a scenario describes: model, RK4 step, disturbance, noise, initial state.
@@ -216,7 +216,7 @@ pub fn run(
             Ok(e) => e,
             Err(_) => match estimator.prior() {
                 Some(prior) => prior,
-                None => crate::estimator::Estimate { x: y, d: [0.0] },
+                None => runtime::estimator::Estimate { x: y, d: [0.0] },
             },
         };
         let start = Instant::now();
@@ -296,14 +296,14 @@ impl AppliedInputs {
         &mut self,
         estimator: &mut Estimator<M, 4, 1, 1, 5>,
         u: f64,
-    ) -> Result<(), crate::estimator::EstimatorError> {
+    ) -> Result<(), runtime::estimator::EstimatorError> {
         let n = self.applied.len();
         self.applied.copy_within(0..n - 1, 1);
         self.applied[0] = u;
         if self.delay <= 0.0 {
             return estimator.predict(&[u]);
         }
-        let (whole, part) = crate::controller::dead_time_split(self.delay, self.ts);
+        let (whole, part) = runtime::controller::dead_time_split(self.delay, self.ts);
         estimator.predict_piecewise(&[
             ([self.applied[whole + 1]], part),
             ([self.applied[whole]], self.ts - part),

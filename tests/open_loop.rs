@@ -3,11 +3,11 @@
 //! an adaptive Dormand-Prince RK5(4) at tight tolerance; and the energy balance with and
 //! without damping.
 
-mod support;
+mod common;
 
+use common::Simplified;
+use furuta::open_loop::{open_loop, open_loop_csv, InputTable, OpenLoopRow};
 use generated::{furuta_full, furuta_simplified};
-use runtime::open_loop::{open_loop, open_loop_csv, InputTable, OpenLoopRow};
-use support::Simplified;
 
 /// The full model by hand (corrected eq. 17 of the seed, ERRATA.md): mass matrix and bias
 /// terms, solved by Cramer's rule. Independent of the generator.

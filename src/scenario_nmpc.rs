@@ -12,10 +12,10 @@
 use generated::furuta_simplified;
 
 use crate::closed_loop::{ControlOutput, Controller};
-use crate::controller::{ControllerSettings, NmpcController, SolveMode, StepOutcome, StepReport};
-use crate::error::NmpcError;
-use crate::problem::{Bounds, OcpDefinition, Softening, StateBound, TerminalCost};
 use crate::scenario::{BoundKind, ControllerConfig, IterationMode, Scenario, TerminalKind};
+use runtime::controller::{ControllerSettings, NmpcController, SolveMode, StepOutcome, StepReport};
+use runtime::error::NmpcError;
+use runtime::problem::{Bounds, OcpDefinition, Softening, StateBound, TerminalCost};
 
 /// The OCP a scenario's `[controller]` section describes.
 pub fn ocp_from_config(c: &ControllerConfig) -> OcpDefinition<4, 1> {

@@ -59,7 +59,9 @@ impl Default for PlantSettings {
     }
 }
 
-/// One classical RK4 step of `xdot = f(x, u, d)` over `h` with `u`, `d` held constant.
+/// One classical RK4 step of `xdot = f(x, u, d)` over `h` with `u`, `d` held constant: the
+/// controller's integrator ([`runtime::rk4`]) with one substep, so plant and controller
+/// integrate with the same arithmetic.
 pub fn rk4_step<M, const NX: usize, const NU: usize, const ND: usize>(
     model: &M,
     x: &[f64; NX],
@@ -70,22 +72,7 @@ pub fn rk4_step<M, const NX: usize, const NU: usize, const ND: usize>(
 where
     M: Model<NX, NU, ND> + ?Sized,
 {
-    let axpy = |a: f64, k: &[f64; NX]| -> [f64; NX] {
-        let mut out = *x;
-        for i in 0..NX {
-            out[i] += a * k[i];
-        }
-        out
-    };
-    let k1 = model.dynamics(x, u, d);
-    let k2 = model.dynamics(&axpy(0.5 * h, &k1), u, d);
-    let k3 = model.dynamics(&axpy(0.5 * h, &k2), u, d);
-    let k4 = model.dynamics(&axpy(h, &k3), u, d);
-    let mut out = *x;
-    for i in 0..NX {
-        out[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    }
-    out
+    runtime::rk4(model, x, u, d, h, 1)
 }
 
 /// A piecewise-constant unmeasured disturbance `d(t)` (for the Furuta pendulum: the torque

@@ -1,7 +1,7 @@
 //! Summary metrics on hand-built logs whose answers are worked out by hand.
 
-use runtime::log::{ClosedLoopLog, LogRow};
-use runtime::metrics::{
+use furuta::log::{ClosedLoopLog, LogRow};
+use furuta::metrics::{
     compute, markdown_table, summary_document, upright_error, Limits, MetricsContext,
 };
 use std::f64::consts::PI;
