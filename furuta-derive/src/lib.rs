@@ -66,6 +66,11 @@ fn fallback() -> proc_macro2::TokenStream {
         pub const ND: usize = 0;
         pub const NY: usize = 0;
         pub const OUTPUT_NAMES: [&str; NY] = [];
+        pub const MODEL_NAME: &str = "";
+        pub const STATE_NAMES: [&str; NX] = [];
+        pub const INPUT_NAMES: [&str; NU] = [];
+        pub const DISTURBANCE_NAMES: [&str; ND] = [];
+        pub const ANGLES: [bool; NX] = [];
         #[derive(Clone, Copy, Debug, PartialEq, Default)]
         pub struct Params {}
         #[derive(Clone, Copy, Debug, PartialEq)]

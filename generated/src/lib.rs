@@ -34,7 +34,23 @@ pub struct Jacobians<const NX: usize, const NU: usize, const ND: usize> {
 ///
 /// Implemented by each generated model's `Nominal` (the spec's parameter values folded in as
 /// constants) and `Params` (parameter values given at run time).
+///
+/// The associated constants describe the model for logs, plots and state wrapping; they make the
+/// trait unusable as `dyn Model` (nothing in the workspace needs that: the runtime is generic
+/// over `M: Model<NX, NU, ND> + ?Sized`).
 pub trait Model<const NX: usize, const NU: usize, const ND: usize> {
+    /// The model's name (the spec's `name`, e.g. `"cartpole"`).
+    const NAME: &'static str;
+    /// State names in state order (`q0, q0_dot, q1, q1_dot, ...`).
+    const STATE_NAMES: [&'static str; NX];
+    /// Input names.
+    const INPUT_NAMES: [&'static str; NU];
+    /// Disturbance names.
+    const DISTURBANCE_NAMES: [&'static str; ND];
+    /// Per state, whether it is a coordinate of kind `angle` (the model is `2*pi`-periodic in
+    /// it, so it may be wrapped and its branch tracked); velocities and `linear` coordinates are
+    /// `false`.
+    const ANGLES: [bool; NX];
     /// `xdot = f(x, u, d)`.
     fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX];
     /// `xdot` with `d xdot/dx`, `d xdot/du` and `d xdot/dd`, sharing subexpressions.
@@ -84,6 +100,11 @@ macro_rules! generated_model {
             pub struct Nominal;
 
             impl crate::Model<NX, NU, ND> for Nominal {
+                const NAME: &'static str = MODEL_NAME;
+                const STATE_NAMES: [&'static str; NX] = STATE_NAMES;
+                const INPUT_NAMES: [&'static str; NU] = INPUT_NAMES;
+                const DISTURBANCE_NAMES: [&'static str; ND] = DISTURBANCE_NAMES;
+                const ANGLES: [bool; NX] = ANGLES;
                 #[inline]
                 fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
                     dynamics(x, u, d)
@@ -100,6 +121,11 @@ macro_rules! generated_model {
             }
 
             impl crate::Model<NX, NU, ND> for Params {
+                const NAME: &'static str = MODEL_NAME;
+                const STATE_NAMES: [&'static str; NX] = STATE_NAMES;
+                const INPUT_NAMES: [&'static str; NU] = INPUT_NAMES;
+                const DISTURBANCE_NAMES: [&'static str; ND] = DISTURBANCE_NAMES;
+                const ANGLES: [bool; NX] = ANGLES;
                 #[inline]
                 fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
                     Params::dynamics(self, x, u, d)

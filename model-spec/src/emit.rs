@@ -4,6 +4,7 @@
 use crate::cse::{schedule_named, Schedule};
 use crate::graph::{ExprId, Func, Graph, Node, SymbolId};
 use crate::lagrange::{Derivation, Model};
+use crate::spec::CoordinateKind;
 use proc_macro2::{Ident, Span, TokenStream};
 use quote::{format_ident, quote};
 use std::collections::HashMap;
@@ -572,6 +573,12 @@ pub fn emit_items(model: &Model, opts: &EmitOptions) -> TokenStream {
     let [nq, nx, nu, nd] = [n, 2 * n, spec.inputs.len(), spec.disturbances.len()]
         .map(proc_macro2::Literal::usize_unsuffixed);
     let state_names = str_array(&spec.state_names());
+    let angles = model
+        .kinds
+        .iter()
+        .flat_map(|k| [*k == CoordinateKind::Angle, false]);
+    let angles = quote!([#(#angles),*]);
+    let model_name = &spec.name;
     let input_names = str_array(
         &spec
             .inputs
@@ -664,8 +671,13 @@ derived parameters are computed from these inside each function.";
         pub const ND: usize = #nd;
         /// Number of parameters in [`Params`].
         pub const NP: usize = #np;
+        /// The model's name (the spec's `name`).
+        pub const MODEL_NAME: &str = #model_name;
         /// State names, in state order.
         pub const STATE_NAMES: [&str; NX] = #state_names;
+        /// Per state, whether it is a coordinate of kind `angle` (the model is `2*pi`-periodic
+        /// in it, so it may be wrapped); velocities and `linear` coordinates are `false`.
+        pub const ANGLES: [bool; NX] = #angles;
         /// Input names.
         pub const INPUT_NAMES: [&str; NU] = #input_names;
         /// Disturbance names.

@@ -14,9 +14,9 @@
 //! the combined function costs little more than the dynamics (the alternative, differentiating
 //! the symbolic `q̈` itself, produces quotient-rule terms with more operations).
 
-use crate::diff::diff_memo;
-use crate::graph::{ExprId, Graph, SymbolId};
-use crate::spec::{parse_located, Scope, Spec, SpecError, SpecErrors};
+use crate::diff::{diff, diff_memo};
+use crate::graph::{ExprId, Func, Graph, Node, SymbolId};
+use crate::spec::{parse_located, CoordinateKind, Scope, Spec, SpecError, SpecErrors};
 use std::collections::HashMap;
 
 /// How parameters appear in the derived expressions.
@@ -77,6 +77,9 @@ pub struct Model {
     pub folded: Derivation,
     /// Parameters as run-time symbols.
     pub symbolic: Derivation,
+    /// Each coordinate's kind: the spec's, or for a plain name the rule of
+    /// [the spec docs](crate::spec#coordinate-kinds).
+    pub kinds: Vec<CoordinateKind>,
 }
 
 impl Model {
@@ -100,11 +103,13 @@ impl Model {
         // the same with or without outputs.
         derive_outputs(&spec, &mut g, &mut folded)?;
         derive_outputs(&spec, &mut g, &mut symbolic)?;
+        let kinds = coordinate_kinds(&spec);
         let model = Model {
             spec,
             graph: g,
             folded,
             symbolic,
+            kinds,
         };
         model.check_quadratic_kinetic()?;
         model.check_finite_constants()?;
@@ -704,6 +709,71 @@ pub fn output_errors(spec: &Spec) -> Vec<SpecError> {
         parse_located(spec, &mut g, &o.expr, Scope::Output, &params, &mut errors);
     }
     errors
+}
+
+/// The kind of every coordinate: the spec's where it gives one, else `Angle` when the coordinate
+/// occurs in the energies, the damping or the outputs and [`periodic_in`] all of them, else
+/// `Linear`. The expressions are parsed into a scratch graph (parameters as symbols, so a
+/// parameter in a trigonometric argument, `sin(k*phi)`, does not count as an integer).
+fn coordinate_kinds(spec: &Spec) -> Vec<CoordinateKind> {
+    let mut g = Graph::new();
+    let mut ignored = Vec::new();
+    let (params, _) = parameter_nodes(spec, &mut g, ParamMode::Symbolic, &mut ignored);
+    let mut located = vec![
+        (&spec.kinetic, Scope::State),
+        (&spec.potential, Scope::Configuration),
+    ];
+    located.extend(
+        spec.damping
+            .iter()
+            .flatten()
+            .map(|l| (l, Scope::Configuration)),
+    );
+    located.extend(spec.outputs.iter().map(|o| (&o.expr, Scope::Output)));
+    let roots: Vec<ExprId> = located
+        .into_iter()
+        .filter_map(|(loc, scope)| parse_located(spec, &mut g, loc, scope, &params, &mut ignored))
+        .collect();
+    spec.coordinates
+        .iter()
+        .zip(&spec.kinds)
+        .map(|(name, kind)| {
+            kind.unwrap_or_else(|| {
+                let s = g.symbol_id(name);
+                let occurs = roots.iter().any(|&r| g.depends_on(r, s));
+                if occurs && roots.iter().all(|&r| periodic_in(&mut g, r, s)) {
+                    CoordinateKind::Angle
+                } else {
+                    CoordinateKind::Linear
+                }
+            })
+        })
+        .collect()
+}
+
+/// Whether `e` is `2*pi`-periodic in the symbol `s` by its form: `s` occurs only inside `sin`,
+/// `cos` or `tan` of arguments whose derivative with respect to `s` is an integer constant.
+pub fn periodic_in(g: &mut Graph, e: ExprId, s: SymbolId) -> bool {
+    let mut stack = vec![e];
+    let mut seen = std::collections::HashSet::new();
+    while let Some(n) = stack.pop() {
+        if !seen.insert(n) {
+            continue;
+        }
+        match g.node(n).clone() {
+            Node::Sym(t) if t == s => return false,
+            Node::Func(Func::Sin | Func::Cos | Func::Tan, a) => {
+                if g.depends_on(a, s) {
+                    let da = diff(g, a, s);
+                    if !g.as_const(da).is_some_and(|k| k.fract() == 0.0) {
+                        return false;
+                    }
+                }
+            }
+            other => other.for_each_child(|c| stack.push(c)),
+        }
+    }
+    true
 }
 
 /// Derives the outputs `y(x, u)` of one form of the model and their exact Jacobians `dy/dx`,

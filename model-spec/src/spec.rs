@@ -3,7 +3,8 @@
 //! ```toml
 //! name = "pendulum"
 //! doc = "A point mass on a massless rod."
-//! coordinates = ["theta"]            # velocities are named theta_dot
+//! coordinates = ["theta"]            # velocities are named theta_dot; or, with its kind,
+//!                                    # [{ name = "theta", kind = "angle" }]
 //!
 //! [parameters]
 //! m = { value = 0.1, unit = "kg", doc = "mass" }
@@ -32,6 +33,19 @@
 //! The total energy `T + V` is always output 0 under the name `energy`; the `[outputs]` follow in
 //! the order they are written. Output expressions may use the parameters, the coordinates, the
 //! velocities and the inputs (not the disturbances, which are not measured).
+//!
+//! # Coordinate kinds
+//!
+//! Each coordinate is an `angle` (the model is `2*pi`-periodic in it: a controller may wrap it
+//! and track its branch) or `linear` (a length, or an angle that must not be wrapped). An entry of
+//! `coordinates` is a name, or a table `{ name = "s", kind = "linear" }`. A plain name gets its
+//! kind by a rule (resolved when the model is derived, [`crate::lagrange::Model::kinds`]): `angle`
+//! if the coordinate occurs in the energies, the damping or the outputs, and every occurrence is
+//! inside `sin`, `cos` or `tan` of an argument whose derivative with respect to it is an integer
+//! constant (`cos(phi)`, `sin(2*phi - theta)`: adding `2*pi` changes nothing); otherwise `linear`
+//! (also when it occurs nowhere, a cyclic coordinate such as a motor's angle: the rule cannot
+//! tell, and not wrapping is the safe side). Give the kind explicitly when the rule's answer is
+//! not the one meant.
 //!
 //! Every error names the file, the line and column, and the field, and all errors of a file
 //! are reported together.
@@ -166,7 +180,7 @@ struct RawSpec {
     name: Spanned<String>,
     #[serde(default)]
     doc: Option<String>,
-    coordinates: Spanned<Vec<Spanned<String>>>,
+    coordinates: Spanned<Vec<Spanned<RawCoordinate>>>,
     #[serde(default)]
     parameters: BTreeMap<Spanned<String>, Spanned<RawParam>>,
     energy: Spanned<RawEnergy>,
@@ -335,6 +349,79 @@ pub struct Derived {
     pub doc: String,
 }
 
+/// What kind of quantity a generalized coordinate is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum CoordinateKind {
+    /// An angle in radians: the model is `2*pi`-periodic in it (it may be wrapped).
+    Angle,
+    /// Anything else: a length, or an angle that must not be wrapped.
+    Linear,
+}
+
+impl CoordinateKind {
+    /// The name used in spec files: `angle` or `linear`.
+    pub fn name(self) -> &'static str {
+        match self {
+            CoordinateKind::Angle => "angle",
+            CoordinateKind::Linear => "linear",
+        }
+    }
+
+    /// The kind a spec file names, if any.
+    pub fn from_name(name: &str) -> Option<CoordinateKind> {
+        [CoordinateKind::Angle, CoordinateKind::Linear]
+            .into_iter()
+            .find(|k| k.name() == name)
+    }
+}
+
+impl fmt::Display for CoordinateKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A `coordinates` entry as written: `"name"` or `{ name = "...", kind = "..." }`.
+enum RawCoordinate {
+    Name(String),
+    Table {
+        name: Option<Spanned<String>>,
+        kind: Option<Spanned<String>>,
+    },
+}
+
+impl<'de> Deserialize<'de> for RawCoordinate {
+    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = RawCoordinate;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a coordinate name or a table { name, kind }")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<RawCoordinate, E> {
+                Ok(RawCoordinate::Name(v.to_string()))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> Result<RawCoordinate, A::Error> {
+                let (mut name, mut kind) = (None, None);
+                while let Some(key) = map.next_key::<String>()? {
+                    match key.as_str() {
+                        "name" => name = Some(map.next_value::<Spanned<String>>()?),
+                        "kind" => kind = Some(map.next_value::<Spanned<String>>()?),
+                        other => {
+                            return Err(serde::de::Error::unknown_field(other, &["name", "kind"]))
+                        }
+                    }
+                }
+                Ok(RawCoordinate::Table { name, kind })
+            }
+        }
+        de.deserialize_any(V)
+    }
+}
+
 /// A checked spec: names resolved, in declaration order.
 #[derive(Clone, Debug)]
 pub struct Spec {
@@ -346,6 +433,9 @@ pub struct Spec {
     pub doc: String,
     /// Generalized coordinates `q`; the velocity of `q` is named `q_dot`.
     pub coordinates: Vec<String>,
+    /// Each coordinate's kind as the spec gives it (`None`: a plain name, whose kind the rule of
+    /// the [module docs](self#coordinate-kinds) decides).
+    pub kinds: Vec<Option<CoordinateKind>>,
     /// Parameters given by value.
     pub parameters: Vec<Parameter>,
     /// Parameters given by expressions, in dependency order.
@@ -600,7 +690,9 @@ const GENERATED_NAMES: &[&str] = &[
     "ND",
     "NP",
     "NOMINAL",
+    "MODEL_NAME",
     "STATE_NAMES",
+    "ANGLES",
     "INPUT_NAMES",
     "DISTURBANCE_NAMES",
     "PARAMETER_NAMES",
@@ -685,8 +777,40 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
             "at least one generalized coordinate is needed",
         );
     }
-    for c in raw.coordinates.get_ref() {
+    let mut kinds = Vec::new();
+    for c in raw.coordinates.into_inner() {
+        let span = c.span();
+        let (c, kind) = match c.into_inner() {
+            RawCoordinate::Name(n) => (Spanned::new(span, n), None),
+            RawCoordinate::Table {
+                name: Some(n),
+                kind,
+            } => (n, kind),
+            RawCoordinate::Table { name: None, .. } => {
+                cx.err(
+                    span.start,
+                    "coordinates",
+                    "missing `name` (the coordinate's name, e.g. { name = \"phi\", kind = \"angle\" })",
+                );
+                continue;
+            }
+        };
         let n = c.get_ref().clone();
+        kinds.push(kind.and_then(|k| {
+            let known = CoordinateKind::from_name(k.get_ref());
+            if known.is_none() {
+                cx.err(
+                    k.span().start,
+                    &format!("coordinates.{n}.kind"),
+                    format!(
+                        "unknown coordinate kind `{}`: expected `angle` (2*pi-periodic, may be \
+                         wrapped) or `linear`",
+                        k.get_ref()
+                    ),
+                );
+            }
+            known
+        }));
         let velocity = format!("{n}_dot");
         if let Some(why) = identifier_problem(&n) {
             cx.err(c.span().start, "coordinates", why);
@@ -863,6 +987,7 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         name,
         doc: raw.doc.unwrap_or_default(),
         coordinates,
+        kinds,
         parameters,
         derived,
         kinetic,

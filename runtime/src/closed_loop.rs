@@ -68,6 +68,12 @@ impl FurutaPlantModel {
 }
 
 impl Model<4, 1, 1> for FurutaPlantModel {
+    // Both variants are Furuta pendulums with the same coordinates: the full model's names.
+    const NAME: &'static str = furuta_full::MODEL_NAME;
+    const STATE_NAMES: [&'static str; 4] = furuta_full::STATE_NAMES;
+    const INPUT_NAMES: [&'static str; 1] = furuta_full::INPUT_NAMES;
+    const DISTURBANCE_NAMES: [&'static str; 1] = furuta_full::DISTURBANCE_NAMES;
+    const ANGLES: [bool; 4] = furuta_full::ANGLES;
     fn dynamics(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> [f64; 4] {
         match self {
             FurutaPlantModel::Full(p) => p.dynamics(x, u, d),

@@ -616,6 +616,11 @@ mod tests {
     /// A 1-state integrator with a disturbance: xdot = u + d.
     struct Integrator;
     impl Model<1, 1, 1> for Integrator {
+        const NAME: &'static str = "integrator";
+        const STATE_NAMES: [&'static str; 1] = ["x"];
+        const INPUT_NAMES: [&'static str; 1] = ["u"];
+        const DISTURBANCE_NAMES: [&'static str; 1] = ["d"];
+        const ANGLES: [bool; 1] = [false];
         fn dynamics(&self, _x: &[f64; 1], u: &[f64; 1], d: &[f64; 1]) -> [f64; 1] {
             [u[0] + d[0]]
         }

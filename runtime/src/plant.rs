@@ -432,6 +432,11 @@ mod tests {
     }
 
     impl Model<2, 1, 1> for Oscillator {
+        const NAME: &'static str = "oscillator";
+        const STATE_NAMES: [&'static str; 2] = ["x", "x_dot"];
+        const INPUT_NAMES: [&'static str; 1] = ["u"];
+        const DISTURBANCE_NAMES: [&'static str; 1] = ["d"];
+        const ANGLES: [bool; 2] = [false, false];
         fn dynamics(&self, x: &[f64; 2], u: &[f64; 1], d: &[f64; 1]) -> [f64; 2] {
             [x[1], -x[0] - self.c * x[1] + u[0] + d[0]]
         }

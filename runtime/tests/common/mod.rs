@@ -70,6 +70,11 @@ impl LinearModel {
 }
 
 impl Model<4, 1, 1> for LinearModel {
+    const NAME: &'static str = generated::furuta_simplified::MODEL_NAME;
+    const STATE_NAMES: [&'static str; 4] = generated::furuta_simplified::STATE_NAMES;
+    const INPUT_NAMES: [&'static str; 1] = generated::furuta_simplified::INPUT_NAMES;
+    const DISTURBANCE_NAMES: [&'static str; 1] = generated::furuta_simplified::DISTURBANCE_NAMES;
+    const ANGLES: [bool; 4] = generated::furuta_simplified::ANGLES;
     fn dynamics(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> [f64; 4] {
         core::array::from_fn(|i| {
             (0..4).map(|j| self.a[i][j] * x[j]).sum::<f64>() + self.b[i] * u[0] + self.bd[i] * d[0]

@@ -14,6 +14,11 @@ pub use reference::{Rng, Simplified};
 pub struct HandModel(pub Simplified);
 
 impl Model<4, 1, 1> for HandModel {
+    const NAME: &'static str = generated::furuta_simplified::MODEL_NAME;
+    const STATE_NAMES: [&'static str; 4] = generated::furuta_simplified::STATE_NAMES;
+    const INPUT_NAMES: [&'static str; 1] = generated::furuta_simplified::INPUT_NAMES;
+    const DISTURBANCE_NAMES: [&'static str; 1] = generated::furuta_simplified::DISTURBANCE_NAMES;
+    const ANGLES: [bool; 4] = generated::furuta_simplified::ANGLES;
     fn dynamics(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> [f64; 4] {
         self.0.xdot(*x, u[0], d[0])
     }
