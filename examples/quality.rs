@@ -193,7 +193,7 @@ fn sim(v: &Variant, s: &Scenario) -> Out {
                 r.x[0],
                 r.x[1],
                 r.x[3],
-                r.u,
+                r.u[0],
                 r.status,
                 r.iterations
             );
@@ -203,7 +203,7 @@ fn sim(v: &Variant, s: &Scenario) -> Out {
         for r in log.rows.iter().filter(|r| !r.ok).take(8) {
             eprintln!(
                 "  t {:.2} status {} x {:?} u {:.3}",
-                r.t, r.status, r.x, r.u
+                r.t, r.status, r.x, r.u[0]
             );
         }
     }
@@ -213,7 +213,7 @@ fn sim(v: &Variant, s: &Scenario) -> Out {
         .map_or(0, |f| f.sqp_iterations);
     // Period-2 oscillation after settling: amplitude of the alternating part of u over the
     // last 2 s (0 for a smooth input).
-    let tail: Vec<f64> = log.rows.iter().rev().take(40).map(|r| r.u).collect();
+    let tail: Vec<f64> = log.rows.iter().rev().take(40).map(|r| r.u[0]).collect();
     let osc = tail
         .windows(3)
         .map(|w| (w[0] - 2.0 * w[1] + w[2]).abs() / 4.0)
@@ -232,7 +232,7 @@ fn sim(v: &Variant, s: &Scenario) -> Out {
             .fold(0.0, f64::max),
         fails: m.failed_steps,
         first_iters,
-        theta0_ss: m.steady_state_theta0_error,
+        theta0_ss: m.steady_state_base_error,
     }
 }
 
@@ -242,11 +242,11 @@ struct Lqr {
 }
 
 impl furuta::closed_loop::Controller for Lqr {
-    fn step(&mut self, _t: f64, x: &[f64; 4], _d: f64) -> furuta::closed_loop::ControlOutput {
+    fn step(&mut self, _t: f64, x: &[f64], _d: &[f64]) -> furuta::closed_loop::ControlOutput {
         let e = [x[0], x[1], upright_error(x[2]), x[3]];
         let u: f64 = -(0..4).map(|i| self.k[i] * e[i]).sum::<f64>();
         furuta::closed_loop::ControlOutput {
-            u: u.clamp(-self.umax, self.umax),
+            u: vec![u.clamp(-self.umax, self.umax)],
             status: "lqr".into(),
             ok: true,
             iterations: 0,
@@ -255,7 +255,7 @@ impl furuta::closed_loop::Controller for Lqr {
 }
 
 fn lqr_osc(s: &Scenario) -> (f64, f64) {
-    let mut ocp = furuta::scenario_nmpc::ocp_from_config(&s.controller);
+    let mut ocp = furuta::scenario_nmpc::ocp_from_config::<4, 1>(&s.controller);
     if let Some(r) = std::env::var("LQR_R").ok().and_then(|v| v.parse().ok()) {
         ocp.input_rate_weight = [[r]];
     }
@@ -263,9 +263,9 @@ fn lqr_osc(s: &Scenario) -> (f64, f64) {
         .unwrap();
     let mut c = Lqr { k, umax: 0.35 };
     let mut s = s.clone();
-    s.initial_state = [0.0, 0.0, std::f64::consts::PI + 0.1, 0.0];
+    s.initial_state = vec![0.0, 0.0, std::f64::consts::PI + 0.1, 0.0];
     let log = run(&s, &mut c, |_, _| {}).unwrap();
-    let tail: Vec<f64> = log.rows.iter().rev().take(40).map(|r| r.u).collect();
+    let tail: Vec<f64> = log.rows.iter().rev().take(40).map(|r| r.u[0]).collect();
     let osc = tail
         .windows(3)
         .map(|w| (w[0] - 2.0 * w[1] + w[2]).abs() / 4.0)
@@ -332,7 +332,7 @@ fn main() {
             for (e, w) in &starts {
                 let mut s = base.clone();
                 s.duration = 3.0;
-                s.initial_state = [0.0, 0.0, std::f64::consts::PI + e, *w];
+                s.initial_state = vec![0.0, 0.0, std::f64::consts::PI + e, *w];
                 let o = sim(v, &s);
                 worst = worst.max(o.max_e_after0);
                 line += &format!(" {:.2}", o.max_e_after0);

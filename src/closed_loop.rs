@@ -8,7 +8,10 @@
 //! 2. `(x_hat, d_hat) = estimator.update(y_k)` (or `y_k` and 0 with the estimator off);
 //! 3. `u_k = controller.step(t_k, x_hat, d_hat)` (timed: `solve_us`);
 //! 4. `estimator.predict(u_k)`, then `plant.advance(u_k, Ts)` (ZOH, fine RK4), recording the
-//!    largest |theta1_dot| over the interval at the plant's integration steps.
+//!    largest |x_i| of every state over the interval at the plant's integration steps.
+//!
+//! The models are the scenario's (`[controller] model`, `[plant] model`, [`crate::models`]):
+//! everything here is generic over their dimensions.
 //!
 //! A non-finite input from the controller is never applied: the previous input is held and the
 //! row's status says so. A non-finite measurement (cannot happen with the simulated plant) makes
@@ -16,19 +19,20 @@
 
 use std::time::Instant;
 
-use generated::{furuta_full, furuta_simplified, Jacobians, Model};
+use generated::Model;
 
-use crate::log::{ClosedLoopLog, LogRow};
+use crate::log::{ClosedLoopLog, LogLayout, LogRow};
 use crate::metrics::{Limits, MetricsContext};
+use crate::models::{ModelError, PairJob};
 use crate::plant::{Disturbance, Plant, PlantError, PlantSettings, SensorNoise};
-use crate::scenario::{ModelKind, Scenario, ScenarioError};
-use runtime::estimator::{EkfSettings, Estimator, FurutaEkf};
+use crate::scenario::{Scenario, ScenarioError};
+use runtime::estimator::{Ekf, EkfSettings, Estimator};
 
 /// What a controller returns for one sample.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ControlOutput {
-    /// The input to apply over the next sample [N m].
-    pub u: f64,
+    /// The input to apply over the next sample (one value per model input).
+    pub u: Vec<f64>,
     /// A short status word (no commas), e.g. `solved`, `max_iter`, `fallback`.
     pub status: String,
     /// Whether the controller's own plan was used (not a fallback).
@@ -37,60 +41,21 @@ pub struct ControlOutput {
     pub iterations: u32,
 }
 
-/// A feedback controller for the Furuta pendulum, called once per sample.
+/// A feedback controller, called once per sample. The state and disturbance come in the
+/// model's order ([`crate::models::ModelInfo`]).
 pub trait Controller {
     /// The input for the sample starting at `t`, from the state estimate `x` and the estimated
-    /// disturbance torque `d` (zero when the estimator is off).
-    fn step(&mut self, t: f64, x: &[f64; 4], d: f64) -> ControlOutput;
+    /// disturbance `d` (zero when the estimator is off).
+    fn step(&mut self, t: f64, x: &[f64], d: &[f64]) -> ControlOutput;
 
     /// Called once before the loop with the first estimate: time to make a first plan (the
     /// NMPC's [`runtime::NmpcController::warm_up`]) so that the first sample is not late.
-    fn warm_up(&mut self, _x: &[f64; 4], _d: f64) {}
-}
+    fn warm_up(&mut self, _x: &[f64], _d: &[f64]) {}
 
-/// The plant model a scenario selects, with its parameter overrides applied.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum FurutaPlantModel {
-    /// The full model (inertia tensors).
-    Full(furuta_full::Params),
-    /// The simplified model.
-    Simplified(furuta_simplified::Params),
-}
-
-impl FurutaPlantModel {
-    /// The model `scenario.plant` asks for, with its parameter overrides.
-    pub fn from_scenario(scenario: &Scenario) -> Result<Self, ScenarioError> {
-        Ok(match scenario.plant.model {
-            ModelKind::Full => FurutaPlantModel::Full(scenario.full_params()?),
-            ModelKind::Simplified => FurutaPlantModel::Simplified(scenario.simplified_params()?),
-        })
-    }
-}
-
-impl Model<4, 1, 1> for FurutaPlantModel {
-    // Both variants are Furuta pendulums with the same coordinates: the full model's names.
-    const NAME: &'static str = furuta_full::MODEL_NAME;
-    const STATE_NAMES: [&'static str; 4] = furuta_full::STATE_NAMES;
-    const INPUT_NAMES: [&'static str; 1] = furuta_full::INPUT_NAMES;
-    const DISTURBANCE_NAMES: [&'static str; 1] = furuta_full::DISTURBANCE_NAMES;
-    const ANGLES: [bool; 4] = furuta_full::ANGLES;
-    fn dynamics(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> [f64; 4] {
-        match self {
-            FurutaPlantModel::Full(p) => p.dynamics(x, u, d),
-            FurutaPlantModel::Simplified(p) => p.dynamics(x, u, d),
-        }
-    }
-    fn jacobians(&self, x: &[f64; 4], u: &[f64; 1], d: &[f64; 1]) -> Jacobians<4, 1, 1> {
-        match self {
-            FurutaPlantModel::Full(p) => Model::jacobians(p, x, u, d),
-            FurutaPlantModel::Simplified(p) => Model::jacobians(p, x, u, d),
-        }
-    }
-    fn energy(&self, x: &[f64; 4]) -> f64 {
-        match self {
-            FurutaPlantModel::Full(p) => p.energy(x),
-            FurutaPlantModel::Simplified(p) => p.energy(x),
-        }
+    /// The input the controller's plan holds `k` samples after the last step's (`None`: no
+    /// plan), for a sample whose measurement is unusable.
+    fn planned_input(&self, _k: usize) -> Option<Vec<f64>> {
+        None
     }
 }
 
@@ -100,6 +65,12 @@ pub enum ClosedLoopError {
     /// The scenario cannot be turned into a plant or estimator.
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
+    /// The scenario's models cannot be run together.
+    #[error("models: {0}")]
+    Model(#[from] ModelError),
+    /// The controller cannot be built.
+    #[error("controller: {0}")]
+    Controller(#[from] runtime::NmpcError),
     /// The plant simulation failed (e.g. the state blew up).
     #[error("plant: {0}")]
     Plant(#[from] PlantError),
@@ -108,17 +79,27 @@ pub enum ClosedLoopError {
     Estimator(#[from] runtime::estimator::EstimatorError),
 }
 
-/// The plant a scenario describes: model, RK4 step, disturbance, noise, initial state.
-pub fn plant_from_scenario(
+/// The array of a state-length slice of the scenario (checked when the file was read).
+fn array<const N: usize>(v: &[f64]) -> [f64; N] {
+    core::array::from_fn(|i| v.get(i).copied().unwrap_or(0.0))
+}
+
+/// The plant a scenario describes on `model` (the scenario's plant model with its
+/// parameters): RK4 step, disturbance (applied to every disturbance input), noise, initial
+/// state.
+pub fn plant_from_scenario<P, const NX: usize, const NU: usize, const ND: usize>(
     scenario: &Scenario,
-) -> Result<Plant<FurutaPlantModel, 4, 1, 1>, ClosedLoopError> {
-    let model = FurutaPlantModel::from_scenario(scenario)?;
+    model: P,
+) -> Result<Plant<P, NX, NU, ND>, ClosedLoopError>
+where
+    P: Model<NX, NU, ND>,
+{
     let mut parts = Vec::new();
     if scenario.disturbance.constant != 0.0 {
-        parts.push(Disturbance::Constant([scenario.disturbance.constant]));
+        parts.push(Disturbance::Constant([scenario.disturbance.constant; ND]));
     }
     if let Some(p) = scenario.disturbance.pulse {
-        parts.push(Disturbance::pulse(p.start, p.duration, [p.magnitude]));
+        parts.push(Disturbance::pulse(p.start, p.duration, [p.magnitude; ND]));
     }
     let disturbance = match parts.len() {
         0 => Disturbance::None,
@@ -127,87 +108,194 @@ pub fn plant_from_scenario(
     };
     let mut plant = Plant::new(
         model,
-        scenario.initial_state,
+        array(&scenario.initial_state),
         PlantSettings {
             dt: scenario.plant.dt,
         },
     )?
     .with_disturbance(disturbance);
-    if let Some(n) = scenario.noise {
-        plant = plant.with_noise(SensorNoise::uniform(n.amplitude, n.seed));
+    if let Some(n) = &scenario.noise {
+        plant = plant.with_noise(SensorNoise::uniform(array(&n.amplitude), n.seed));
     }
     Ok(plant)
 }
 
-/// The estimator a scenario describes: off, or the EKF on the controller's model (the
-/// simplified nominal model), tuned from the noise amplitude unless the file says otherwise.
-pub fn estimator_from_scenario(
+/// The estimator a scenario describes: off, or the EKF on the controller's model `model`,
+/// tuned from the noise amplitude ([`EkfSettings::mechanism`]) unless the file says otherwise.
+pub fn estimator_from_scenario<
+    C,
+    const NX: usize,
+    const NU: usize,
+    const ND: usize,
+    const NZ: usize,
+>(
     scenario: &Scenario,
-    x0: [f64; 4],
-) -> Result<Estimator<furuta_simplified::Nominal, 4, 1, 1, 5>, ClosedLoopError> {
+    model: C,
+    x0: [f64; NX],
+) -> Result<Estimator<C, NX, NU, ND, NZ>, ClosedLoopError>
+where
+    C: Model<NX, NU, ND>,
+{
     if !scenario.estimator.enabled {
         return Ok(Estimator::Off);
     }
     let amplitude = scenario
         .noise
+        .as_ref()
         .map(|n| n.amplitude.iter().copied().fold(0.0, f64::max))
         .unwrap_or(0.0);
-    let mut settings = EkfSettings::furuta(scenario.controller.ts, amplitude);
+    let mut settings = EkfSettings::mechanism(scenario.controller.ts, amplitude, C::ANGLES);
     let e = &scenario.estimator;
-    if let Some(q) = e.state_noise {
-        settings.state_noise = q;
+    if let Some(q) = &e.state_noise {
+        settings.state_noise = array(q);
     }
     if let Some(q) = e.disturbance_noise {
-        settings.disturbance_noise = [q];
+        settings.disturbance_noise = [q; ND];
     }
-    if let Some(r) = e.measurement_noise {
-        settings.measurement_noise = r;
+    if let Some(r) = &e.measurement_noise {
+        settings.measurement_noise = array(r);
     }
-    Ok(Estimator::Ekf(Box::new(FurutaEkf::new(
-        furuta_simplified::Nominal,
-        x0,
-        [0.0],
-        settings,
+    Ok(Estimator::Ekf(Box::new(Ekf::new(
+        model, x0, [0.0; ND], settings,
     )?)))
 }
 
-/// The metrics context of a scenario: its bounds and its pulse's start.
+/// The index of the rate of the state `i` (`<name>_dot`), if the model has one.
+fn rate_of(names: &[&str], i: usize) -> Option<usize> {
+    let rate = format!("{}_dot", names[i]);
+    names.iter().position(|n| *n == rate)
+}
+
+/// The metrics context of a scenario: its bounds, its pulse's start, its pendulum.
 pub fn metrics_context(scenario: &Scenario) -> MetricsContext {
+    let info = scenario.model_info();
+    let pendulum = scenario.pendulum;
     MetricsContext {
         bounds: Limits {
             u_max: scenario.controller.u_max,
             du_max: scenario.controller.du_max,
-            theta1_dot_max: scenario.controller.theta1_dot_max,
+            state_max: scenario
+                .controller
+                .state_bounds
+                .iter()
+                .map(|b| (b.index, b.max))
+                .collect(),
         },
         disturbance_start: scenario.disturbance.pulse.map(|p| p.start),
-        theta0_reference: scenario.controller.reference[0],
+        pendulum,
+        pendulum_reference: scenario.controller.reference[pendulum],
+        pendulum_rate: rate_of(info.state_names, pendulum).unwrap_or(pendulum),
+        base_reference: scenario.controller.reference[0],
     }
 }
 
-/// Runs a scenario's closed loop with `controller` for `scenario.samples()` samples.
-/// `progress(k, n)` is called after every sample (for a progress display; may do nothing).
+/// The log layout of a scenario: the controller model's names; peaks of the pendulum's rate
+/// and of every bounded state.
+pub fn log_layout(scenario: &Scenario) -> LogLayout {
+    let info = scenario.model_info();
+    let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect();
+    let mut peak_columns: Vec<usize> = rate_of(info.state_names, scenario.pendulum)
+        .into_iter()
+        .chain(scenario.controller.state_bounds.iter().map(|b| b.index))
+        .collect();
+    peak_columns.sort_unstable();
+    peak_columns.dedup();
+    LogLayout {
+        model: info.name.to_string(),
+        state_names: names(info.state_names),
+        input_names: names(info.input_names),
+        disturbance_names: names(info.disturbance_names),
+        peak_columns,
+    }
+}
+
+/// Runs a scenario's closed loop with its own NMPC ([`crate::scenario_nmpc::controller_for`]).
+pub fn run_nmpc(
+    scenario: &Scenario,
+    progress: impl FnMut(usize, usize),
+) -> Result<ClosedLoopLog, ClosedLoopError> {
+    let mut controller = crate::scenario_nmpc::controller_for(scenario, None)?;
+    run(scenario, controller.as_mut(), progress)
+}
+
+/// Runs a scenario's closed loop with `controller` for `scenario.samples()` samples, on the
+/// scenario's plant model (its parameters) and, with the estimator on, an EKF on the
+/// controller's model. `progress(k, n)` is called after every sample (for a progress
+/// display; may do nothing).
 pub fn run(
     scenario: &Scenario,
     controller: &mut dyn Controller,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<ClosedLoopLog, ClosedLoopError> {
+    struct Job<'a> {
+        scenario: &'a Scenario,
+        controller: &'a mut dyn Controller,
+        progress: &'a mut dyn FnMut(usize, usize),
+    }
+    impl PairJob for Job<'_> {
+        type Output = Result<ClosedLoopLog, ClosedLoopError>;
+        fn run<C, P, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+            self,
+            controller_model: C,
+            plant_model: P,
+        ) -> Self::Output
+        where
+            C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+            P: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+        {
+            run_models::<C, P, NX, NU, ND, NZ>(
+                self.scenario,
+                self.controller,
+                controller_model,
+                plant_model,
+                self.progress,
+            )
+        }
+    }
+    let params = scenario.plant_params()?;
+    crate::models::run_pair(
+        &scenario.controller.model,
+        &scenario.plant.model,
+        &params,
+        Job {
+            scenario,
+            controller,
+            progress: &mut progress,
+        },
+    )?
+}
+
+/// [`run`] on given models.
+fn run_models<C, P, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+    scenario: &Scenario,
+    controller: &mut dyn Controller,
+    controller_model: C,
+    plant_model: P,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<ClosedLoopLog, ClosedLoopError>
+where
+    C: Model<NX, NU, ND>,
+    P: Model<NX, NU, ND>,
+{
     let ts = scenario.controller.ts;
     let n = scenario.samples();
-    let mut plant = plant_from_scenario(scenario)?;
+    let mut plant = plant_from_scenario(scenario, plant_model)?;
     let delay = scenario.plant.delay;
     let mut history = StateHistory::new(plant.state());
-    let mut applied = AppliedInputs::new(scenario.controller.delay, ts);
+    let mut applied = AppliedInputs::<NU>::new(scenario.controller.delay, ts);
     let mut y = plant.measure();
-    let mut estimator = estimator_from_scenario(scenario, y)?;
+    let mut estimator =
+        estimator_from_scenario::<C, NX, NU, ND, NZ>(scenario, controller_model, y)?;
     // The first estimate is the measurement itself with no disturbance (the EKF starts at
     // `y` with `d = 0`, so its first update leaves both): the warm-up sees what the first
     // step will see.
-    controller.warm_up(&y, 0.0);
+    controller.warm_up(&y, &[0.0; ND]);
     let mut log = ClosedLoopLog {
         ts,
+        layout: log_layout(scenario),
         rows: Vec::with_capacity(n),
     };
-    let mut u_prev = 0.0;
+    let mut u_prev = [0.0; NU];
     for k in 0..n {
         let t = k as f64 * ts;
         if k > 0 {
@@ -222,16 +310,16 @@ pub fn run(
             Ok(e) => e,
             Err(_) => match estimator.prior() {
                 Some(prior) => prior,
-                None => runtime::estimator::Estimate { x: y, d: [0.0] },
+                None => runtime::estimator::Estimate { x: y, d: [0.0; ND] },
             },
         };
         let start = Instant::now();
-        let out = controller.step(t, &estimate.x, estimate.d[0]);
+        let out = controller.step(t, &estimate.x, &estimate.d);
         let solve_us = start.elapsed().as_secs_f64() * 1e6;
         // The disturbance at the sample time, before the plant moves on.
-        let tau2 = plant.disturbance_at(t)[0];
-        let (u, status, ok) = if out.u.is_finite() {
-            (out.u, out.status, out.ok)
+        let d_now = plant.disturbance_at(t);
+        let (u, status, ok) = if out.u.len() == NU && out.u.iter().all(|v| v.is_finite()) {
+            (array::<NU>(&out.u), out.status, out.ok)
         } else {
             (
                 u_prev,
@@ -242,26 +330,28 @@ pub fn run(
         let x_now = plant.state();
         // Estimator prediction failing (non-finite) leaves it at its last estimate.
         let _ = applied.advance(&mut estimator, u);
-        let mut peak = x_now[3].abs();
-        plant.advance_with(&[u], ts, |s| {
-            peak = peak.max(s.x[3].abs());
+        let mut peak = x_now.map(f64::abs);
+        plant.advance_with(&u, ts, |s| {
+            for (p, v) in peak.iter_mut().zip(&s.x) {
+                *p = p.max(v.abs());
+            }
             if delay > 0.0 {
                 history.push(s.t, s.x, t + ts - delay);
             }
         })?;
         log.rows.push(LogRow {
             t,
-            x: x_now,
-            u,
-            tau2,
-            y,
-            x_hat: estimate.x,
-            tau2_hat: estimate.d[0],
+            x: x_now.to_vec(),
+            u: u.to_vec(),
+            d: d_now.to_vec(),
+            y: y.to_vec(),
+            x_hat: estimate.x.to_vec(),
+            d_hat: estimate.d.to_vec(),
             status,
             ok,
             iterations: out.iterations,
             solve_us,
-            peak_abs_theta1_dot: peak,
+            peak_abs: peak.to_vec(),
         });
         u_prev = u;
         progress(k + 1, n);
@@ -274,14 +364,14 @@ pub fn run(
 /// measured instants then spans two applied inputs, the one `delay` earlier for its first
 /// `delay mod Ts` and the next for the rest.
 #[derive(Debug, Clone)]
-pub struct AppliedInputs {
+pub struct AppliedInputs<const NU: usize> {
     /// Newest first; zero before the start.
-    applied: Vec<f64>,
+    applied: Vec<[f64; NU]>,
     delay: f64,
     ts: f64,
 }
 
-impl AppliedInputs {
+impl<const NU: usize> AppliedInputs<NU> {
     /// No input applied yet; `delay` \[s\] >= 0, `ts` \[s\] > 0.
     pub fn new(delay: f64, ts: f64) -> Self {
         let n = if delay > 0.0 && ts > 0.0 {
@@ -290,7 +380,7 @@ impl AppliedInputs {
             1
         };
         AppliedInputs {
-            applied: vec![0.0; n],
+            applied: vec![[0.0; NU]; n],
             delay: delay.max(0.0),
             ts,
         }
@@ -298,40 +388,43 @@ impl AppliedInputs {
 
     /// Records `u` (applied from this sample on) and advances `estimator` from this measured
     /// instant to the next.
-    pub fn advance<M: Model<4, 1, 1>>(
+    pub fn advance<M, const NX: usize, const ND: usize, const NZ: usize>(
         &mut self,
-        estimator: &mut Estimator<M, 4, 1, 1, 5>,
-        u: f64,
-    ) -> Result<(), runtime::estimator::EstimatorError> {
+        estimator: &mut Estimator<M, NX, NU, ND, NZ>,
+        u: [f64; NU],
+    ) -> Result<(), runtime::estimator::EstimatorError>
+    where
+        M: Model<NX, NU, ND>,
+    {
         let n = self.applied.len();
         self.applied.copy_within(0..n - 1, 1);
         self.applied[0] = u;
         if self.delay <= 0.0 {
-            return estimator.predict(&[u]);
+            return estimator.predict(&u);
         }
         let (whole, part) = runtime::controller::dead_time_split(self.delay, self.ts);
         estimator.predict_piecewise(&[
-            ([self.applied[whole + 1]], part),
-            ([self.applied[whole]], self.ts - part),
+            (self.applied[whole + 1], part),
+            (self.applied[whole], self.ts - part),
         ])
     }
 }
 
 /// The plant's states at its integration steps over the last dead time, for a delayed
 /// measurement (linear interpolation between steps; before `t = 0` the initial state).
-struct StateHistory {
-    rows: std::collections::VecDeque<(f64, [f64; 4])>,
+struct StateHistory<const NX: usize> {
+    rows: std::collections::VecDeque<(f64, [f64; NX])>,
 }
 
-impl StateHistory {
-    fn new(x0: [f64; 4]) -> Self {
+impl<const NX: usize> StateHistory<NX> {
+    fn new(x0: [f64; NX]) -> Self {
         let mut rows = std::collections::VecDeque::new();
         rows.push_back((0.0, x0));
         StateHistory { rows }
     }
 
     /// Records the state at `t`, dropping the rows no query at or after `keep_from` needs.
-    fn push(&mut self, t: f64, x: [f64; 4], keep_from: f64) {
+    fn push(&mut self, t: f64, x: [f64; NX], keep_from: f64) {
         self.rows.push_back((t, x));
         while self.rows.len() > 2 && self.rows[1].0 <= keep_from {
             self.rows.pop_front();
@@ -339,7 +432,7 @@ impl StateHistory {
     }
 
     /// The state at `t` (clamped to the recorded span).
-    fn at(&self, t: f64) -> [f64; 4] {
+    fn at(&self, t: f64) -> [f64; NX] {
         let first = self.rows[0];
         if t <= first.0 {
             return first.1;

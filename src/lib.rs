@@ -17,6 +17,7 @@ pub use runtime;
 pub mod closed_loop;
 pub mod log;
 pub mod metrics;
+pub mod models;
 pub mod open_loop;
 pub mod plant;
 pub mod scenario;

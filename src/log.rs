@@ -4,23 +4,24 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// One controller sample of a closed-loop run.
+/// One controller sample of a closed-loop run. The vectors are in the model's order
+/// ([`LogLayout`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct LogRow {
     /// Time of the sample \[s\].
     pub t: f64,
     /// The plant's true state at `t`.
-    pub x: [f64; 4],
-    /// The input applied over `[t, t + Ts)` [N m].
-    pub u: f64,
-    /// The disturbance torque on the pendulum at `t` [N m].
-    pub tau2: f64,
+    pub x: Vec<f64>,
+    /// The input applied over `[t, t + Ts)`.
+    pub u: Vec<f64>,
+    /// The disturbance at `t` (for the Furuta pendulum the torque `tau2` on the pendulum).
+    pub d: Vec<f64>,
     /// The measured state (true state + noise).
-    pub y: [f64; 4],
+    pub y: Vec<f64>,
     /// The state the controller used (the EKF's estimate, or `y` with the estimator off).
-    pub x_hat: [f64; 4],
+    pub x_hat: Vec<f64>,
     /// The estimated disturbance (0 with the estimator off).
-    pub tau2_hat: f64,
+    pub d_hat: Vec<f64>,
     /// The solver's status, as a short word without commas (e.g. `solved`, `max_iter`).
     pub status: String,
     /// Whether the controller's step succeeded (its own plan, not a fallback).
@@ -29,46 +30,109 @@ pub struct LogRow {
     pub iterations: u32,
     /// Wall time of the controller's step \[us\].
     pub solve_us: f64,
-    /// The largest |theta1_dot| of the plant over `[t, t + Ts]` at its integration steps (the
-    /// plant can exceed a bound between samples where the controller does not look).
-    pub peak_abs_theta1_dot: f64,
+    /// Per state, the largest `|x_i|` of the plant over `[t, t + Ts]` at its integration steps
+    /// (the plant can exceed a bound between samples where the controller does not look).
+    pub peak_abs: Vec<f64>,
 }
 
-/// A closed-loop run: the sample time and one row per sample.
+/// The names behind a log's vectors, and which per-interval peaks its CSV shows.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct LogLayout {
+    /// The model's name (the controller's; the plant has the same states).
+    pub model: String,
+    /// State names.
+    pub state_names: Vec<String>,
+    /// Input names.
+    pub input_names: Vec<String>,
+    /// Disturbance names.
+    pub disturbance_names: Vec<String>,
+    /// The states whose peaks get a CSV column `peak_abs_<name>` (the pendulum's rate and every
+    /// bounded state), in state order.
+    pub peak_columns: Vec<usize>,
+}
+
+impl LogLayout {
+    /// The layout of the Furuta models' logs: states `theta0, theta0_dot, theta1, theta1_dot`,
+    /// input `tau1`, disturbance `tau2`, the peak of `theta1_dot`.
+    pub fn furuta() -> Self {
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect();
+        LogLayout {
+            model: "furuta_simplified".into(),
+            state_names: names(&generated::furuta_simplified::STATE_NAMES),
+            input_names: names(&generated::furuta_simplified::INPUT_NAMES),
+            disturbance_names: names(&generated::furuta_simplified::DISTURBANCE_NAMES),
+            peak_columns: vec![3],
+        }
+    }
+
+    /// The CSV column names of the inputs: `u` for a single input (the seed's name), else
+    /// `u_<name>`.
+    pub fn input_columns(&self) -> Vec<String> {
+        if self.input_names.len() == 1 {
+            vec!["u".to_string()]
+        } else {
+            self.input_names.iter().map(|n| format!("u_{n}")).collect()
+        }
+    }
+
+    /// The CSV header of [`ClosedLoopLog::to_csv`]: `t`, the states, the inputs, the
+    /// disturbances, `y_<state>`, `xhat_<state>`, `<disturbance>_hat`, `status`, `iterations`,
+    /// `solve_us`, `peak_abs_<state>` for the [`LogLayout::peak_columns`].
+    pub fn csv_header(&self) -> String {
+        let mut h: Vec<String> = vec!["t".into()];
+        h.extend(self.state_names.iter().cloned());
+        h.extend(self.input_columns());
+        h.extend(self.disturbance_names.iter().cloned());
+        h.extend(self.state_names.iter().map(|n| format!("y_{n}")));
+        h.extend(self.state_names.iter().map(|n| format!("xhat_{n}")));
+        h.extend(self.disturbance_names.iter().map(|n| format!("{n}_hat")));
+        h.extend(["status", "iterations", "solve_us"].map(String::from));
+        h.extend(
+            self.peak_columns
+                .iter()
+                .map(|&i| format!("peak_abs_{}", self.state_names[i])),
+        );
+        h.join(",")
+    }
+}
+
+/// A closed-loop run: the sample time, the names, and one row per sample.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ClosedLoopLog {
     /// Controller sample time \[s\].
     pub ts: f64,
+    /// The names of the rows' vectors.
+    pub layout: LogLayout,
     /// The rows, in time order.
     pub rows: Vec<LogRow>,
 }
 
-/// The CSV header of [`ClosedLoopLog::to_csv`].
-pub const CSV_HEADER: &str = "t,theta0,theta0_dot,theta1,theta1_dot,u,tau2,\
-y_theta0,y_theta0_dot,y_theta1,y_theta1_dot,\
-xhat_theta0,xhat_theta0_dot,xhat_theta1,xhat_theta1_dot,tau2_hat,\
-status,iterations,solve_us,peak_abs_theta1_dot";
-
 impl ClosedLoopLog {
-    /// The log as CSV: [`CSV_HEADER`], then one line per row. Numbers are printed in Rust's
-    /// shortest round-trip form, so reading them back gives the same `f64`s.
+    /// The log as CSV: [`LogLayout::csv_header`], then one line per row. Numbers are printed
+    /// in Rust's shortest round-trip form, so reading them back gives the same `f64`s.
     pub fn to_csv(&self) -> String {
         let mut out = String::with_capacity(200 * (self.rows.len() + 1));
-        out.push_str(CSV_HEADER);
+        out.push_str(&self.layout.csv_header());
         out.push('\n');
+        let num = |v: &f64| format!("{v:?}");
         for r in &self.rows {
-            let mut fields: Vec<String> = Vec::with_capacity(20);
-            fields.push(format!("{:?}", r.t));
-            fields.extend(r.x.iter().map(|v| format!("{v:?}")));
-            fields.push(format!("{:?}", r.u));
-            fields.push(format!("{:?}", r.tau2));
-            fields.extend(r.y.iter().map(|v| format!("{v:?}")));
-            fields.extend(r.x_hat.iter().map(|v| format!("{v:?}")));
-            fields.push(format!("{:?}", r.tau2_hat));
+            let mut fields: Vec<String> = Vec::with_capacity(32);
+            fields.push(num(&r.t));
+            fields.extend(r.x.iter().map(num));
+            fields.extend(r.u.iter().map(num));
+            fields.extend(r.d.iter().map(num));
+            fields.extend(r.y.iter().map(num));
+            fields.extend(r.x_hat.iter().map(num));
+            fields.extend(r.d_hat.iter().map(num));
             fields.push(r.status.replace([',', '\n', '\r'], "_"));
             fields.push(r.iterations.to_string());
             fields.push(format!("{:.1}", r.solve_us));
-            fields.push(format!("{:?}", r.peak_abs_theta1_dot));
+            fields.extend(
+                self.layout
+                    .peak_columns
+                    .iter()
+                    .map(|&i| num(&r.peak_abs[i])),
+            );
             out.push_str(&fields.join(","));
             out.push('\n');
         }
@@ -179,17 +243,17 @@ mod tests {
     fn row(t: f64) -> LogRow {
         LogRow {
             t,
-            x: [0.1, -0.2, 3.0, 1e-17],
-            u: 0.35,
-            tau2: 0.0,
-            y: [0.1, -0.2, 3.0, 0.0],
-            x_hat: [0.1, -0.2, 3.0, 0.0],
-            tau2_hat: -1.5e-3,
+            x: vec![0.1, -0.2, 3.0, 1e-17],
+            u: vec![0.35],
+            d: vec![0.0],
+            y: vec![0.1, -0.2, 3.0, 0.0],
+            x_hat: vec![0.1, -0.2, 3.0, 0.0],
+            d_hat: vec![-1.5e-3],
             status: "max_iter, fallback".into(),
             ok: false,
             iterations: 3,
             solve_us: 41.25,
-            peak_abs_theta1_dot: 0.5,
+            peak_abs: vec![0.1, 0.2, 3.0, 0.5],
         }
     }
 
@@ -197,12 +261,20 @@ mod tests {
     fn csv_has_the_header_and_round_trips_numbers() {
         let log = ClosedLoopLog {
             ts: 0.05,
+            layout: LogLayout::furuta(),
             rows: vec![row(0.0), row(0.05)],
         };
         let csv = log.to_csv();
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines.len(), 3);
-        assert!(lines[0].starts_with("t,theta0,theta0_dot,theta1,theta1_dot,u,tau2,"));
+        // The Furuta log's columns, as they were before the log became generic.
+        assert_eq!(
+            lines[0],
+            "t,theta0,theta0_dot,theta1,theta1_dot,u,tau2,\
+             y_theta0,y_theta0_dot,y_theta1,y_theta1_dot,\
+             xhat_theta0,xhat_theta0_dot,xhat_theta1,xhat_theta1_dot,tau2_hat,\
+             status,iterations,solve_us,peak_abs_theta1_dot"
+        );
         let header: Vec<&str> = lines[0].split(',').collect();
         let fields: Vec<&str> = lines[2].split(',').collect();
         assert_eq!(header.len(), fields.len());

@@ -3,8 +3,10 @@
 //! # Definitions
 //!
 //! All are computed from the log's samples (the plant's true state at each controller sample).
-//! The pendulum's error is `e(t) = wrap(theta1(t) - pi)`, the distance to the *nearest* upright
-//! position (`theta1 = pi (mod 2 pi)`), wrapped into `(-pi, pi]`.
+//! The pendulum is one angle coordinate of the model ([`MetricsContext::pendulum`]: `theta1`
+//! of the Furuta pendulum, `phi` of the cart-pole) with its reference `r` (upright, `pi`); its
+//! error is `e(t) = wrap(theta1(t) - r)`, the distance to the *nearest* branch of the
+//! reference (`r (mod 2 pi)`), wrapped into `(-pi, pi]`.
 //!
 //! - **swing-up time**: the first sample time from which `|e| < 0.1 rad` holds at every later
 //!   sample of the window (the issue's definition);
@@ -18,13 +20,15 @@
 //!   sample where `e` changes sign with `|e| < pi/2` on both sides (a crossing of the upright,
 //!   not of the hanging position), `max(s * e_j)` over the window's samples `j >= k`, `s` the
 //!   sign of `e` just after the crossing (so it is >= 0); `None` if `e` never changes sign;
-//! - **max |u|**, **max |du|** with `du_k = u_k - u_{k-1}` and `u_{-1} = 0`, **max
-//!   |theta1_dot|** at the plant's resolution (each row's `peak_abs_theta1_dot`, the largest
-//!   over the plant's integration steps in its sample interval, and the sampled value);
-//! - **violations** of each bound given: the number of samples (for theta1_dot: sample
-//!   intervals, at the plant's resolution) beyond it by more than 1e-9, and the worst excess;
+//! - **max |u|**, **max |du|** with `du_k = u_k - u_{k-1}` and `u_{-1} = 0` (over every input),
+//!   **max |pendulum rate|** at the plant's resolution (each row's `peak_abs`, the largest over
+//!   the plant's integration steps in its sample interval, and the sampled value);
+//! - **violations** of each bound given: the number of samples (for state bounds: sample
+//!   intervals, at the plant's resolution, summed over the bounded states) beyond it by more
+//!   than 1e-9, and the worst excess;
 //! - **input energy**: `sum u_k^2 Ts` [N^2 m^2 s];
-//! - **steady-state theta0 error**: the mean of `theta0 - r0` over the last 2 s of the run;
+//! - **steady-state base error**: the mean of `x_0 - r_0` (theta0 of the Furuta pendulum, the
+//!   cart's position of the cart-pole) over the last 2 s of the run;
 //! - **RMS after settling**: the RMS of `e` from the settling time (or, if it never settles, the
 //!   swing-up time) to the end of the run, leaving out the disturbance's response (from the
 //!   pulse's start until its recovery time; to the end if it never recovers);
@@ -36,14 +40,14 @@ use std::f64::consts::FRAC_PI_2;
 use crate::log::ClosedLoopLog;
 
 /// Limits to count violations against (`None`: not checked).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Limits {
-    /// |u| <= u_max.
+    /// |u| <= u_max (every input).
     pub u_max: Option<f64>,
-    /// |du| <= du_max per sample.
+    /// |du| <= du_max per sample (every input).
     pub du_max: Option<f64>,
-    /// |theta1_dot| <= theta1_dot_max.
-    pub theta1_dot_max: Option<f64>,
+    /// State bounds `|x_i| <= max` as `(i, max)`, checked at the plant's resolution.
+    pub state_max: Vec<(usize, f64)>,
 }
 
 /// Violations of one bound.
@@ -56,14 +60,34 @@ pub struct Violation {
 }
 
 /// What the metrics need to know besides the log.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct MetricsContext {
     /// The bounds of the scenario.
     pub bounds: Limits,
     /// The start of the disturbance pulse, if any.
     pub disturbance_start: Option<f64>,
-    /// The reference for theta0 (0 in every seed scenario).
-    pub theta0_reference: f64,
+    /// The state index of the pendulum's angle (2, `theta1`, for the Furuta pendulum).
+    pub pendulum: usize,
+    /// Its reference (`pi`: upright).
+    pub pendulum_reference: f64,
+    /// The state index of the pendulum's rate (3, `theta1_dot`).
+    pub pendulum_rate: usize,
+    /// The reference of state 0 (theta0: 0 in every seed scenario).
+    pub base_reference: f64,
+}
+
+impl Default for MetricsContext {
+    /// The Furuta pendulum's: theta1 to `pi`, its rate theta1_dot, no bounds, no pulse.
+    fn default() -> Self {
+        MetricsContext {
+            bounds: Limits::default(),
+            disturbance_start: None,
+            pendulum: 2,
+            pendulum_reference: std::f64::consts::PI,
+            pendulum_rate: 3,
+            base_reference: 0.0,
+        }
+    }
 }
 
 /// The summary of one run (see the module docs for the definitions).
@@ -83,18 +107,18 @@ pub struct Metrics {
     pub max_abs_u: f64,
     /// max |du| per sample [N m].
     pub max_abs_du: f64,
-    /// max |theta1_dot| [rad/s].
-    pub max_abs_theta1_dot: f64,
+    /// max |pendulum rate| (theta1_dot) [rad/s].
+    pub max_abs_pendulum_rate: f64,
     /// Violations of |u| <= u_max.
     pub u_violations: Violation,
     /// Violations of |du| <= du_max.
     pub du_violations: Violation,
-    /// Violations of |theta1_dot| <= theta1_dot_max.
-    pub theta1_dot_violations: Violation,
+    /// Violations of the state bounds (summed over the bounded states).
+    pub state_violations: Violation,
     /// sum u^2 Ts.
     pub input_energy: f64,
-    /// Mean of theta0 - r0 over the last 2 s \[rad\].
-    pub steady_state_theta0_error: f64,
+    /// Mean of x_0 - r_0 (theta0) over the last 2 s.
+    pub steady_state_base_error: f64,
     /// RMS of e after settling \[rad\].
     pub rms_after_settling: Option<f64>,
     /// Median solve time \[us\].
@@ -114,8 +138,13 @@ pub fn rejects_pulse(m: &Metrics) -> bool {
 
 /// `theta1 - pi` wrapped into `(-pi, pi]`.
 pub fn upright_error(theta1: f64) -> f64 {
+    angle_error(theta1, std::f64::consts::PI)
+}
+
+/// `angle - reference` wrapped into `(-pi, pi]`.
+pub fn angle_error(angle: f64, reference: f64) -> f64 {
     use std::f64::consts::PI;
-    let e = theta1 - PI;
+    let e = angle - reference;
     let w = e - 2.0 * PI * (e / (2.0 * PI)).round();
     if w <= -PI {
         w + 2.0 * PI
@@ -173,7 +202,10 @@ pub fn compute(log: &ClosedLoopLog, ctx: &MetricsContext) -> Metrics {
         return Metrics::default();
     }
     let t: Vec<f64> = rows.iter().map(|r| r.t).collect();
-    let e: Vec<f64> = rows.iter().map(|r| upright_error(r.x[2])).collect();
+    let e: Vec<f64> = rows
+        .iter()
+        .map(|r| angle_error(r.x[ctx.pendulum], ctx.pendulum_reference))
+        .collect();
     // The window before the disturbance.
     let window_end = match ctx.disturbance_start {
         Some(ts) => t.partition_point(|&ti| ti < ts),
@@ -205,11 +237,12 @@ pub fn compute(log: &ClosedLoopLog, ctx: &MetricsContext) -> Metrics {
         _ => (None, None),
     };
 
-    let u: Vec<f64> = rows.iter().map(|r| r.u).collect();
+    let nu = rows[0].u.len();
+    let u: Vec<f64> = rows.iter().flat_map(|r| r.u.iter().copied()).collect();
     let du: Vec<f64> = u
         .iter()
         .enumerate()
-        .map(|(i, v)| v - if i == 0 { 0.0 } else { u[i - 1] })
+        .map(|(i, v)| v - if i < nu { 0.0 } else { u[i - nu] })
         .collect();
     let max_abs = |v: &mut dyn Iterator<Item = f64>| v.map(f64::abs).fold(0.0, f64::max);
 
@@ -217,9 +250,9 @@ pub fn compute(log: &ClosedLoopLog, ctx: &MetricsContext) -> Metrics {
     let tail: Vec<f64> = rows
         .iter()
         .filter(|r| r.t >= t_end - 2.0 + 1e-9)
-        .map(|r| r.x[0] - ctx.theta0_reference)
+        .map(|r| r.x[0] - ctx.base_reference)
         .collect();
-    let steady_state_theta0_error = tail.iter().sum::<f64>() / tail.len() as f64;
+    let steady_state_base_error = tail.iter().sum::<f64>() / tail.len() as f64;
 
     // The disturbance's response (from its start until it has recovered) is left out: it is
     // reported by the peak and recovery columns.
@@ -238,10 +271,14 @@ pub fn compute(log: &ClosedLoopLog, ctx: &MetricsContext) -> Metrics {
     });
 
     let solve: Vec<f64> = rows.iter().map(|r| r.solve_us).collect();
-    let theta1_dot_peaks: Vec<f64> = rows
-        .iter()
-        .map(|r| r.x[3].abs().max(r.peak_abs_theta1_dot))
-        .collect();
+    let peak = |r: &crate::log::LogRow, i: usize| r.x[i].abs().max(r.peak_abs[i]);
+    let rate_peaks: Vec<f64> = rows.iter().map(|r| peak(r, ctx.pendulum_rate)).collect();
+    let mut state_violations = Violation::default();
+    for &(i, max) in &ctx.bounds.state_max {
+        let v = violation(rows.iter().map(|r| peak(r, i)), Some(max));
+        state_violations.count += v.count;
+        state_violations.worst = state_violations.worst.max(v.worst);
+    }
     Metrics {
         swing_up_time: swing_up.map(|k| t[k]),
         settling_time: settle.map(|k| t[k]),
@@ -250,15 +287,12 @@ pub fn compute(log: &ClosedLoopLog, ctx: &MetricsContext) -> Metrics {
         recovery_time,
         max_abs_u: max_abs(&mut u.iter().copied()),
         max_abs_du: max_abs(&mut du.iter().copied()),
-        max_abs_theta1_dot: max_abs(&mut theta1_dot_peaks.iter().copied()),
+        max_abs_pendulum_rate: max_abs(&mut rate_peaks.iter().copied()),
         u_violations: violation(u.iter().copied(), ctx.bounds.u_max),
         du_violations: violation(du.iter().copied(), ctx.bounds.du_max),
-        theta1_dot_violations: violation(
-            theta1_dot_peaks.iter().copied(),
-            ctx.bounds.theta1_dot_max,
-        ),
+        state_violations,
         input_energy: u.iter().map(|v| v * v * log.ts).sum(),
-        steady_state_theta0_error,
+        steady_state_base_error,
         rms_after_settling,
         solve_us_median: median(&solve),
         solve_us_max: solve.iter().copied().fold(0.0, f64::max),
@@ -288,9 +322,9 @@ pub fn markdown_table(runs: &[(String, Limits, Metrics)]) -> String {
     let mut out = String::new();
     out.push_str(
         "| scenario | swing-up [s] | settling [s] | overshoot [rad] | pulse peak [rad] \
-| recovery [s] | max abs u [N m] | max abs du [N m] | max abs theta1_dot [rad/s] \
-| u violations | du violations | theta1_dot violations | input energy [N^2 m^2 s] \
-| steady theta0 error [rad] | RMS after settling [rad] | solve median / max [us] | failed steps |\n",
+| recovery [s] | max abs u | max abs du | max abs pendulum rate [rad/s] \
+| u violations | du violations | state-bound violations | input energy [u^2 s] \
+| steady base error | RMS after settling [rad] | solve median / max [us] | failed steps |\n",
     );
     out.push_str(&format!("|{}\n", "---|".repeat(17)));
     for (name, b, m) in runs {
@@ -303,12 +337,12 @@ pub fn markdown_table(runs: &[(String, Limits, Metrics)]) -> String {
             if m.disturbance_peak.is_some() { opt(m.recovery_time, 2) } else { "-".into() },
             m.max_abs_u,
             m.max_abs_du,
-            m.max_abs_theta1_dot,
+            m.max_abs_pendulum_rate,
             viol(&m.u_violations, b.u_max.is_some()),
             viol(&m.du_violations, b.du_max.is_some()),
-            viol(&m.theta1_dot_violations, b.theta1_dot_max.is_some()),
+            viol(&m.state_violations, !b.state_max.is_empty()),
             m.input_energy,
-            m.steady_state_theta0_error,
+            m.steady_state_base_error,
             opt(m.rms_after_settling, 4),
             m.solve_us_median,
             m.solve_us_max,
@@ -324,17 +358,18 @@ pub fn summary_document(runs: &[(String, Limits, Metrics)]) -> String {
     let mut out = String::from("# Closed-loop summary\n\n");
     out.push_str(&markdown_table(runs));
     out.push_str(
-        "\nDefinitions (from the plant's true state at each controller sample; e = theta1 - pi \
-taken to the nearest upright branch):\n\n\
+        "\nDefinitions (from the plant's true state at each controller sample; e = pendulum angle \
+(theta1 of the Furuta pendulum, phi of the cart-pole) minus its reference, taken to the nearest \
+branch):\n\n\
 - swing-up: first time from which |e| < 0.1 rad holds until the end (or until the pulse);\n\
 - settling: the same with |e| < 0.05 rad;\n\
-- overshoot: how far theta1 passes the upright on its first crossing;\n\
+- overshoot: how far the pendulum passes the upright on its first crossing;\n\
 - pulse peak / recovery: max |e| from the pulse's start, and the time from its start until \
 |e| < 0.05 rad for good;\n\
-- du = u(k) - u(k-1) with u(-1) = 0; theta1_dot at the plant's integration steps;\n\
+- du = u(k) - u(k-1) with u(-1) = 0; pendulum rate and state bounds at the plant's integration steps;\n\
 - violations: samples beyond a bound by more than 1e-9 (count, worst excess); - where the \
 scenario has no such bound;\n\
-- input energy: sum u^2 Ts; steady theta0 error: mean of theta0 over the last 2 s;\n\
+- input energy: sum u^2 Ts; steady base error: mean of the first state minus its reference (theta0; the cart's position) over the last 2 s;\n\
 - RMS after settling: RMS of e from the settling time (else the swing-up time) to the end, \
 without the pulse's response (start to recovery);\n\
 - solve: the controller's wall time per step; failed steps: steps whose status was not ok.\n",

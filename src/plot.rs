@@ -116,7 +116,8 @@ struct Line(String, Vec<(f64, f64)>, RGBColor, bool);
 
 /// One panel: each trace's series, optional dashed horizontal lines, a legend.
 struct Panel<'a> {
-    y_label: &'a str,
+    y_label: String,
+    _names: std::marker::PhantomData<&'a str>,
     legend: SeriesLabelPosition,
     series: Vec<Line>,
     hlines: Vec<(String, f64)>,
@@ -185,7 +186,7 @@ fn draw_panel<DB: DrawingBackend>(
         .build_cartesian_2d(t_range.0..t_range.1, lo..hi)
         .map_err(err("panel axes"))?;
     let mut mesh = chart.configure_mesh();
-    mesh.y_desc(panel.y_label)
+    mesh.y_desc(panel.y_label.as_str())
         .label_style((FONT, 14))
         .axis_desc_style((FONT, 16))
         .light_line_style(RGBColor(238, 238, 238))
@@ -249,18 +250,43 @@ fn draw_panel<DB: DrawingBackend>(
     Ok(())
 }
 
-fn states_panels<'a>(traces: &[Trace<'_>], reference: &[f64; 4]) -> Vec<Panel<'a>> {
-    const NAMES: [&str; 4] = [
-        "theta0 [rad]",
-        "theta0_dot [rad/s]",
-        "theta1 [rad]",
-        "theta1_dot [rad/s]",
-    ];
-    (0..4)
+/// The axis label of state `i` of a log: its name, with `[rad]` for an angle coordinate and
+/// `[rad/s]` for its rate (other coordinates have no unit in the spec).
+fn state_label(layout: &crate::log::LogLayout, i: usize) -> String {
+    let name = &layout.state_names[i];
+    let angles = crate::models::info(&layout.model).map(|m| m.angles);
+    let is_angle = |n: &str| {
+        angles.is_some_and(|a| {
+            layout
+                .state_names
+                .iter()
+                .position(|x| x == n)
+                .is_some_and(|k| a.get(k).copied().unwrap_or(false))
+        })
+    };
+    if is_angle(name) {
+        format!("{name} [rad]")
+    } else if name.strip_suffix("_dot").is_some_and(is_angle) {
+        format!("{name} [rad/s]")
+    } else {
+        name.clone()
+    }
+}
+
+fn states_panels<'a>(traces: &[Trace<'_>], reference: &[f64]) -> Vec<Panel<'a>> {
+    let Some(first) = traces.first() else {
+        return Vec::new();
+    };
+    let layout = &first.log.layout;
+    let pendulum = crate::models::info(&layout.model)
+        .and_then(|m| m.default_pendulum())
+        .unwrap_or(2);
+    (0..layout.state_names.len())
         .map(|i| Panel {
-            y_label: NAMES[i],
+            y_label: state_label(layout, i),
+            _names: std::marker::PhantomData,
             // theta1 ends near the top of its panel (upright): keep its legend out of the way.
-            legend: if i == 2 {
+            legend: if i == pendulum {
                 SeriesLabelPosition::LowerRight
             } else {
                 SeriesLabelPosition::UpperRight
@@ -273,7 +299,10 @@ fn states_panels<'a>(traces: &[Trace<'_>], reference: &[f64; 4]) -> Vec<Panel<'a
                     Line(tr.label.to_string(), pts, COLORS[k % COLORS.len()], false)
                 })
                 .collect(),
-            hlines: vec![("reference".to_string(), reference[i])],
+            hlines: vec![(
+                "reference".to_string(),
+                reference.get(i).copied().unwrap_or(0.0),
+            )],
         })
         .collect()
 }
@@ -298,14 +327,28 @@ fn input_panels<'a>(
     u_max: Option<f64>,
     show_estimate: bool,
 ) -> Vec<Panel<'a>> {
+    let layout = traces.first().map(|t| &t.log.layout);
+    let label = |names: Option<&Vec<String>>, fallback: &str| {
+        let name = names
+            .and_then(|n| n.first())
+            .map_or(fallback, |n| n.as_str());
+        // The Furuta pendulum's input and disturbance are torques.
+        if name.starts_with("tau") {
+            format!("{name} [N m]")
+        } else {
+            name.to_string()
+        }
+    };
     let mut tau1 = Panel {
-        y_label: "tau1 [N m]",
+        y_label: label(layout.map(|l| &l.input_names), "u"),
+        _names: std::marker::PhantomData,
         legend: SeriesLabelPosition::UpperRight,
         series: Vec::new(),
         hlines: Vec::new(),
     };
     let mut tau2 = Panel {
-        y_label: "tau2 [N m]",
+        y_label: label(layout.map(|l| &l.disturbance_names), "d"),
+        _names: std::marker::PhantomData,
         legend: SeriesLabelPosition::UpperRight,
         series: Vec::new(),
         hlines: Vec::new(),
@@ -317,8 +360,12 @@ fn input_panels<'a>(
     let many = traces.len() > 1;
     for (k, tr) in traces.iter().enumerate() {
         let c = COLORS[k % COLORS.len()];
-        tau1.series
-            .push(Line(tr.label.to_string(), steps(tr.log, |r| r.u), c, false));
+        tau1.series.push(Line(
+            tr.label.to_string(),
+            steps(tr.log, |r| r.u[0]),
+            c,
+            false,
+        ));
         let name = |what: &str| {
             if many {
                 format!("{what} ({})", tr.label)
@@ -328,12 +375,12 @@ fn input_panels<'a>(
         };
         tau2.series.push(Line(
             name("disturbance"),
-            steps(tr.log, |r| r.tau2),
+            steps(tr.log, |r| r.d[0]),
             c,
             false,
         ));
         if show_estimate {
-            let dh = steps(tr.log, |r| r.tau2_hat);
+            let dh = steps(tr.log, |r| r.d_hat[0]);
             tau2.series.push(Line(
                 name("estimate"),
                 dh,
@@ -504,7 +551,7 @@ pub enum Format {
 /// one or more runs, as SVG text or PNG bytes.
 pub fn states_figure(
     traces: &[Trace<'_>],
-    reference: &[f64; 4],
+    reference: &[f64],
     title: &str,
     format: Format,
 ) -> Result<Vec<u8>, PlotError> {
@@ -543,7 +590,7 @@ pub fn write_run_plots(
     dir: &Path,
     name: &str,
     traces: &[Trace<'_>],
-    reference: &[f64; 4],
+    reference: &[f64],
     u_max: Option<f64>,
     show_estimate: bool,
 ) -> Result<Vec<PathBuf>, PlotError> {

@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use crate::closed_loop::metrics_context;
 use crate::log::{write_atomic, ClosedLoopLog};
 use crate::metrics::{markdown_table, Metrics};
-use crate::scenario::{ModelKind, Scenario};
+use crate::scenario::Scenario;
 use serde_json::{json, Value};
 
 use crate::report::ReportError;
@@ -80,18 +80,12 @@ fn lengths(scenario: &Scenario) -> (f64, f64) {
             get("L2").or(get("l2").map(|l| 2.0 * l)).unwrap_or(0.25),
         )
     };
-    match scenario.plant.model {
-        ModelKind::Full => match scenario.full_params() {
-            Ok(p) => from(&generated::furuta_full::PARAMETER_NAMES, &p.to_array()),
-            Err(_) => (0.25, 0.25),
-        },
-        ModelKind::Simplified => match scenario.simplified_params() {
-            Ok(p) => from(
-                &generated::furuta_simplified::PARAMETER_NAMES,
-                &p.to_array(),
-            ),
-            Err(_) => (0.25, 0.25),
-        },
+    match (
+        scenario.plant_params(),
+        crate::models::info(&scenario.plant.model),
+    ) {
+        (Ok(values), Some(info)) => from(info.parameter_names, &values),
+        _ => (0.25, 0.25),
     }
 }
 
@@ -113,7 +107,7 @@ pub fn run_data(run: &ReplayRun<'_>) -> (Vec<String>, Value) {
     let peak = |i: usize| {
         rows[i..(i + step).min(rows.len())]
             .iter()
-            .map(|r| r.peak_abs_theta1_dot.max(r.x[3].abs()))
+            .map(|r| r.peak_abs[3].max(r.x[3].abs()))
             .fold(0.0, f64::max)
     };
     let (columns, cells) = table_cells(&s.name, s, run.metrics);
@@ -125,15 +119,15 @@ pub fn run_data(run: &ReplayRun<'_>) -> (Vec<String>, Value) {
         "reference": s.controller.reference,
         "u_max": s.controller.u_max,
         "du_max": s.controller.du_max,
-        "theta1_dot_max": s.controller.theta1_dot_max,
+        "theta1_dot_max": s.state_bound("theta1_dot").map(|b| b.max),
         "pulse": s.disturbance.pulse.map(|p| json!({"start": p.start, "duration": p.duration, "magnitude": p.magnitude})),
         "arm": arm,
         "pendulum": pendulum,
         "t": col(&|i| rows[i].t, 4),
         "x": (0..4).map(|k| col(&|i| rows[i].x[k], 4)).collect::<Vec<_>>(),
-        "u": col(&|i| rows[i].u, 5),
-        "tau2": col(&|i| rows[i].tau2, 6),
-        "tau2_hat": col(&|i| rows[i].tau2_hat, 6),
+        "u": col(&|i| rows[i].u[0], 5),
+        "tau2": col(&|i| rows[i].d[0], 6),
+        "tau2_hat": col(&|i| rows[i].d_hat[0], 6),
         "peak": col(&peak, 3),
         "cells": cells,
     });

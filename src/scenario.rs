@@ -168,18 +168,25 @@ pub enum BoundKind {
     },
 }
 
-/// The model a controller predicts with or a plant simulates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ModelKind {
-    /// The full model with inertia tensors (the seed's Simscape plant).
-    Full,
-    /// The simplified model of section 2.4 (the controller's design model).
-    Simplified,
+/// A bound `|x_i| <= max` on one state, hard or soft, on every predicted stage.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StateBoundConfig {
+    /// The state's name (e.g. `theta1_dot`, `s`).
+    pub name: String,
+    /// Its index in the model's state vector.
+    pub index: usize,
+    /// The bound, > 0.
+    pub max: f64,
+    /// Hard or soft.
+    pub kind: BoundKind,
 }
 
 /// Controller settings of a scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ControllerConfig {
+    /// The model the controller predicts with (a model of `generated`, default
+    /// `furuta_simplified`): see [`crate::models`].
+    pub model: String,
     /// Sample time Ts \[s\].
     pub ts: f64,
     /// Prediction horizon Hp \[samples\].
@@ -187,8 +194,8 @@ pub struct ControllerConfig {
     /// Control horizon: `Moves(Hc)` (`1 <= Hc <= Hp`; the input is held from stage `Hc - 1`
     /// on) or the block lengths (move blocking, each >= 1, summing to Hp).
     pub hc: ControlHorizon,
-    /// diag(Q) on `x - r`.
-    pub q: [f64; 4],
+    /// diag(Q) on `x - r` (one weight per state).
+    pub q: Vec<f64>,
     /// Weight R on du.
     pub r: f64,
     /// How this scenario reads the seed's "du = 0.01".
@@ -202,14 +209,13 @@ pub struct ControllerConfig {
     /// Dead time \[s\] the controller compensates (0: none); see
     /// [`runtime::ControllerSettings::delay`].
     pub delay: f64,
-    /// |u| <= u_max, if any.
+    /// |u| <= u_max on every input, if any.
     pub u_max: Option<f64>,
-    /// |theta1_dot| <= theta1_dot_max, if any.
-    pub theta1_dot_max: Option<f64>,
-    /// Hard or soft (only meaningful with `theta1_dot_max`).
-    pub theta1_dot_bound: BoundKind,
-    /// The reference state (default upright at rest: `[0, 0, pi, 0]`).
-    pub reference: [f64; 4],
+    /// State bounds (`[controller.state_bounds]`, or the Furuta shorthand `theta1_dot_max`).
+    pub state_bounds: Vec<StateBoundConfig>,
+    /// The reference state (default: the pendulum at `pi`, everything else 0; for the Furuta
+    /// pendulum upright at rest, `[0, 0, pi, 0]`).
+    pub reference: Vec<f64>,
     /// RK4 substeps per prediction interval (`None`: the controller's default).
     pub rk4_substeps: Option<usize>,
     /// RTI or SQP to convergence (`None`: the controller's default).
@@ -230,8 +236,9 @@ pub struct ParamOverride {
 /// Plant settings of a scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlantConfig {
-    /// Which model simulates the plant.
-    pub model: ModelKind,
+    /// Which model simulates the plant (a model of `generated` with the controller's states;
+    /// the old names `"full"` and `"simplified"` mean `furuta_full` and `furuta_simplified`).
+    pub model: String,
     /// RK4 step \[s\].
     pub dt: f64,
     /// Measurement dead time \[s\] of the simulated rig: the controller at `t_k` gets the
@@ -262,25 +269,25 @@ pub struct DisturbanceConfig {
 }
 
 /// Uniform sensor noise.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct NoiseConfig {
     /// Half-width on each measured state.
-    pub amplitude: [f64; 4],
+    pub amplitude: Vec<f64>,
     /// Generator seed.
     pub seed: u64,
 }
 
 /// Estimator settings.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct EstimatorConfig {
     /// Whether the EKF runs (off: the controller takes the measurement).
     pub enabled: bool,
-    /// Process-noise variances of the four states per sample (`None`: estimator default).
-    pub state_noise: Option<[f64; 4]>,
+    /// Process-noise variances of the states per sample (`None`: estimator default).
+    pub state_noise: Option<Vec<f64>>,
     /// Random-walk variance of the disturbance per sample (`None`: estimator default).
     pub disturbance_noise: Option<f64>,
     /// Measurement-noise variances (`None`: from the noise amplitude, a^2 / 3, or a default).
-    pub measurement_noise: Option<[f64; 4]>,
+    pub measurement_noise: Option<Vec<f64>>,
 }
 
 /// A checked scenario.
@@ -295,7 +302,7 @@ pub struct Scenario {
     /// Simulated time \[s\].
     pub duration: f64,
     /// Initial plant state.
-    pub initial_state: [f64; 4],
+    pub initial_state: Vec<f64>,
     /// The controller.
     pub controller: ControllerConfig,
     /// The plant.
@@ -306,6 +313,9 @@ pub struct Scenario {
     pub noise: Option<NoiseConfig>,
     /// The estimator.
     pub estimator: EstimatorConfig,
+    /// The state index of the pendulum the swing-up metrics watch (`[metrics] pendulum`,
+    /// default the controller model's last angle coordinate).
+    pub pendulum: usize,
 }
 
 impl Scenario {
@@ -360,6 +370,29 @@ impl Scenario {
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
         let mut top = Table::new(&src, doc.get_ref(), String::new());
+        // The controller's model first: it gives the length of every state vector below.
+        let mut c = top.required_table("controller")?;
+        let (model_name, info) = match c.string("model")? {
+            None => (
+                DEFAULT_MODEL.to_string(),
+                crate::models::info(DEFAULT_MODEL).expect("the default model is registered"),
+            ),
+            Some((m, span)) => match crate::models::info(&m) {
+                Some(info) => (m, info),
+                None => {
+                    return Err(c.invalid(
+                        "model",
+                        &span,
+                        format!(
+                            "no model called \"{m}\"; the models are {}",
+                            crate::models::names()
+                        ),
+                    ))
+                }
+            },
+        };
+        let nx = info.nx();
+        let pendulum_default = info.default_pendulum();
         let description = top.string("description")?.map(|v| v.0).unwrap_or_default();
         let (duration, duration_span) = top.required_f64("duration")?;
         top.check(
@@ -368,18 +401,50 @@ impl Scenario {
             &duration_span,
             || format!("must be finite and > 0, found {duration}"),
         )?;
-        let initial_state = match top.f64_array::<4>("initial_state")? {
+        let initial_state = match top.f64_vec("initial_state", nx)? {
             Some((v, span)) => {
                 top.check(plausible_state(&v), "initial_state", &span, || {
                     format!("{v:?}: each value must be within +-{PLAUSIBLE_STATE} (rad, rad/s)")
                 })?;
                 v
             }
-            None => [0.0; 4],
+            None => vec![0.0; nx],
+        };
+
+        // [metrics]
+        let mut pendulum = pendulum_default;
+        if let Some(mut m) = top.table("metrics")? {
+            if let Some((name, span)) = m.string("pendulum")? {
+                match info.state_index(&name).filter(|&i| info.angles[i]) {
+                    Some(i) => pendulum = Some(i),
+                    None => {
+                        let angles: Vec<&str> = (0..nx)
+                            .filter(|&i| info.angles[i])
+                            .map(|i| info.state_names[i])
+                            .collect();
+                        return Err(m.invalid(
+                            "pendulum",
+                            &span,
+                            format!(
+                                "\"{name}\" is not an angle coordinate of the {model_name} model; \
+                                 expected one of: {}",
+                                angles.join(", ")
+                            ),
+                        ));
+                    }
+                }
+            }
+            m.finish()?;
+        }
+        let Some(pendulum) = pendulum else {
+            return Err(c.invalid(
+                "model",
+                &(0..0),
+                format!("the {model_name} model has no angle coordinate to swing up"),
+            ));
         };
 
         // [controller]
-        let mut c = top.required_table("controller")?;
         let (ts, ts_span) = c.required_f64("ts")?;
         c.check(ts > 0.0 && ts.is_finite(), "ts", &ts_span, || {
             format!("the sample time must be finite and > 0, found {ts}")
@@ -387,7 +452,7 @@ impl Scenario {
         let (hp, hp_span) = c.required_usize("hp")?;
         c.check(hp >= 1, "hp", &hp_span, || "must be >= 1".into())?;
         let hc = c.required_control_horizon("hc", hp)?;
-        let (q, q_span) = c.required_f64_array::<4>("q")?;
+        let (q, q_span) = c.required_f64_vec("q", nx)?;
         c.check(
             q.iter().all(|w| *w >= 0.0 && w.is_finite()),
             "q",
@@ -445,30 +510,95 @@ impl Scenario {
             }
         };
         let u_max = c.positive("u_max")?;
-        let theta1_dot_max = c.positive("theta1_dot_max")?;
+        let mut state_bounds = Vec::new();
+        // The Furuta shorthand: a bound on the state called theta1_dot.
+        let theta1_dot_max = c.positive_spanned("theta1_dot_max")?;
         let soft_penalty = c.positive("soft_penalty")?;
         let theta1_dot_bound = match c.string("theta1_dot_bound")? {
             None => BoundKind::Hard,
-            Some((s, _)) if s == "hard" => BoundKind::Hard,
-            Some((s, _)) if s == "soft" => BoundKind::Soft {
-                penalty: soft_penalty,
-            },
-            Some((other, span)) => {
-                return Err(c.invalid(
-                    "theta1_dot_bound",
-                    &span,
-                    format!("expected \"hard\" or \"soft\", found \"{other}\""),
-                ))
-            }
+            Some((s, span)) => c.bound_kind("theta1_dot_bound", &s, &span, soft_penalty)?,
         };
-        let reference = match c.f64_array::<4>("reference")? {
+        if let Some((max, span)) = theta1_dot_max {
+            let Some(index) = info.state_index("theta1_dot") else {
+                return Err(c.invalid(
+                    "theta1_dot_max",
+                    &span,
+                    format!(
+                        "the {model_name} model has no state theta1_dot; bound its states in \
+                         [controller.state_bounds]"
+                    ),
+                ));
+            };
+            state_bounds.push(StateBoundConfig {
+                name: "theta1_dot".into(),
+                index,
+                max,
+                kind: theta1_dot_bound,
+            });
+        }
+        if let Some(mut sb) = c.table("state_bounds")? {
+            let keys: Vec<(String, Range<usize>)> = sb
+                .table
+                .iter()
+                .map(|(k, _)| (k.get_ref().to_string(), k.span()))
+                .collect();
+            for (name, key_span) in keys {
+                let Some(index) = info.state_index(&name) else {
+                    return Err(src.error(
+                        key_span,
+                        Some(sb.full_key(&name)),
+                        ScenarioErrorKind::UnknownKey,
+                        format!(
+                            "not a state of the {model_name} model; expected one of: {}",
+                            info.state_names.join(", ")
+                        ),
+                    ));
+                };
+                if state_bounds
+                    .iter()
+                    .any(|b: &StateBoundConfig| b.index == index)
+                {
+                    return Err(sb.invalid(
+                        &name,
+                        &key_span,
+                        "bounded twice (here and by theta1_dot_max)".into(),
+                    ));
+                }
+                let mut b = sb
+                    .table(&name)?
+                    .ok_or_else(|| sb.invalid(&name, &key_span, "expected a table".into()))?;
+                let (max, max_span) = b.required_f64("max")?;
+                b.check(max > 0.0 && max.is_finite(), "max", &max_span, || {
+                    format!("must be finite and > 0, found {max}")
+                })?;
+                let penalty = b.positive("penalty")?;
+                let kind = match b.string("kind")? {
+                    None => BoundKind::Hard,
+                    Some((s, span)) => b.bound_kind("kind", &s, &span, penalty)?,
+                };
+                b.finish()?;
+                state_bounds.push(StateBoundConfig {
+                    name,
+                    index,
+                    max,
+                    kind,
+                });
+            }
+            sb.finish()?;
+            state_bounds.sort_by_key(|b| b.index);
+        }
+        let reference = match c.f64_vec("reference", nx)? {
             Some((v, span)) => {
                 c.check(plausible_state(&v), "reference", &span, || {
                     format!("{v:?}: each value must be within +-{PLAUSIBLE_STATE} (rad, rad/s)")
                 })?;
                 v
             }
-            None => [0.0, 0.0, std::f64::consts::PI, 0.0],
+            None => {
+                let mut r = vec![0.0; nx];
+                r[pendulum] = std::f64::consts::PI;
+                r
+            }
         };
         let mut rk4_span = None;
         let rk4_substeps = match c.usize("rk4_substeps")? {
@@ -493,6 +623,7 @@ impl Scenario {
         };
         c.finish()?;
         let controller = ControllerConfig {
+            model: model_name.clone(),
             ts,
             hp,
             hc,
@@ -504,8 +635,7 @@ impl Scenario {
             terminal_scale,
             delay,
             u_max,
-            theta1_dot_max,
-            theta1_dot_bound,
+            state_bounds,
             reference,
             rk4_substeps,
             mode,
@@ -515,16 +645,27 @@ impl Scenario {
         let mut p = top.required_table("plant")?;
         let (model_text, model_span) = p.required_string("model")?;
         let model = match model_text.as_str() {
-            "full" => ModelKind::Full,
-            "simplified" => ModelKind::Simplified,
-            other => {
+            "full" => "furuta_full".to_string(),
+            "simplified" => "furuta_simplified".to_string(),
+            other => other.to_string(),
+        };
+        let plant_info = match crate::models::info(&model) {
+            Some(i) => i,
+            None => {
                 return Err(p.invalid(
                     "model",
                     &model_span,
-                    format!("expected \"full\" or \"simplified\", found \"{other}\""),
+                    format!(
+                        "no model called \"{model_text}\"; the models are {} (or \"full\", \
+                         \"simplified\": the Furuta models)",
+                        crate::models::names()
+                    ),
                 ))
             }
         };
+        if let Err(e) = crate::models::check_pair(&model_name, &model) {
+            return Err(p.invalid("model", &model_span, e.to_string()));
+        }
         let (dt, dt_span) = p.required_f64("dt")?;
         p.check(dt > 0.0 && dt.is_finite(), "dt", &dt_span, || {
             format!("the integration step must be finite and > 0, found {dt}")
@@ -543,10 +684,7 @@ impl Scenario {
         };
         let mut params = Vec::new();
         if let Some(mut pp) = p.table("params")? {
-            let names: &[&str] = match model {
-                ModelKind::Full => &generated::furuta_full::PARAMETER_NAMES,
-                ModelKind::Simplified => &generated::furuta_simplified::PARAMETER_NAMES,
-            };
+            let names: &[&str] = plant_info.parameter_names;
             for (key, _) in pp.table.iter() {
                 let name = key.get_ref().to_string();
                 if !names.contains(&name.as_str()) {
@@ -632,7 +770,7 @@ impl Scenario {
         let noise = match top.table("noise")? {
             None => None,
             Some(mut n) => {
-                let amplitude = n.scalar_or_array4("amplitude")?;
+                let amplitude = n.scalar_or_vec("amplitude", nx)?;
                 let (amplitude, amp_span) = amplitude.ok_or_else(|| n.missing("amplitude"))?;
                 n.check(
                     amplitude.iter().all(|a| *a >= 0.0 && a.is_finite()),
@@ -665,7 +803,7 @@ impl Scenario {
                 ("state_noise", &mut estimator.state_noise),
                 ("measurement_noise", &mut estimator.measurement_noise),
             ] {
-                if let Some((v, span)) = e.f64_array::<4>(key)? {
+                if let Some((v, span)) = e.f64_vec(key, nx)? {
                     e.check(
                         v.iter().all(|w| *w > 0.0 && w.is_finite()),
                         key,
@@ -705,6 +843,7 @@ impl Scenario {
             disturbance,
             noise,
             estimator,
+            pendulum,
         })
     }
 
@@ -723,40 +862,9 @@ impl Scenario {
         s
     }
 
-    /// The full model's parameters: table 3.1 with this scenario's overrides.
-    ///
-    /// Only for `plant.model = "full"` files (otherwise an error naming the key): the names
-    /// were checked against the model's parameters when the file was read.
-    pub fn full_params(&self) -> Result<generated::furuta_full::Params, ScenarioError> {
-        use generated::furuta_full as m;
-        let v = self.apply_params(
-            ModelKind::Full,
-            &m::PARAMETER_NAMES,
-            m::Params::default().to_array(),
-        )?;
-        Ok(m::Params::from_array(v))
-    }
-
-    /// The simplified model's parameters: table 3.1 with this scenario's overrides (only for
-    /// `plant.model = "simplified"` files).
-    pub fn simplified_params(&self) -> Result<generated::furuta_simplified::Params, ScenarioError> {
-        use generated::furuta_simplified as m;
-        let v = self.apply_params(
-            ModelKind::Simplified,
-            &m::PARAMETER_NAMES,
-            m::Params::default().to_array(),
-        )?;
-        Ok(m::Params::from_array(v))
-    }
-
-    /// `values` (in the order of `names`, the generated model's `PARAMETER_NAMES`) with this
-    /// scenario's overrides applied by name.
-    fn apply_params<const NP: usize>(
-        &self,
-        kind: ModelKind,
-        names: &[&str; NP],
-        mut values: [f64; NP],
-    ) -> Result<[f64; NP], ScenarioError> {
+    /// The plant model's parameter values (in its `PARAMETER_NAMES` order): the spec's, with
+    /// this scenario's overrides (checked against the model's names when the file was read).
+    pub fn plant_params(&self) -> Result<Vec<f64>, ScenarioError> {
         let err = |line: Option<usize>, key: String, message: String| ScenarioError {
             file: self.file.clone(),
             line,
@@ -765,28 +873,37 @@ impl Scenario {
             kind: ScenarioErrorKind::Invalid,
             message,
         };
-        if self.plant.model != kind {
-            return Err(err(
+        let info = crate::models::info(&self.plant.model).ok_or_else(|| {
+            err(
                 None,
                 "plant.model".into(),
-                format!(
-                    "the plant is the {:?} model, not {kind:?}",
-                    self.plant.model
-                ),
-            ));
-        }
+                format!("no model called \"{}\"", self.plant.model),
+            )
+        })?;
+        let mut values = info.nominal_parameters.to_vec();
         for o in &self.plant.params {
-            if let Some(i) = names.iter().position(|n| *n == o.name) {
-                values[i] = o.value;
-            } else {
-                return Err(err(
-                    Some(o.line),
-                    format!("plant.params.{}", o.name),
-                    "no such parameter".into(),
-                ));
+            match info.parameter_names.iter().position(|n| *n == o.name) {
+                Some(i) => values[i] = o.value,
+                None => {
+                    return Err(err(
+                        Some(o.line),
+                        format!("plant.params.{}", o.name),
+                        "no such parameter".into(),
+                    ))
+                }
             }
         }
         Ok(values)
+    }
+
+    /// The controller model's description (names, angles).
+    pub fn model_info(&self) -> &'static crate::models::ModelInfo {
+        crate::models::info(&self.controller.model).expect("checked when the file was read")
+    }
+
+    /// The bound on the state called `name`, if the scenario has one.
+    pub fn state_bound(&self, name: &str) -> Option<&StateBoundConfig> {
+        self.controller.state_bounds.iter().find(|b| b.name == name)
     }
 
     /// The number of controller samples in the run: `round(duration / ts)`.
@@ -814,7 +931,10 @@ pub const PLAUSIBLE_STATE: f64 = 100.0;
 /// The largest disturbance torque (N m), a thousand times the motor's 0.35 N m.
 pub const PLAUSIBLE_TORQUE: f64 = 350.0;
 
-fn plausible_state(v: &[f64; 4]) -> bool {
+/// The controller model of a file that names none.
+pub const DEFAULT_MODEL: &str = "furuta_simplified";
+
+fn plausible_state(v: &[f64]) -> bool {
     v.iter().all(|x| x.abs() <= PLAUSIBLE_STATE)
 }
 
@@ -1070,13 +1190,17 @@ impl<'s, 'i> Table<'s, 'i> {
 
     /// An optional number that must be > 0 and finite.
     fn positive(&mut self, key: &str) -> Result<Option<f64>, ScenarioError> {
+        Ok(self.positive_spanned(key)?.map(|(v, _)| v))
+    }
+
+    fn positive_spanned(&mut self, key: &str) -> Result<Found<f64>, ScenarioError> {
         match self.f64(key)? {
             None => Ok(None),
             Some((v, span)) => {
                 self.check(v > 0.0 && v.is_finite(), key, &span, || {
                     format!("must be finite and > 0, found {v}")
                 })?;
-                Ok(Some(v))
+                Ok(Some((v, span)))
             }
         }
     }
@@ -1181,16 +1305,16 @@ impl<'s, 'i> Table<'s, 'i> {
         self.string(key)?.ok_or_else(|| self.missing(key))
     }
 
-    fn f64_array<const N: usize>(&mut self, key: &str) -> Result<Found<[f64; N]>, ScenarioError> {
+    fn f64_vec(&mut self, key: &str, n: usize) -> Result<Found<Vec<f64>>, ScenarioError> {
         let Some(v) = self.get(key) else {
             return Ok(None);
         };
-        let expected = format!("an array of {N} numbers");
+        let expected = format!("an array of {n} numbers");
         let DeValue::Array(items) = v.get_ref() else {
             return Err(self.wrong_type(key, v, &expected));
         };
         let items: Vec<&Value<'i>> = items.iter().collect();
-        if items.len() != N {
+        if items.len() != n {
             return Err(self.src.error(
                 v.span(),
                 Some(self.full_key(key)),
@@ -1198,34 +1322,54 @@ impl<'s, 'i> Table<'s, 'i> {
                 format!("expected {expected}, found {} elements", items.len()),
             ));
         }
-        let mut out = [0.0; N];
+        let mut out = vec![0.0; n];
         for (o, item) in out.iter_mut().zip(items) {
             *o = self.number(key, item)?;
         }
         Ok(Some((out, v.span())))
     }
 
-    fn required_f64_array<const N: usize>(
+    fn required_f64_vec(
         &mut self,
         key: &str,
-    ) -> Result<([f64; N], Range<usize>), ScenarioError> {
-        self.f64_array::<N>(key)?.ok_or_else(|| self.missing(key))
+        n: usize,
+    ) -> Result<(Vec<f64>, Range<usize>), ScenarioError> {
+        self.f64_vec(key, n)?.ok_or_else(|| self.missing(key))
     }
 
-    /// One number (used for all four) or an array of four.
-    fn scalar_or_array4(&mut self, key: &str) -> Result<Found<[f64; 4]>, ScenarioError> {
+    /// One number (used for all `n`) or an array of `n`.
+    fn scalar_or_vec(&mut self, key: &str, n: usize) -> Result<Found<Vec<f64>>, ScenarioError> {
         let Some(v) = self.get(key) else {
             return Ok(None);
         };
         if matches!(v.get_ref(), DeValue::Array(_)) {
-            self.f64_array::<4>(key)
+            self.f64_vec(key, n)
         } else {
             match v.get_ref() {
                 DeValue::Float(_) | DeValue::Integer(_) => {
-                    Ok(Some(([self.number(key, v)?; 4], v.span())))
+                    Ok(Some((vec![self.number(key, v)?; n], v.span())))
                 }
-                _ => Err(self.wrong_type(key, v, "a number or an array of 4 numbers")),
+                _ => Err(self.wrong_type(key, v, &format!("a number or an array of {n} numbers"))),
             }
+        }
+    }
+
+    /// `"hard"` or `"soft"` (with the soft bound's penalty, if given).
+    fn bound_kind(
+        &self,
+        key: &str,
+        text: &str,
+        span: &Range<usize>,
+        penalty: Option<f64>,
+    ) -> Result<BoundKind, ScenarioError> {
+        match text {
+            "hard" => Ok(BoundKind::Hard),
+            "soft" => Ok(BoundKind::Soft { penalty }),
+            other => Err(self.invalid(
+                key,
+                span,
+                format!("expected \"hard\" or \"soft\", found \"{other}\""),
+            )),
         }
     }
 

@@ -1,57 +1,72 @@
 //! The NMPC as a scenario's controller: [`ScenarioNmpc`] builds an [`NmpcController`] on the
-//! simplified model (the design model, nominal parameters) from a scenario's `[controller]`
-//! section, and implements [`Controller`] for the closed loop.
+//! scenario's controller model (`[controller] model`, nominal parameters; the simplified
+//! Furuta model by default) from its `[controller]` section, and implements [`Controller`]
+//! for the closed loop; [`controller_for`] picks the model by name.
 //!
-//! With the estimator on, the estimated disturbance torque `d`, low-pass filtered (see
-//! [`TARGET_TIME_CONSTANT`]), enters the prediction model, and the pendulum's reference is
-//! moved to the equilibrium that torque implies,
-//! `theta1 = pi - asin(d / (g m2 l2))` (target calculation for offset-free control): with a
-//! constant torque the upright is no longer an equilibrium, and insisting on it pulls `theta0`
-//! away from its reference.
+//! With the estimator on, the estimated disturbance `d`, filtered ([`DisturbancePath`]),
+//! enters the prediction model, and the pendulum's reference is moved to the equilibrium that
+//! disturbance implies (target calculation for offset-free control): the pendulum angle at
+//! which the model at rest has zero acceleration under `d`, by Newton's method on the
+//! generated dynamics and their exact Jacobian ([`equilibrium_angle`]; for the Furuta
+//! pendulum `theta1 = pi - asin(d / (g m2 l2))`). With a constant torque the upright is no
+//! longer an equilibrium, and insisting on it pulls `theta0` away from its reference.
 
-use generated::furuta_simplified;
+use generated::Model;
 
-use crate::closed_loop::{ControlOutput, Controller};
+use crate::closed_loop::{ClosedLoopError, ControlOutput, Controller};
 use crate::scenario::{BoundKind, ControllerConfig, IterationMode, Scenario, TerminalKind};
 use runtime::controller::{ControllerSettings, NmpcController, SolveMode, StepOutcome, StepReport};
 use runtime::error::NmpcError;
 use runtime::problem::{Bounds, OcpDefinition, Softening, StateBound, TerminalCost};
 
-/// The OCP a scenario's `[controller]` section describes.
-pub fn ocp_from_config(c: &ControllerConfig) -> OcpDefinition<4, 1> {
-    let mut ocp = OcpDefinition::furuta_default();
-    ocp.ts = c.ts;
-    ocp.prediction_horizon = c.hp;
-    ocp.control_horizon = c.hc.clone();
-    ocp.state_weight = [
-        [c.q[0], 0.0, 0.0, 0.0],
-        [0.0, c.q[1], 0.0, 0.0],
-        [0.0, 0.0, c.q[2], 0.0],
-        [0.0, 0.0, 0.0, c.q[3]],
-    ];
-    ocp.input_rate_weight = [[c.r]];
-    ocp.terminal_cost = match c.terminal_cost {
-        TerminalKind::Lqr => {
-            TerminalCost::ScaledLqr(c.terminal_scale.unwrap_or(OcpDefinition::TERMINAL_SCALE))
-        }
-        TerminalKind::LqrPlusStage => TerminalCost::LqrPlusStage(c.terminal_scale.unwrap_or(1.0)),
-        TerminalKind::None => TerminalCost::None,
-    };
-    ocp.reference = c.reference;
-    ocp.input_bounds = c.u_max.map(|m| Bounds::symmetric([m]));
-    ocp.input_rate_bounds = c.du_max.map(|m| Bounds::symmetric([m]));
-    if let Some(substeps) = c.rk4_substeps {
-        ocp.substeps = substeps;
+/// The OCP a scenario's `[controller]` section describes, for a model with `NX` states and
+/// `NU` inputs: the Furuta defaults ([`OcpDefinition::furuta_default`]: Ts, Hp, Hc, 2 RK4
+/// substeps) with the file's values; `u_max` and `du_max` apply to every input.
+pub fn ocp_from_config<const NX: usize, const NU: usize>(
+    c: &ControllerConfig,
+) -> OcpDefinition<NX, NU> {
+    let base = OcpDefinition::furuta_default();
+    let mut state_weight = [[0.0; NX]; NX];
+    for (i, row) in state_weight.iter_mut().enumerate() {
+        row[i] = c.q.get(i).copied().unwrap_or(0.0);
     }
-    ocp.state_bounds = c
-        .theta1_dot_max
-        .map(|m| {
-            let soft = OcpDefinition::theta1_rate_bound_soft();
-            StateBound {
-                index: 3,
-                lower: -m,
-                upper: m,
-                softening: match c.theta1_dot_bound {
+    let mut reference = [0.0; NX];
+    for (r, v) in reference.iter_mut().zip(&c.reference) {
+        *r = *v;
+    }
+    let mut input_rate_weight = [[0.0; NU]; NU];
+    for (i, row) in input_rate_weight.iter_mut().enumerate() {
+        row[i] = c.r;
+    }
+    let soft = OcpDefinition::theta1_rate_bound_soft();
+    OcpDefinition {
+        ts: c.ts,
+        substeps: c.rk4_substeps.unwrap_or(base.substeps),
+        prediction_horizon: c.hp,
+        control_horizon: c.hc.clone(),
+        state_weight,
+        input_rate_weight,
+        terminal_cost: match c.terminal_cost {
+            TerminalKind::Lqr => {
+                TerminalCost::ScaledLqr(c.terminal_scale.unwrap_or(OcpDefinition::TERMINAL_SCALE))
+            }
+            TerminalKind::LqrPlusStage => {
+                TerminalCost::LqrPlusStage(c.terminal_scale.unwrap_or(1.0))
+            }
+            TerminalKind::None => TerminalCost::None,
+        },
+        reference,
+        input_reference: [0.0; NU],
+        input_bounds: c.u_max.map(|m| Bounds::symmetric([m; NU])),
+        input_rate_bounds: c.du_max.map(|m| Bounds::symmetric([m; NU])),
+        state_bounds: c
+            .state_bounds
+            .iter()
+            .map(|b| StateBound {
+                index: b.index,
+                lower: -b.max,
+                upper: b.max,
+                softening: match b.kind {
                     BoundKind::Hard => Softening::Hard,
                     BoundKind::Soft { penalty } => match (soft.softening, penalty) {
                         (
@@ -66,11 +81,9 @@ pub fn ocp_from_config(c: &ControllerConfig) -> OcpDefinition<4, 1> {
                         (s, _) => s,
                     },
                 },
-            }
-        })
-        .into_iter()
-        .collect();
-    ocp
+            })
+            .collect(),
+    }
 }
 
 /// The controller settings a scenario's `[controller]` section describes.
@@ -86,7 +99,7 @@ pub fn settings_from_config(c: &ControllerConfig) -> ControllerSettings {
 }
 
 /// A one-word status of a step report (no commas, for the CSV).
-pub fn status_word(r: &StepReport<1>) -> String {
+pub fn status_word<const NU: usize>(r: &StepReport<NU>) -> String {
     match r.outcome {
         StepOutcome::Solved => format!("{:?}", r.sqp_status).to_lowercase(),
         StepOutcome::Fallback(why) => format!("fallback_{why:?}")
@@ -140,28 +153,93 @@ impl Default for DisturbancePath {
     }
 }
 
-/// The NMPC of a scenario, as a closed-loop [`Controller`].
-pub struct ScenarioNmpc {
-    inner: NmpcController<furuta_simplified::Nominal, 4, 1, 1>,
-    reference: [f64; 4],
+/// The largest shift of the pendulum's reference the disturbance may cause \[rad\]
+/// (`asin(0.5)`: half the largest gravity torque).
+pub const MAX_TARGET_SHIFT: f64 = core::f64::consts::FRAC_PI_6;
+
+/// The angle of state `pendulum` near `reference[pendulum]` at which `model` at rest (the
+/// other states at `reference`, velocities zero, input `u`) has zero acceleration in the
+/// pendulum's rate `rate` under the disturbance `d`: Newton's method with the exact Jacobian,
+/// the shift kept within [`MAX_TARGET_SHIFT`].
+pub fn equilibrium_angle<M, const NX: usize, const NU: usize, const ND: usize>(
+    model: &M,
+    reference: &[f64; NX],
+    pendulum: usize,
+    rate: usize,
+    u: &[f64; NU],
+    d: &[f64; ND],
+) -> f64
+where
+    M: Model<NX, NU, ND>,
+{
+    let r = reference[pendulum];
+    let mut x = *reference;
+    for _ in 0..30 {
+        let j = model.jacobians(&x, u, d);
+        let (f, slope) = (j.xdot[rate], j.dfdx[rate][pendulum]);
+        if !(f.is_finite() && slope.is_finite()) || slope == 0.0 {
+            break;
+        }
+        let next = (x[pendulum] - f / slope).clamp(r - MAX_TARGET_SHIFT, r + MAX_TARGET_SHIFT);
+        let done = (next - x[pendulum]).abs() <= 1e-15 * (1.0 + r.abs());
+        x[pendulum] = next;
+        if done {
+            break;
+        }
+    }
+    x[pendulum]
+}
+
+/// The NMPC of a scenario on model `M`, as a closed-loop [`Controller`].
+pub struct ScenarioNmpc<M, const NX: usize, const NU: usize, const ND: usize> {
+    inner: NmpcController<M, NX, NU, ND>,
+    reference: [f64; NX],
+    pendulum: usize,
+    rate: usize,
     use_disturbance: bool,
-    last_disturbance: f64,
-    /// The disturbance estimate low-pass filtered (time constant [`TARGET_TIME_CONSTANT`]):
-    /// what the prediction uses and the reference is moved for.
-    target_disturbance: f64,
+    last_disturbance: [f64; ND],
+    /// The disturbance estimate filtered ([`DisturbancePath`]): what the prediction uses and
+    /// the reference is moved for.
+    target_disturbance: [f64; ND],
     ts: f64,
     /// How the disturbance estimate reaches the NMPC.
     pub disturbance_path: DisturbancePath,
-    /// The last estimates, newest first (for the running median), and a sorting scratch.
-    recent: Vec<f64>,
+    /// The last estimates per disturbance, newest first (for the running median), and a
+    /// sorting scratch.
+    recent: Vec<[f64; ND]>,
     scratch: Vec<f64>,
     seen: usize,
     /// The last step's full report (for `furuta control` and diagnostics).
-    pub last_report: Option<StepReport<1>>,
+    pub last_report: Option<StepReport<NU>>,
 }
 
-impl ScenarioNmpc {
-    /// Builds the controller of `scenario` (validating its OCP).
+/// Builds the NMPC of `scenario` on its controller model, chosen by name, as a boxed
+/// [`Controller`] (with `settings`, or the scenario's when `None`).
+pub fn controller_for(
+    scenario: &Scenario,
+    settings: Option<ControllerSettings>,
+) -> Result<Box<dyn Controller + Send>, ClosedLoopError> {
+    struct Build<'a>(&'a Scenario, Option<ControllerSettings>);
+    impl crate::models::ModelJob for Build<'_> {
+        type Output = Result<Box<dyn Controller + Send>, ClosedLoopError>;
+        fn run<C, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+            self,
+            model: C,
+        ) -> Self::Output
+        where
+            C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+        {
+            let settings = self
+                .1
+                .unwrap_or_else(|| settings_from_config(&self.0.controller));
+            Ok(Box::new(ScenarioNmpc::build(model, self.0, settings)?))
+        }
+    }
+    crate::models::run_model(&scenario.controller.model, Build(scenario, settings))?
+}
+
+impl ScenarioNmpc<generated::furuta_simplified::Nominal, 4, 1, 1> {
+    /// The controller of a Furuta `scenario` on the simplified model (validating its OCP).
     pub fn new(scenario: &Scenario) -> Result<Self, NmpcError> {
         Self::with_settings(scenario, settings_from_config(&scenario.controller))
     }
@@ -171,17 +249,41 @@ impl ScenarioNmpc {
         scenario: &Scenario,
         settings: ControllerSettings,
     ) -> Result<Self, NmpcError> {
+        Self::build(generated::furuta_simplified::Nominal, scenario, settings)
+    }
+}
+
+impl<M, const NX: usize, const NU: usize, const ND: usize> ScenarioNmpc<M, NX, NU, ND>
+where
+    M: Model<NX, NU, ND>,
+{
+    /// The controller of `scenario` on `model` with `settings` (validating its OCP).
+    pub fn build(
+        model: M,
+        scenario: &Scenario,
+        settings: ControllerSettings,
+    ) -> Result<Self, NmpcError> {
         let c = &scenario.controller;
-        let inner = NmpcController::new(furuta_simplified::Nominal, ocp_from_config(c), settings)?;
+        let ocp = ocp_from_config::<NX, NU>(c);
+        let reference = ocp.reference;
+        let inner = NmpcController::new(model, ocp, settings)?;
+        let pendulum = scenario.pendulum;
+        let rate_name = format!("{}_dot", M::STATE_NAMES[pendulum]);
+        let rate = M::STATE_NAMES
+            .iter()
+            .position(|n| *n == rate_name)
+            .unwrap_or(pendulum + 1);
         Ok(ScenarioNmpc {
             inner,
-            reference: c.reference,
+            reference,
+            pendulum,
+            rate,
             use_disturbance: scenario.estimator.enabled,
-            last_disturbance: 0.0,
-            target_disturbance: 0.0,
+            last_disturbance: [0.0; ND],
+            target_disturbance: [0.0; ND],
             ts: c.ts,
             disturbance_path: DisturbancePath::default(),
-            recent: vec![0.0; 200],
+            recent: vec![[0.0; ND]; 200],
             scratch: vec![0.0; 200],
             seen: 0,
             last_report: None,
@@ -189,7 +291,7 @@ impl ScenarioNmpc {
     }
 
     /// The wrapped controller.
-    pub fn controller(&self) -> &NmpcController<furuta_simplified::Nominal, 4, 1, 1> {
+    pub fn controller(&self) -> &NmpcController<M, NX, NU, ND> {
         &self.inner
     }
 
@@ -202,49 +304,44 @@ impl ScenarioNmpc {
         self.last_disturbance = filtered;
         let path = self.disturbance_path;
         if path.in_prediction {
-            self.inner.solver_mut().set_disturbance(&[filtered]);
+            self.inner.solver_mut().set_disturbance(&filtered);
         }
         if path.in_target {
             let mut r = self.reference;
-            r[2] = self.equilibrium_theta1(filtered);
+            r[self.pendulum] = equilibrium_angle(
+                self.inner.solver().model(),
+                &self.reference,
+                self.pendulum,
+                self.rate,
+                &[0.0; NU],
+                &filtered,
+            );
             // A one-entry reference applies to every stage; it cannot fail.
             let _ = self.inner.solver_mut().set_reference(&[r]);
         }
     }
 
-    /// The pendulum angle at which the torque `d` is balanced by gravity (near upright).
-    fn equilibrium_theta1(&self, d: f64) -> f64 {
-        let p = furuta_simplified::Params::NOMINAL;
-        let ratio = (d / (p.g * p.m2 * p.l2)).clamp(-0.5, 0.5);
-        self.reference[2] - ratio.asin()
-    }
-}
-
-impl Controller for ScenarioNmpc {
-    fn warm_up(&mut self, x: &[f64; 4], d: f64) {
-        if self.use_disturbance && d.is_finite() {
-            self.target_disturbance = d;
-            self.apply_disturbance();
-        }
-        let _ = self.inner.warm_up(x);
-    }
-
-    fn step(&mut self, _t: f64, x: &[f64; 4], d: f64) -> ControlOutput {
-        if self.use_disturbance && d.is_finite() {
-            // Far from the reference (the swing-up) the estimate is mostly model mismatch at
-            // high speed, not a torque to compensate: the disturbance path sees zero there.
-            let gate = self.disturbance_path.gate;
-            let e = (x[2] - self.reference[2]).rem_euclid(2.0 * core::f64::consts::PI);
-            let far = e.min(2.0 * core::f64::consts::PI - e) > gate;
-            let d = if far { 0.0 } else { d };
-            let n = self.recent.len();
-            self.recent.copy_within(0..n - 1, 1);
-            self.recent[0] = d;
-            self.seen += 1;
-            let w = ((self.disturbance_path.median_window / self.ts).round() as usize).clamp(1, n);
-            let m = w.min(self.seen);
-            let d = if m > 1 {
-                self.scratch[..m].copy_from_slice(&self.recent[..m]);
+    /// The filtered disturbance after the estimate `d` (gated, running median, low-pass).
+    fn filter_disturbance(&mut self, x: &[f64; NX], d: [f64; ND]) {
+        // Far from the reference (the swing-up) the estimate is mostly model mismatch at
+        // high speed, not a torque to compensate: the disturbance path sees zero there.
+        let gate = self.disturbance_path.gate;
+        let two_pi = 2.0 * core::f64::consts::PI;
+        let e = (x[self.pendulum] - self.reference[self.pendulum]).rem_euclid(two_pi);
+        let far = e.min(two_pi - e) > gate;
+        let d = if far { [0.0; ND] } else { d };
+        let n = self.recent.len();
+        self.recent.copy_within(0..n - 1, 1);
+        self.recent[0] = d;
+        self.seen += 1;
+        let w = ((self.disturbance_path.median_window / self.ts).round() as usize).clamp(1, n);
+        let m = w.min(self.seen);
+        let alpha = (self.ts / self.disturbance_path.time_constant).min(1.0);
+        for k in 0..ND {
+            let dk = if m > 1 {
+                for (s, r) in self.scratch[..m].iter_mut().zip(&self.recent[..m]) {
+                    *s = r[k];
+                }
                 self.scratch[..m].sort_unstable_by(f64::total_cmp);
                 if m % 2 == 1 {
                     self.scratch[m / 2]
@@ -252,19 +349,49 @@ impl Controller for ScenarioNmpc {
                     0.5 * (self.scratch[m / 2 - 1] + self.scratch[m / 2])
                 }
             } else {
-                d
+                d[k]
             };
-            let alpha = (self.ts / self.disturbance_path.time_constant).min(1.0);
-            self.target_disturbance += alpha * (d - self.target_disturbance);
+            self.target_disturbance[k] += alpha * (dk - self.target_disturbance[k]);
+        }
+    }
+}
+
+/// A slice of the simulator's as the model's array (missing entries 0).
+fn array<const N: usize>(v: &[f64]) -> [f64; N] {
+    core::array::from_fn(|i| v.get(i).copied().unwrap_or(0.0))
+}
+
+impl<M, const NX: usize, const NU: usize, const ND: usize> Controller
+    for ScenarioNmpc<M, NX, NU, ND>
+where
+    M: Model<NX, NU, ND>,
+{
+    fn warm_up(&mut self, x: &[f64], d: &[f64]) {
+        let (x, d) = (array::<NX>(x), array::<ND>(d));
+        if self.use_disturbance && d.iter().all(|v| v.is_finite()) {
+            self.target_disturbance = d;
             self.apply_disturbance();
         }
-        let report = self.inner.step(x);
+        let _ = self.inner.warm_up(&x);
+    }
+
+    fn step(&mut self, _t: f64, x: &[f64], d: &[f64]) -> ControlOutput {
+        let (x, d) = (array::<NX>(x), array::<ND>(d));
+        if self.use_disturbance && d.iter().all(|v| v.is_finite()) {
+            self.filter_disturbance(&x, d);
+            self.apply_disturbance();
+        }
+        let report = self.inner.step(&x);
         self.last_report = Some(report);
         ControlOutput {
-            u: report.input[0],
+            u: report.input.to_vec(),
             status: status_word(&report),
             ok: report.outcome == StepOutcome::Solved,
             iterations: report.sqp_iterations as u32,
         }
+    }
+
+    fn planned_input(&self, k: usize) -> Option<Vec<f64>> {
+        self.inner.planned_inputs().get(k).map(|u| u.to_vec())
     }
 }

@@ -23,11 +23,11 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use crate::closed_loop::{metrics_context, run};
+use crate::closed_loop::{metrics_context, run_nmpc};
 use crate::log::write_atomic;
 use crate::metrics::{compute, Metrics};
-use crate::scenario::{ModelKind, ParamOverride, Scenario};
-use crate::scenario_nmpc::ScenarioNmpc;
+use crate::scenario::{ParamOverride, Scenario};
+use crate::scenario_nmpc::controller_for;
 use plotters::prelude::*;
 use rayon::prelude::*;
 
@@ -137,7 +137,7 @@ impl SweepSettings {
     /// `--random-starts` without ranges: each state within +-0.5 (rad, rad/s) of the
     /// scenario's initial state.
     pub fn default_starts(base: &Scenario) -> Vec<StartRange> {
-        (0..4)
+        (0..base.initial_state.len())
             .map(|state| StartRange {
                 state,
                 lo: base.initial_state[state] - 0.5,
@@ -155,7 +155,7 @@ pub struct SweepRow {
     /// The factor of each scaled parameter, in the model's parameter order.
     pub factors: Vec<(String, f64)>,
     /// The initial state.
-    pub initial_state: [f64; 4],
+    pub initial_state: Vec<f64>,
     /// Swing-up time (`|e| < 0.1` for good) \[s\].
     pub t_up: Option<f64>,
     /// Settling time (`|e| < 0.05` for good) \[s\].
@@ -199,17 +199,10 @@ impl SplitMix64 {
 
 /// The plant model's parameter names and the scenario's values of them (its overrides applied).
 fn plant_params(base: &Scenario) -> Result<(Vec<&'static str>, Vec<f64>), SweepError> {
-    let e = |e: crate::scenario::ScenarioError| SweepError(e.to_string());
-    Ok(match base.plant.model {
-        ModelKind::Full => (
-            generated::furuta_full::PARAMETER_NAMES.to_vec(),
-            base.full_params().map_err(e)?.to_array().to_vec(),
-        ),
-        ModelKind::Simplified => (
-            generated::furuta_simplified::PARAMETER_NAMES.to_vec(),
-            base.simplified_params().map_err(e)?.to_array().to_vec(),
-        ),
-    })
+    let values = base.plant_params().map_err(|e| SweepError(e.to_string()))?;
+    let info = crate::models::info(&base.plant.model)
+        .ok_or_else(|| SweepError(format!("no model called \"{}\"", base.plant.model)))?;
+    Ok((info.parameter_names.to_vec(), values))
 }
 
 /// Checks the settings against the scenario; returns the parameters to scale (their indices).
@@ -231,7 +224,10 @@ fn check(base: &Scenario, s: &SweepSettings) -> Result<Vec<usize>, SweepError> {
         }
     }
     for (k, r) in s.starts.iter().enumerate() {
-        if r.state >= 4 || !(r.lo.is_finite() && r.hi.is_finite()) || r.lo > r.hi {
+        if r.state >= base.initial_state.len()
+            || !(r.lo.is_finite() && r.hi.is_finite())
+            || r.lo > r.hi
+        {
             return Err(SweepError(format!(
                 "start range {k}: {r:?} is not a range of a state"
             )));
@@ -309,7 +305,7 @@ fn draw(
             }
         }
     }
-    for state in 0..4 {
+    for state in 0..sc.initial_state.len() {
         let v = rng.uniform(0.0, 1.0);
         if let Some(r) = s.starts.iter().find(|r| r.state == state) {
             sc.initial_state[state] = r.lo + (r.hi - r.lo) * v;
@@ -326,7 +322,7 @@ pub fn input_alternation(log: &crate::log::ClosedLoopLog, end: f64) -> f64 {
         .rows
         .iter()
         .filter(|r| r.t < end && r.t >= end - 2.0)
-        .map(|r| r.u)
+        .map(|r| r.u[0])
         .collect();
     tail.windows(3)
         .map(|w| (w[0] - 2.0 * w[1] + w[2]).abs() / 4.0)
@@ -338,8 +334,7 @@ pub fn input_alternation(log: &crate::log::ClosedLoopLog, end: f64) -> f64 {
 pub const ALTERNATION_LIMIT: f64 = 1e-3;
 
 fn outcome(sc: &Scenario) -> Result<(Metrics, f64, f64), String> {
-    let mut controller = ScenarioNmpc::new(sc).map_err(|e| format!("controller: {e}"))?;
-    let log = run(sc, &mut controller, |_, _| {}).map_err(|e| e.to_string())?;
+    let log = run_nmpc(sc, |_, _| {}).map_err(|e| e.to_string())?;
     let end = log.rows.last().map(|r| r.t).unwrap_or(0.0);
     let window_end = sc.disturbance.pulse.map(|p| p.start).unwrap_or(end);
     // The alternation window includes the last sample of a run without a pulse.
@@ -356,7 +351,7 @@ fn one_run(base: &Scenario, s: &SweepSettings, scaled: &[usize], index: usize) -
     let mut row = SweepRow {
         index,
         factors,
-        initial_state: sc.initial_state,
+        initial_state: sc.initial_state.clone(),
         t_up: None,
         settle: None,
         max_abs_u: f64::NAN,
@@ -372,7 +367,7 @@ fn one_run(base: &Scenario, s: &SweepSettings, scaled: &[usize], index: usize) -
             row.settle = m.settling_time;
             row.max_abs_u = m.max_abs_u;
             row.violations =
-                m.u_violations.count + m.du_violations.count + m.theta1_dot_violations.count;
+                m.u_violations.count + m.du_violations.count + m.state_violations.count;
             row.failed_steps = m.failed_steps;
             let mut why = Vec::new();
             match m.settling_time {
@@ -410,8 +405,7 @@ pub fn run_sweep(
 ) -> Result<Vec<SweepRow>, SweepError> {
     let scaled = check(base, settings)?;
     // The base scenario's controller must build: otherwise every run fails the same way.
-    ScenarioNmpc::new(base)
-        .map_err(|e| SweepError(format!("{}: controller: {e}", base.file.display())))?;
+    controller_for(base, None).map_err(|e| SweepError(format!("{}: {e}", base.file.display())))?;
     Ok((0..settings.runs)
         .into_par_iter()
         .map(|i| {
@@ -443,7 +437,7 @@ pub fn csv(rows: &[SweepRow]) -> String {
         for (_, f) in &r.factors {
             let _ = write!(out, ",{f:.6}");
         }
-        for v in r.initial_state {
+        for v in &r.initial_state {
             let _ = write!(out, ",{v:.6}");
         }
         let _ = writeln!(

@@ -47,7 +47,8 @@ impl Lqr {
 }
 
 impl Controller for Lqr {
-    fn step(&mut self, _t: f64, x: &[f64; 4], d: f64) -> ControlOutput {
+    fn step(&mut self, _t: f64, x: &[f64], d: &[f64]) -> ControlOutput {
+        let d = d[0];
         // A constant torque d on the pendulum cannot be cancelled by the arm at rest: the
         // equilibrium leans, g m2 l2 sin(theta1) = d, i.e. theta1 = pi - asin(d / (g m2 l2)),
         // with theta0 = 0 and u = 0. Regulating to it removes the offset in theta0.
@@ -59,7 +60,7 @@ impl Controller for Lqr {
         };
         let e = SVector::<f64, 4>::from([x[0], x[1], x[2] - PI - lean, x[3]]);
         ControlOutput {
-            u: -(self.k * e)[(0, 0)],
+            u: vec![-(self.k * e)[(0, 0)]],
             status: "lqr".into(),
             ok: true,
             iterations: 0,
@@ -118,11 +119,11 @@ fn ekf_in_the_loop_finds_a_constant_disturbance_and_removes_the_offset() {
     let log = run(&s, &mut Lqr::new(0.05), |_, _| {}).unwrap();
     let last = log.rows.last().unwrap();
     assert!(
-        (last.tau2_hat - 0.002).abs() < 1e-4,
+        (last.d_hat[0] - 0.002).abs() < 1e-4,
         "tau2_hat = {}",
-        last.tau2_hat
+        last.d_hat[0]
     );
-    assert!(log.rows.iter().all(|r| r.tau2 == 0.002));
+    assert!(log.rows.iter().all(|r| r.d[0] == 0.002));
     // With the estimate the arm returns to theta0 = 0 (the pendulum leans against the torque)...
     let p = furuta_simplified::Params::default();
     let lean = -(0.002 / (p.g * p.m2 * p.l2)).asin();
@@ -148,16 +149,19 @@ fn noisy_runs_are_reproducible() {
     let a = run(&s, &mut Lqr::new(0.05), |_, _| {}).unwrap();
     let b = run(&s, &mut Lqr::new(0.05), |_, _| {}).unwrap();
     for (ra, rb) in a.rows.iter().zip(&b.rows) {
-        assert_eq!((ra.x, ra.y, ra.u, ra.x_hat), (rb.x, rb.y, rb.u, rb.x_hat));
+        assert_eq!(
+            (&ra.x, &ra.y, &ra.u, &ra.x_hat),
+            (&rb.x, &rb.y, &rb.u, &rb.x_hat)
+        );
         assert_ne!(ra.y, ra.x);
     }
 }
 
 struct Broken;
 impl Controller for Broken {
-    fn step(&mut self, t: f64, _x: &[f64; 4], _d: f64) -> ControlOutput {
+    fn step(&mut self, t: f64, _x: &[f64], _d: &[f64]) -> ControlOutput {
         ControlOutput {
-            u: if t < 0.2 { 0.01 } else { f64::NAN },
+            u: vec![if t < 0.2 { 0.01 } else { f64::NAN }],
             status: "broken".into(),
             ok: true,
             iterations: 1,
@@ -170,7 +174,7 @@ fn a_non_finite_input_is_never_applied() {
     let s = scenario("", "simplified");
     let log = run(&s, &mut Broken, |_, _| {}).unwrap();
     let later = &log.rows[10];
-    assert_eq!(later.u, 0.01, "the last finite input is held");
+    assert_eq!(later.u, [0.01], "the last finite input is held");
     assert!(!later.ok);
     assert_eq!(later.status, "broken_nonfinite_input_held");
     assert!(log.rows.iter().all(|r| r.x.iter().all(|v| v.is_finite())));

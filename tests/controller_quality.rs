@@ -43,7 +43,7 @@ fn before(rows: &[LogRow], t: f64) -> Vec<LogRow> {
 }
 
 fn max_abs_u(rows: &[LogRow]) -> f64 {
-    rows.iter().fold(0.0, |m, r| m.max(r.u.abs()))
+    rows.iter().fold(0.0, |m, r| m.max(r.u[0].abs()))
 }
 
 /// The largest |theta1 - pi| from `t0` on.
@@ -142,7 +142,7 @@ fn a_pendulum_held_near_upright_at_start_up_is_caught() {
         starts.push((-0.033, -w));
     }
     for (e, w) in starts {
-        s.initial_state = [0.0, 0.0, PI + e, w];
+        s.initial_state = vec![0.0, 0.0, PI + e, w];
         let all = rows(&s);
         let worst = peak_after(&all, 0.0);
         assert!(
@@ -204,7 +204,7 @@ fn a_constant_torque_of_0_003_leaves_theta0_within_0_01() {
 /// The largest alternating (period-2) part of `u` over the last 2 s: `|u_k - 2 u_{k-1} +
 /// u_{k-2}| / 4`, zero for a smooth input.
 fn alternation(rows: &[LogRow]) -> f64 {
-    let tail: Vec<f64> = rows.iter().rev().take(40).map(|r| r.u).collect();
+    let tail: Vec<f64> = rows.iter().rev().take(40).map(|r| r.u[0]).collect();
     tail.windows(3)
         .map(|w| (w[0] - 2.0 * w[1] + w[2]).abs() / 4.0)
         .fold(0.0, f64::max)
@@ -267,11 +267,11 @@ struct SaturatedLqr {
 }
 
 impl furuta::closed_loop::Controller for SaturatedLqr {
-    fn step(&mut self, _t: f64, x: &[f64; 4], _d: f64) -> furuta::closed_loop::ControlOutput {
+    fn step(&mut self, _t: f64, x: &[f64], _d: &[f64]) -> furuta::closed_loop::ControlOutput {
         let e = [x[0], x[1], upright_error(x[2]), x[3]];
         let u = -(0..4).map(|i| self.k[i] * e[i]).sum::<f64>();
         furuta::closed_loop::ControlOutput {
-            u: u.clamp(-self.u_max, self.u_max),
+            u: vec![u.clamp(-self.u_max, self.u_max)],
             status: "lqr".into(),
             ok: true,
             iterations: 0,
@@ -306,10 +306,10 @@ fn at_30_percent_the_plants_lost_are_lost_by_the_saturated_lqr_too() {
     let model = generated::furuta_simplified::Nominal;
     for &i in &failed {
         let (mut s, _) = run_scenario(&base, &settings, i).unwrap();
-        s.initial_state = [0.0, 0.0, PI + 0.1, 0.0];
+        s.initial_state = vec![0.0, 0.0, PI + 0.1, 0.0];
         s.duration = 6.0;
         for r in [0.01, 1.0, 10.0] {
-            let mut ocp = furuta::scenario_nmpc::ocp_from_config(&s.controller);
+            let mut ocp = furuta::scenario_nmpc::ocp_from_config::<4, 1>(&s.controller);
             ocp.input_rate_weight = [[r]];
             let k = runtime::lqr::state_feedback_gain(&model, &ocp, &[0.0]).unwrap();
             let mut lqr = SaturatedLqr { k, u_max: 0.35 };

@@ -1,26 +1,26 @@
 //! Summary metrics on hand-built logs whose answers are worked out by hand.
 
-use furuta::log::{ClosedLoopLog, LogRow};
+use furuta::log::{ClosedLoopLog, LogLayout, LogRow};
 use furuta::metrics::{
     compute, markdown_table, summary_document, upright_error, Limits, MetricsContext,
 };
 use std::f64::consts::PI;
 
 fn row(t: f64, theta0: f64, theta1: f64, theta1_dot: f64, u: f64, solve_us: f64) -> LogRow {
-    let x = [theta0, 0.0, theta1, theta1_dot];
+    let x = vec![theta0, 0.0, theta1, theta1_dot];
     LogRow {
         t,
-        x,
-        u,
-        tau2: 0.0,
-        y: x,
-        x_hat: x,
-        tau2_hat: 0.0,
+        x: x.clone(),
+        u: vec![u],
+        d: vec![0.0],
+        y: x.clone(),
+        x_hat: x.clone(),
+        d_hat: vec![0.0],
         status: "solved".into(),
         ok: true,
         iterations: 1,
         solve_us,
-        peak_abs_theta1_dot: theta1_dot.abs(),
+        peak_abs: x.iter().map(|v| v.abs()).collect(),
     }
 }
 
@@ -47,11 +47,15 @@ fn swing_up_settling_overshoot_inputs_violations_energy_solver_times() {
         })
         .collect();
     rows[9].ok = false;
-    let log = ClosedLoopLog { ts: 0.1, rows };
+    let log = ClosedLoopLog {
+        ts: 0.1,
+        layout: LogLayout::furuta(),
+        rows,
+    };
     let bounds = Limits {
         u_max: Some(0.25),
         du_max: Some(0.3),
-        theta1_dot_max: Some(14.5),
+        state_max: vec![(3, 14.5)],
     };
     let m = compute(
         &log,
@@ -70,16 +74,16 @@ fn swing_up_settling_overshoot_inputs_violations_energy_solver_times() {
     assert!(close(m.max_abs_u, 0.3));
     // du = 0.1, 0.2, -0.5, 0.2, 0.05, -0.05, 0, ...
     assert!(close(m.max_abs_du, 0.5));
-    assert!(close(m.max_abs_theta1_dot, 16.0));
+    assert!(close(m.max_abs_pendulum_rate, 16.0));
     assert_eq!(m.u_violations.count, 1);
     assert!(close(m.u_violations.worst, 0.05));
     assert_eq!(m.du_violations.count, 1);
     assert!(close(m.du_violations.worst, 0.2));
-    assert_eq!(m.theta1_dot_violations.count, 2);
-    assert!(close(m.theta1_dot_violations.worst, 1.5));
+    assert_eq!(m.state_violations.count, 2);
+    assert!(close(m.state_violations.worst, 1.5));
     assert!(close(m.input_energy, (0.01 + 0.09 + 0.04 + 0.0025) * 0.1));
     // The run is 0.9 s long: the steady-state window (last 2 s) is all of it.
-    assert!(close(m.steady_state_theta0_error, 0.02));
+    assert!(close(m.steady_state_base_error, 0.02));
     let tail = [3.1 - PI, 3.16 - PI, 3.145 - PI, 3.145 - PI];
     let rms = (tail.iter().map(|e| e * e).sum::<f64>() / 4.0).sqrt();
     assert!(close(m.rms_after_settling.unwrap(), rms));
@@ -97,7 +101,11 @@ fn a_run_that_never_swings_up_says_so() {
         })
         .collect();
     let m = compute(
-        &ClosedLoopLog { ts: 0.05, rows },
+        &ClosedLoopLog {
+            ts: 0.05,
+            layout: LogLayout::furuta(),
+            rows,
+        },
         &MetricsContext::default(),
     );
     assert_eq!(m.swing_up_time, None);
@@ -129,7 +137,11 @@ fn disturbance_peak_recovery_and_steady_state_theta0() {
             row(t, if t < 0.5 { 1.0 } else { 0.005 }, PI + e, 0.0, 0.0, 1.0)
         })
         .collect();
-    let log = ClosedLoopLog { ts, rows };
+    let log = ClosedLoopLog {
+        ts,
+        layout: LogLayout::furuta(),
+        rows,
+    };
     let m = compute(
         &log,
         &MetricsContext {
@@ -143,7 +155,7 @@ fn disturbance_peak_recovery_and_steady_state_theta0() {
     // |e| < 0.05 for good from sample 24 (t = 1.2): 0.2 s after the pulse.
     assert!((m.recovery_time.unwrap() - 0.2).abs() < 1e-9);
     // Last 2 s: theta0 = 0.005.
-    assert!(close(m.steady_state_theta0_error, 0.005));
+    assert!(close(m.steady_state_base_error, 0.005));
     // RMS after settling leaves out the pulse's response (t in [1.0, 1.2)): 20 samples of 0
     // before it, then 0.04 once and 0.01 for 55 samples.
     let rms = ((0.04f64.powi(2) + 55.0 * 0.01f64.powi(2)) / 76.0).sqrt();
@@ -163,7 +175,14 @@ fn markdown_table_rows_have_as_many_cells_as_the_header() {
     let rows = (0..10)
         .map(|k| row(k as f64 * 0.1, 0.0, PI, 0.0, 0.1, 3.0))
         .collect();
-    let m = compute(&ClosedLoopLog { ts: 0.1, rows }, &MetricsContext::default());
+    let m = compute(
+        &ClosedLoopLog {
+            ts: 0.1,
+            layout: LogLayout::furuta(),
+            rows,
+        },
+        &MetricsContext::default(),
+    );
     let table = markdown_table(&[
         ("a".into(), Limits::default(), m.clone()),
         ("b".into(), Limits::default(), m),
@@ -193,16 +212,23 @@ fn theta1_dot_is_checked_at_the_plants_resolution() {
     let mut rows: Vec<LogRow> = (0..6)
         .map(|k| row(k as f64 * 0.05, 0.0, PI, 14.0, 0.0, 1.0))
         .collect();
-    rows[3].peak_abs_theta1_dot = 14.8;
+    rows[3].peak_abs[3] = 14.8;
     let ctx = MetricsContext {
         bounds: Limits {
-            theta1_dot_max: Some(14.5),
+            state_max: vec![(3, 14.5)],
             ..Default::default()
         },
         ..Default::default()
     };
-    let m = compute(&ClosedLoopLog { ts: 0.05, rows }, &ctx);
-    assert!(close(m.max_abs_theta1_dot, 14.8));
-    assert_eq!(m.theta1_dot_violations.count, 1);
-    assert!((m.theta1_dot_violations.worst - 0.3).abs() < 1e-12);
+    let m = compute(
+        &ClosedLoopLog {
+            ts: 0.05,
+            layout: LogLayout::furuta(),
+            rows,
+        },
+        &ctx,
+    );
+    assert!(close(m.max_abs_pendulum_rate, 14.8));
+    assert_eq!(m.state_violations.count, 1);
+    assert!((m.state_violations.worst - 0.3).abs() < 1e-12);
 }

@@ -4,7 +4,7 @@
 //! the whole-run and the zoomed column), no axis label reads `-0.0`, and `write_run_plots`
 //! writes the four files whole.
 
-use furuta::log::{ClosedLoopLog, LogRow};
+use furuta::log::{ClosedLoopLog, LogLayout, LogRow};
 use furuta::plot::{
     input_figure, states_figure, tick_label, write_run_plots, Format, Trace, INPUT_SIZE,
     STATES_MAIN_WIDTH, STATES_SIZE,
@@ -28,21 +28,25 @@ fn log(q: f64) -> ClosedLoopLog {
             let tau2 = if (5.0..5.1).contains(&t) { 0.01 } else { 0.0 };
             LogRow {
                 t,
-                x,
-                u,
-                tau2,
-                y: x,
-                x_hat: x,
-                tau2_hat: 0.8 * tau2,
+                x: x.to_vec(),
+                u: vec![u],
+                d: vec![tau2],
+                y: x.to_vec(),
+                x_hat: x.to_vec(),
+                d_hat: vec![0.8 * tau2],
                 status: "solved".into(),
                 ok: true,
                 iterations: 1,
                 solve_us: 30.0,
-                peak_abs_theta1_dot: x[3].abs(),
+                peak_abs: vec![0.0, 0.0, 0.0, x[3].abs()],
             }
         })
         .collect();
-    ClosedLoopLog { ts, rows }
+    ClosedLoopLog {
+        ts,
+        layout: LogLayout::furuta(),
+        rows,
+    }
 }
 
 fn decode(png_bytes: &[u8]) -> (u32, u32, Vec<u8>) {
@@ -262,21 +266,25 @@ fn a_known_data_point_is_read_back_from_the_svg_through_its_axes() {
             let x = [0.1 * (t / 3.0).sin(), 0.0, th1, 0.0];
             LogRow {
                 t,
-                x,
-                u: 0.0,
-                tau2: 0.0,
-                y: x,
-                x_hat: x,
-                tau2_hat: 0.0,
+                x: x.to_vec(),
+                u: vec![0.0],
+                d: vec![0.0],
+                y: x.to_vec(),
+                x_hat: x.to_vec(),
+                d_hat: vec![0.0],
                 status: "solved".into(),
                 ok: true,
                 iterations: 1,
                 solve_us: 30.0,
-                peak_abs_theta1_dot: 0.0,
+                peak_abs: vec![0.0, 0.0, 0.0, 0.0],
             }
         })
         .collect();
-    let l = ClosedLoopLog { ts, rows };
+    let l = ClosedLoopLog {
+        ts,
+        layout: LogLayout::furuta(),
+        rows,
+    };
     let svg = String::from_utf8(
         states_figure(
             &[Trace {
@@ -377,21 +385,25 @@ fn no_axis_label_reads_minus_zero() {
             ];
             LogRow {
                 t,
-                x,
-                u: 0.1 * (t * 2.0).sin(),
-                tau2: -1e-3 * (t * 0.7).cos(),
-                y: x,
-                x_hat: x,
-                tau2_hat: 0.0,
+                x: x.to_vec(),
+                u: vec![0.1 * (t * 2.0).sin()],
+                d: vec![-1e-3 * (t * 0.7).cos()],
+                y: x.to_vec(),
+                x_hat: x.to_vec(),
+                d_hat: vec![0.0],
                 status: "solved".into(),
                 ok: true,
                 iterations: 1,
                 solve_us: 30.0,
-                peak_abs_theta1_dot: x[3].abs(),
+                peak_abs: vec![0.0, 0.0, 0.0, x[3].abs()],
             }
         })
         .collect();
-    let l = ClosedLoopLog { ts, rows };
+    let l = ClosedLoopLog {
+        ts,
+        layout: LogLayout::furuta(),
+        rows,
+    };
     let traces = [Trace {
         label: "run",
         log: &l,
@@ -422,7 +434,7 @@ fn the_legend_names_the_trace_that_is_plotted_at_its_values() {
     let with_u = |q: f64, u: f64| {
         let mut l = log(q);
         for r in &mut l.rows {
-            r.u = u;
+            r.u = vec![u];
         }
         l
     };

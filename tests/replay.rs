@@ -62,7 +62,7 @@ fn the_page_embeds_every_run_and_reads_back() {
         let th1 = r["x"][2][k].as_f64().unwrap();
         assert!((th1 - row.x[2]).abs() <= 0.5e-4 + 1e-12, "sample {k}");
         let peak = r["peak"][k].as_f64().unwrap();
-        assert!(peak + 0.5e-3 >= row.peak_abs_theta1_dot);
+        assert!(peak + 0.5e-3 >= row.peak_abs[3]);
     }
     // The summary row is the one of summary.md.
     assert_eq!(r["cells"][0].as_str(), Some("6.4-disturbance"));
@@ -84,7 +84,7 @@ fn a_faster_controller_is_decimated_to_50_ms_keeping_the_plants_peaks() {
     for (k, p) in peaks.iter().enumerate() {
         let want = run.log.rows[5 * k..5 * k + 5]
             .iter()
-            .map(|r| r.peak_abs_theta1_dot.max(r.x[3].abs()))
+            .map(|r| r.peak_abs[3].max(r.x[3].abs()))
             .fold(0.0, f64::max);
         assert!(
             (p.as_f64().unwrap() - want).abs() <= 0.5e-3 + 1e-12,

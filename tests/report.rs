@@ -8,9 +8,9 @@ use furuta::scenario::Scenario;
 
 struct Zero;
 impl Controller for Zero {
-    fn step(&mut self, _t: f64, _x: &[f64; 4], _d: f64) -> ControlOutput {
+    fn step(&mut self, _t: f64, _x: &[f64], _d: &[f64]) -> ControlOutput {
         ControlOutput {
-            u: 0.0,
+            u: vec![0.0],
             status: "zero".into(),
             ok: true,
             iterations: 0,

@@ -2,8 +2,7 @@
 //! kind of mistake is refused with a message naming the file, the key and the line.
 
 use furuta::scenario::{
-    BoundKind, DuReading, IterationMode, ModelKind, Scenario, ScenarioError, ScenarioErrorKind,
-    TerminalKind,
+    BoundKind, DuReading, IterationMode, Scenario, ScenarioError, ScenarioErrorKind, TerminalKind,
 };
 use runtime::ControlHorizon;
 
@@ -47,11 +46,19 @@ fn shipped_scenarios_carry_the_seeds_settings_cumulatively() {
         assert_eq!(c.terminal_cost, TerminalKind::LqrPlusStage);
         assert_eq!((c.terminal_scale, c.delay, s.plant.delay), (None, 0.0, 0.0));
         assert_eq!(c.u_max, u_max, "{name}");
-        assert_eq!(c.theta1_dot_max, th1d, "{name}");
-        assert_eq!(c.theta1_dot_bound, BoundKind::Hard);
+        assert_eq!(s.state_bound("theta1_dot").map(|b| b.max), th1d, "{name}");
+        assert_eq!(c.state_bounds.len(), th1d.iter().count(), "{name}");
+        if let Some(b) = s.state_bound("theta1_dot") {
+            assert_eq!((b.index, &b.kind), (3, &BoundKind::Hard));
+        }
         assert_eq!(c.reference, [0.0, 0.0, std::f64::consts::PI, 0.0]);
-        assert_eq!((s.duration, s.initial_state), (20.0, [0.0; 4]));
-        assert_eq!((s.plant.model, s.plant.dt), (ModelKind::Full, 1e-3));
+        assert_eq!((s.duration, &s.initial_state[..]), (20.0, &[0.0; 4][..]));
+        assert_eq!(
+            c.model, "furuta_simplified",
+            "{name}: the default controller model"
+        );
+        assert_eq!((s.plant.model.as_str(), s.plant.dt), ("furuta_full", 1e-3));
+        assert_eq!(s.pendulum, 2, "{name}: theta1");
         assert_eq!(s.samples(), 400);
         assert_eq!(s.disturbance.pulse.is_some(), pulse, "{name}");
         if let Some(p) = s.disturbance.pulse {
@@ -59,7 +66,7 @@ fn shipped_scenarios_carry_the_seeds_settings_cumulatively() {
         }
         assert_eq!(s.estimator.enabled, pulse, "{name}: EKF on from 6.4");
         assert_eq!(s.noise.is_some(), noise, "{name}");
-        if let Some(n) = s.noise {
+        if let Some(n) = &s.noise {
             assert_eq!(n.amplitude, [0.01; 4]);
         }
         let seed = s.with_seed_settings();
@@ -119,6 +126,7 @@ fn good_minimal_file_is_accepted_with_defaults() {
     let s = Scenario::parse(GOOD, "scenarios/good.toml").unwrap();
     assert_eq!(s.name, "good");
     assert_eq!(s.initial_state, [0.0; 4]);
+    assert_eq!(s.controller.model, "furuta_simplified");
     assert!(!s.estimator.enabled && s.noise.is_none() && s.disturbance.pulse.is_none());
     assert_eq!((s.controller.u_max, s.controller.du_max), (None, None));
 }
@@ -204,7 +212,7 @@ fn control_horizon_block_lengths_are_read_and_checked() {
     let text = with("hc = 2", "hc = [5, 5]");
     let s = Scenario::parse(&text, "scenarios/blocks.toml").unwrap();
     assert_eq!(s.controller.hc, ControlHorizon::Blocks(vec![5, 5]));
-    let ocp = furuta::scenario_nmpc::ocp_from_config(&s.controller);
+    let ocp = furuta::scenario_nmpc::ocp_from_config::<4, 1>(&s.controller);
     assert_eq!(ocp.moves(), 2);
     assert_eq!(
         (0..10).map(|i| ocp.block_of(i)).collect::<Vec<_>>(),
@@ -324,7 +332,7 @@ fn missing_key_and_bad_choice_are_refused() {
         ScenarioErrorKind::Invalid,
         "plant.model",
         14,
-        "expected \"full\" or \"simplified\"",
+        "no model called \"exact\"; the models are \"furuta_full\", \"furuta_simplified\"",
     );
     let e = refuse(&with(
         "du_reading = \"weight\"",
@@ -376,13 +384,12 @@ fn parameter_overrides_are_applied_and_unknown_names_refused() {
         "dt = 0.001\n[plant.params]\nm2 = 0.03\nb2 = 0\n",
     );
     let s = Scenario::parse(&text, "scenarios/good.toml").unwrap();
-    let p = s.simplified_params().unwrap();
+    assert_eq!(s.plant.model, "furuta_simplified");
+    let p = generated::furuta_simplified::Params::from_array(
+        s.plant_params().unwrap().try_into().unwrap(),
+    );
     assert_eq!((p.m2, p.b2), (0.03, 0.0));
     assert_eq!(p.m1, generated::furuta_simplified::Params::default().m1);
-    assert!(
-        s.full_params().is_err(),
-        "a simplified plant has no full parameters"
-    );
     let e = refuse(&with(
         "dt = 0.001\n",
         "dt = 0.001\n[plant.params]\nJ2yy = 0.03\n",

@@ -57,14 +57,12 @@ fn every_seed_scenario_swings_up_holds_and_respects_its_bounds() {
         assert!(settle <= 3.0, "{name}: settles at {settle} s");
         if let Some(u_max) = s.controller.u_max {
             assert!(
-                rows.iter().all(|r| r.u.abs() <= u_max + 1e-9),
+                rows.iter().all(|r| r.u[0].abs() <= u_max + 1e-9),
                 "{name}: |u| above {u_max}"
             );
         }
-        if let Some(w) = s.controller.theta1_dot_max {
-            let worst = rows
-                .iter()
-                .fold(0.0f64, |m, r| m.max(r.peak_abs_theta1_dot));
+        if let Some(w) = s.state_bound("theta1_dot").map(|b| b.max) {
+            let worst = rows.iter().fold(0.0f64, |m, r| m.max(r.peak_abs[3]));
             assert!(
                 worst <= w + 1e-6,
                 "{name}: |theta1_dot| reached {worst} > {w} in the plant"
@@ -117,7 +115,7 @@ fn with_the_ekf_a_constant_torque_leaves_no_offset_in_theta0() {
         "theta1 - pi = {mean_err}, expected about {}",
         -lean
     );
-    let d_hat = last.iter().map(|r| r.tau2_hat).sum::<f64>() / last.len() as f64;
+    let d_hat = last.iter().map(|r| r.d_hat[0]).sum::<f64>() / last.len() as f64;
     assert!((d_hat - 0.002).abs() < 2e-4, "estimated torque {d_hat}");
     // Without the EKF the seed's controller leaves an offset: ours too (that is what the EKF fixes).
     s.estimator.enabled = false;

@@ -67,8 +67,8 @@ fn factors_and_starts_stay_in_their_ranges_and_reach_the_plant() {
         }
         assert!((-0.5..=0.5).contains(&sc.initial_state[2]));
         assert_eq!(sc.initial_state[0], base.initial_state[0]);
-        let p = sc.full_params().unwrap().to_array();
-        let p0 = base.full_params().unwrap().to_array();
+        let p = sc.plant_params().unwrap();
+        let p0 = base.plant_params().unwrap();
         let names = generated::furuta_full::PARAMETER_NAMES;
         let m2 = names.iter().position(|n| *n == "m2").unwrap();
         let f = factors.iter().find(|(n, _)| n == "m2").unwrap().1;

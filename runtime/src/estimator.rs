@@ -140,21 +140,32 @@ pub struct EkfSettings<const NX: usize, const ND: usize> {
     pub angles: [bool; NX],
 }
 
-impl EkfSettings<4, 1> {
-    /// Defaults for the Furuta pendulum at `ts`, tuned for sensor noise of half-width
-    /// `noise_amplitude` (0: noise-free measurement, a small floor variance is used).
-    pub fn furuta(ts: f64, noise_amplitude: f64) -> Self {
+impl<const NX: usize, const ND: usize> EkfSettings<NX, ND> {
+    /// Defaults for a mechanism at `ts` whose states alternate position and rate
+    /// (`q0, q0_dot, q1, q1_dot, ...`, the generated models' order), tuned for sensor noise of
+    /// half-width `noise_amplitude` (0: noise-free measurement, a small floor variance is
+    /// used); `angles` marks the angle coordinates (the model's `ANGLES`). Process noise
+    /// `1e-8` per sample on positions, `1e-7` on rates, `1e-8` on each disturbance.
+    pub fn mechanism(ts: f64, noise_amplitude: f64, angles: [bool; NX]) -> Self {
         let r = (noise_amplitude * noise_amplitude / 3.0).max(1e-10);
         EkfSettings {
             ts,
             substeps: 10,
-            state_noise: [1e-8, 1e-7, 1e-8, 1e-7],
-            disturbance_noise: [1e-8],
-            measurement_noise: [r; 4],
-            initial_state_variance: [r.max(1e-6); 4],
-            initial_disturbance_variance: [1e-4],
-            angles: [true, false, true, false],
+            state_noise: core::array::from_fn(|i| if i % 2 == 0 { 1e-8 } else { 1e-7 }),
+            disturbance_noise: [1e-8; ND],
+            measurement_noise: [r; NX],
+            initial_state_variance: [r.max(1e-6); NX],
+            initial_disturbance_variance: [1e-4; ND],
+            angles,
         }
+    }
+}
+
+impl EkfSettings<4, 1> {
+    /// Defaults for the Furuta pendulum at `ts` ([`EkfSettings::mechanism`] with `theta0` and
+    /// `theta1` angles).
+    pub fn furuta(ts: f64, noise_amplitude: f64) -> Self {
+        Self::mechanism(ts, noise_amplitude, [true, false, true, false])
     }
 }
 

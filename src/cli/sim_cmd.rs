@@ -1,11 +1,13 @@
 //! `furuta simulate`, `furuta run-all` (also `furuta` with no subcommand) and `furuta control`.
 
-use crate::closed_loop::{estimator_from_scenario, metrics_context, run, Controller};
+use crate::closed_loop::{estimator_from_scenario, metrics_context, run, AppliedInputs};
 use crate::log::ClosedLoopLog;
 use crate::metrics::{Limits, Metrics};
+use crate::models::ModelJob;
 use crate::report::{write_comparison, write_run, write_summary_with, Staging};
 use crate::scenario::Scenario;
-use crate::scenario_nmpc::ScenarioNmpc;
+use crate::scenario_nmpc::controller_for;
+use generated::Model;
 use runtime::estimator::Estimator;
 use serde_json::{json, Value};
 use std::io::{BufRead, Write};
@@ -25,12 +27,12 @@ pub struct Run {
 /// Runs one scenario's closed loop (no files written), showing progress on stderr when
 /// `progress` is set.
 pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, String> {
-    let mut controller = ScenarioNmpc::new(scenario)
-        .map_err(|e| format!("{}: controller: {e}", scenario.file.display()))?;
+    let mut controller =
+        controller_for(scenario, None).map_err(|e| format!("{}: {e}", scenario.file.display()))?;
     let started = Instant::now();
     let name = scenario.name.clone();
     let mut on_progress_line = false;
-    let log = run(scenario, &mut controller, |k, n| {
+    let log = run(scenario, controller.as_mut(), |k, n| {
         if progress && (k % 100 == 0 || k == n) {
             on_progress_line = k != n;
             eprint!(
@@ -299,12 +301,7 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
 
 /// `furuta control SCENARIO`: the scenario's controller (and estimator) against an outside
 /// plant, one JSON line per sample on stdin, one answer line per sample on stdout.
-pub fn control<R: BufRead, W: Write, E: Write>(
-    path: &Path,
-    input: R,
-    mut out: W,
-    mut err: E,
-) -> i32 {
+pub fn control<R: BufRead, W: Write, E: Write>(path: &Path, input: R, out: W, mut err: E) -> i32 {
     let scenario = match Scenario::load(path) {
         Ok(s) => s,
         Err(e) => {
@@ -313,27 +310,81 @@ pub fn control<R: BufRead, W: Write, E: Write>(
         }
     };
     warn_about(&scenario);
-    let mut controller = match ScenarioNmpc::new(&scenario) {
+    struct Job<'a, R, W, E> {
+        scenario: &'a Scenario,
+        input: R,
+        out: W,
+        err: E,
+    }
+    impl<R: BufRead, W: Write, E: Write> ModelJob for Job<'_, R, W, E> {
+        type Output = i32;
+        fn run<C, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+            self,
+            model: C,
+        ) -> i32
+        where
+            C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+        {
+            control_loop::<C, R, W, E, NX, NU, ND, NZ>(
+                self.scenario,
+                model,
+                self.input,
+                self.out,
+                self.err,
+            )
+        }
+    }
+    let model = scenario.controller.model.clone();
+    let job = Job {
+        scenario: &scenario,
+        input,
+        out,
+        err,
+    };
+    match crate::models::run_model(&model, job) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("{}: {e}", scenario.file.display());
+            1
+        }
+    }
+}
+
+/// [`control`] on the scenario's controller model.
+fn control_loop<C, R, W, E, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+    scenario: &Scenario,
+    model: C,
+    input: R,
+    mut out: W,
+    mut err: E,
+) -> i32
+where
+    C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+    R: BufRead,
+    W: Write,
+    E: Write,
+{
+    let mut controller = match controller_for(scenario, None) {
         Ok(c) => c,
         Err(e) => {
-            let _ = writeln!(err, "{}: controller: {e}", scenario.file.display());
+            let _ = writeln!(err, "{}: {e}", scenario.file.display());
             return 1;
         }
     };
     // The estimator is built at the first measurement (it starts there); a scenario whose
     // estimator cannot be built is refused now, as `simulate` refuses it.
-    if let Err(e) = estimator_from_scenario(&scenario, scenario.initial_state) {
+    let x0: [f64; NX] = core::array::from_fn(|i| scenario.initial_state[i]);
+    if let Err(e) = estimator_from_scenario::<C, NX, NU, ND, NZ>(scenario, model.clone(), x0) {
         let _ = writeln!(err, "{}: estimator: {e}", scenario.file.display());
         return 1;
     }
-    let mut estimator: Option<Estimator<_, 4, 1, 1, 5>> = None;
-    let mut applied =
-        crate::closed_loop::AppliedInputs::new(scenario.controller.delay, scenario.controller.ts);
+    let mut estimator: Option<Estimator<C, NX, NU, ND, NZ>> = None;
+    let mut applied = AppliedInputs::<NU>::new(scenario.controller.delay, scenario.controller.ts);
     let mut first = true;
     let mut t_prev: Option<f64> = None;
     // An answer later than the sample time misses the next sample.
     let deadline_us = scenario.controller.ts * 1e6;
-    let mut u_prev = 0.0f64;
+    let mut u_prev = [0.0f64; NU];
     let u_max = scenario.controller.u_max.unwrap_or(f64::INFINITY);
     for (i, line) in crate::cli::lines(input).enumerate() {
         let lineno = i + 1;
@@ -350,7 +401,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(
         }
         let started = Instant::now();
         let sample = line
-            .and_then(|l| parse_sample(&l))
+            .and_then(|l| parse_sample::<NX>(&l))
             .and_then(|(t, y)| match t_prev {
                 Some(tp) if t <= tp => Err(format!(
                     "`t` = {t} does not increase (the previous sample's t = {tp}): sample ignored"
@@ -362,7 +413,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(
                 t_prev = Some(t);
                 let est = match &mut estimator {
                     Some(e) => e,
-                    None => match estimator_from_scenario(&scenario, y) {
+                    None => match estimator_from_scenario(scenario, model.clone(), y) {
                         Ok(e) => estimator.insert(e),
                         Err(e) => {
                             let _ = writeln!(
@@ -385,26 +436,31 @@ pub fn control<R: BufRead, W: Write, E: Write>(
                             Estimator::Ekf(_) => "updated".to_string(),
                             Estimator::Off => "off".to_string(),
                         };
-                        (v.x, v.d[0], note)
+                        (v.x, v.d, note)
                     }
                     Err(e) => match est.prior() {
-                        Some(p) => (p.x, p.d[0], e.to_string()),
-                        None => (y, 0.0, e.to_string()),
+                        Some(p) => (p.x, p.d, e.to_string()),
+                        None => (y, [0.0; ND], e.to_string()),
                     },
                 };
                 if first {
                     // The first plan, before the first answer (as the simulator's warm-up).
-                    controller.warm_up(&x, d);
+                    controller.warm_up(&x, &d);
                     first = false;
                 }
-                let o = controller.step(t, &x, d);
+                let o = controller.step(t, &x, &d);
+                let u: [f64; NU] = if o.u.len() == NU && o.u.iter().all(|v| v.is_finite()) {
+                    core::array::from_fn(|k| o.u[k])
+                } else {
+                    u_prev
+                };
                 // With a dead time the estimate describes t - delay: the update spans the
                 // inputs applied then (crate::closed_loop::AppliedInputs).
-                let _ = applied.advance(est, o.u);
-                u_prev = o.u;
+                let _ = applied.advance(est, u);
+                u_prev = u;
                 let solve_us = started.elapsed().as_secs_f64() * 1e6;
                 json!({
-                    "u": o.u,
+                    "u": one_or_many(&u),
                     "status": o.status,
                     "solve_us": solve_us,
                     "deadline_missed": solve_us > deadline_us,
@@ -416,19 +472,20 @@ pub fn control<R: BufRead, W: Write, E: Write>(
                 let _ = writeln!(err, "line {lineno}: {msg}");
                 // The previous plan's next input, bounded; the estimator is not advanced.
                 let planned = controller
-                    .controller()
-                    .planned_inputs()
-                    .get(1)
-                    .map(|u| u[0])
+                    .planned_input(1)
+                    .filter(|u| u.len() == NU)
+                    .map(|u| core::array::from_fn::<f64, NU, _>(|k| u[k]))
                     .unwrap_or(u_prev);
-                let u = if planned.is_finite() {
-                    planned.clamp(-u_max, u_max)
-                } else {
-                    0.0
-                };
+                let u = planned.map(|v| {
+                    if v.is_finite() {
+                        v.clamp(-u_max, u_max)
+                    } else {
+                        0.0
+                    }
+                });
                 let solve_us = started.elapsed().as_secs_f64() * 1e6;
                 json!({
-                    "u": u,
+                    "u": one_or_many(&u),
                     "status": format!("bad_input_line_{lineno}: {msg}"),
                     "solve_us": solve_us,
                     "deadline_missed": solve_us > deadline_us,
@@ -446,7 +503,15 @@ pub fn control<R: BufRead, W: Write, E: Write>(
     0
 }
 
-fn parse_sample(line: &str) -> Result<(f64, [f64; 4]), String> {
+/// An input as JSON: a number for a single input (the seed's pendulum), else an array.
+fn one_or_many(u: &[f64]) -> Value {
+    match u {
+        [v] => json!(v),
+        _ => json!(u),
+    }
+}
+
+fn parse_sample<const NX: usize>(line: &str) -> Result<(f64, [f64; NX]), String> {
     let v: Value = serde_json::from_str(line).map_err(|e| format!("not valid JSON: {e}"))?;
     let t = v
         .get("t")
@@ -455,11 +520,11 @@ fn parse_sample(line: &str) -> Result<(f64, [f64; 4]), String> {
     let y = v
         .get("y")
         .and_then(Value::as_array)
-        .ok_or("missing `y` (4 numbers)")?;
-    if y.len() != 4 {
-        return Err(format!("`y` has {} values, expected 4", y.len()));
+        .ok_or(format!("missing `y` ({NX} numbers)"))?;
+    if y.len() != NX {
+        return Err(format!("`y` has {} values, expected {NX}", y.len()));
     }
-    let mut out = [0.0; 4];
+    let mut out = [0.0; NX];
     for (k, e) in y.iter().enumerate() {
         out[k] = e
             .as_f64()

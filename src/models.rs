@@ -1,0 +1,229 @@
+//! The generated models the simulator can run, by the names scenario files give them
+//! (`[controller] model`, `[plant] model`).
+//!
+//! Everything downstream (closed loop, estimator, metrics, CSV columns, plot labels) is
+//! generic over the model's dimensions and takes its names and angle coordinates from the
+//! generated constants ([`Model::STATE_NAMES`], [`Model::ANGLES`], ...). Adding a model means
+//! one `generated_model!` line in `generated` and one entry here: [`MODELS`] and the arms of
+//! [`run_pair`] / [`run_model`] (the dimensions are const generics, fixed per pair at compile
+//! time).
+
+use generated::{cartpole, furuta_full, furuta_simplified, Model};
+
+/// What the simulator knows of a model besides its functions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModelInfo {
+    /// The name (the spec's `name`).
+    pub name: &'static str,
+    /// State names in state order (`q0, q0_dot, q1, q1_dot, ...`).
+    pub state_names: &'static [&'static str],
+    /// Input names.
+    pub input_names: &'static [&'static str],
+    /// Disturbance names.
+    pub disturbance_names: &'static [&'static str],
+    /// Per state: a coordinate of kind angle (wrapped, branch-tracked).
+    pub angles: &'static [bool],
+    /// Parameter names, in the order of [`ModelInfo::nominal_parameters`].
+    pub parameter_names: &'static [&'static str],
+    /// The spec's parameter values.
+    pub nominal_parameters: &'static [f64],
+}
+
+impl ModelInfo {
+    /// The number of states.
+    pub fn nx(&self) -> usize {
+        self.state_names.len()
+    }
+
+    /// The index of the state called `name`.
+    pub fn state_index(&self, name: &str) -> Option<usize> {
+        self.state_names.iter().position(|n| *n == name)
+    }
+
+    /// The default pendulum of a model: its last angle coordinate (theta1 of the Furuta
+    /// pendulum, phi of the cart-pole), the coordinate the swing-up metrics watch.
+    pub fn default_pendulum(&self) -> Option<usize> {
+        self.angles.iter().rposition(|a| *a)
+    }
+}
+
+macro_rules! info {
+    ($m:ident) => {{
+        const PARAMS: [f64; $m::NP] = $m::Params::NOMINAL.to_array();
+        ModelInfo {
+            name: $m::MODEL_NAME,
+            state_names: &$m::STATE_NAMES,
+            input_names: &$m::INPUT_NAMES,
+            disturbance_names: &$m::DISTURBANCE_NAMES,
+            angles: &$m::ANGLES,
+            parameter_names: &$m::PARAMETER_NAMES,
+            nominal_parameters: &PARAMS,
+        }
+    }};
+}
+
+/// Every model of [`generated`] the simulator can run.
+pub const MODELS: [ModelInfo; 3] = [
+    info!(furuta_full),
+    info!(furuta_simplified),
+    info!(cartpole),
+];
+
+/// The model called `name`.
+pub fn info(name: &str) -> Option<&'static ModelInfo> {
+    MODELS.iter().find(|m| m.name == name)
+}
+
+/// The names of [`MODELS`], for error messages.
+pub fn names() -> String {
+    MODELS
+        .iter()
+        .map(|m| format!("\"{}\"", m.name))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Something to run on a controller model and a plant model of the same dimensions: the
+/// controller's model with its spec's parameters folded in (`Nominal`), the plant's with the
+/// scenario's parameter values (`Params`). `NZ = NX + ND` (the EKF's augmented state).
+pub trait PairJob {
+    /// What the job returns.
+    type Output;
+    /// Runs the job on the pair.
+    fn run<C, P, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+        self,
+        controller: C,
+        plant: P,
+    ) -> Self::Output
+    where
+        C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+        P: Model<NX, NU, ND> + Clone + Send + Sync + 'static;
+}
+
+/// Something to run on a controller model alone (see [`PairJob`]).
+pub trait ModelJob {
+    /// What the job returns.
+    type Output;
+    /// Runs the job on the model.
+    fn run<C, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+        self,
+        controller: C,
+    ) -> Self::Output
+    where
+        C: Model<NX, NU, ND> + Clone + Send + Sync + 'static;
+}
+
+/// Why a pair of models cannot be run.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ModelError {
+    /// No model of that name.
+    #[error("no model called \"{0}\"; the models are {models}", models = names())]
+    Unknown(String),
+    /// The plant's states, inputs or disturbances are not the controller's.
+    #[error(
+        "the plant model \"{plant}\" (states {plant_states:?}) does not have the states, inputs \
+         and disturbances of the controller's model \"{controller}\" (states {controller_states:?})"
+    )]
+    Mismatch {
+        /// The controller's model.
+        controller: String,
+        /// Its states.
+        controller_states: Vec<String>,
+        /// The plant's model.
+        plant: String,
+        /// Its states.
+        plant_states: Vec<String>,
+    },
+    /// The parameter vector has the wrong length.
+    #[error("the model \"{model}\" has {expected} parameters, {found} were given")]
+    Parameters {
+        /// The model.
+        model: String,
+        /// Its number of parameters.
+        expected: usize,
+        /// The number given.
+        found: usize,
+    },
+}
+
+/// Checks that a plant model can be simulated under a controller model: the same states,
+/// inputs and disturbances, by name and order.
+pub fn check_pair(controller: &str, plant: &str) -> Result<(), ModelError> {
+    let c = info(controller).ok_or_else(|| ModelError::Unknown(controller.into()))?;
+    let p = info(plant).ok_or_else(|| ModelError::Unknown(plant.into()))?;
+    if c.state_names != p.state_names
+        || c.input_names != p.input_names
+        || c.disturbance_names != p.disturbance_names
+    {
+        return Err(ModelError::Mismatch {
+            controller: controller.into(),
+            controller_states: c.state_names.iter().map(|s| s.to_string()).collect(),
+            plant: plant.into(),
+            plant_states: p.state_names.iter().map(|s| s.to_string()).collect(),
+        });
+    }
+    Ok(())
+}
+
+fn params<const NP: usize>(model: &str, values: &[f64]) -> Result<[f64; NP], ModelError> {
+    values.try_into().map_err(|_| ModelError::Parameters {
+        model: model.into(),
+        expected: NP,
+        found: values.len(),
+    })
+}
+
+/// Runs `job` on the controller model `controller` and the plant model `plant` with the
+/// parameter values `plant_params` (in the plant's [`ModelInfo::parameter_names`] order).
+pub fn run_pair<J: PairJob>(
+    controller: &str,
+    plant: &str,
+    plant_params: &[f64],
+    job: J,
+) -> Result<J::Output, ModelError> {
+    check_pair(controller, plant)?;
+    use cartpole as cp;
+    use furuta_full as ff;
+    use furuta_simplified as fs;
+    Ok(match (controller, plant) {
+        ("furuta_simplified", "furuta_full") => job.run::<_, _, 4, 1, 1, 5>(
+            fs::Nominal,
+            ff::Params::from_array(params(plant, plant_params)?),
+        ),
+        ("furuta_simplified", "furuta_simplified") => job.run::<_, _, 4, 1, 1, 5>(
+            fs::Nominal,
+            fs::Params::from_array(params(plant, plant_params)?),
+        ),
+        ("furuta_full", "furuta_full") => job.run::<_, _, 4, 1, 1, 5>(
+            ff::Nominal,
+            ff::Params::from_array(params(plant, plant_params)?),
+        ),
+        ("furuta_full", "furuta_simplified") => job.run::<_, _, 4, 1, 1, 5>(
+            ff::Nominal,
+            fs::Params::from_array(params(plant, plant_params)?),
+        ),
+        ("cartpole", "cartpole") => job.run::<_, _, 4, 1, 1, 5>(
+            cp::Nominal,
+            cp::Params::from_array(params(plant, plant_params)?),
+        ),
+        // check_pair accepted it, so it is a pair of equal dimensions missing above.
+        _ => {
+            return Err(ModelError::Mismatch {
+                controller: controller.into(),
+                controller_states: Vec::new(),
+                plant: plant.into(),
+                plant_states: Vec::new(),
+            })
+        }
+    })
+}
+
+/// Runs `job` on the controller model `controller` (its `Nominal` handle).
+pub fn run_model<J: ModelJob>(controller: &str, job: J) -> Result<J::Output, ModelError> {
+    Ok(match controller {
+        "furuta_simplified" => job.run::<_, 4, 1, 1, 5>(furuta_simplified::Nominal),
+        "furuta_full" => job.run::<_, 4, 1, 1, 5>(furuta_full::Nominal),
+        "cartpole" => job.run::<_, 4, 1, 1, 5>(cartpole::Nominal),
+        other => return Err(ModelError::Unknown(other.into())),
+    })
+}
