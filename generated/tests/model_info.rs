@@ -2,14 +2,17 @@
 
 use generated::{cartpole, furuta_full, furuta_simplified, Model};
 
-/// What a generic user of the trait sees.
-fn info<M: Model<NX, NU, ND>, const NX: usize, const NU: usize, const ND: usize>() -> (
+/// Name, state, input and disturbance names, angles.
+type Info = (
     &'static str,
     Vec<&'static str>,
     Vec<&'static str>,
     Vec<&'static str>,
     Vec<bool>,
-) {
+);
+
+/// What a generic user of the trait sees.
+fn info<M: Model<NX, NU, ND>, const NX: usize, const NU: usize, const ND: usize>() -> Info {
     (
         M::NAME,
         M::STATE_NAMES.to_vec(),
@@ -17,6 +20,11 @@ fn info<M: Model<NX, NU, ND>, const NX: usize, const NU: usize, const ND: usize>
         M::DISTURBANCE_NAMES.to_vec(),
         M::ANGLES.to_vec(),
     )
+}
+
+/// [`info`] of a model's two handles (4 states, 1 input, 1 disturbance).
+fn both<A: Model<4, 1, 1>, B: Model<4, 1, 1>>() -> [Info; 2] {
+    [info::<A, 4, 1, 1>(), info::<B, 4, 1, 1>()]
 }
 
 #[test]
@@ -42,22 +50,18 @@ fn the_shipped_models_name_their_states_and_mark_their_angles() {
             vec![true, false, true, false],
         )
     };
-    assert_eq!(
-        info::<furuta_full::Nominal, 4, 1, 1>(),
-        furuta("furuta_full")
-    );
-    assert_eq!(
-        info::<furuta_full::Params, 4, 1, 1>(),
-        furuta("furuta_full")
-    );
-    assert_eq!(
-        info::<furuta_simplified::Nominal, 4, 1, 1>(),
-        furuta("furuta_simplified")
-    );
-    assert_eq!(
-        info::<furuta_simplified::Params, 4, 1, 1>(),
-        furuta("furuta_simplified")
-    );
+    for (name, handles) in [
+        (
+            "furuta_full",
+            both::<furuta_full::Nominal, furuta_full::Params>(),
+        ),
+        (
+            "furuta_simplified",
+            both::<furuta_simplified::Nominal, furuta_simplified::Params>(),
+        ),
+    ] {
+        assert_eq!(handles, [furuta(name), furuta(name)]);
+    }
     // The module constants are the trait's.
     assert_eq!(
         cartpole::ANGLES,

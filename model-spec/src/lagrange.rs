@@ -16,7 +16,8 @@
 
 use crate::diff::{diff, diff_memo};
 use crate::graph::{ExprId, Func, Graph, Node, SymbolId};
-use crate::spec::{parse_located, CoordinateKind, Scope, Spec, SpecError, SpecErrors};
+use crate::parse::{Expr, Parsed, Symbol};
+use crate::spec::{CoordinateKind, Located, Quantity, Spec, SpecError, SpecErrors};
 use std::collections::HashMap;
 
 /// How parameters appear in the derived expressions.
@@ -83,38 +84,13 @@ pub struct Model {
 }
 
 impl Model {
-    /// Derives both forms of the model and checks it (masses, inertias, positive definiteness
-    /// of the mass matrix over a grid of configurations).
-    pub fn derive(spec: Spec) -> Result<Model, SpecErrors> {
-        let mut g = Graph::new();
-        // The outputs' errors are reported with the energies' (all errors of a file together).
-        let out_errors = output_errors(&spec);
-        let mut folded = match derive(&spec, &mut g, ParamMode::Folded) {
-            Ok(d) => d,
-            Err(SpecErrors(mut e)) => {
-                e.extend(out_errors);
-                e.sort_by_key(|e| (e.line, e.column));
-                e.dedup();
-                return Err(SpecErrors(e));
-            }
-        };
-        let mut symbolic = derive(&spec, &mut g, ParamMode::Symbolic)?;
-        // After both dynamics, so that the dynamics' nodes (and the code printed from them) are
-        // the same with or without outputs.
-        derive_outputs(&spec, &mut g, &mut folded)?;
-        derive_outputs(&spec, &mut g, &mut symbolic)?;
-        let kinds = coordinate_kinds(&spec);
-        let model = Model {
-            spec,
-            graph: g,
-            folded,
-            symbolic,
-            kinds,
-        };
-        model.check_quadratic_kinetic()?;
-        model.check_finite_constants()?;
-        model.check_sampled_configurations()?;
-        Ok(model)
+    /// The checks only a derived model allows (run on the simplified model): `T` quadratic in
+    /// the velocities, every constant finite, and at sampled configurations `M(q)` positive
+    /// definite and `V(q)` finite.
+    pub fn check(&self) -> Result<(), SpecErrors> {
+        self.check_quadratic_kinetic()?;
+        self.check_finite_constants()?;
+        self.check_sampled_configurations()
     }
 
     /// `T` must be quadratic in the velocities: `M = d2T/dqdot2` may depend on `q` only (the
@@ -398,104 +374,126 @@ fn solve(g: &mut Graph, f: &Solver, rhs: &[ExprId]) -> Vec<ExprId> {
 /// substituted): see [`crate::parse::MAX_NESTING`].
 pub const MAX_DEPTH: usize = 300;
 
+/// The parameters as graph nodes in one [`ParamMode`].
+struct ParamNodes {
+    /// Per `spec.parameters`: a constant (folded) or a symbol.
+    base: Vec<ExprId>,
+    /// Per `spec.derived`: its expression in terms of `base`.
+    derived: Vec<ExprId>,
+    /// The base parameters' symbols (empty when folded).
+    symbols: Vec<SymbolId>,
+}
+
+/// Builds a parsed expression into `g` with the parameters' nodes.
+fn lower(spec: &Spec, g: &mut Graph, e: &Expr, params: &ParamNodes) -> ExprId {
+    e.lower(g, &mut |g, s| match *s {
+        Symbol::Parameter(i) => params.base[i],
+        Symbol::Derived(i) => params.derived[i],
+        Symbol::Coordinate(i) => g.sym(&spec.coordinates[i]),
+        Symbol::Velocity(i) => g.sym(&spec.velocity(i)),
+        Symbol::Input(k) => g.sym(&spec.inputs[k].0),
+    })
+}
+
 /// Parameters as graph nodes: constants (folded) or symbols; derived ones expanded in terms of
-/// them. Returns the map by name and the base parameters' symbols (empty when folded).
+/// them. Folded, a derived parameter's value is checked (finite; positive for a mass or an
+/// inertia).
 fn parameter_nodes(
-    spec: &Spec,
+    p: &Parsed,
     g: &mut Graph,
     mode: ParamMode,
     errors: &mut Vec<SpecError>,
-) -> (HashMap<String, ExprId>, Vec<SymbolId>) {
-    let mut params: HashMap<String, ExprId> = HashMap::new();
-    let mut param_syms = Vec::new();
-    for p in &spec.parameters {
+) -> ParamNodes {
+    let spec = &p.spec;
+    let mut params = ParamNodes {
+        base: Vec::new(),
+        derived: Vec::new(),
+        symbols: Vec::new(),
+    };
+    for par in &spec.parameters {
         let e = match mode {
-            ParamMode::Folded => g.constant(p.value),
+            ParamMode::Folded => g.constant(par.value),
             ParamMode::Symbolic => {
-                let s = g.symbol_id(&p.name);
-                param_syms.push(s);
+                let s = g.symbol_id(&par.name);
+                params.symbols.push(s);
                 g.sym_id(s)
             }
         };
-        params.insert(p.name.clone(), e);
+        params.base.push(e);
     }
-    for dp in &spec.derived {
-        if let Some(e) = parse_located(spec, g, &dp.expr, Scope::Parameters, &params, errors) {
-            if mode == ParamMode::Folded {
-                let v = g.as_const(e);
-                let q = crate::spec::Quantity::of_unit(&dp.unit);
-                match v {
-                    Some(v) if !v.is_finite() => {
-                        errors.push(spec.error_at(&dp.expr, "the value is not finite"))
-                    }
-                    Some(v) if v <= 0.0 && q != crate::spec::Quantity::Other => {
-                        errors.push(spec.error_at(
-                            &dp.expr,
-                            format!(
-                                "{} must be positive, but this evaluates to {v}",
-                                if q == crate::spec::Quantity::Mass {
-                                    "a mass"
-                                } else {
-                                    "an inertia"
-                                }
-                            ),
-                        ))
-                    }
-                    _ => {}
+    for (dp, expr) in spec.derived.iter().zip(&p.derived) {
+        let e = lower(spec, g, expr, &params);
+        if mode == ParamMode::Folded {
+            let q = Quantity::of_unit(&dp.unit);
+            match g.as_const(e) {
+                Some(v) if !v.is_finite() => {
+                    errors.push(spec.error_at(&dp.expr, "the value is not finite"))
                 }
+                Some(v) if v <= 0.0 && q != Quantity::Other => errors.push(spec.error_at(
+                    &dp.expr,
+                    format!(
+                        "{} must be positive, but this evaluates to {v}",
+                        if q == Quantity::Mass {
+                            "a mass"
+                        } else {
+                            "an inertia"
+                        }
+                    ),
+                )),
+                _ => {}
             }
-            params.insert(dp.name.clone(), e);
         }
+        params.derived.push(e);
     }
-    (params, param_syms)
+    params
 }
 
-/// Derives one form of the model into `g`.
-pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation, SpecErrors> {
-    let mut errors: Vec<SpecError> = Vec::new();
-    let n = spec.coordinates.len();
+/// The energies and the damping of one form, as graph nodes.
+struct Energies {
+    kinetic: ExprId,
+    potential: ExprId,
+    /// Per coordinate.
+    damping: Vec<Option<ExprId>>,
+}
 
-    let (params, param_syms) = parameter_nodes(spec, g, mode, &mut errors);
-    let kinetic = parse_located(spec, g, &spec.kinetic, Scope::State, &params, &mut errors);
-    let potential = parse_located(
-        spec,
-        g,
-        &spec.potential,
-        Scope::Configuration,
-        &params,
-        &mut errors,
-    );
-    let damping: Vec<Option<ExprId>> = spec
+/// Builds the energies and the damping into `g` and checks them: not deeper than
+/// [`MAX_DEPTH`] (the later passes recurse over an expression's depth, and derived parameters
+/// substituted into each other can nest deeper than any one string), and, folded, no negative
+/// damping coefficient.
+fn energies(
+    p: &Parsed,
+    g: &mut Graph,
+    mode: ParamMode,
+    params: &ParamNodes,
+    errors: &mut Vec<SpecError>,
+) -> Energies {
+    let spec = &p.spec;
+    let kinetic = lower(spec, g, &p.kinetic, params);
+    let potential = lower(spec, g, &p.potential, params);
+    let damping: Vec<Option<ExprId>> = p
         .damping
         .iter()
-        .map(|d| {
-            d.as_ref().and_then(|loc| {
-                parse_located(spec, g, loc, Scope::Configuration, &params, &mut errors)
-            })
-        })
+        .map(|d| d.as_ref().map(|e| lower(spec, g, e, params)))
         .collect();
-    // The later passes (the emitter, the printer) recurse over an expression's depth: bound it.
-    // Derived parameters substituted into each other can nest deeper than any one string.
-    let located = [(kinetic, &spec.kinetic), (potential, &spec.potential)]
+    let located: Vec<(ExprId, &Located)> = [(kinetic, &spec.kinetic), (potential, &spec.potential)]
         .into_iter()
         .chain(
             damping
                 .iter()
                 .zip(&spec.damping)
-                .filter_map(|(e, l)| Some((*e, l.as_ref()?))),
-        );
+                .filter_map(|(e, l)| Some(((*e)?, l.as_ref()?))),
+        )
+        .collect();
     for (e, loc) in located {
-        if let Some(e) = e {
-            let depth = g.depth(e);
-            if depth > MAX_DEPTH {
-                errors.push(spec.error_at(
-                    loc,
-                    format!(
-                        "the expression (with its derived parameters substituted) is {depth} \
-                         levels deep, more than the {MAX_DEPTH} this engine supports"
-                    ),
-                ));
-            }
+        let depth = g.depth(e);
+        if depth > MAX_DEPTH {
+            errors.push(spec.error_at(
+                loc,
+                format!(
+                    "the expression (with its derived parameters substituted) is {depth} \
+                     levels deep, more than the {MAX_DEPTH} this engine supports"
+                ),
+            ));
         }
     }
     // A negative damping coefficient creates energy: a sign mistake.
@@ -514,82 +512,107 @@ pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation,
             }
         }
     }
-    if !errors.is_empty() {
-        return Err(SpecErrors(errors));
+    Energies {
+        kinetic,
+        potential,
+        damping,
     }
-    let (kinetic, potential) = (kinetic.expect("checked"), potential.expect("checked"));
+}
 
-    let q: Vec<SymbolId> = spec.coordinates.iter().map(|c| g.symbol_id(c)).collect();
-    let qd: Vec<SymbolId> = (0..n).map(|i| g.symbol_id(&spec.velocity(i))).collect();
-    let inputs: Vec<SymbolId> = spec
-        .inputs
-        .iter()
-        .map(|(name, _)| g.symbol_id(name))
-        .collect();
-    let dists: Vec<SymbolId> = spec
-        .disturbances
-        .iter()
-        .map(|(name, _)| g.symbol_id(name))
-        .collect();
+/// Symbolic derivatives with one memo per variable, shared by every step of a derivation.
+#[derive(Default)]
+struct Differentiator {
+    memo: HashMap<SymbolId, HashMap<ExprId, ExprId>>,
+}
 
-    let mut memo_by_sym: HashMap<SymbolId, HashMap<ExprId, ExprId>> = HashMap::new();
-    let mut d = |g: &mut Graph, e: ExprId, s: SymbolId| {
-        diff_memo(g, e, s, memo_by_sym.entry(s).or_default())
-    };
+impl Differentiator {
+    fn d(&mut self, g: &mut Graph, e: ExprId, s: SymbolId) -> ExprId {
+        diff_memo(g, e, s, self.memo.entry(s).or_default())
+    }
+}
 
+/// The variables of the dynamics: coordinates, velocities, inputs, disturbances.
+struct Variables {
+    q: Vec<SymbolId>,
+    qd: Vec<SymbolId>,
+    inputs: Vec<SymbolId>,
+    dists: Vec<SymbolId>,
+}
+
+fn variables(spec: &Spec, g: &mut Graph) -> Variables {
+    let n = spec.coordinates.len();
+    let names = |v: &[(String, usize)]| v.iter().map(|(name, _)| name.clone()).collect::<Vec<_>>();
+    let ids = |g: &mut Graph, names: &[String]| names.iter().map(|c| g.symbol_id(c)).collect();
+    Variables {
+        q: ids(g, &spec.coordinates),
+        qd: ids(g, &(0..n).map(|i| spec.velocity(i)).collect::<Vec<_>>()),
+        inputs: ids(g, &names(&spec.inputs)),
+        dists: ids(g, &names(&spec.disturbances)),
+    }
+}
+
+/// Euler-Lagrange: the mass matrix `M_ij = d2T/dqd_i dqd_j` and the right-hand side
+/// `B u + B_d d - h` with `h_i = sum_j dp_i/dq_j qd_j - dT/dq_i + dV/dq_i + b_i qd_i`.
+fn euler_lagrange(
+    spec: &Spec,
+    g: &mut Graph,
+    e: &Energies,
+    v: &Variables,
+    d: &mut Differentiator,
+) -> (Vec<Vec<ExprId>>, Vec<ExprId>) {
+    let n = v.q.len();
     // Generalized momenta p_i = dT/dqd_i and mass matrix M_ij = dp_i/dqd_j.
-    let momenta: Vec<ExprId> = qd.iter().map(|&s| d(g, kinetic, s)).collect();
+    let momenta: Vec<ExprId> = v.qd.iter().map(|&s| d.d(g, e.kinetic, s)).collect();
     let mass: Vec<Vec<ExprId>> = (0..n)
-        .map(|i| (0..n).map(|j| d(g, momenta[i], qd[j])).collect())
+        .map(|i| (0..n).map(|j| d.d(g, momenta[i], v.qd[j])).collect())
         .collect();
-    let qd_nodes: Vec<ExprId> = qd.iter().map(|&s| g.sym_id(s)).collect();
-    // h_i = sum_j dp_i/dq_j qd_j - dT/dq_i + dV/dq_i + b_i qd_i
+    let qd_nodes: Vec<ExprId> = v.qd.iter().map(|&s| g.sym_id(s)).collect();
     let mut rhs = Vec::with_capacity(n);
     for i in 0..n {
         let mut terms = Vec::new();
-        for j in 0..n {
-            let dpdq = d(g, momenta[i], q[j]);
-            let t = g.mul(dpdq, qd_nodes[j]);
+        for (&qj, &qdj) in v.q.iter().zip(&qd_nodes) {
+            let dpdq = d.d(g, momenta[i], qj);
+            let t = g.mul(dpdq, qdj);
             terms.push(g.neg(t));
         }
-        terms.push(d(g, kinetic, q[i]));
-        let dv = d(g, potential, q[i]);
+        terms.push(d.d(g, e.kinetic, v.q[i]));
+        let dv = d.d(g, e.potential, v.q[i]);
         terms.push(g.neg(dv));
-        if let Some(b) = damping[i] {
+        if let Some(b) = e.damping[i] {
             let t = g.mul(b, qd_nodes[i]);
             terms.push(g.neg(t));
         }
-        for (k, (_, c)) in spec.inputs.iter().enumerate() {
-            if *c == i {
-                terms.push(g.sym_id(inputs[k]));
-            }
-        }
-        for (k, (_, c)) in spec.disturbances.iter().enumerate() {
-            if *c == i {
-                terms.push(g.sym_id(dists[k]));
+        for (forces, syms) in [(&spec.inputs, &v.inputs), (&spec.disturbances, &v.dists)] {
+            for (k, (_, c)) in forces.iter().enumerate() {
+                if *c == i {
+                    terms.push(g.sym_id(syms[k]));
+                }
             }
         }
         rhs.push(g.sum(&terms));
     }
-    let fac = factor(g, &mass);
-    let qdd = solve(g, &fac, &rhs);
+    (mass, rhs)
+}
 
-    let nx = 2 * n;
-    let state: Vec<SymbolId> = (0..n).flat_map(|i| [q[i], qd[i]]).collect();
-    let mut xdot = Vec::with_capacity(nx);
-    for i in 0..n {
-        xdot.push(qd_nodes[i]);
-        xdot.push(qdd[i]);
-    }
+/// The Jacobians of `xdot` with respect to the state, the inputs and the disturbances, one
+/// column per variable: `d qdd/dz = M^-1 (d rhs/dz - (dM/dz) qdd)`, reusing the factorisation.
+struct Jacobian<'a> {
+    mass: &'a [Vec<ExprId>],
+    rhs: &'a [ExprId],
+    qdd: &'a [ExprId],
+    fac: &'a Solver,
+}
 
-    // Column of d qdd / dz for one variable z.
-    let mut column = |g: &mut Graph, z: SymbolId| -> Vec<ExprId> {
+impl Jacobian<'_> {
+    /// Column of `d qdd / dz` for one variable `z`.
+    fn column(&self, g: &mut Graph, d: &mut Differentiator, z: SymbolId) -> Vec<ExprId> {
+        let n = self.rhs.len();
         let mut w = Vec::with_capacity(n);
         for i in 0..n {
-            let mut terms = vec![d(g, rhs[i], z)];
+            let mut terms = vec![d.d(g, self.rhs[i], z)];
             for j in 0..n {
-                let dm = d(g, mass[i][j], z);
-                let t = g.mul(dm, qdd[j]);
+                let dm = d.d(g, self.mass[i][j], z);
+                let t = g.mul(dm, self.qdd[j]);
                 terms.push(g.neg(t));
             }
             w.push(g.sum(&terms));
@@ -597,57 +620,109 @@ pub fn derive(spec: &Spec, g: &mut Graph, mode: ParamMode) -> Result<Derivation,
         if w.iter().all(|&e| g.as_const(e) == Some(0.0)) {
             return w;
         }
-        solve(g, &fac, &w)
+        solve(g, self.fac, &w)
+    }
+
+    /// The rows of `xdot` (`qd_i`, `qdd_i` interleaved) differentiated by each of `vars`: the
+    /// `qd` rows are 1 at their own velocity (when `vars` is the state) and 0 elsewhere.
+    fn matrix(
+        &self,
+        g: &mut Graph,
+        d: &mut Differentiator,
+        vars: &[SymbolId],
+        qd: &[SymbolId],
+    ) -> Vec<Vec<ExprId>> {
+        let (zero, one) = (g.zero(), g.one());
+        let n = self.rhs.len();
+        let mut m = vec![vec![zero; vars.len()]; 2 * n];
+        for (j, &z) in vars.iter().enumerate() {
+            let col = self.column(g, d, z);
+            for i in 0..n {
+                m[2 * i][j] = if z == qd[i] { one } else { zero };
+                m[2 * i + 1][j] = col[i];
+            }
+        }
+        m
+    }
+}
+
+/// Derives the dynamics of one form of the model into `g` (not yet simplified: that is the
+/// next stage's work); the outputs are left empty for [`derive_outputs`].
+pub fn derive_dynamics(
+    p: &Parsed,
+    g: &mut Graph,
+    mode: ParamMode,
+) -> Result<Derivation, SpecErrors> {
+    let spec = &p.spec;
+    let mut errors: Vec<SpecError> = Vec::new();
+    let params = parameter_nodes(p, g, mode, &mut errors);
+    let e = energies(p, g, mode, &params, &mut errors);
+    if !errors.is_empty() {
+        errors.sort_by_key(|e| (e.line, e.column));
+        errors.dedup();
+        return Err(SpecErrors(errors));
+    }
+    let v = variables(spec, g);
+    let mut d = Differentiator::default();
+    let (mass, rhs) = euler_lagrange(spec, g, &e, &v, &mut d);
+    let fac = factor(g, &mass);
+    let qdd = solve(g, &fac, &rhs);
+
+    let n = v.q.len();
+    let state: Vec<SymbolId> = (0..n).flat_map(|i| [v.q[i], v.qd[i]]).collect();
+    let mut xdot = Vec::with_capacity(2 * n);
+    for (&qd, &a) in v.qd.iter().zip(&qdd) {
+        xdot.push(g.sym_id(qd));
+        xdot.push(a);
+    }
+    let jac = Jacobian {
+        mass: &mass,
+        rhs: &rhs,
+        qdd: &qdd,
+        fac: &fac,
     };
-    let zero = g.zero();
-    let one = g.one();
-    let mut dfdx = vec![vec![zero; nx]; nx];
-    for (j, &z) in state.iter().enumerate() {
-        let col = column(g, z);
-        for i in 0..n {
-            dfdx[2 * i][j] = if z == qd[i] { one } else { zero };
-            dfdx[2 * i + 1][j] = col[i];
-        }
-    }
-    let mut dfdu = vec![vec![zero; inputs.len()]; nx];
-    for (k, &z) in inputs.iter().enumerate() {
-        let col = column(g, z);
-        for i in 0..n {
-            dfdu[2 * i + 1][k] = col[i];
-        }
-    }
-    let mut dfdd = vec![vec![zero; dists.len()]; nx];
-    for (k, &z) in dists.iter().enumerate() {
-        let col = column(g, z);
-        for i in 0..n {
-            dfdd[2 * i + 1][k] = col[i];
-        }
-    }
-    let energy = g.add(kinetic, potential);
-    let mut der = Derivation {
+    let dfdx = jac.matrix(g, &mut d, &state, &v.qd);
+    let dfdu = jac.matrix(g, &mut d, &v.inputs, &v.qd);
+    let dfdd = jac.matrix(g, &mut d, &v.dists, &v.qd);
+    let energy = g.add(e.kinetic, e.potential);
+    Ok(Derivation {
         mode,
         state,
-        inputs,
-        disturbances: dists,
-        params: param_syms,
+        inputs: v.inputs,
+        disturbances: v.dists,
+        params: params.symbols,
         xdot,
         dfdx,
         dfdu,
         dfdd,
         mass,
-        kinetic,
-        potential,
+        kinetic: e.kinetic,
+        potential: e.potential,
         energy,
         outputs: Vec::new(),
         dydx: Vec::new(),
         dydu: Vec::new(),
-    };
-    crate::simplify::simplify_derivation(g, &mut der);
-    Ok(der)
+    })
+}
+
+/// `y`, then `dydx` and `dydu` row-major.
+fn output_slots<'a>(
+    y: &'a mut [ExprId],
+    dydx: &'a mut [Vec<ExprId>],
+    dydu: &'a mut [Vec<ExprId>],
+) -> impl Iterator<Item = &'a mut ExprId> {
+    y.iter_mut()
+        .chain(dydx.iter_mut().chain(dydu.iter_mut()).flatten())
 }
 
 impl Derivation {
-    /// Every output node, in a fixed order (xdot, dfdx, dfdu, dfdd, mass, T, V, E).
+    /// The outputs `y`, then `dydx` and `dydu` row-major, as slots to rewrite.
+    pub fn output_slots_mut(&mut self) -> Vec<&mut ExprId> {
+        output_slots(&mut self.outputs, &mut self.dydx, &mut self.dydu).collect()
+    }
+
+    /// Every output node, in a fixed order (xdot, dfdx, dfdu, dfdd, mass, T, V, E, then the
+    /// [`output_slots_mut`](Self::output_slots_mut)).
     pub fn outputs_mut(&mut self) -> Vec<&mut ExprId> {
         let mut v: Vec<&mut ExprId> = Vec::new();
         v.extend(self.xdot.iter_mut());
@@ -664,10 +739,11 @@ impl Derivation {
         v.push(&mut self.kinetic);
         v.push(&mut self.potential);
         v.push(&mut self.energy);
-        v.extend(self.outputs.iter_mut());
-        for row in self.dydx.iter_mut().chain(self.dydu.iter_mut()) {
-            v.extend(row.iter_mut());
-        }
+        v.extend(output_slots(
+            &mut self.outputs,
+            &mut self.dydx,
+            &mut self.dydu,
+        ));
         v
     }
 
@@ -698,42 +774,19 @@ impl Derivation {
     }
 }
 
-/// The errors of the spec's `[outputs]` expressions alone (unknown symbols, a disturbance in an
-/// output, syntax), found by parsing them into a scratch graph.
-pub fn output_errors(spec: &Spec) -> Vec<SpecError> {
-    let mut g = Graph::new();
-    let mut ignored = Vec::new();
-    let (params, _) = parameter_nodes(spec, &mut g, ParamMode::Symbolic, &mut ignored);
-    let mut errors = Vec::new();
-    for o in &spec.outputs {
-        parse_located(spec, &mut g, &o.expr, Scope::Output, &params, &mut errors);
-    }
-    errors
-}
-
 /// The kind of every coordinate: the spec's where it gives one, else `Angle` when the coordinate
 /// occurs in the energies, the damping or the outputs and [`periodic_in`] all of them, else
-/// `Linear`. The expressions are parsed into a scratch graph (parameters as symbols, so a
+/// `Linear`. The expressions are built into a scratch graph (parameters as symbols, so a
 /// parameter in a trigonometric argument, `sin(k*phi)`, does not count as an integer).
-fn coordinate_kinds(spec: &Spec) -> Vec<CoordinateKind> {
+pub fn coordinate_kinds(p: &Parsed) -> Vec<CoordinateKind> {
+    let spec = &p.spec;
     let mut g = Graph::new();
-    let mut ignored = Vec::new();
-    let (params, _) = parameter_nodes(spec, &mut g, ParamMode::Symbolic, &mut ignored);
-    let mut located = vec![
-        (&spec.kinetic, Scope::State),
-        (&spec.potential, Scope::Configuration),
-    ];
-    located.extend(
-        spec.damping
-            .iter()
-            .flatten()
-            .map(|l| (l, Scope::Configuration)),
-    );
-    located.extend(spec.outputs.iter().map(|o| (&o.expr, Scope::Output)));
-    let roots: Vec<ExprId> = located
+    let params = parameter_nodes(p, &mut g, ParamMode::Symbolic, &mut Vec::new());
+    let exprs = [&p.kinetic, &p.potential]
         .into_iter()
-        .filter_map(|(loc, scope)| parse_located(spec, &mut g, loc, scope, &params, &mut ignored))
-        .collect();
+        .chain(p.damping.iter().flatten())
+        .chain(&p.outputs);
+    let roots: Vec<ExprId> = exprs.map(|e| lower(spec, &mut g, e, &params)).collect();
     spec.coordinates
         .iter()
         .zip(&spec.kinds)
@@ -777,45 +830,25 @@ pub fn periodic_in(g: &mut Graph, e: ExprId, s: SymbolId) -> bool {
 }
 
 /// Derives the outputs `y(x, u)` of one form of the model and their exact Jacobians `dy/dx`,
-/// `dy/du` (symbolic derivatives, simplified like the dynamics): the energy first, then the
+/// `dy/du` (not yet simplified: that is the next stage's work): the energy first, then the
 /// spec's `[outputs]`.
-pub fn derive_outputs(spec: &Spec, g: &mut Graph, der: &mut Derivation) -> Result<(), SpecErrors> {
-    let mut errors = Vec::new();
-    let (params, _) = parameter_nodes(spec, g, der.mode, &mut errors);
+pub fn derive_outputs(p: &Parsed, g: &mut Graph, der: &mut Derivation) {
+    // The parameters' nodes exist already (the dynamics built them): this finds them again.
+    let params = parameter_nodes(p, g, der.mode, &mut Vec::new());
     let mut y = vec![der.energy];
-    for o in &spec.outputs {
-        if let Some(e) = parse_located(spec, g, &o.expr, Scope::Output, &params, &mut errors) {
-            y.push(e);
-        }
+    for e in &p.outputs {
+        y.push(lower(&p.spec, g, e, &params));
     }
-    if !errors.is_empty() {
-        return Err(SpecErrors(errors));
-    }
-    let mut memo_by_sym: HashMap<SymbolId, HashMap<ExprId, ExprId>> = HashMap::new();
-    let mut d = |g: &mut Graph, e: ExprId, s: SymbolId| {
-        diff_memo(g, e, s, memo_by_sym.entry(s).or_default())
-    };
+    let mut d = Differentiator::default();
     let dydx: Vec<Vec<ExprId>> = y
         .iter()
-        .map(|&yk| der.state.iter().map(|&s| d(g, yk, s)).collect())
+        .map(|&yk| der.state.iter().map(|&s| d.d(g, yk, s)).collect())
         .collect();
     let dydu: Vec<Vec<ExprId>> = y
         .iter()
-        .map(|&yk| der.inputs.iter().map(|&s| d(g, yk, s)).collect())
+        .map(|&yk| der.inputs.iter().map(|&s| d.d(g, yk, s)).collect())
         .collect();
-    let (nx, nu) = (der.state.len(), der.inputs.len());
-    let mut roots = y.clone();
-    roots.extend(dydx.iter().flatten());
-    roots.extend(dydu.iter().flatten());
-    let (new, _) = crate::simplify::simplify_all(g, &roots, &crate::simplify::Limits::default());
-    let new = crate::simplify::factor_sums(g, &new);
-    let ny = y.len();
-    der.outputs = new[..ny].to_vec();
-    der.dydx = (0..ny)
-        .map(|k| new[ny + k * nx..ny + (k + 1) * nx].to_vec())
-        .collect();
-    der.dydu = (0..ny)
-        .map(|k| new[ny + ny * nx + k * nu..ny + ny * nx + (k + 1) * nu].to_vec())
-        .collect();
-    Ok(())
+    der.outputs = y;
+    der.dydx = dydx;
+    der.dydu = dydu;
 }

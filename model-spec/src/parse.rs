@@ -1,5 +1,7 @@
-//! Parsing of expression strings (the energies, damping and derived parameters of a spec) into
-//! the graph, and printing of graph nodes back to strings that parse to the same node.
+//! The parse stage: a spec's expression strings (derived parameters, energies, damping,
+//! outputs) become syntax trees with their names resolved ([`parse_spec`]), once, with every
+//! error placed in the file; the derivation builds the trees into the graph ([`Tree::lower`]).
+//! Also: printing of graph nodes back to strings that parse to the same node.
 //!
 //! Grammar (usual precedence; `^` and `**` are right-associative and bind tighter than unary
 //! minus, so `-x^2 = -(x^2)`):
@@ -15,6 +17,8 @@
 //! Functions: `sin cos tan exp ln (log) sqrt`; constant `pi`.
 
 use crate::graph::{ExprId, Func, Graph, Node};
+use crate::spec::{Located, Spec, SpecError, SpecErrors};
+use std::collections::HashMap;
 use std::fmt::Write;
 
 /// A parse error at a byte offset of the expression string.
@@ -26,33 +30,98 @@ pub struct ParseError {
     pub message: String,
 }
 
-/// Turns an identifier at a byte offset into a node, or refuses it.
-pub type Resolver<'a> = dyn FnMut(&mut Graph, &str, usize) -> Result<ExprId, ParseError> + 'a;
+/// Turns an identifier at a byte offset into a name of type `N`, or refuses it.
+pub type Resolver<'a, N> = dyn FnMut(&str, usize) -> Result<N, ParseError> + 'a;
 
 /// How deeply parentheses, function calls, unary signs and powers may nest in one expression.
 /// The parser is recursive; the limit keeps it (and the later passes over the expression) far
 /// from the end of the stack. Hand-written energies nest a few levels deep.
 pub const MAX_NESTING: usize = 200;
 
-struct Parser<'s, 'r, 'a> {
+/// A binary operator of a [`Tree::Chain`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Op {
+    /// `+`
+    Add,
+    /// `-`
+    Sub,
+    /// `*`
+    Mul,
+    /// `/`
+    Div,
+}
+
+/// A parsed expression with its names resolved to `N`. [`Tree::lower`] builds it into graph
+/// nodes with exactly the constructor calls, in the same order, that parsing straight into the
+/// graph would make, so one tree can be built several times (with parameters as constants or
+/// as symbols) and always gives the nodes of the text.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Tree<N> {
+    /// A finite number (or `pi`).
+    Number(f64),
+    /// A resolved name.
+    Name(N),
+    /// `-a`.
+    Neg(Box<Tree<N>>),
+    /// `a op b op c ...`, folded from the left (a sum or a product, kept flat so that long sums
+    /// do not nest).
+    Chain(Box<Tree<N>>, Vec<(Op, Tree<N>)>),
+    /// `a ^ b`.
+    Pow(Box<Tree<N>>, Box<Tree<N>>),
+    /// `f(a)`.
+    Call(Func, Box<Tree<N>>),
+}
+
+impl<N> Tree<N> {
+    /// Builds the tree into `g`, each name through `leaf`.
+    pub fn lower(&self, g: &mut Graph, leaf: &mut dyn FnMut(&mut Graph, &N) -> ExprId) -> ExprId {
+        match self {
+            Tree::Number(v) => g.constant(*v),
+            Tree::Name(n) => leaf(g, n),
+            Tree::Neg(a) => {
+                let a = a.lower(g, leaf);
+                g.neg(a)
+            }
+            Tree::Chain(first, rest) => {
+                let mut acc = first.lower(g, leaf);
+                for (op, t) in rest {
+                    let t = t.lower(g, leaf);
+                    acc = match op {
+                        Op::Add => g.add(acc, t),
+                        Op::Sub => g.sub(acc, t),
+                        Op::Mul => g.mul(acc, t),
+                        Op::Div => g.div(acc, t),
+                    };
+                }
+                acc
+            }
+            Tree::Pow(b, e) => {
+                let b = b.lower(g, leaf);
+                let e = e.lower(g, leaf);
+                g.pow(b, e)
+            }
+            Tree::Call(f, a) => {
+                let a = a.lower(g, leaf);
+                g.func(*f, a)
+            }
+        }
+    }
+}
+
+struct Parser<'s, 'r, 'a, N> {
     src: &'s str,
     pos: usize,
     depth: usize,
-    g: &'s mut Graph,
-    resolve: &'r mut Resolver<'a>,
+    resolve: &'r mut Resolver<'a, N>,
 }
 
-/// Parses `src`, resolving each identifier through `resolve`.
-pub fn parse_expr_with(
-    g: &mut Graph,
-    src: &str,
-    resolve: &mut Resolver<'_>,
-) -> Result<ExprId, ParseError> {
+/// Parses `src` into a tree, resolving each identifier through `resolve` (in text order; the
+/// first error ends the parse).
+pub fn parse_tree<N>(src: &str, resolve: &mut Resolver<'_, N>) -> Result<Tree<N>, ParseError> {
     let mut p = Parser {
         src,
         pos: 0,
         depth: 0,
-        g,
         resolve,
     };
     p.skip_ws();
@@ -70,12 +139,22 @@ pub fn parse_expr_with(
     Ok(e)
 }
 
-/// Parses `src`, taking every identifier as a symbol of that name.
+/// Parses `src` into `g`, taking every identifier as a symbol of that name.
 pub fn parse_expr(g: &mut Graph, src: &str) -> Result<ExprId, ParseError> {
-    parse_expr_with(g, src, &mut |g, name, _| Ok(g.sym(name)))
+    let tree = parse_tree(src, &mut |name, _| Ok(name.to_string()))?;
+    Ok(tree.lower(g, &mut |g, name: &String| g.sym(name)))
 }
 
-impl Parser<'_, '_, '_> {
+/// `first (op next)*` as one node (`first` alone when there is no operator).
+fn chain<N>(first: Tree<N>, rest: Vec<(Op, Tree<N>)>) -> Tree<N> {
+    if rest.is_empty() {
+        first
+    } else {
+        Tree::Chain(Box::new(first), rest)
+    }
+}
+
+impl<N> Parser<'_, '_, '_, N> {
     fn err(&self, message: &str) -> ParseError {
         ParseError {
             offset: self.pos,
@@ -107,41 +186,41 @@ impl Parser<'_, '_, '_> {
         }
     }
 
-    fn expr(&mut self) -> Result<ExprId, ParseError> {
-        let mut acc = self.term()?;
+    fn expr(&mut self) -> Result<Tree<N>, ParseError> {
+        let first = self.term()?;
+        let mut rest = Vec::new();
         loop {
-            if self.eat("+") {
-                let t = self.term()?;
-                acc = self.g.add(acc, t);
+            let op = if self.eat("+") {
+                Op::Add
             } else if self.eat("-") {
-                let t = self.term()?;
-                acc = self.g.sub(acc, t);
+                Op::Sub
             } else {
-                return Ok(acc);
-            }
+                return Ok(chain(first, rest));
+            };
+            rest.push((op, self.term()?));
         }
     }
 
-    fn term(&mut self) -> Result<ExprId, ParseError> {
-        let mut acc = self.unary()?;
+    fn term(&mut self) -> Result<Tree<N>, ParseError> {
+        let first = self.unary()?;
+        let mut rest = Vec::new();
         loop {
             self.skip_ws();
             if self.src[self.pos..].starts_with("**") {
-                return Ok(acc);
+                return Ok(chain(first, rest));
             }
-            if self.eat("*") {
-                let t = self.unary()?;
-                acc = self.g.mul(acc, t);
+            let op = if self.eat("*") {
+                Op::Mul
             } else if self.eat("/") {
-                let t = self.unary()?;
-                acc = self.g.div(acc, t);
+                Op::Div
             } else {
-                return Ok(acc);
-            }
+                return Ok(chain(first, rest));
+            };
+            rest.push((op, self.unary()?));
         }
     }
 
-    fn unary(&mut self) -> Result<ExprId, ParseError> {
+    fn unary(&mut self) -> Result<Tree<N>, ParseError> {
         // Every level of nesting (a parenthesis, a function's argument, a sign, an exponent)
         // passes here.
         self.depth += 1;
@@ -157,10 +236,9 @@ impl Parser<'_, '_, '_> {
         r
     }
 
-    fn unary_inner(&mut self) -> Result<ExprId, ParseError> {
+    fn unary_inner(&mut self) -> Result<Tree<N>, ParseError> {
         if self.eat("-") {
-            let a = self.unary()?;
-            Ok(self.g.neg(a))
+            Ok(Tree::Neg(Box::new(self.unary()?)))
         } else if self.eat("+") {
             self.unary()
         } else {
@@ -168,17 +246,17 @@ impl Parser<'_, '_, '_> {
         }
     }
 
-    fn power(&mut self) -> Result<ExprId, ParseError> {
+    fn power(&mut self) -> Result<Tree<N>, ParseError> {
         let base = self.atom()?;
         if self.eat("^") || self.eat("**") {
             let e = self.unary()?;
-            Ok(self.g.pow(base, e))
+            Ok(Tree::Pow(Box::new(base), Box::new(e)))
         } else {
             Ok(base)
         }
     }
 
-    fn atom(&mut self) -> Result<ExprId, ParseError> {
+    fn atom(&mut self) -> Result<Tree<N>, ParseError> {
         self.skip_ws();
         let start = self.pos;
         let Some(c) = self.peek_char() else {
@@ -211,17 +289,17 @@ impl Parser<'_, '_, '_> {
                 if !self.eat(")") {
                     return Err(self.err(&format!("expected `)` closing `{name}(`")));
                 }
-                return Ok(self.g.func(f, a));
+                return Ok(Tree::Call(f, Box::new(a)));
             }
             if name == "pi" {
-                return Ok(self.g.constant(std::f64::consts::PI));
+                return Ok(Tree::Number(std::f64::consts::PI));
             }
-            return (self.resolve)(self.g, name, start);
+            return (self.resolve)(name, start).map(Tree::Name);
         }
         Err(self.err(&format!("unexpected `{c}`")))
     }
 
-    fn number(&mut self, start: usize) -> Result<ExprId, ParseError> {
+    fn number(&mut self, start: usize) -> Result<Tree<N>, ParseError> {
         let bytes = self.src.as_bytes();
         let mut end = start;
         while end < bytes.len() && (bytes[end].is_ascii_digit() || bytes[end] == b'.') {
@@ -243,12 +321,172 @@ impl Parser<'_, '_, '_> {
         match text.parse::<f64>() {
             Ok(v) if v.is_finite() => {
                 self.pos = end;
-                Ok(self.g.constant(v))
+                Ok(Tree::Number(v))
             }
             _ => Err(ParseError {
                 offset: start,
                 message: format!("`{text}` is not a finite number"),
             }),
+        }
+    }
+}
+
+/// What a name in one of a spec's expressions refers to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Symbol {
+    /// `spec.parameters[i]` (a parameter given by value).
+    Parameter(usize),
+    /// `spec.derived[i]` (a parameter given by an expression).
+    Derived(usize),
+    /// `spec.coordinates[i]`.
+    Coordinate(usize),
+    /// The velocity of `spec.coordinates[i]`.
+    Velocity(usize),
+    /// `spec.inputs[i]`.
+    Input(usize),
+}
+
+/// One of a spec's expressions, parsed, its names resolved.
+pub type Expr = Tree<Symbol>;
+
+/// Which symbols an expression may use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Scope {
+    /// Parameters only (derived parameters may use the ones declared before them).
+    Parameters,
+    /// Parameters and coordinates (potential energy, damping).
+    Configuration,
+    /// Parameters, coordinates and velocities (kinetic energy).
+    State,
+    /// Parameters, coordinates, velocities and inputs (outputs `y(q, q_dot, u)`).
+    Output,
+}
+
+/// A spec with every expression parsed, once: what the derivation reads.
+#[derive(Clone, Debug)]
+pub struct Parsed {
+    /// The checked spec.
+    pub spec: Spec,
+    /// The derived parameters' expressions, in `spec.derived` order.
+    pub derived: Vec<Expr>,
+    /// `T(q, q_dot)`.
+    pub kinetic: Expr,
+    /// `V(q)`.
+    pub potential: Expr,
+    /// Per coordinate, its damping coefficient `b(q)` (`None`: undamped).
+    pub damping: Vec<Option<Expr>>,
+    /// The `[outputs]`, in `spec.outputs` order.
+    pub outputs: Vec<Expr>,
+}
+
+/// Parses every expression of `spec` (the derived parameters in order, the energies, the
+/// damping, the outputs) and resolves its names. `errors` are the spec's declaration errors;
+/// they are reported with the expressions' errors (unknown symbols, symbols out of scope,
+/// syntax), all sorted by position.
+pub fn parse_spec(spec: Spec, mut errors: Vec<SpecError>) -> Result<Parsed, SpecErrors> {
+    let mut defined: HashMap<String, Symbol> = spec
+        .parameters
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (p.name.clone(), Symbol::Parameter(i)))
+        .collect();
+    let mut derived = Vec::new();
+    for (i, dp) in spec.derived.iter().enumerate() {
+        // A derived parameter may use the ones before it, and only those that parsed.
+        if let Some(e) = parse_located(&spec, &dp.expr, Scope::Parameters, &defined, &mut errors) {
+            defined.insert(dp.name.clone(), Symbol::Derived(i));
+            derived.push(e);
+        }
+    }
+    let mut parse = |loc: &Located, scope| parse_located(&spec, loc, scope, &defined, &mut errors);
+    let kinetic = parse(&spec.kinetic, Scope::State);
+    let potential = parse(&spec.potential, Scope::Configuration);
+    let damping: Vec<Option<Expr>> = spec
+        .damping
+        .iter()
+        .map(|d| d.as_ref().and_then(|loc| parse(loc, Scope::Configuration)))
+        .collect();
+    let outputs: Vec<Expr> = spec
+        .outputs
+        .iter()
+        .filter_map(|o| parse(&o.expr, Scope::Output))
+        .collect();
+    errors.sort_by_key(|e| (e.line, e.column));
+    errors.dedup();
+    match (kinetic, potential) {
+        (Some(kinetic), Some(potential)) if errors.is_empty() => Ok(Parsed {
+            spec,
+            derived,
+            kinetic,
+            potential,
+            damping,
+            outputs,
+        }),
+        _ => Err(SpecErrors(errors)),
+    }
+}
+
+/// Parses one expression of the spec, resolving its names in `scope` (`defined`: the
+/// parameters usable here); an error is pushed to `errors` at its place in the file.
+fn parse_located(
+    spec: &Spec,
+    loc: &Located,
+    scope: Scope,
+    defined: &HashMap<String, Symbol>,
+    errors: &mut Vec<SpecError>,
+) -> Option<Expr> {
+    let mut resolve = |name: &str, at: usize| -> Result<Symbol, ParseError> {
+        if let Some(&s) = defined.get(name) {
+            return Ok(s);
+        }
+        let coordinate = spec.coordinates.iter().position(|c| c == name);
+        let velocity = (0..spec.coordinates.len()).find(|&i| spec.velocity(i) == name);
+        let input = spec.inputs.iter().position(|(n, _)| n == name);
+        let state = coordinate
+            .map(Symbol::Coordinate)
+            .or(velocity.map(Symbol::Velocity));
+        let allowed = match scope {
+            Scope::Parameters => None,
+            Scope::Configuration => coordinate.map(Symbol::Coordinate),
+            Scope::State => state,
+            Scope::Output => state.or(input.map(Symbol::Input)),
+        };
+        if let Some(s) = allowed {
+            return Ok(s);
+        }
+        let message = if coordinate.is_some() || velocity.is_some() {
+            let what = if coordinate.is_some() {
+                "coordinate"
+            } else {
+                "velocity"
+            };
+            let place = match scope {
+                Scope::Parameters => "a parameter's definition",
+                Scope::Configuration => "an expression of the configuration only",
+                Scope::State | Scope::Output => {
+                    unreachable!("every state symbol is allowed in State and Output scope")
+                }
+            };
+            format!("the {what} `{name}` cannot appear in {place}")
+        } else if spec.parameters.iter().any(|p| p.name == name)
+            || spec.derived.iter().any(|p| p.name == name)
+        {
+            format!("parameter `{name}` is used before it is defined")
+        } else if spec.disturbances.iter().any(|(n, _)| n == name) && scope == Scope::Output {
+            format!("the disturbance `{name}` cannot appear in an output (it is not measured)")
+        } else {
+            format!("unknown symbol `{name}`")
+        };
+        Err(ParseError {
+            offset: at,
+            message,
+        })
+    };
+    match parse_tree(&loc.text, &mut resolve) {
+        Ok(e) => Some(e),
+        Err(pe) => {
+            errors.push(spec.error_at_offset(loc.file_offset(pe.offset), &loc.field, pe.message));
+            None
         }
     }
 }

@@ -233,13 +233,24 @@ pub fn factor_sums(g: &mut Graph, roots: &[ExprId]) -> Vec<ExprId> {
         .collect()
 }
 
-/// Simplifies every output of a derivation in place.
+/// Simplifies every output of a derivation in place (the dynamics, the mass matrix, the
+/// energies, and the outputs if there are any yet).
 pub fn simplify_derivation(g: &mut Graph, der: &mut Derivation) -> StopReason {
-    let mut outs = der.outputs_mut();
-    let roots: Vec<ExprId> = outs.iter().map(|r| **r).collect();
+    simplify_slots(g, der.outputs_mut())
+}
+
+/// Simplifies the outputs `y` and their Jacobians of a derivation in place (what
+/// `lagrange::derive_outputs` added after the dynamics were simplified).
+pub fn simplify_outputs(g: &mut Graph, der: &mut Derivation) -> StopReason {
+    simplify_slots(g, der.output_slots_mut())
+}
+
+/// [`simplify_all`], then [`factor_sums`], on the nodes in `slots`, written back.
+fn simplify_slots(g: &mut Graph, mut slots: Vec<&mut ExprId>) -> StopReason {
+    let roots: Vec<ExprId> = slots.iter().map(|r| **r).collect();
     let (new, stop) = simplify_all(g, &roots, &Limits::default());
     let new = factor_sums(g, &new);
-    for (slot, v) in outs.iter_mut().zip(new) {
+    for (slot, v) in slots.iter_mut().zip(new) {
         **slot = v;
     }
     stop

@@ -39,7 +39,7 @@
 //! Each coordinate is an `angle` (the model is `2*pi`-periodic in it: a controller may wrap it
 //! and track its branch) or `linear` (a length, or an angle that must not be wrapped). An entry of
 //! `coordinates` is a name, or a table `{ name = "s", kind = "linear" }`. A plain name gets its
-//! kind by a rule (resolved when the model is derived, [`crate::lagrange::Model::kinds`]): `angle`
+//! kind by a rule, applied by the derivation (which reads the parsed expressions): `angle`
 //! if the coordinate occurs in the energies, the damping or the outputs, and every occurrence is
 //! inside `sin`, `cos` or `tan` of an argument whose derivative with respect to it is an integer
 //! constant (`cos(phi)`, `sin(2*phi - theta)`: adding `2*pi` changes nothing); otherwise `linear`
@@ -47,11 +47,12 @@
 //! tell, and not wrapping is the safe side). Give the kind explicitly when the rule's answer is
 //! not the one meant.
 //!
-//! Every error names the file, the line and column, and the field, and all errors of a file
-//! are reported together.
+//! Every error names the file, the line and column, and the field. The declarations' errors
+//! (this module) and the expressions' (the parse stage) are reported together; the few that
+//! only the derivation can find (a mass matrix that is not positive definite, a derived mass
+//! that is not positive, an expression too deep once derived parameters are substituted) come
+//! once those are fixed.
 
-use crate::graph::{ExprId, Graph};
-use crate::parse::{parse_expr_with, ParseError};
 use serde::Deserialize;
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
@@ -468,11 +469,11 @@ impl Spec {
             .collect()
     }
 
-    /// Reads and checks a spec file.
-    pub fn from_file(path: &std::path::Path) -> Result<Spec, SpecErrors> {
+    /// Reads a spec file and checks its declarations: see [`Spec::read`].
+    pub fn read_file(path: &std::path::Path) -> Result<(Spec, Vec<SpecError>), SpecErrors> {
         let file = path.display().to_string();
         match std::fs::read_to_string(path) {
-            Ok(text) => Spec::parse(&file, &text),
+            Ok(text) => Spec::read(&file, &text),
             Err(e) => Err(SpecErrors(vec![SpecError {
                 file,
                 line: 0,
@@ -483,8 +484,13 @@ impl Spec {
         }
     }
 
-    /// Parses and checks a spec's text; `file` names it in messages.
-    pub fn parse(file: &str, text: &str) -> Result<Spec, SpecErrors> {
+    /// Reads a spec's text (`file` names it in messages) and checks its declarations (names,
+    /// values, sections). The error is a text that is not a spec at all (TOML syntax, a
+    /// missing section, a value of the wrong type); otherwise the spec as far as it could be
+    /// read comes with the declaration errors found in it, so that the next stage
+    /// (`parse::parse_spec`) can report its expressions' errors together with them.
+    /// The expression strings are not looked at here.
+    pub fn read(file: &str, text: &str) -> Result<(Spec, Vec<SpecError>), SpecErrors> {
         let source = Source {
             file: file.to_string(),
             text: text.to_string(),
@@ -497,7 +503,7 @@ impl Spec {
                 return Err(SpecErrors(vec![source.error(offset, &field, message)]));
             }
         };
-        check(source, raw)
+        Ok(check(source, raw))
     }
 }
 
@@ -757,7 +763,8 @@ fn sorted_by_position<K: Ord, V>(
     v
 }
 
-fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
+/// Checks the declarations: the spec as far as it could be read, and what is wrong with it.
+fn check(source: Source, raw: RawSpec) -> (Spec, Vec<SpecError>) {
     let mut cx = Ctxt {
         source,
         errors: Vec::new(),
@@ -997,99 +1004,7 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         disturbances,
         outputs,
     };
-    if cx.errors.is_empty() {
-        return Ok(spec);
-    }
-    // Report the expressions' errors (unknown symbols, syntax) together with the declarations'.
-    let mut errors = cx.errors;
-    if let Err(more) = crate::lagrange::derive(
-        &spec,
-        &mut Graph::new(),
-        crate::lagrange::ParamMode::Symbolic,
-    ) {
-        errors.extend(more.0);
-    }
-    errors.extend(crate::lagrange::output_errors(&spec));
-    errors.sort_by_key(|e| (e.line, e.column));
-    errors.dedup();
-    Err(SpecErrors(errors))
-}
-
-/// Which symbols an expression may use.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum Scope {
-    /// Parameters only (derived parameters may use the ones declared before them).
-    Parameters,
-    /// Parameters and coordinates (potential energy, damping).
-    Configuration,
-    /// Parameters, coordinates and velocities (kinetic energy).
-    State,
-    /// Parameters, coordinates, velocities and inputs (outputs `y(q, q_dot, u)`).
-    Output,
-}
-
-/// Parses a located expression of the spec into `g`, resolving names in `scope`; each
-/// parameter name resolves to `params[name]` (a symbol, a constant, or an expansion).
-pub(crate) fn parse_located(
-    spec: &Spec,
-    g: &mut Graph,
-    loc: &Located,
-    scope: Scope,
-    params: &HashMap<String, ExprId>,
-    errors: &mut Vec<SpecError>,
-) -> Option<ExprId> {
-    let coords: Vec<String> = spec.coordinates.clone();
-    let vels: Vec<String> = (0..coords.len()).map(|i| spec.velocity(i)).collect();
-    let mut resolve = |g: &mut Graph, name: &str, at: usize| -> Result<ExprId, ParseError> {
-        if let Some(&e) = params.get(name) {
-            return Ok(e);
-        }
-        let is_coord = coords.iter().any(|c| c == name);
-        let is_vel = vels.iter().any(|c| c == name);
-        let is_input = spec.inputs.iter().any(|(n, _)| n == name);
-        let allowed = match scope {
-            Scope::Parameters => false,
-            Scope::Configuration => is_coord,
-            Scope::State => is_coord || is_vel,
-            Scope::Output => is_coord || is_vel || is_input,
-        };
-        if allowed {
-            return Ok(g.sym(name));
-        }
-        let message = if is_coord || is_vel {
-            let what = if is_coord { "coordinate" } else { "velocity" };
-            let place = match scope {
-                Scope::Parameters => "a parameter's definition",
-                Scope::Configuration => "an expression of the configuration only",
-                Scope::State | Scope::Output => {
-                    unreachable!("every state symbol is allowed in State and Output scope")
-                }
-            };
-            format!("the {what} `{name}` cannot appear in {place}")
-        } else if spec.parameters.iter().any(|p| p.name == name)
-            || spec.derived.iter().any(|p| p.name == name)
-        {
-            format!("parameter `{name}` is used before it is defined")
-        } else if spec.disturbances.iter().any(|(n, _)| n == name) && scope == Scope::Output {
-            format!("the disturbance `{name}` cannot appear in an output (it is not measured)")
-        } else {
-            format!("unknown symbol `{name}`")
-        };
-        Err(ParseError {
-            offset: at,
-            message,
-        })
-    };
-    match parse_expr_with(g, &loc.text, &mut resolve) {
-        Ok(e) => Some(e),
-        Err(pe) => {
-            errors.push(
-                spec.source
-                    .error(loc.file_offset(pe.offset), &loc.field, pe.message),
-            );
-            None
-        }
-    }
+    (spec, cx.errors)
 }
 
 impl Spec {

@@ -102,12 +102,19 @@ fn the_shipped_specs_give_their_kinds_and_the_rule_agrees_where_it_can_tell() {
     }
 }
 
-/// Line and column (1-based) of the first occurrence of `needle` in `text`.
+/// Line and column (1-based) of the first occurrence of `needle` in `text` (ASCII).
 fn position_of(text: &str, needle: &str) -> (usize, usize) {
-    let at = text.find(needle).expect("needle in text");
-    let line = text[..at].matches('\n').count() + 1;
-    let col = at - text[..at].rfind('\n').map_or(0, |i| i + 1) + 1;
-    (line, col)
+    text.lines()
+        .enumerate()
+        .find_map(|(i, l)| Some((i + 1, l.find(needle)? + 1)))
+        .expect("needle in text")
+}
+
+/// The errors of a spec that must be refused, `count` of them.
+fn errors_of(text: &str, count: usize) -> Vec<model_spec::SpecError> {
+    let errors = compile_str("k.toml", text).unwrap_err().0;
+    assert_eq!(errors.len(), count, "{errors:?}");
+    errors
 }
 
 #[test]
@@ -119,9 +126,7 @@ fn a_bad_coordinate_entry_is_an_error_at_its_place() {
         "cos(b)",
         "",
     );
-    let errors = compile_str("k.toml", &text).unwrap_err().0;
-    assert_eq!(errors.len(), 1, "{errors:?}");
-    let e = &errors[0];
+    let e = &errors_of(&text, 1)[0];
     assert_eq!((e.line, e.column), position_of(&text, "\"rotary\""), "{e}");
     assert_eq!(e.field, "coordinates.b.kind");
     assert!(
@@ -139,8 +144,7 @@ fn a_bad_coordinate_entry_is_an_error_at_its_place() {
         "cos(c)",
         "",
     );
-    let errors = compile_str("k.toml", &text).unwrap_err().0;
-    assert_eq!(errors.len(), 2, "{errors:?}");
+    let errors = errors_of(&text, 2);
     assert!(errors[0].message.contains("`Angle`"), "{:?}", errors[0]);
     assert!(
         errors[1].message.contains("unknown symbol `c`"),
@@ -150,12 +154,12 @@ fn a_bad_coordinate_entry_is_an_error_at_its_place() {
 
     // A table without a name, and a table with an unknown key.
     let text = spec("[{ kind = \"angle\" }]", "m", "0", "");
-    let e = &compile_str("k.toml", &text).unwrap_err().0[0];
+    let e = &errors_of(&text, 1)[0];
     assert_eq!((e.line, e.column), position_of(&text, "{ kind"), "{e}");
     assert_eq!(e.field, "coordinates");
     assert!(e.message.contains("missing `name`"), "{e}");
     let text = spec("[{ name = \"r\", knd = \"angle\" }]", "m*r_dot^2", "0", "");
-    let e = &compile_str("k.toml", &text).unwrap_err().0[0];
+    let e = &errors_of(&text, 1)[0];
     assert_eq!(e.line, 2, "{e}");
     assert!(e.message.contains("unknown field `knd`"), "{e}");
     assert_eq!(e.field, "coordinates.knd");
