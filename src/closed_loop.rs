@@ -178,7 +178,7 @@ pub fn metrics_context(scenario: &Scenario) -> MetricsContext {
                 .controller
                 .state_bounds
                 .iter()
-                .map(|b| (b.index, b.max))
+                .map(|b| (b.index, b.limit))
                 .collect(),
         },
         disturbance_start: scenario.disturbance.pulse.map(|p| p.start),

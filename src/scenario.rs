@@ -175,8 +175,13 @@ pub struct StateBoundConfig {
     pub name: String,
     /// Its index in the model's state vector.
     pub index: usize,
-    /// The bound, > 0.
+    /// The bound the controller plans with, > 0.
     pub max: f64,
+    /// The physical limit the plant is checked against at its integration steps (the
+    /// summary's violations), >= `max` (default `max`): a plan that keeps the bound at the
+    /// samples can pass it between them, so a controller bound inside the physical one leaves
+    /// a margin.
+    pub limit: f64,
     /// Hard or soft.
     pub kind: BoundKind,
 }
@@ -533,6 +538,7 @@ impl Scenario {
                 name: "theta1_dot".into(),
                 index,
                 max,
+                limit: max,
                 kind: theta1_dot_bound,
             });
         }
@@ -571,6 +577,15 @@ impl Scenario {
                 b.check(max > 0.0 && max.is_finite(), "max", &max_span, || {
                     format!("must be finite and > 0, found {max}")
                 })?;
+                let limit = match b.f64("limit")? {
+                    None => max,
+                    Some((l, span)) => {
+                        b.check(l >= max && l.is_finite(), "limit", &span, || {
+                            format!("must be finite and >= max = {max}, found {l}")
+                        })?;
+                        l
+                    }
+                };
                 let penalty = b.positive("penalty")?;
                 let kind = match b.string("kind")? {
                     None => BoundKind::Hard,
@@ -581,6 +596,7 @@ impl Scenario {
                     name,
                     index,
                     max,
+                    limit,
                     kind,
                 });
             }

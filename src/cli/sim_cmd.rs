@@ -109,8 +109,11 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
             log: &r.log,
             metrics: &m,
         };
-        // The page of the output folder, with this run added, written with the run's files.
-        crate::replay::update_index(out, staging.dir(), &replay).map_err(|e| e.to_string())?;
+        // The page of the output folder, with this run added, written with the run's files
+        // (the page draws the Furuta rig: other mechanisms are left out of it).
+        if r.scenario.controller.model.starts_with("furuta") {
+            crate::replay::update_index(out, staging.dir(), &replay).map_err(|e| e.to_string())?;
+        }
         staging.commit()?;
         Ok(m)
     });
@@ -207,13 +210,24 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
     loaded.iter().for_each(warn_about);
     let started = Instant::now();
     let staging = Staging::begin(out)?;
-    let total = loaded.len() * 2;
+    let total: usize = loaded
+        .iter()
+        .map(|s| 1 + usize::from(s.controller.model.starts_with("furuta")))
+        .sum();
     let mut runs: Vec<Run> = Vec::new();
     // A run that fails is reported and the others go on: their results are kept.
     let mut failed: Vec<(String, String)> = Vec::new();
     for (i, s) in loaded
         .iter()
-        .flat_map(|s| [s.clone(), s.with_seed_settings()])
+        .flat_map(|s| {
+            // The seed's exact settings are the Furuta pendulum's: compared only there.
+            let seed = s
+                .controller
+                .model
+                .starts_with("furuta")
+                .then(|| s.with_seed_settings());
+            std::iter::once(s.clone()).chain(seed)
+        })
         .enumerate()
     {
         eprintln!("[{}/{total}] {}", i + 1, s.name);
@@ -265,9 +279,12 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
         }
     }
     write_summary_with(out, &rows, &extra).map_err(|e| e.to_string())?;
+    // The replay page draws the Furuta rig: the other mechanisms' runs are in the CSVs and
+    // figures.
     let replay: Vec<crate::replay::ReplayRun<'_>> = runs
         .iter()
         .zip(&rows)
+        .filter(|(r, _)| r.scenario.controller.model.starts_with("furuta"))
         .map(|(r, (_, _, m))| crate::replay::ReplayRun {
             scenario: &r.scenario,
             log: &r.log,
