@@ -14,6 +14,9 @@
 //! initial_state = [0.0, 0.0, 0.0, 0.0]   # theta0, theta0_dot, theta1, theta1_dot (hanging at rest)
 //!
 //! [controller]
+//! model = "furuta_simplified"  # optional: the model the NMPC and EKF predict with (any model of
+//!                           # `generated`, see crate::models; default furuta_simplified). Every
+//!                           # state vector below has its length and order
 //! ts = 0.05                 # sample time [s], > 0
 //! hp = 10                   # prediction horizon [samples], >= 1
 //! hc = 10                   # control horizon: free moves, 1 <= hc <= hp (blocks 1, ..., 1,
@@ -30,15 +33,24 @@
 //! delay = 0.0               # optional: dead time [s] the controller compensates, from the
 //!                           # instant a measurement describes to the instant its input acts
 //! u_max = 0.35              # optional: |u| <= u_max [N m], > 0
-//! theta1_dot_max = 14.5     # optional: |theta1_dot| <= bound [rad/s], > 0
+//! theta1_dot_max = 14.5     # optional (Furuta shorthand): |theta1_dot| <= bound [rad/s], > 0
 //! theta1_dot_bound = "hard" # "hard" or "soft" (slack with an exact penalty)
 //! soft_penalty = 1000.0     # optional: the soft bound's penalty weight, > 0
-//! reference = [0.0, 0.0, 3.141592653589793, 0.0]  # optional, default upright
+//! reference = [0.0, 0.0, 3.141592653589793, 0.0]  # optional, default: the pendulum at pi, rest 0
 //! rk4_substeps = 1          # optional: RK4 substeps per interval in the prediction, >= 1
 //! mode = "rti"              # optional: "rti" (real-time iteration) or "sqp" (to convergence)
 //!
+//! [controller.state_bounds]  # optional: |x_i| <= max on any state, by name
+//! s = { max = 0.45, limit = 0.5, kind = "soft", penalty = 1000.0 }  # limit (>= max, default
+//!                           # max): the physical bound checked in the plant; kind hard | soft
+//!
+//! [metrics]                 # optional
+//! pendulum = "theta1"       # the angle coordinate the swing-up metrics watch (default: the
+//!                           # model's last angle coordinate)
+//!
 //! [plant]
-//! model = "full"            # "full" (inertia tensors) or "simplified"
+//! model = "full"            # any model with the controller's states: "furuta_full",
+//!                           # "furuta_simplified", "cartpole" ("full", "simplified": Furuta)
 //! dt = 0.001                # RK4 step [s], 0 < dt <= ts
 //! delay = 0.0               # optional: measurement dead time [s] of the simulated rig
 //!                           # (default: the controller's delay)
