@@ -125,6 +125,8 @@ pub struct Metrics {
     pub solve_us_median: f64,
     /// Max solve time \[us\].
     pub solve_us_max: f64,
+    /// 99th percentile of the solve times (nearest rank) \[us\].
+    pub solve_us_p99: f64,
     /// Steps whose status was not ok.
     pub failed_steps: usize,
 }
@@ -179,6 +181,17 @@ fn violation(values: impl Iterator<Item = f64>, bound: Option<f64>) -> Violation
         }
     }
     v
+}
+
+/// The nearest-rank percentile `p` (in (0, 1]) of `values` (0 if empty).
+fn percentile(values: &[f64], p: f64) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = ((p * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    v[rank - 1]
 }
 
 fn median(values: &[f64]) -> f64 {
@@ -296,6 +309,7 @@ pub fn compute(log: &ClosedLoopLog, ctx: &MetricsContext) -> Metrics {
         rms_after_settling,
         solve_us_median: median(&solve),
         solve_us_max: solve.iter().copied().fold(0.0, f64::max),
+        solve_us_p99: percentile(&solve, 0.99),
         failed_steps: rows.iter().filter(|r| !r.ok).count(),
     }
 }
@@ -324,12 +338,12 @@ pub fn markdown_table(runs: &[(String, Limits, Metrics)]) -> String {
         "| scenario | swing-up [s] | settling [s] | overshoot [rad] | pulse peak [rad] \
 | recovery [s] | max abs u | max abs du | max abs pendulum rate [rad/s] \
 | u violations | du violations | state-bound violations | input energy [u^2 s] \
-| steady base error | RMS after settling [rad] | solve median / max [us] | failed steps |\n",
+| steady base error | RMS after settling [rad] | solve median / p99 / max [us] | failed steps |\n",
     );
     out.push_str(&format!("|{}\n", "---|".repeat(17)));
     for (name, b, m) in runs {
         out.push_str(&format!(
-            "| {name} | {} | {} | {} | {} | {} | {:.3} | {:.4} | {:.2} | {} | {} | {} | {:.4} | {:.4} | {} | {:.0} / {:.0} | {} |\n",
+            "| {name} | {} | {} | {} | {} | {} | {:.3} | {:.4} | {:.2} | {} | {} | {} | {:.4} | {:.4} | {} | {:.0} / {:.0} / {:.0} | {} |\n",
             opt(m.swing_up_time, 2),
             opt(m.settling_time, 2),
             m.overshoot.map_or("-".to_string(), |v| format!("{v:.3}")),
@@ -345,6 +359,7 @@ pub fn markdown_table(runs: &[(String, Limits, Metrics)]) -> String {
             m.steady_state_base_error,
             opt(m.rms_after_settling, 4),
             m.solve_us_median,
+            m.solve_us_p99,
             m.solve_us_max,
             m.failed_steps,
         ));
@@ -372,7 +387,7 @@ scenario has no such bound;\n\
 - input energy: sum u^2 Ts; steady base error: mean of the first state minus its reference (theta0; the cart's position) over the last 2 s;\n\
 - RMS after settling: RMS of e from the settling time (else the swing-up time) to the end, \
 without the pulse's response (start to recovery);\n\
-- solve: the controller's wall time per step; failed steps: steps whose status was not ok.\n",
+- solve: the controller's wall time per step (median, 99th percentile, max); failed steps: steps whose status was not ok.\n",
     );
     out
 }

@@ -89,7 +89,27 @@ fn swing_up_settling_overshoot_inputs_violations_energy_solver_times() {
     assert!(close(m.rms_after_settling.unwrap(), rms));
     assert!(close(m.solve_us_median, 55.0));
     assert!(close(m.solve_us_max, 1000.0));
+    // Nearest rank: ceil(0.99 * 10) = 10th of the sorted times.
+    assert!(close(m.solve_us_p99, 1000.0));
     assert_eq!(m.failed_steps, 1);
+}
+
+#[test]
+fn the_99th_percentile_is_the_nearest_rank() {
+    // Solve times 200, 199, ..., 1 us: the 198th smallest is 198 us.
+    let rows: Vec<LogRow> = (0..200)
+        .map(|k| row(k as f64 * 0.05, 0.0, PI, 0.0, 0.0, (200 - k) as f64))
+        .collect();
+    let m = compute(
+        &ClosedLoopLog {
+            ts: 0.05,
+            layout: LogLayout::furuta(),
+            rows,
+        },
+        &MetricsContext::default(),
+    );
+    assert!(close(m.solve_us_p99, 198.0), "{}", m.solve_us_p99);
+    assert!(close(m.solve_us_median, 100.5));
 }
 
 #[test]
