@@ -8,20 +8,150 @@
 //! every error of the file is reported, and stub items with the right signatures are emitted
 //! beside them so that the caller does not get a cascade of "cannot find" errors.
 //!
+//! # Elementary functions
+//!
+//! The model code calls `sin`, `cos`, ... through a private `math` module. Which functions it
+//! uses is an optional argument:
+//!
+//! - `model!("spec.toml")` (or `math = std_feature`): the `f64` methods of `std` when the
+//!   calling crate's `std` feature is on, the `libm` crate otherwise (the calling crate then
+//!   declares a `std` feature and depends on `libm`), as `generated` does;
+//! - `model!("spec.toml", math = std)`: the `f64` methods (the calling crate has `std`);
+//! - `model!("spec.toml", math = libm)`: `::libm` (the calling crate depends on `libm`);
+//! - `model!("spec.toml", math = libm, libm = some::path)`: the `libm` crate at that path, e.g.
+//!   a re-export (`generated::model!` passes its own, so that a crate using it needs no `libm`
+//!   dependency).
+//!
 //! The thin-shell shape follows serde_derive: all the work is in `model_spec`.
 
 use proc_macro::TokenStream;
+use proc_macro2::{Spacing, TokenTree};
 use quote::quote;
-use syn::{parse_macro_input, LitStr};
+use syn::parse::{Parse, ParseStream};
+use syn::{Ident, LitStr, Token};
 
 /// Expands a spec file into model code. See the crate docs.
 #[proc_macro]
 pub fn model(input: TokenStream) -> TokenStream {
-    let lit = parse_macro_input!(input as LitStr);
-    expand(&lit).into()
+    match syn::parse::<Args>(input) {
+        Ok(args) => expand_with(&args),
+        Err(e) => e.into_compile_error(),
+    }
+    .into()
 }
 
+/// The macro's arguments: the spec path, then optional `math = ...` and `libm = path`.
+struct Args {
+    path: LitStr,
+    math: model_spec::MathBackend,
+    /// What `::libm` in the emitted code is replaced by.
+    libm: Option<proc_macro2::TokenStream>,
+}
+
+impl Parse for Args {
+    fn parse(input: ParseStream) -> syn::Result<Self> {
+        let path: LitStr = input.parse()?;
+        let mut math = model_spec::MathBackend::StdFeature;
+        let mut libm = None;
+        while !input.is_empty() {
+            input.parse::<Token![,]>()?;
+            if input.is_empty() {
+                break;
+            }
+            let key: Ident = input.parse()?;
+            input.parse::<Token![=]>()?;
+            match key.to_string().as_str() {
+                "math" => {
+                    let value: Ident = input.parse()?;
+                    math = match value.to_string().as_str() {
+                        "std" => model_spec::MathBackend::Std,
+                        "libm" => model_spec::MathBackend::Libm,
+                        "std_feature" => model_spec::MathBackend::StdFeature,
+                        _ => {
+                            return Err(syn::Error::new(
+                                value.span(),
+                                "`math` is `std`, `libm` or `std_feature`",
+                            ))
+                        }
+                    };
+                }
+                "libm" => {
+                    // A path, taken as tokens up to the next comma (it may start with `$crate`).
+                    let mut tokens = proc_macro2::TokenStream::new();
+                    while !input.is_empty() && !input.peek(Token![,]) {
+                        tokens.extend([input.parse::<TokenTree>()?]);
+                    }
+                    if tokens.is_empty() {
+                        return Err(syn::Error::new(key.span(), "`libm = ` needs a path"));
+                    }
+                    libm = Some(tokens);
+                }
+                _ => {
+                    return Err(syn::Error::new(
+                        key.span(),
+                        "unknown argument: the arguments are the spec path, `math = ...` and `libm = path`",
+                    ))
+                }
+            }
+        }
+        Ok(Args { path, math, libm })
+    }
+}
+
+/// `tokens` with every `::libm` path prefix replaced by `with`.
+fn replace_libm(
+    tokens: proc_macro2::TokenStream,
+    with: &proc_macro2::TokenStream,
+) -> proc_macro2::TokenStream {
+    let trees: Vec<TokenTree> = tokens.into_iter().collect();
+    let mut out = Vec::with_capacity(trees.len());
+    let mut i = 0;
+    while i < trees.len() {
+        let leading = match out.last() {
+            Some(TokenTree::Ident(_)) => false,
+            Some(TokenTree::Punct(p)) => p.as_char() != '>',
+            _ => true,
+        };
+        if leading && i + 2 < trees.len() {
+            if let (TokenTree::Punct(a), TokenTree::Punct(b), TokenTree::Ident(name)) =
+                (&trees[i], &trees[i + 1], &trees[i + 2])
+            {
+                if a.as_char() == ':'
+                    && a.spacing() == Spacing::Joint
+                    && b.as_char() == ':'
+                    && name == "libm"
+                {
+                    out.extend(with.clone());
+                    i += 3;
+                    continue;
+                }
+            }
+        }
+        match &trees[i] {
+            TokenTree::Group(g) => {
+                let mut group =
+                    proc_macro2::Group::new(g.delimiter(), replace_libm(g.stream(), with));
+                group.set_span(g.span());
+                out.push(TokenTree::Group(group));
+            }
+            t => out.push(t.clone()),
+        }
+        i += 1;
+    }
+    out.into_iter().collect()
+}
+
+#[cfg(test)]
 fn expand(lit: &LitStr) -> proc_macro2::TokenStream {
+    expand_with(&Args {
+        path: lit.clone(),
+        math: model_spec::MathBackend::StdFeature,
+        libm: None,
+    })
+}
+
+fn expand_with(args: &Args) -> proc_macro2::TokenStream {
+    let lit = &args.path;
     let rel = lit.value();
     let dir = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| ".".into());
     let full = std::path::Path::new(&dir).join(&rel);
@@ -39,10 +169,13 @@ fn expand(lit: &LitStr) -> proc_macro2::TokenStream {
     match model_spec::compile_str(&rel, &text) {
         Ok(model) => {
             let opts = model_spec::EmitOptions {
-                math: model_spec::MathBackend::StdFeature,
+                math: args.math,
                 spec_label: rel.clone(),
             };
-            let items = model_spec::emit_items(&model, &opts);
+            let mut items = model_spec::emit_items(&model, &opts);
+            if let Some(path) = &args.libm {
+                items = replace_libm(items, path);
+            }
             quote! { #track #items }
         }
         Err(errors) => {
@@ -129,6 +262,72 @@ mod tests {
             "cargo must see the spec as an input"
         );
         assert!(out.contains("fn dynamics_jacobians"));
+    }
+
+    fn expand_args(spec: &str, name: &str, extra: &str) -> String {
+        let dir = std::env::temp_dir().join(format!("furuta-derive-tests-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(name);
+        std::fs::write(&path, spec).unwrap();
+        let args: Args =
+            syn::parse_str(&format!("{:?}{extra}", path.display().to_string())).unwrap();
+        expand_with(&args).to_string()
+    }
+
+    #[test]
+    fn the_math_argument_chooses_the_elementary_functions() {
+        let spec = include_str!("../../model-spec/specs/cartpole.toml");
+        let default = expand_args(spec, "math-default.toml", "");
+        assert!(default.contains("feature = \"std\"") && default.contains(":: libm :: sin"));
+        let std = expand_args(spec, "math-std.toml", ", math = std");
+        assert!(!std.contains("libm") && !std.contains("feature"), "{std}");
+        assert!(std.contains("x . sin ()"));
+        let libm = expand_args(spec, "math-libm.toml", ", math = libm,");
+        assert!(libm.contains(":: libm :: sin") && !libm.contains("feature"));
+        let moved = expand_args(
+            spec,
+            "math-path.toml",
+            ", math = libm, libm = my_crate::reexports::libm",
+        );
+        assert_eq!(
+            moved.matches("libm ::").count(),
+            moved.matches("my_crate :: reexports :: libm ::").count(),
+            "{moved}"
+        );
+        assert!(
+            moved.contains("{ my_crate :: reexports :: libm :: sin (x) }"),
+            "{moved}"
+        );
+        assert!(moved.contains("my_crate :: reexports :: libm :: pow"));
+    }
+
+    #[test]
+    fn bad_arguments_are_errors_naming_the_arguments() {
+        for (args, says) in [
+            (
+                "\"a.toml\", math = fast",
+                "`math` is `std`, `libm` or `std_feature`",
+            ),
+            ("\"a.toml\", speed = 3", "unknown argument"),
+            ("\"a.toml\", libm = ", "needs a path"),
+            ("\"a.toml\" math = std", "expected `,`"),
+        ] {
+            let err = syn::parse_str::<Args>(args).err().expect(args).to_string();
+            assert!(err.contains(says), "{args}: {err}");
+        }
+    }
+
+    #[test]
+    fn only_leading_libm_paths_are_replaced() {
+        let with = quote!(crate::m);
+        let out = replace_libm(
+            quote!(::libm::sin(x) + a::libm::cos(y) + <T>::libm::f()),
+            &with,
+        );
+        assert_eq!(
+            out.to_string(),
+            quote!(crate::m::sin(x) + a::libm::cos(y) + <T>::libm::f()).to_string()
+        );
     }
 
     #[test]

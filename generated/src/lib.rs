@@ -1,17 +1,58 @@
-//! Models generated at build time from Lagrangian spec files by `furuta-derive`.
+//! The model traits ([`Model`], [`Outputs`]), the [`model!`] macro that turns a Lagrangian spec
+//! file into model code at build time (by `furuta-derive`), and the shipped models:
 //!
 //! - [`furuta_full`]: the Furuta pendulum with full diagonal inertia tensors (the plant);
 //! - [`furuta_simplified`]: the simplified model of the seed's section 2.4 (the controller's);
 //! - [`cartpole`]: an unrelated mechanism, to show nothing is Furuta-specific.
 //!
-//! Each module has `dynamics`, `dynamics_jacobians`, `mass_matrix`, `energy`, `outputs`,
+//! Each model module has `dynamics`, `dynamics_jacobians`, `mass_matrix`, `energy`, `outputs`,
 //! `outputs_jacobians` (the spec's named outputs, [`Outputs`]) as free functions
 //! with the spec's parameters folded in (fastest), the same as methods of `Params` (parameters
 //! given at run time), and two zero-cost handles implementing [`Model`] and [`Outputs`]: `Nominal` (folded) and
 //! `Params` itself. Editing a spec file and running `cargo build` regenerates the code.
 //!
-//! `no_std` with `libm` when the default `std` feature is off; with `std`, the platform's
-//! `sin`/`cos` are used (faster than libm's).
+//! # Features
+//!
+//! - `std` (default): the platform's `sin`/`cos` (faster than libm's). Without it the crate is
+//!   `no_std` and the model code uses `libm`.
+//! - `models` (default): the three shipped models above. Without it the crate is the traits
+//!   and the macro only: what a crate with its own mechanism needs, and what `runtime` depends
+//!   on.
+//!
+//! # Your own mechanism
+//!
+//! A crate outside this workspace depends on this one without the shipped models, and on
+//! `runtime` for the controller (`examples/own-mechanism/` in the repository is a whole one):
+//!
+//! ```toml
+//! [dependencies]
+//! generated = { path = "../furuta/generated", default-features = false, features = ["std"] }
+//! runtime = { path = "../furuta/runtime" }
+//! ```
+//!
+//! and generates its model from its spec (the path is relative to its own
+//! `CARGO_MANIFEST_DIR`; cargo rebuilds when the spec changes). No other dependency is needed:
+//! the macro reaches `furuta-derive` and `libm` through this crate.
+//!
+//! ```
+//! generated::model!(
+//!     /// A cart-pole, as an outside crate would generate its own spec.
+//!     pub mod my_mechanism = "../model-spec/specs/cartpole.toml"
+//! );
+//! use generated::Model;
+//! use my_mechanism::{Nominal, Params, NX};
+//!
+//! assert_eq!(<Nominal as Model<4, 1, 1>>::NAME, "cartpole");
+//! assert_eq!(<Nominal as Model<4, 1, 1>>::ANGLES, [false, false, true, false]);
+//! // Hanging at rest is an equilibrium; tipped, the pole falls back.
+//! let xdot = Nominal.dynamics(&[0.0; NX], &[0.0], &[0.0]);
+//! assert_eq!(xdot, [0.0; NX]);
+//! let tipped = Params::default().dynamics(&[0.0, 0.0, 0.1, 0.0], &[0.0], &[0.0]);
+//! assert!(tipped[3] < 0.0);
+//! // runtime::NmpcController::new(Nominal, ocp, settings) takes it as it takes ours.
+//! ```
+//!
+//! `model!("spec.toml");` without a module puts the items in the current module instead.
 #![cfg_attr(not(feature = "std"), no_std)]
 #![warn(missing_docs)]
 
@@ -87,101 +128,187 @@ pub trait Outputs<const NX: usize, const NU: usize, const NY: usize> {
     }
 }
 
-/// Declares a generated model module and its [`Model`] handles.
-macro_rules! generated_model {
-    ($(#[$doc:meta])* $name:ident, $path:literal) => {
-        $(#[$doc])*
+/// Generates a model from a spec file, with its [`Model`] and [`Outputs`] handles: usable from
+/// any crate (see the crate docs).
+///
+/// - `model!("spec.toml");` puts the model's items (`NX`, `Params`, `dynamics`, ...,
+///   `Nominal`) in the current module;
+/// - `model!(#[doc = "..."] pub mod name = "spec.toml");` (doc comments work too) puts them in
+///   a new module, with the lints the generated code trips allowed (`non_snake_case` for
+///   parameter names such as `Jp`, clippy's `excessive_precision`, `approx_constant`).
+///
+/// The path is relative to the calling crate's `CARGO_MANIFEST_DIR`. The elementary functions
+/// are the `f64` methods when this crate's `std` feature is on, `libm` (through this crate)
+/// otherwise: the calling crate needs no dependency besides this one.
+#[macro_export]
+macro_rules! model {
+    ($path:literal $(,)?) => {
+        $crate::__model_items!($path);
+        $crate::__model_handles!();
+    };
+    ($(#[$attr:meta])* $vis:vis mod $name:ident = $path:literal $(;)?) => {
+        $(#[$attr])*
         #[allow(non_snake_case, clippy::excessive_precision, clippy::approx_constant)]
-        pub mod $name {
-            furuta_derive::model!($path);
+        $vis mod $name {
+            $crate::model!($path);
+        }
+    };
+}
 
-            /// The model with the spec's parameter values folded in as constants.
-            #[derive(Clone, Copy, Debug, Default, PartialEq)]
-            pub struct Nominal;
+/// The generated items with this crate's elementary functions (`std`).
+#[cfg(feature = "std")]
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __model_items {
+    ($path:literal) => {
+        $crate::__private::model!($path, math = std);
+    };
+}
 
-            impl crate::Model<NX, NU, ND> for Nominal {
-                const NAME: &'static str = MODEL_NAME;
-                const STATE_NAMES: [&'static str; NX] = STATE_NAMES;
-                const INPUT_NAMES: [&'static str; NU] = INPUT_NAMES;
-                const DISTURBANCE_NAMES: [&'static str; ND] = DISTURBANCE_NAMES;
-                const ANGLES: [bool; NX] = ANGLES;
-                #[inline]
-                fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
-                    dynamics(x, u, d)
-                }
-                #[inline]
-                fn jacobians(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> crate::Jacobians<NX, NU, ND> {
-                    let j = dynamics_jacobians(x, u, d);
-                    crate::Jacobians { xdot: j.xdot, dfdx: j.dfdx, dfdu: j.dfdu, dfdd: j.dfdd }
-                }
-                #[inline]
-                fn energy(&self, x: &[f64; NX]) -> f64 {
-                    energy(x)
+/// The generated items with this crate's elementary functions (`libm`, re-exported).
+#[cfg(not(feature = "std"))]
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __model_items {
+    ($path:literal) => {
+        $crate::__private::model!($path, math = libm, libm = $crate::__private::libm);
+    };
+}
+
+/// `Nominal` and the [`Model`] and [`Outputs`] impls, beside the generated items.
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __model_handles {
+    () => {
+        /// The model with the spec's parameter values folded in as constants.
+        #[derive(Clone, Copy, Debug, Default, PartialEq)]
+        pub struct Nominal;
+
+        impl $crate::Model<NX, NU, ND> for Nominal {
+            const NAME: &'static str = MODEL_NAME;
+            const STATE_NAMES: [&'static str; NX] = STATE_NAMES;
+            const INPUT_NAMES: [&'static str; NU] = INPUT_NAMES;
+            const DISTURBANCE_NAMES: [&'static str; ND] = DISTURBANCE_NAMES;
+            const ANGLES: [bool; NX] = ANGLES;
+            #[inline]
+            fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
+                dynamics(x, u, d)
+            }
+            #[inline]
+            fn jacobians(
+                &self,
+                x: &[f64; NX],
+                u: &[f64; NU],
+                d: &[f64; ND],
+            ) -> $crate::Jacobians<NX, NU, ND> {
+                let j = dynamics_jacobians(x, u, d);
+                $crate::Jacobians {
+                    xdot: j.xdot,
+                    dfdx: j.dfdx,
+                    dfdu: j.dfdu,
+                    dfdd: j.dfdd,
                 }
             }
+            #[inline]
+            fn energy(&self, x: &[f64; NX]) -> f64 {
+                energy(x)
+            }
+        }
 
-            impl crate::Model<NX, NU, ND> for Params {
-                const NAME: &'static str = MODEL_NAME;
-                const STATE_NAMES: [&'static str; NX] = STATE_NAMES;
-                const INPUT_NAMES: [&'static str; NU] = INPUT_NAMES;
-                const DISTURBANCE_NAMES: [&'static str; ND] = DISTURBANCE_NAMES;
-                const ANGLES: [bool; NX] = ANGLES;
-                #[inline]
-                fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
-                    Params::dynamics(self, x, u, d)
-                }
-                #[inline]
-                fn jacobians(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> crate::Jacobians<NX, NU, ND> {
-                    let j = Params::dynamics_jacobians(self, x, u, d);
-                    crate::Jacobians { xdot: j.xdot, dfdx: j.dfdx, dfdu: j.dfdu, dfdd: j.dfdd }
-                }
-                #[inline]
-                fn energy(&self, x: &[f64; NX]) -> f64 {
-                    Params::energy(self, x)
+        impl $crate::Model<NX, NU, ND> for Params {
+            const NAME: &'static str = MODEL_NAME;
+            const STATE_NAMES: [&'static str; NX] = STATE_NAMES;
+            const INPUT_NAMES: [&'static str; NU] = INPUT_NAMES;
+            const DISTURBANCE_NAMES: [&'static str; ND] = DISTURBANCE_NAMES;
+            const ANGLES: [bool; NX] = ANGLES;
+            #[inline]
+            fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
+                Params::dynamics(self, x, u, d)
+            }
+            #[inline]
+            fn jacobians(
+                &self,
+                x: &[f64; NX],
+                u: &[f64; NU],
+                d: &[f64; ND],
+            ) -> $crate::Jacobians<NX, NU, ND> {
+                let j = Params::dynamics_jacobians(self, x, u, d);
+                $crate::Jacobians {
+                    xdot: j.xdot,
+                    dfdx: j.dfdx,
+                    dfdu: j.dfdu,
+                    dfdd: j.dfdd,
                 }
             }
+            #[inline]
+            fn energy(&self, x: &[f64; NX]) -> f64 {
+                Params::energy(self, x)
+            }
+        }
 
-            impl crate::Outputs<NX, NU, NY> for Nominal {
-                const NAMES: [&'static str; NY] = OUTPUT_NAMES;
-                #[inline]
-                fn outputs(&self, x: &[f64; NX], u: &[f64; NU]) -> [f64; NY] {
-                    outputs(x, u)
-                }
-                #[inline]
-                fn output_jacobians(&self, x: &[f64; NX], u: &[f64; NU]) -> crate::OutputJacobians<NX, NU, NY> {
-                    let j = outputs_jacobians(x, u);
-                    crate::OutputJacobians { y: j.y, dydx: j.dydx, dydu: j.dydu }
+        impl $crate::Outputs<NX, NU, NY> for Nominal {
+            const NAMES: [&'static str; NY] = OUTPUT_NAMES;
+            #[inline]
+            fn outputs(&self, x: &[f64; NX], u: &[f64; NU]) -> [f64; NY] {
+                outputs(x, u)
+            }
+            #[inline]
+            fn output_jacobians(
+                &self,
+                x: &[f64; NX],
+                u: &[f64; NU],
+            ) -> $crate::OutputJacobians<NX, NU, NY> {
+                let j = outputs_jacobians(x, u);
+                $crate::OutputJacobians {
+                    y: j.y,
+                    dydx: j.dydx,
+                    dydu: j.dydu,
                 }
             }
+        }
 
-            impl crate::Outputs<NX, NU, NY> for Params {
-                const NAMES: [&'static str; NY] = OUTPUT_NAMES;
-                #[inline]
-                fn outputs(&self, x: &[f64; NX], u: &[f64; NU]) -> [f64; NY] {
-                    Params::outputs(self, x, u)
-                }
-                #[inline]
-                fn output_jacobians(&self, x: &[f64; NX], u: &[f64; NU]) -> crate::OutputJacobians<NX, NU, NY> {
-                    let j = Params::outputs_jacobians(self, x, u);
-                    crate::OutputJacobians { y: j.y, dydx: j.dydx, dydu: j.dydu }
+        impl $crate::Outputs<NX, NU, NY> for Params {
+            const NAMES: [&'static str; NY] = OUTPUT_NAMES;
+            #[inline]
+            fn outputs(&self, x: &[f64; NX], u: &[f64; NU]) -> [f64; NY] {
+                Params::outputs(self, x, u)
+            }
+            #[inline]
+            fn output_jacobians(
+                &self,
+                x: &[f64; NX],
+                u: &[f64; NU],
+            ) -> $crate::OutputJacobians<NX, NU, NY> {
+                let j = Params::outputs_jacobians(self, x, u);
+                $crate::OutputJacobians {
+                    y: j.y,
+                    dydx: j.dydx,
+                    dydu: j.dydu,
                 }
             }
         }
     };
 }
 
-generated_model!(
+/// What the exported macros use, not an API.
+#[doc(hidden)]
+pub mod __private {
+    pub use furuta_derive::model;
+    pub use libm;
+}
+
+#[cfg(feature = "models")]
+model!(
     /// Furuta pendulum, full model: diagonal inertia tensors for both arms (the plant).
-    furuta_full,
-    "../model-spec/specs/furuta_full.toml"
+    pub mod furuta_full = "../model-spec/specs/furuta_full.toml"
 );
-generated_model!(
+#[cfg(feature = "models")]
+model!(
     /// Furuta pendulum, simplified model (seed section 2.4): the controller's design model.
-    furuta_simplified,
-    "../model-spec/specs/furuta_simplified.toml"
+    pub mod furuta_simplified = "../model-spec/specs/furuta_simplified.toml"
 );
-generated_model!(
+#[cfg(feature = "models")]
+model!(
     /// Cart-pole: a second, unrelated mechanism generated the same way.
-    cartpole,
-    "../model-spec/specs/cartpole.toml"
+    pub mod cartpole = "../model-spec/specs/cartpole.toml"
 );
