@@ -1,0 +1,70 @@
+//! `examples/own-mechanism` is a crate outside the workspace (its own `[workspace]`, path
+//! dependencies on `generated` and `runtime`): build and run it as its own cargo project, as a
+//! user would, and check from its output that it balances its reaction-wheel pendulum.
+//!
+//! It builds into its own target directory under this one, so that it does not wait for the
+//! workspace's build lock; the first run compiles its dependencies (about 100 s on two cores),
+//! later runs only what changed. `--locked`: its Cargo.lock pins the workspace's versions, so
+//! no network is needed once the workspace's crates are fetched.
+
+use std::path::Path;
+use std::process::Command;
+
+/// The number after the `: ` of the line of `text` that starts with `label`.
+fn value_of(text: &str, label: &str) -> Option<f64> {
+    let line = text.lines().find(|l| l.starts_with(label))?;
+    let (_, value) = line.rsplit_once(": ")?;
+    value.split_whitespace().next()?.parse().ok()
+}
+
+#[test]
+fn the_out_of_tree_example_builds_and_balances_its_own_mechanism() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let manifest = root.join("examples/own-mechanism/Cargo.toml");
+    let target = Path::new(env!("CARGO_TARGET_TMPDIR")).join("own-mechanism");
+    let out = Command::new(env!("CARGO"))
+        .args(["run", "--release", "--locked", "--quiet", "--manifest-path"])
+        .arg(&manifest)
+        .env("CARGO_TARGET_DIR", &target)
+        .output()
+        .expect("cargo runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "examples/own-mechanism failed ({}); if its Cargo.lock is out of date after a \
+         dependency change in the workspace, refresh it with `cargo update --workspace \
+         --manifest-path examples/own-mechanism/Cargo.toml`\nstdout:\n{stdout}\nstderr:\n{stderr}",
+        out.status
+    );
+    // The first row of the table: the start is well away from upright.
+    let first = stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with("0.00 "))
+        .unwrap_or_else(|| panic!("no first row:\n{stdout}"));
+    let start: f64 = first.split_whitespace().nth(1).unwrap().parse().unwrap();
+    assert!(
+        start.abs() > 0.3,
+        "start {start} rad from upright:\n{stdout}"
+    );
+    let rows = stdout
+        .lines()
+        .filter(|l| l.split_whitespace().count() == 6)
+        .count();
+    assert!(rows > 20, "{rows} rows:\n{stdout}");
+    let final_error = value_of(&stdout, "final |theta - pi|")
+        .unwrap_or_else(|| panic!("no final error:\n{stdout}"));
+    let hold_error = value_of(&stdout, "worst |theta - pi| over the last")
+        .unwrap_or_else(|| panic!("no worst error over the last second:\n{stdout}"));
+    assert!(
+        final_error < 0.05,
+        "final error {final_error} rad:\n{stdout}"
+    );
+    assert!(
+        hold_error < 0.05,
+        "error over the last second {hold_error} rad:\n{stdout}"
+    );
+    assert!(final_error <= hold_error, "{stdout}");
+    assert!(stdout.contains("fallback steps: 0,"), "{stdout}");
+    assert!(stdout.lines().any(|l| l == "stabilised"), "{stdout}");
+}
