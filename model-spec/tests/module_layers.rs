@@ -7,6 +7,10 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+#[path = "../../tests/common/crate_refs.rs"]
+mod crate_refs;
+use crate_refs::crate_references;
+
 /// Lowest first: a module may refer to the modules of lower rank only.
 const LAYERS: &[&[&str]] = &[
     &["graph"],
@@ -21,27 +25,6 @@ const LAYERS: &[&[&str]] = &[
 
 fn rank(module: &str) -> Option<usize> {
     LAYERS.iter().position(|l| l.contains(&module))
-}
-
-/// The first path segments after each `crate::` in `text` (`crate::{a, b::c}` gives `a`, `b`).
-fn crate_references(text: &str) -> Vec<String> {
-    let ident = |s: &str| -> String {
-        s.chars()
-            .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
-            .collect()
-    };
-    let mut out = Vec::new();
-    for (at, _) in text.match_indices("crate::") {
-        let rest = &text[at + "crate::".len()..];
-        if let Some(group) = rest.strip_prefix('{') {
-            let inner = &group[..group.find('}').unwrap_or(group.len())];
-            out.extend(inner.split(',').map(|p| ident(p.trim())));
-        } else {
-            out.push(ident(rest));
-        }
-    }
-    out.retain(|r| !r.is_empty());
-    out
 }
 
 /// Each module's source without its `#[cfg(test)]` part, by module name.
