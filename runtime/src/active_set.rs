@@ -12,6 +12,9 @@
 //! The equality multipliers follow from the state columns of the stationarity condition by a
 //! backward recursion (the costates).
 
+use alloc::vec;
+use alloc::vec::Vec;
+
 /// Workspace of the condensed box-constrained QP (all buffers allocated once).
 #[derive(Clone, Debug)]
 pub(crate) struct CondensedBox {
@@ -626,7 +629,7 @@ fn cholesky_solve(s: &mut [f64], rhs: &mut [f64], n: usize) -> bool {
         if d.is_nan() || d <= 0.0 || !d.is_finite() {
             return false;
         }
-        let d = d.sqrt();
+        let d = crate::math::sqrt(d);
         s[j * n + j] = d;
         for i in j + 1..n {
             let mut t = s[i * n + j];

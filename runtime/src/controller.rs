@@ -8,11 +8,14 @@
 
 use crate::discretisation::rk4;
 use crate::error::NmpcError;
+use crate::math;
 use crate::problem::OcpDefinition;
 use crate::qp::QpStatus;
 use crate::sqp::{SqpSettings, SqpSolver, SqpStatus};
+use alloc::vec;
+use alloc::vec::Vec;
+use core::time::Duration;
 use generated::Model;
-use std::time::{Duration, Instant};
 
 /// Which solve runs at each sample.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -77,6 +80,23 @@ pub struct ControllerSettings {
     /// The reference branch of an angle changes only once the state is farther than
     /// `pi + hysteresis` from it (so that it does not flip at the bottom).
     pub branch_hysteresis: f64,
+    /// A monotonic clock, in nanoseconds from any fixed origin, for the times of
+    /// [`StepReport`] and [`FirstPlanReport`] (an embedded target passes its cycle or timer
+    /// counter scaled to ns). `None` (the default): `std::time::Instant` with the `std`
+    /// feature; without `std` there is then no clock and every reported time is zero. A clock
+    /// that runs backwards gives zero.
+    pub clock: Option<Clock>,
+}
+
+/// A monotonic clock for [`ControllerSettings::clock`]: a function returning nanoseconds from
+/// any fixed origin. Two clocks compare equal when they are the same function pointer.
+#[derive(Clone, Copy, Debug)]
+pub struct Clock(pub fn() -> u64);
+
+impl PartialEq for Clock {
+    fn eq(&self, other: &Self) -> bool {
+        core::ptr::fn_addr_eq(self.0, other.0)
+    }
 }
 
 impl ControllerSettings {
@@ -104,6 +124,40 @@ impl ControllerSettings {
             angle_states: vec![2],
             shift_warm_start: true,
             branch_hysteresis: 0.3,
+            clock: None,
+        }
+    }
+}
+
+/// A started time measurement: the caller's clock ([`ControllerSettings::clock`]), else
+/// `std::time::Instant`, else (without `std`) none.
+#[derive(Clone, Copy)]
+enum Stopwatch {
+    Clock(Clock, u64),
+    #[cfg(feature = "std")]
+    Std(std::time::Instant),
+    #[cfg(not(feature = "std"))]
+    Off,
+}
+
+impl Stopwatch {
+    fn start(clock: Option<Clock>) -> Self {
+        match clock {
+            Some(clock) => Stopwatch::Clock(clock, (clock.0)()),
+            #[cfg(feature = "std")]
+            None => Stopwatch::Std(std::time::Instant::now()),
+            #[cfg(not(feature = "std"))]
+            None => Stopwatch::Off,
+        }
+    }
+
+    fn elapsed(&self) -> Duration {
+        match *self {
+            Stopwatch::Clock(clock, t0) => Duration::from_nanos((clock.0)().saturating_sub(t0)),
+            #[cfg(feature = "std")]
+            Stopwatch::Std(t0) => t0.elapsed(),
+            #[cfg(not(feature = "std"))]
+            Stopwatch::Off => Duration::ZERO,
         }
     }
 }
@@ -112,7 +166,7 @@ impl ControllerSettings {
 /// (up to round-off). The controller's prediction over the delay and the simulator's delayed
 /// estimator (the simulator's `closed_loop::AppliedInputs`) both split it so.
 pub fn dead_time_split(delay: f64, ts: f64) -> (usize, f64) {
-    let whole = (delay / ts).floor() as usize;
+    let whole = math::floor(delay / ts) as usize;
     (whole, delay - whole as f64 * ts)
 }
 
@@ -219,7 +273,7 @@ where
             }
         }
         let (hp, hc) = (ocp.prediction_horizon, ocp.moves());
-        let n_sent = (settings.delay / ocp.ts).ceil() as usize + 1;
+        let n_sent = math::ceil(settings.delay / ocp.ts) as usize + 1;
         // The solver validates the OCP before anything is computed from it.
         let solver = SqpSolver::new(model, ocp, settings.sqp)?;
         let max_delay = ControllerSettings::MAX_DELAY_SAMPLES * solver.ocp().ts;
@@ -347,7 +401,7 @@ where
             .chain((0..whole).rev().map(|j| (j, ts)));
         for (j, span) in segments {
             let u = self.sent[j.min(self.sent.len() - 1)];
-            let substeps = ((span / ts) * ocp.substeps as f64).ceil().max(1.0) as usize;
+            let substeps = math::ceil((span / ts) * ocp.substeps as f64).max(1.0) as usize;
             x = rk4(self.solver.model(), &x, &u, &d, span, substeps);
         }
         if x.iter().all(|v| v.is_finite()) {
@@ -370,7 +424,7 @@ where
     /// `budget` SQP iterations over all candidates (a step that has to re-initialise), the
     /// shifted plan tried first then.
     fn first_plan(&mut self, x: &[f64; NX], budget: usize) -> FirstPlanReport {
-        let t0 = Instant::now();
+        let t0 = Stopwatch::start(self.settings.clock);
         let had_plan = self.solver.iterate_is_finite() && self.has_plan;
         self.saved_xs.copy_from_slice(self.solver.states());
         self.saved_vs.copy_from_slice(self.solver.moves());
@@ -556,7 +610,7 @@ where
         &mut self,
         reason: FallbackReason,
         sqp: Option<crate::sqp::SqpReport>,
-        t0: Instant,
+        t0: Stopwatch,
     ) -> StepReport<NU> {
         let hp = self.plan.len();
         let candidate = if self.has_plan {
@@ -598,7 +652,7 @@ where
     /// Moves angle `k` of `x` onto the branch nearest `near`.
     fn nearest_branch(x: f64, near: f64) -> f64 {
         let two_pi = 2.0 * core::f64::consts::PI;
-        x - two_pi * ((x - near) / two_pi).round()
+        x - two_pi * math::round((x - near) / two_pi)
     }
 
     /// Re-chooses the reference branch of each angle from the predicted `x(0)`.
@@ -617,7 +671,7 @@ where
     /// One control step for the measured state `x_meas`. Never panics; on any failure the
     /// report says so and the input is the previous plan's next input clamped to the bounds.
     pub fn step(&mut self, x_meas: &[f64; NX]) -> StepReport<NU> {
-        let t0 = Instant::now();
+        let t0 = Stopwatch::start(self.settings.clock);
         if x_meas.iter().any(|v| !v.is_finite()) {
             let report = self.fallback(FallbackReason::NonFiniteMeasurement, None, t0);
             if self.initialised {
@@ -658,7 +712,7 @@ where
     fn finish(
         &mut self,
         report: crate::sqp::SqpReport,
-        t0: Instant,
+        t0: Stopwatch,
         first: bool,
     ) -> StepReport<NU> {
         if !report.status.is_usable() || !self.solver.iterate_is_finite() {
@@ -676,7 +730,7 @@ where
             {
                 self.initialised = false;
             } else {
-                let t1 = Instant::now();
+                let t1 = Stopwatch::start(self.settings.clock);
                 self.solver.set_previous_input(&out.input);
                 if self.settings.shift_warm_start {
                     self.solver.shift();
@@ -699,7 +753,7 @@ where
         let input = self.clamp(self.plan[0]);
         self.record_sent(input);
         let feedback_time = t0.elapsed();
-        let t1 = Instant::now();
+        let t1 = Stopwatch::start(self.settings.clock);
         self.solver.set_previous_input(&input);
         if self.settings.shift_warm_start {
             self.solver.shift();

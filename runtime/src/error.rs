@@ -1,5 +1,7 @@
 //! Errors, by layer.
 
+use alloc::string::String;
+use alloc::vec::Vec;
 use thiserror::Error;
 
 /// An invalid [`crate::OcpDefinition`].
@@ -87,6 +89,11 @@ pub enum NmpcError {
         /// What is allowed.
         why: &'static str,
     },
+    /// The OCP or the QP settings need the Clarabel back end, and the crate was built without
+    /// its `clarabel` feature: soft state bounds (slack variables) or
+    /// `QpSettings::condensed_box = false`. Not returned when the feature is on.
+    #[error("{0} needs the Clarabel QP back end: build runtime with its `clarabel` feature")]
+    NeedsClarabel(&'static str),
     /// Clarabel rejected the QP at setup.
     #[error("QP setup failed: {0}")]
     QpSetup(String),

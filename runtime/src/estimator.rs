@@ -32,10 +32,12 @@
 //! Over `n` substeps the step Jacobians multiply. The update is the Joseph form, which keeps
 //! `P` symmetric positive semi-definite in floating point.
 
+use alloc::boxed::Box;
 use generated::Model;
 use nalgebra::{SMatrix, SVector};
 
 use crate::discretisation::rk4;
+use crate::math;
 
 /// Errors of the estimator.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -204,9 +206,9 @@ fn all_positive(v: &[f64]) -> bool {
 }
 
 fn wrap_angle(a: f64) -> f64 {
-    let two_pi = 2.0 * std::f64::consts::PI;
-    let w = a - two_pi * (a / two_pi).round();
-    if w <= -std::f64::consts::PI {
+    let two_pi = 2.0 * core::f64::consts::PI;
+    let w = a - two_pi * math::round(a / two_pi);
+    if w <= -core::f64::consts::PI {
         w + two_pi
     } else {
         w
@@ -446,7 +448,7 @@ where
                 ));
             }
             let fraction = duration / self.settings.ts;
-            let n = (fraction * self.settings.substeps as f64).ceil() as usize;
+            let n = math::ceil(fraction * self.settings.substeps as f64) as usize;
             if n == 0 {
                 continue;
             }
@@ -619,7 +621,7 @@ mod tests {
 
     #[test]
     fn wrap_angle_takes_the_nearest_branch() {
-        use std::f64::consts::PI;
+        use core::f64::consts::PI;
         assert!((wrap_angle(0.1) - 0.1).abs() < 1e-15);
         assert!((wrap_angle(2.0 * PI + 0.1) - 0.1).abs() < 1e-12);
         assert!((wrap_angle(-2.0 * PI - 0.1) + 0.1).abs() < 1e-12);

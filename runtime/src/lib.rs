@@ -117,25 +117,32 @@
 //! condensing and the QP solvers, SQP/RTI, the controller, LQR and the [`estimator`]. The
 //! simulator around it (plant, scenario files, closed and open loop, logs, metrics) is the
 //! root package `furuta`, which depends on this one and never the other way.
+#![cfg_attr(not(feature = "std"), no_std)]
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 // Index loops over small fixed-size blocks read like the math (A[i][j], rows/columns at once).
 #![allow(clippy::needless_range_loop)]
 
+extern crate alloc;
+
 mod active_set;
+#[cfg(feature = "clarabel")]
 mod condensed;
 pub mod controller;
+#[cfg(not(feature = "clarabel"))]
+mod csc;
 pub mod discretisation;
 pub mod error;
 pub mod estimator;
 pub mod lqr;
+mod math;
 pub mod problem;
 pub mod qp;
 pub mod sqp;
 
 pub use controller::{
-    ControllerSettings, FallbackReason, FirstPlanReport, InitialGuess, NmpcController, SolveMode,
-    StepOutcome, StepReport,
+    Clock, ControllerSettings, FallbackReason, FirstPlanReport, InitialGuess, NmpcController,
+    SolveMode, StepOutcome, StepReport,
 };
 pub use discretisation::{rk4, rk4_with_sensitivities, Discretised};
 pub use error::{LqrError, NmpcError, OcpError};

@@ -11,6 +11,8 @@
 use crate::discretisation::rk4_with_sensitivities;
 use crate::error::LqrError;
 use crate::problem::OcpDefinition;
+use alloc::vec;
+use alloc::vec::Vec;
 use generated::Model;
 use nalgebra::DMatrix;
 

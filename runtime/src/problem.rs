@@ -1,6 +1,10 @@
 //! The optimal control problem: plain data plus [`OcpDefinition::validate`].
 
 use crate::error::OcpError;
+use alloc::format;
+use alloc::string::ToString;
+use alloc::vec;
+use alloc::vec::Vec;
 
 /// Lower and upper bounds on a vector (`-inf` / `+inf` for a missing side).
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -18,8 +18,14 @@
 //! presolve off and structural zeros kept, then updated with `update_q/A/b`.
 
 use crate::active_set::{CondensedBox, CondensedStatus, SparseView as BoxView};
+#[cfg(not(feature = "clarabel"))]
+use crate::csc::CscMatrix;
 use crate::problem::{OcpDefinition, Softening};
+use alloc::vec;
+use alloc::vec::Vec;
+#[cfg(feature = "clarabel")]
 use clarabel::algebra::CscMatrix;
+#[cfg(feature = "clarabel")]
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
@@ -91,6 +97,7 @@ impl QpStatus {
         matches!(self, QpStatus::Solved | QpStatus::AlmostSolved)
     }
 
+    #[cfg(feature = "clarabel")]
     pub(crate) fn from_clarabel(s: SolverStatus) -> Self {
         match s {
             SolverStatus::Solved => QpStatus::Solved,
@@ -227,6 +234,7 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     a: CscMatrix<f64>,
     pub q: Vec<f64>,
     pub b: Vec<f64>,
+    #[cfg(feature = "clarabel")]
     cones: Vec<SupportedConeT<f64>>,
     n_eq: usize,
     rows: Vec<IneqRow>,
@@ -235,6 +243,7 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     /// `nzval` index of `B(i)[k][m]`, flat `(i * NX + k) * NU + m`.
     idx_b: Vec<usize>,
     /// The free move of each stage `0..Hp` (move blocking).
+    #[cfg(feature = "clarabel")]
     stage_moves: Vec<usize>,
     /// Per-stage cost weights used by `q`.
     q_weight: [[f64; NX]; NX],
@@ -242,9 +251,12 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     terminal: Option<Vec<f64>>,
     input_reference: [f64; NU],
     soft_weights: Vec<(f64, f64)>,
+    #[cfg(feature = "clarabel")]
     settings: DefaultSettings<f64>,
+    #[cfg(feature = "clarabel")]
     solver: Option<DefaultSolver<f64>>,
     /// The condensed form's workspace (when `QpForm::Condensed`).
+    #[cfg(feature = "clarabel")]
     condensed: Option<crate::condensed::Condensed>,
     /// Whether the last solve gave a usable solution.
     pub status: QpStatus,
@@ -499,6 +511,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         } else {
             Vec::new()
         };
+        #[cfg(feature = "clarabel")]
         let condensed = (qp.form == QpForm::Condensed).then(|| {
             crate::condensed::Condensed::new(
                 (NX, NU, hp),
@@ -509,10 +522,13 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 n_eq,
             )
         });
+        #[cfg(feature = "clarabel")]
         let mut cones = vec![SupportedConeT::ZeroConeT(n_eq)];
+        #[cfg(feature = "clarabel")]
         if !rows.is_empty() {
             cones.push(SupportedConeT::NonnegativeConeT(rows.len()));
         }
+        #[cfg(feature = "clarabel")]
         let settings = DefaultSettingsBuilder::default()
             .verbose(false)
             .presolve_enable(false)
@@ -526,12 +542,14 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             .build()
             .expect("static Clarabel settings are valid");
         SparseQp {
+            #[cfg(feature = "clarabel")]
             stage_moves,
             layout,
             p,
             a,
             q: vec![0.0; n],
             b: vec![0.0; m_rows],
+            #[cfg(feature = "clarabel")]
             cones,
             n_eq,
             rows,
@@ -542,8 +560,11 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             terminal,
             input_reference: ocp.input_reference,
             soft_weights: soft,
+            #[cfg(feature = "clarabel")]
             settings,
+            #[cfg(feature = "clarabel")]
             solver: None,
+            #[cfg(feature = "clarabel")]
             condensed,
             dense,
             box_rows,
@@ -701,10 +722,29 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     return self.status;
                 }
                 // A degenerate active set or an iteration cap: solve this QP with Clarabel.
+                #[cfg(feature = "clarabel")]
                 CondensedStatus::MaxIterations | CondensedStatus::NumericalError => {}
+                // Without Clarabel there is no second method: the SQP sees the failure.
+                #[cfg(not(feature = "clarabel"))]
+                CondensedStatus::MaxIterations => {
+                    self.status = QpStatus::MaxIterations;
+                    return self.status;
+                }
+                #[cfg(not(feature = "clarabel"))]
+                CondensedStatus::NumericalError => {
+                    self.status = QpStatus::NumericalError;
+                    return self.status;
+                }
             }
         }
         self.last_dense = false;
+        // Without Clarabel only the active-set path exists, and `SqpSolver::new` refuses an
+        // OCP it cannot take: this is not reached.
+        #[cfg(not(feature = "clarabel"))]
+        {
+            self.status = QpStatus::SetupFailed;
+        }
+        #[cfg(feature = "clarabel")]
         if let Some(c) = &mut self.condensed {
             self.status = c.solve(
                 &crate::condensed::SparseView {
@@ -722,6 +762,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             self.iterations = c.iterations;
             return self.status;
         }
+        #[cfg(feature = "clarabel")]
         let status = match &mut self.solver {
             Some(solver) => {
                 let ok = solver.update_q(&self.q).is_ok()
@@ -753,6 +794,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 Err(_) => QpStatus::SetupFailed,
             },
         };
+        #[cfg(feature = "clarabel")]
         let finite = self.solver.as_ref().is_some_and(|s| {
             s.solution
                 .x
@@ -760,11 +802,14 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 .chain(&s.solution.z)
                 .all(|v| v.is_finite())
         });
-        self.status = if status.is_usable() && !finite {
-            QpStatus::NumericalError
-        } else {
-            status
-        };
+        #[cfg(feature = "clarabel")]
+        {
+            self.status = if status.is_usable() && !finite {
+                QpStatus::NumericalError
+            } else {
+                status
+            };
+        }
         self.status
     }
 
@@ -773,10 +818,15 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         if let (true, Some(d)) = (self.last_dense, &self.dense) {
             return &d.step;
         }
+        #[cfg(feature = "clarabel")]
         if let Some(c) = &self.condensed {
             return &c.step;
         }
-        self.solver.as_ref().map_or(&[], |s| &s.solution.x)
+        #[cfg(feature = "clarabel")]
+        if let Some(s) = &self.solver {
+            return &s.solution.x;
+        }
+        &[]
     }
 
     /// The multipliers of the last solve (Clarabel's `z`: `P d + q + A' z = 0`).
@@ -784,10 +834,15 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         if let (true, Some(d)) = (self.last_dense, &self.dense) {
             return &d.z;
         }
+        #[cfg(feature = "clarabel")]
         if let Some(c) = &self.condensed {
             return if c.has_solution { &c.z } else { &[] };
         }
-        self.solver.as_ref().map_or(&[], |s| &s.solution.z)
+        #[cfg(feature = "clarabel")]
+        if let Some(s) = &self.solver {
+            return &s.solution.z;
+        }
+        &[]
     }
 
     /// KKT residual (infinity norm) of the NLP at the linearisation point with the last QP's

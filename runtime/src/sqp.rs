@@ -10,6 +10,8 @@ use crate::error::NmpcError;
 use crate::lqr;
 use crate::problem::{OcpDefinition, Softening, TerminalCost};
 use crate::qp::{QpData, QpSettings, QpStatus, SparseQp};
+use alloc::vec;
+use alloc::vec::Vec;
 use generated::Model;
 
 /// Settings of the SQP loop.
@@ -129,6 +131,22 @@ where
         settings: SqpSettings,
     ) -> Result<Self, NmpcError> {
         ocp.validate()?;
+        // Without Clarabel every QP goes to the active-set path, which takes no slacks.
+        #[cfg(not(feature = "clarabel"))]
+        {
+            if ocp
+                .state_bounds
+                .iter()
+                .any(|sb| matches!(sb.softening, Softening::Soft { .. }))
+            {
+                return Err(NmpcError::NeedsClarabel("a soft state bound"));
+            }
+            if !settings.qp.condensed_box {
+                return Err(NmpcError::NeedsClarabel(
+                    "QpSettings::condensed_box = false",
+                ));
+            }
+        }
         // The LQR cost-to-go at the reference times a factor.
         let cost_to_go = |factor: f64| -> Result<Vec<f64>, crate::error::OcpError> {
             Ok(lqr::terminal_cost_to_go(&model, &ocp, &[0.0; ND])?
@@ -574,9 +592,9 @@ where
 
     fn apply_step(&mut self, alpha: f64) {
         self.fill_trial(alpha);
-        std::mem::swap(&mut self.xs, &mut self.trial_xs);
-        std::mem::swap(&mut self.vs, &mut self.trial_vs);
-        std::mem::swap(&mut self.slacks, &mut self.trial_slacks);
+        core::mem::swap(&mut self.xs, &mut self.trial_xs);
+        core::mem::swap(&mut self.vs, &mut self.trial_vs);
+        core::mem::swap(&mut self.slacks, &mut self.trial_slacks);
     }
 
     /// L1 infeasibility at the iterate using the stored linearisation: QP `b` holds the

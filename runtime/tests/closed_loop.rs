@@ -124,6 +124,8 @@ fn seed_exact_settings_stay_near_the_bottom() {
     );
 }
 
+// Soft bounds and Clarabel need the `clarabel` feature.
+#[cfg(feature = "clarabel")]
 #[test]
 fn soft_theta1_rate_bound_is_respected_during_the_swing_up() {
     // The seed's 6.6 bound (14.5 rad/s) is not active (peak about 12.3); 9 rad/s is, and the

@@ -179,3 +179,49 @@ fn invalid_definitions_are_rejected_with_typed_errors() {
     assert_eq!(OcpDefinition::furuta_default().validate(), Ok(()));
     assert_eq!(OcpDefinition::seed_exact().validate(), Ok(()));
 }
+
+/// Without the `clarabel` feature, what only Clarabel solves is refused at construction with a
+/// clear error (not a panic, not a silent change of problem).
+#[cfg(not(feature = "clarabel"))]
+#[test]
+fn without_clarabel_soft_bounds_and_forced_clarabel_are_refused() {
+    let soft = OcpDefinition {
+        state_bounds: vec![StateBound {
+            index: 3,
+            lower: -10.0,
+            upper: 10.0,
+            softening: Softening::Soft {
+                linear_weight: 1.0,
+                quadratic_weight: 1.0,
+            },
+        }],
+        ..OcpDefinition::furuta_default()
+    };
+    let err = NmpcController::new(model(), soft, ControllerSettings::furuta())
+        .err()
+        .expect("a soft bound needs Clarabel");
+    assert_eq!(err, NmpcError::NeedsClarabel("a soft state bound"));
+    assert!(err.to_string().contains("`clarabel` feature"), "{err}");
+
+    let mut settings = ControllerSettings::furuta();
+    settings.sqp.qp.condensed_box = false;
+    let err = NmpcController::new(model(), OcpDefinition::furuta_default(), settings)
+        .err()
+        .expect("condensed_box = false needs Clarabel");
+    assert_eq!(
+        err,
+        NmpcError::NeedsClarabel("QpSettings::condensed_box = false")
+    );
+
+    // Hard state bounds go to the active-set method: accepted.
+    let hard = OcpDefinition {
+        state_bounds: vec![StateBound {
+            index: 3,
+            lower: -10.0,
+            upper: 10.0,
+            softening: Softening::Hard,
+        }],
+        ..OcpDefinition::furuta_default()
+    };
+    assert!(NmpcController::new(model(), hard, ControllerSettings::furuta()).is_ok());
+}

@@ -8,8 +8,8 @@ mod common;
 
 use common::{model, plant_step, Rng, Simplified};
 use runtime::{
-    ControlHorizon, ControllerSettings, NmpcController, NmpcError, OcpDefinition, OcpError, QpForm,
-    Softening, SqpSettings, SqpSolver, SqpStatus, StateBound, StepOutcome,
+    ControlHorizon, ControllerSettings, NmpcController, NmpcError, OcpDefinition, OcpError,
+    SqpSettings, SqpSolver, SqpStatus, StepOutcome,
 };
 use std::f64::consts::PI;
 
@@ -205,8 +205,11 @@ fn two_free_moves_laid_out_differently_both_solve() {
     }
 }
 
+// Soft bounds and Clarabel need the `clarabel` feature.
+#[cfg(feature = "clarabel")]
 #[test]
 fn blocked_qp_paths_agree() {
+    use runtime::{QpForm, Softening, StateBound};
     // Active set on the condensed box QP, Clarabel on the condensed QP and on the sparse QP:
     // the same step for blocked layouts at perturbed iterates (with and without a soft bound,
     // which takes the active-set path out).
