@@ -1,5 +1,5 @@
 //! Runtime of `furuta`: RK4 with exact sensitivities and a multiple-shooting Gauss-Newton NMPC
-//! on Clarabel.
+//! (active-set and Clarabel QPs), `no_std` + `alloc` without its default features.
 //!
 //! # The optimal control problem
 //!
@@ -110,6 +110,34 @@
 //!     x = rk4(&Nominal, &x, &report.input, &[0.0], 0.05, 50); // a plant
 //! }
 //! ```
+//!
+//! # Features
+//!
+//! Both default; with neither the crate is `#![no_std]` and needs only `alloc` (a global
+//! allocator): every buffer is allocated in the constructors, and a control step allocates
+//! nothing (`examples/alloc_probe.rs` counts it under valgrind's dhat, in both builds).
+//!
+//! - `std`: the platform's `f64` math (`sqrt`, `floor`, `ceil`, `round`; without it `libm`'s,
+//!   which may differ in the last bit) and `std::time::Instant` for the times of
+//!   [`StepReport`] and [`FirstPlanReport`]. Without it the times come from
+//!   [`ControllerSettings::clock`] (a `fn() -> u64` of nanoseconds the caller passes, e.g. a
+//!   timer counter), and are zero when none is given. Also switches on `std` in `nalgebra`,
+//!   `thiserror` and `generated`.
+//! - `clarabel` (implies `std`: Clarabel needs it): the Clarabel interior-point back end, the
+//!   sparse and condensed [`QpForm`]s. It is what solves QPs with soft state bounds (slack
+//!   variables), QPs with `QpSettings::condensed_box = false`, and, as a second method, a QP on
+//!   which the active-set method stops at its iteration cap or a degenerate active set.
+//!   Without it every QP goes to the active-set methods: an OCP with a soft state bound, or
+//!   `condensed_box = false`, is refused at construction ([`NmpcError::NeedsClarabel`]), the
+//!   [`QpForm`] setting has no effect, and an active-set failure is reported as the step's QP
+//!   status (the controller then applies its fallback input) instead of being retried.
+//!
+//! `cargo build -p runtime --no-default-features` and `cargo test -p runtime
+//! --no-default-features` run in CI (the tests that compare against Clarabel or use soft bounds
+//! need `clarabel` and run in the default build), and `runtime/no_std_check` (a `no_std` crate
+//! with its own panic handler, which fails to build if anything in the graph links `std`)
+//! proves that the build is really `no_std`. The models of the tests come from `generated`'s
+//! default features; the crate itself uses only its `Model` trait.
 //!
 //! # What is not here
 //!
