@@ -35,12 +35,13 @@
 //! constraint. Gauss-Newton SQP: the cost is an exact quadratic, so the QP Hessian is the
 //! cost's (constant); only the dynamics are linearised, with exact RK4 sensitivities
 //! ([`discretisation`]) from the generated Jacobians. The QP ([`qp`]) is built once with its
-//! full sparsity pattern and updated in place. Without soft bounds it is condensed (states
-//! eliminated) and solved exactly by an active-set method (a primal one for input bounds only,
-//! Goldfarb-Idnani's dual one for rate and hard state bounds), about 20-30 us per RTI step;
-//! with soft bounds (slack variables) Clarabel solves it, sparse or condensed ([`QpForm`]),
-//! the forms giving the same step and multipliers (`QpSettings::condensed_box = false` forces
-//! Clarabel everywhere). Three modes ([`SolveMode`]): the real-time iteration (`prepare`
+//! full sparsity pattern and updated in place. It is condensed (states eliminated, the
+//! Hessian in the preparation) and solved exactly by an active-set method (a primal one for
+//! input bounds only, Goldfarb-Idnani's dual one for rate, hard and soft state bounds, the
+//! slacks of soft bounds as condensed variables); Clarabel, sparse or condensed ([`QpForm`]),
+//! is the fallback for a degenerate active set and for soft bounds without a quadratic slack
+//! weight, the forms giving the same step and multipliers (`QpSettings::condensed_box = false`
+//! forces Clarabel everywhere). Three modes ([`SolveMode`]): the real-time iteration (`prepare`
 //! before the measurement, `feedback` after it: one QP, the default), SQP to convergence (KKT
 //! residual tolerance, iteration cap, L1-merit backtracking line search), and advanced-step
 //! RTI (SQP to convergence on the *predicted* state in the preparation, one QP in the
@@ -123,12 +124,14 @@
 
 mod active_set;
 mod condensed;
+mod condensing;
 pub mod controller;
 pub mod discretisation;
 pub mod error;
 pub mod lqr;
 pub mod problem;
 pub mod qp;
+mod qp_status;
 pub mod sqp;
 
 // The closed loop around the NMPC: plant, estimator, scenarios, logs and metrics.

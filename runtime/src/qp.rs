@@ -17,11 +17,14 @@
 //! created on the first solve (so that its equilibration sees representative data) with
 //! presolve off and structural zeros kept, then updated with `update_q/A/b`.
 
-use crate::active_set::{CondensedBox, CondensedStatus, SparseView as BoxView};
+use crate::active_set::{ActiveSet, CondensedStatus};
+use crate::condensed::Condensed;
+use crate::condensing::{Condensing, SparseView};
 use crate::problem::{OcpDefinition, Softening};
+pub use crate::qp_status::QpStatus;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT,
 };
 
 /// Which QP Clarabel solves.
@@ -46,11 +49,13 @@ pub struct QpSettings {
     pub tolerance: f64,
     /// Cap on Clarabel's iterative-refinement steps per linear solve (0 disables refinement).
     pub refinement_steps: u32,
-    /// Without soft bounds (slack variables), solve the condensed QP (states eliminated) by an
-    /// exact active-set method instead of by Clarabel: a primal method when the only
-    /// inequalities are input bounds, Goldfarb and Idnani's dual method for input-rate and hard
-    /// state bounds. Same solution and multipliers, a fraction of the time. With soft bounds,
-    /// Clarabel solves the QP in the chosen [`QpForm`].
+    /// Solve the condensed QP (states eliminated) by an exact active-set method instead of by
+    /// Clarabel: a primal method when the only inequalities are input bounds, Goldfarb and
+    /// Idnani's dual method for input-rate, hard and soft state bounds (the slacks are
+    /// condensed variables). Same solution and multipliers, a fraction of the time. Clarabel
+    /// solves the QP in the chosen [`QpForm`] when the active set degenerates or hits its
+    /// iteration cap, and for soft bounds with a zero quadratic weight (the condensed
+    /// Hessian is then only semidefinite).
     pub condensed_box: bool,
 }
 
@@ -62,47 +67,6 @@ impl Default for QpSettings {
             tolerance: 1e-9,
             refinement_steps: 10,
             condensed_box: true,
-        }
-    }
-}
-
-/// The outcome of one QP solve.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum QpStatus {
-    /// Solved to tolerance.
-    Solved,
-    /// Solved to Clarabel's reduced tolerance.
-    AlmostSolved,
-    /// The QP is primal infeasible (a hard bound cannot be met).
-    Infeasible,
-    /// Dual infeasible (unbounded): cannot happen with a positive definite `R`.
-    Unbounded,
-    /// Iteration (or time) limit.
-    MaxIterations,
-    /// Numerical trouble or insufficient progress.
-    NumericalError,
-    /// Clarabel rejected the data (setup or update error).
-    SetupFailed,
-}
-
-impl QpStatus {
-    /// Whether the solution can be used.
-    pub fn is_usable(self) -> bool {
-        matches!(self, QpStatus::Solved | QpStatus::AlmostSolved)
-    }
-
-    pub(crate) fn from_clarabel(s: SolverStatus) -> Self {
-        match s {
-            SolverStatus::Solved => QpStatus::Solved,
-            SolverStatus::AlmostSolved => QpStatus::AlmostSolved,
-            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
-                QpStatus::Infeasible
-            }
-            SolverStatus::DualInfeasible | SolverStatus::AlmostDualInfeasible => {
-                QpStatus::Unbounded
-            }
-            SolverStatus::MaxIterations | SolverStatus::MaxTime => QpStatus::MaxIterations,
-            _ => QpStatus::NumericalError,
         }
     }
 }
@@ -234,8 +198,6 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     idx_a: Vec<usize>,
     /// `nzval` index of `B(i)[k][m]`, flat `(i * NX + k) * NU + m`.
     idx_b: Vec<usize>,
-    /// The free move of each stage `0..Hp` (move blocking).
-    stage_moves: Vec<usize>,
     /// Per-stage cost weights used by `q`.
     q_weight: [[f64; NX]; NX],
     r_weight: [[f64; NU]; NU],
@@ -244,18 +206,46 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     soft_weights: Vec<(f64, f64)>,
     settings: DefaultSettings<f64>,
     solver: Option<DefaultSolver<f64>>,
-    /// The condensed form's workspace (when `QpForm::Condensed`).
-    condensed: Option<crate::condensed::Condensed>,
+    /// The state elimination, shared by the condensed back ends (when either is used).
+    condensing: Option<Condensing>,
+    /// Clarabel on the condensed QP (when `QpForm::Condensed`).
+    condensed: Option<Condensed>,
+    /// Its solution: the condensed variables and the inequality multipliers.
+    condensed_y: Vec<f64>,
+    condensed_z: Vec<f64>,
     /// Whether the last solve gave a usable solution.
     pub status: QpStatus,
     /// Interior-point (or active-set) iterations of the last solve.
     pub iterations: u32,
-    /// The condensed box-QP path, when eligible and enabled.
-    dense: Option<CondensedBox>,
+    /// The active-set methods on the condensed QP, when eligible and enabled.
+    dense: Option<ActiveSet>,
     /// Per inequality row: (condensed variable, +1 upper / -1 lower) for the condensed path.
     box_rows: Vec<(usize, i8)>,
-    /// Whether the last solve used the condensed path.
-    last_dense: bool,
+    /// Whether the last solve's step and multipliers are the condensing's expansion.
+    last_condensed: bool,
+}
+
+/// The sparse QP's arrays as the condensing reads them.
+fn sparse_view<'a>(
+    p: &'a CscMatrix<f64>,
+    a: &'a CscMatrix<f64>,
+    q: &'a [f64],
+    b: &'a [f64],
+    idx_a: &'a [usize],
+    idx_b: &'a [usize],
+) -> SparseView<'a> {
+    SparseView {
+        p_colptr: &p.colptr,
+        p_rowval: &p.rowval,
+        p_nzval: &p.nzval,
+        a_colptr: &a.colptr,
+        a_rowval: &a.rowval,
+        a_nzval: &a.nzval,
+        q,
+        b,
+        idx_a,
+        idx_b,
+    }
 }
 
 impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
@@ -491,24 +481,26 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 _ => None,
             })
             .collect();
-        let dense = (qp.condensed_box && layout.n_soft == 0)
-            .then(|| CondensedBox::new(NX, NU, hp, &stage_moves, m_rows));
+        // The active-set methods need a positive definite condensed Hessian: with soft bounds,
+        // a positive quadratic slack weight.
+        let eligible = soft.iter().all(|&(_, l2)| l2 > 0.0);
+        let n_in = m_rows - n_eq;
+        let n_y = n - layout.v(0);
+        let dense = (qp.condensed_box && eligible).then(|| ActiveSet::new(n_y, n_in));
         // The box method only when every inequality is an input bound; else the general one.
         let box_rows = if box_rows.len() == rows.len() {
             box_rows
         } else {
             Vec::new()
         };
-        let condensed = (qp.form == QpForm::Condensed).then(|| {
-            crate::condensed::Condensed::new(
-                (NX, NU, hp),
-                &stage_moves,
-                &a,
-                layout.n_var(),
-                m_rows - n_eq,
-                n_eq,
-            )
-        });
+        let condensing = (qp.form == QpForm::Condensed || dense.is_some())
+            .then(|| Condensing::new((NX, NU, hp), &stage_moves, n, n_in));
+        let condensed = match (&condensing, qp.form) {
+            (Some(c), QpForm::Condensed) => {
+                Some(Condensed::new(c, &stage_moves, &a.colptr, &a.rowval))
+            }
+            _ => None,
+        };
         let mut cones = vec![SupportedConeT::ZeroConeT(n_eq)];
         if !rows.is_empty() {
             cones.push(SupportedConeT::NonnegativeConeT(rows.len()));
@@ -526,7 +518,6 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             .build()
             .expect("static Clarabel settings are valid");
         SparseQp {
-            stage_moves,
             layout,
             p,
             a,
@@ -544,10 +535,13 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             soft_weights: soft,
             settings,
             solver: None,
+            condensing,
             condensed,
+            condensed_y: vec![0.0; n_y],
+            condensed_z: vec![0.0; n_in],
             dense,
             box_rows,
-            last_dense: false,
+            last_condensed: false,
             status: QpStatus::SetupFailed,
             iterations: 0,
         }
@@ -659,6 +653,18 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 IneqRow::SlackNonnegative { slack } => data.slacks[slack],
             };
         }
+        // The condensed Hessian and rows depend on the linearisation only: condense them here
+        // (the RTI preparation), leaving the measurement-dependent part to the solve.
+        if let Some(c) = &mut self.condensing {
+            c.lhs(&sparse_view(
+                &self.p,
+                &self.a,
+                &self.q,
+                &self.b,
+                &self.idx_a,
+                &self.idx_b,
+            ));
+        }
     }
 
     /// Sets the initial-condition rows: `dx(0) = x_hat - x(0)`.
@@ -670,57 +676,52 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// Solves the QP (creating Clarabel on the first call, updating it in place after).
     pub fn solve(&mut self) -> QpStatus {
-        if let Some(dense) = &mut self.dense {
-            let (a_nz, idx_a, idx_b) = (&self.a.nzval, &self.idx_a, &self.idx_b);
-            let a_of = |t: usize| -a_nz[idx_a[t]];
-            let b_of = |t: usize| -a_nz[idx_b[t]];
-            let view = BoxView {
-                p_colptr: &self.p.colptr,
-                p_rowval: &self.p.rowval,
-                p_nzval: &self.p.nzval,
-                q: &self.q,
-                b: &self.b,
-                a_of: &a_of,
-                b_of: &b_of,
-                a_colptr: &self.a.colptr,
-                a_rowval: &self.a.rowval,
-                a_nzval: &self.a.nzval,
-                rows: &self.box_rows,
-                n_eq: self.n_eq,
-            };
-            let status = dense.solve(&view);
-            self.iterations = dense.iterations;
-            self.last_dense = true;
-            match status {
-                CondensedStatus::Solved => {
-                    self.status = QpStatus::Solved;
-                    return self.status;
-                }
-                CondensedStatus::Infeasible => {
-                    self.status = QpStatus::Infeasible;
-                    return self.status;
-                }
-                // A degenerate active set or an iteration cap: solve this QP with Clarabel.
-                CondensedStatus::MaxIterations | CondensedStatus::NumericalError => {}
+        self.last_condensed = false;
+        if let Some(cond) = &mut self.condensing {
+            let view = sparse_view(&self.p, &self.a, &self.q, &self.b, &self.idx_a, &self.idx_b);
+            if !cond.lhs_ready {
+                cond.lhs(&view);
             }
-        }
-        self.last_dense = false;
-        if let Some(c) = &mut self.condensed {
-            self.status = c.solve(
-                &crate::condensed::SparseView {
-                    p: &self.p,
-                    a: &self.a,
-                    q: &self.q,
-                    b: &self.b,
-                    idx_a: &self.idx_a,
-                    idx_b: &self.idx_b,
-                    v_offset: self.layout.v(0),
-                    stage_moves: &self.stage_moves,
-                },
-                &self.settings,
-            );
-            self.iterations = c.iterations;
-            return self.status;
+            cond.rhs(&view);
+            if let Some(dense) = &mut self.dense {
+                let status = dense.solve(cond, &self.box_rows);
+                self.iterations = dense.iterations;
+                match status {
+                    CondensedStatus::Solved => {
+                        self.status = if cond.expand(&view, &dense.x, &dense.z_in) {
+                            self.last_condensed = true;
+                            QpStatus::Solved
+                        } else {
+                            QpStatus::NumericalError
+                        };
+                        return self.status;
+                    }
+                    CondensedStatus::Infeasible => {
+                        self.status = QpStatus::Infeasible;
+                        return self.status;
+                    }
+                    // A degenerate active set or an iteration cap: solve this QP with Clarabel.
+                    CondensedStatus::MaxIterations | CondensedStatus::NumericalError => {}
+                }
+            }
+            if let Some(c) = &mut self.condensed {
+                let mut status = c.solve(
+                    cond,
+                    &self.settings,
+                    &mut self.condensed_y,
+                    &mut self.condensed_z,
+                );
+                self.iterations = c.iterations;
+                if status.is_usable() {
+                    if cond.expand(&view, &self.condensed_y, &self.condensed_z) {
+                        self.last_condensed = true;
+                    } else {
+                        status = QpStatus::NumericalError;
+                    }
+                }
+                self.status = status;
+                return self.status;
+            }
         }
         let status = match &mut self.solver {
             Some(solver) => {
@@ -770,22 +771,22 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// The primal step of the last solve.
     pub fn step(&self) -> &[f64] {
-        if let (true, Some(d)) = (self.last_dense, &self.dense) {
-            return &d.step;
-        }
-        if let Some(c) = &self.condensed {
+        if let (true, Some(c)) = (self.last_condensed, &self.condensing) {
             return &c.step;
+        }
+        if self.condensed.is_some() {
+            return &[];
         }
         self.solver.as_ref().map_or(&[], |s| &s.solution.x)
     }
 
     /// The multipliers of the last solve (Clarabel's `z`: `P d + q + A' z = 0`).
     pub fn multipliers(&self) -> &[f64] {
-        if let (true, Some(d)) = (self.last_dense, &self.dense) {
-            return &d.z;
+        if let (true, Some(c)) = (self.last_condensed, &self.condensing) {
+            return &c.z;
         }
-        if let Some(c) = &self.condensed {
-            return if c.has_solution { &c.z } else { &[] };
+        if self.condensed.is_some() {
+            return &[];
         }
         self.solver.as_ref().map_or(&[], |s| &s.solution.z)
     }
