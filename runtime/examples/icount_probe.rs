@@ -2,8 +2,10 @@
 //! hot function on recorded swing-up data, after a setup that does not depend on `n`, so that
 //! the count of `n = 2000` minus that of `n = 1000` is the cost of 1000 calls.
 //!
-//! `icount_probe dynamics|jacobians|rk4_sensitivities|rti_step N` (`rti_step`: balancing at
-//! the upright after a swing-up, the plant's step included)
+//! `icount_probe dynamics|jacobians|rk4_sensitivities|rti_step|rti_step_soft N` (`rti_step`:
+//! balancing at the upright after a swing-up, the plant's step included; `rti_step_soft`: the
+//! same with the soft bound |theta1_dot| <= 10 rad/s of the soft 6.6 variant, whose slacks the
+//! dual active-set method handles)
 
 use generated::furuta_simplified::Nominal;
 use generated::Model;
@@ -18,17 +20,23 @@ fn main() {
     ) {
         (Some(w), Some(n)) => (w.as_str(), n),
         _ => {
-            eprintln!("usage: icount_probe dynamics|jacobians|rk4_sensitivities|rti_step N");
+            eprintln!(
+                "usage: icount_probe dynamics|jacobians|rk4_sensitivities|rti_step|rti_step_soft N"
+            );
             std::process::exit(2);
         }
     };
     // Setup (the same for every n): a default swing-up from hanging, 40 samples.
-    let mut c = NmpcController::new(
-        Nominal,
-        OcpDefinition::furuta_default(),
-        ControllerSettings::furuta(),
-    )
-    .expect("the default OCP is valid");
+    let mut def = OcpDefinition::furuta_default();
+    if what == "rti_step_soft" {
+        def.state_bounds = vec![runtime::StateBound {
+            lower: -10.0,
+            upper: 10.0,
+            ..OcpDefinition::theta1_rate_bound_soft()
+        }];
+    }
+    let mut c =
+        NmpcController::new(Nominal, def, ControllerSettings::furuta()).expect("the OCP is valid");
     let mut x = [0.0; 4];
     let mut states = Vec::new();
     c.warm_up(&x);
@@ -58,7 +66,7 @@ fn main() {
             }
             // One controller step (RTI) balancing at the upright, on a plant of the same
             // model: the plant's 50-substep RK4 is included (about 20 000 instructions).
-            "rti_step" => {
+            "rti_step" | "rti_step_soft" => {
                 let _ = x;
                 let r = black_box(c.step(black_box(&plant)));
                 plant = rk4(&Nominal, &plant, &r.input, &[0.0], 0.05, 50);

@@ -29,13 +29,17 @@ pub(crate) struct ActiveSet {
     /// General inequalities `C y >= c0` (row-major `m_ineq x n`), for the general method.
     c: Vec<f64>,
     c0: Vec<f64>,
+    /// Per general inequality: its normal's nonzero columns `lo..hi` and largest entry.
+    span: Vec<(usize, usize, f64)>,
     /// Multipliers of the general inequalities (0 when inactive).
     u: Vec<f64>,
     /// Active general inequalities, in order of addition.
     act: Vec<usize>,
     /// Cholesky factor of `H` (row-major, lower).
     hchol: Vec<f64>,
+    /// `J = L^-T Q` (row-major `n x n`) of the dual method.
     work_y: Vec<f64>,
+    /// `R` (row-major `n x n`, upper triangular in its first `q` rows and columns).
     work_s: Vec<f64>,
     work_h: Vec<f64>,
     work_z: Vec<f64>,
@@ -72,10 +76,11 @@ impl ActiveSet {
             c: vec![0.0; n_in * n],
             c0: vec![0.0; n_in],
             u: vec![0.0; n_in],
+            span: vec![(0, 0, 0.0); n_in],
             act: Vec::with_capacity(n + 1),
             hchol: vec![0.0; n * n],
-            work_y: vec![0.0; n * (n + 1)],
-            work_s: vec![0.0; (n + 1) * (n + 1)],
+            work_y: vec![0.0; n * n],
+            work_s: vec![0.0; n * n],
             work_h: vec![0.0; n],
             work_z: vec![0.0; n],
             work_r: vec![0.0; n + 1],
@@ -87,7 +92,11 @@ impl ActiveSet {
     /// Solves the condensed QP of `cond` (its `h`, `g`, `ain_s`, `b_c`). `rows`: per inequality
     /// row, (condensed variable, +1 upper / -1 lower) when every inequality is an input bound
     /// (the box method), else empty (the general method).
-    pub fn solve(&mut self, cond: &Condensing, rows: &[(usize, i8)]) -> CondensedStatus {
+    pub fn solve<const NX: usize, const NU: usize>(
+        &mut self,
+        cond: &Condensing<NX, NU>,
+        rows: &[(usize, i8)],
+    ) -> CondensedStatus {
         if cond.h.iter().chain(&cond.g).any(|t| !t.is_finite()) {
             return CondensedStatus::NumericalError;
         }
@@ -128,9 +137,14 @@ impl ActiveSet {
     }
 
     /// Goldfarb and Idnani's dual active-set method (Math. Prog. 27, 1983) for general
-    /// inequalities `C dv >= c0` (each sparse row `A_r d <= b_r` condensed), with the
-    /// projections recomputed from `H`'s Cholesky factor at each step (`n` is small).
-    fn general(&mut self, cond: &Condensing) -> CondensedStatus {
+    /// inequalities `C y >= c0` (each sparse row `A_r d <= b_r` condensed), in the numerically
+    /// stable form of their paper: `J = L^-T Q` and the upper triangular `R` of
+    /// `L^-1 N = Q [R; 0]` (`H = L L'`, `N` the active normals) are updated by Givens rotations
+    /// when a constraint is added or dropped, `O(n^2)` per change instead of a refactorisation.
+    fn general<const NX: usize, const NU: usize>(
+        &mut self,
+        cond: &Condensing<NX, NU>,
+    ) -> CondensedStatus {
         let n = self.n;
         let m_ineq = self.c0.len();
         // C = -(A_in S), c0 = -b_c.
@@ -143,7 +157,13 @@ impl ActiveSet {
         if self.c.iter().chain(&self.c0).any(|t| !t.is_finite()) {
             return CondensedStatus::NumericalError;
         }
-        // Cholesky of H; unconstrained minimiser.
+        for (r, sp) in self.span.iter_mut().enumerate() {
+            let row = &self.c[r * n..(r + 1) * n];
+            let lo = row.iter().position(|&t| t != 0.0).unwrap_or(0);
+            let hi = row.iter().rposition(|&t| t != 0.0).map_or(lo, |k| k + 1);
+            *sp = (lo, hi, row.iter().fold(0.0f64, |m, v| m.max(v.abs())));
+        }
+        // Cholesky of H; unconstrained minimiser; J = L^-T (upper triangular, row-major).
         self.hchol.copy_from_slice(&cond.h);
         for (t, g) in self.x.iter_mut().zip(&cond.g) {
             *t = -g;
@@ -151,28 +171,57 @@ impl ActiveSet {
         if !cholesky_solve(&mut self.hchol, &mut self.x, n) {
             return CondensedStatus::NumericalError;
         }
+        let (j, l) = (&mut self.work_y, &self.hchol);
+        j.iter_mut().for_each(|t| *t = 0.0);
+        // Row i of L^-1 = (e_i - sum_{m<i} L[i][m] row m of L^-1) / L[i][i], stored transposed
+        // as column i of J (in `work_s` first, then transposed).
+        let linv = &mut self.work_s;
+        linv.iter_mut().for_each(|t| *t = 0.0);
+        for i in 0..n {
+            let (done, rest) = linv.split_at_mut(i * n);
+            let row = &mut rest[..n];
+            row[i] = 1.0;
+            for m in 0..i {
+                let lim = l[i * n + m];
+                if lim != 0.0 {
+                    for (t, v) in row[..=m].iter_mut().zip(&done[m * n..m * n + m + 1]) {
+                        *t -= lim * v;
+                    }
+                }
+            }
+            let inv = 1.0 / l[i * n + i];
+            row[..=i].iter_mut().for_each(|t| *t *= inv);
+        }
+        for i in 0..n {
+            for k in 0..=i {
+                j[k * n + i] = linv[i * n + k];
+            }
+        }
         self.u.iter_mut().for_each(|t| *t = 0.0);
         self.act.clear();
         let max_iter = 10 * (n + m_ineq) + 20;
         self.iterations = 0;
-        let slack = |c: &[f64], c0: &[f64], x: &[f64], r: usize| -> f64 {
-            let mut s = -c0[r];
-            for k in 0..n {
-                s += c[r * n + k] * x[k];
-            }
-            s
-        };
+        let slack =
+            |c: &[f64], c0: &[f64], x: &[f64], r: usize, (lo, hi, _): (usize, usize, f64)| {
+                let dot: f64 = c[r * n + lo..r * n + hi]
+                    .iter()
+                    .zip(&x[lo..hi])
+                    .map(|(a, b)| a * b)
+                    .sum();
+                dot - c0[r]
+            };
         loop {
             // The most violated inactive constraint (relative to its normal's size).
             let mut p = None;
             let mut worst = 0.0;
             for r in 0..m_ineq {
-                if self.act.contains(&r) {
-                    continue;
-                }
-                let norm = (0..n).map(|k| self.c[r * n + k].abs()).fold(0.0, f64::max);
-                let s = slack(&self.c, &self.c0, &self.x, r);
-                if s < -1e-10 * (1.0 + norm + self.c0[r].abs()) && s / (1.0 + norm) < worst {
+                let sp = self.span[r];
+                let s = slack(&self.c, &self.c0, &self.x, r, sp);
+                let norm = sp.2;
+                if s < -1e-10 * (1.0 + norm + self.c0[r].abs())
+                    && s / (1.0 + norm) < worst
+                    && !self.act.contains(&r)
+                {
                     worst = s / (1.0 + norm);
                     p = Some(r);
                 }
@@ -190,92 +239,139 @@ impl ActiveSet {
                     return CondensedStatus::MaxIterations;
                 }
                 let q = self.act.len();
-                // At most n linearly independent constraints can be active; more means the
-                // active set became degenerate (e.g. an input bound and a rate bound on the same
-                // move). The workspace holds n columns: report a numerical failure (the QP layer
-                // then solves this QP with Clarabel) instead of indexing past it.
                 if q > n {
                     return CondensedStatus::NumericalError;
                 }
-                // h = H^{-1} c_p; Y = H^{-1} N; S = N' Y; r = S^{-1} N' h; z = h - Y r.
-                self.work_h.copy_from_slice(&self.c[p * n..(p + 1) * n]);
-                cholesky_substitute(&self.hchol, &mut self.work_h, n);
-                for (a, &j) in self.act.iter().enumerate() {
-                    let col = &mut self.work_y[a * n..(a + 1) * n];
-                    col.copy_from_slice(&self.c[j * n..(j + 1) * n]);
-                    cholesky_substitute(&self.hchol, col, n);
-                }
-                for (a, &ja) in self.act.iter().enumerate() {
-                    let mut t = 0.0;
-                    for k in 0..n {
-                        t += self.c[ja * n + k] * self.work_h[k];
-                    }
-                    self.work_r[a] = t;
-                    for b in 0..q {
-                        let mut t = 0.0;
-                        for k in 0..n {
-                            t += self.c[ja * n + k] * self.work_y[b * n + k];
+                // d = J' n_p (over n_p's nonzeros); z = J2 d2; r = R^-1 d1.
+                let (j, d) = (&self.work_y, &mut self.work_h);
+                d.iter_mut().for_each(|t| *t = 0.0);
+                let (lo, hi, _) = self.span[p];
+                for k in lo..hi {
+                    let ck = self.c[p * n + k];
+                    if ck != 0.0 {
+                        for (dt, jt) in d.iter_mut().zip(&j[k * n..(k + 1) * n]) {
+                            *dt += ck * jt;
                         }
-                        self.work_s[a * q + b] = t;
                     }
                 }
-                if q > 0 && !cholesky_solve(&mut self.work_s[..q * q], &mut self.work_r[..q], q) {
-                    return CondensedStatus::NumericalError;
+                let z = &mut self.work_z;
+                for (i, zi) in z.iter_mut().enumerate() {
+                    let row = &j[i * n..(i + 1) * n];
+                    *zi = row[q..].iter().zip(&d[q..]).map(|(a, b)| a * b).sum();
                 }
-                for k in 0..n {
-                    let mut t = self.work_h[k];
-                    for a in 0..q {
-                        t -= self.work_y[a * n + k] * self.work_r[a];
+                let r = &mut self.work_r;
+                let rm = &self.work_s;
+                for a in (0..q).rev() {
+                    let mut t = d[a];
+                    for b in a + 1..q {
+                        t -= rm[a * n + b] * r[b];
                     }
-                    self.work_z[k] = t;
+                    r[a] = t / rm[a * n + a];
                 }
-                let cp_h: f64 = (0..n).map(|k| self.c[p * n + k] * self.work_h[k]).sum();
-                let z_cp: f64 = (0..n).map(|k| self.c[p * n + k] * self.work_z[k]).sum();
+                let d_norm2: f64 = d.iter().map(|t| t * t).sum();
+                let z_cp: f64 = d[q..].iter().map(|t| t * t).sum();
                 // Largest dual step keeping the active multipliers nonnegative.
                 let mut t2 = f64::INFINITY;
                 let mut drop = None;
                 for a in 0..q {
-                    if self.work_r[a] > 0.0 {
-                        let t = self.u[self.act[a]] / self.work_r[a];
+                    if r[a] > 0.0 {
+                        let t = self.u[self.act[a]] / r[a];
                         if t < t2 {
                             t2 = t;
                             drop = Some(a);
                         }
                     }
                 }
-                let dependent = z_cp <= 1e-12 * cp_h.max(f64::MIN_POSITIVE);
+                let dependent = z_cp <= 1e-12 * d_norm2.max(f64::MIN_POSITIVE);
                 if dependent {
                     let Some(a) = drop else {
                         return CondensedStatus::Infeasible;
                     };
                     for b in 0..q {
-                        let j = self.act[b];
-                        self.u[j] -= t2 * self.work_r[b];
+                        let jb = self.act[b];
+                        self.u[jb] -= t2 * self.work_r[b];
                     }
                     up += t2;
-                    let j = self.act.remove(a);
-                    self.u[j] = 0.0;
+                    self.drop_active(a);
                     continue;
                 }
-                let t1 = -slack(&self.c, &self.c0, &self.x, p) / z_cp;
+                let t1 = -slack(&self.c, &self.c0, &self.x, p, self.span[p]) / z_cp;
                 let t = t1.min(t2).max(0.0);
                 for k in 0..n {
                     self.x[k] += t * self.work_z[k];
                 }
                 for b in 0..q {
-                    let j = self.act[b];
-                    self.u[j] -= t * self.work_r[b];
+                    let jb = self.act[b];
+                    self.u[jb] -= t * self.work_r[b];
                 }
                 up += t;
                 if t1 <= t2 {
                     self.u[p] = up;
-                    self.act.push(p);
+                    self.add_active(p);
                     break;
                 }
                 if let Some(a) = drop {
-                    let j = self.act.remove(a);
-                    self.u[j] = 0.0;
+                    self.drop_active(a);
                 }
+            }
+        }
+    }
+
+    /// Adds constraint `p` (whose `d = J' n_p` is in `work_h`): rotates `d`'s components
+    /// `q+1..n` into component `q` (the same rotations on `J`'s columns) and appends `d[..=q]`
+    /// as `R`'s new column.
+    fn add_active(&mut self, p: usize) {
+        let (n, q) = (self.n, self.act.len());
+        let (j, d, rm) = (&mut self.work_y, &mut self.work_h, &mut self.work_s);
+        for k in (q + 1..n).rev() {
+            let (a, b) = (d[k - 1], d[k]);
+            if b == 0.0 {
+                continue;
+            }
+            let h = a.hypot(b);
+            let (c, s) = (a / h, b / h);
+            d[k - 1] = h;
+            d[k] = 0.0;
+            for i in 0..n {
+                let (ja, jb) = (j[i * n + k - 1], j[i * n + k]);
+                j[i * n + k - 1] = c * ja + s * jb;
+                j[i * n + k] = -s * ja + c * jb;
+            }
+        }
+        for a in 0..=q {
+            rm[a * n + q] = d[a];
+        }
+        self.act.push(p);
+    }
+
+    /// Drops the `a`-th active constraint (multiplier set to 0): removes `R`'s column `a` and
+    /// restores its triangular form by rotations of rows `a..q` (the same on `J`'s columns).
+    fn drop_active(&mut self, a: usize) {
+        let (n, q) = (self.n, self.act.len());
+        let jdx = self.act.remove(a);
+        self.u[jdx] = 0.0;
+        let (j, rm) = (&mut self.work_y, &mut self.work_s);
+        for col in a..q - 1 {
+            for row in 0..=col + 1 {
+                rm[row * n + col] = rm[row * n + col + 1];
+            }
+        }
+        for k in a..q - 1 {
+            let (x, y) = (rm[k * n + k], rm[(k + 1) * n + k]);
+            if y == 0.0 {
+                continue;
+            }
+            let h = x.hypot(y);
+            let (c, s) = (x / h, y / h);
+            for col in k..q - 1 {
+                let (ra, rb) = (rm[k * n + col], rm[(k + 1) * n + col]);
+                rm[k * n + col] = c * ra + s * rb;
+                rm[(k + 1) * n + col] = -s * ra + c * rb;
+            }
+            for i in 0..n {
+                let (ja, jb) = (j[i * n + k], j[i * n + k + 1]);
+                j[i * n + k] = c * ja + s * jb;
+                j[i * n + k + 1] = -s * ja + c * jb;
             }
         }
     }
@@ -393,21 +489,26 @@ impl ActiveSet {
 /// overwritten by its Cholesky factor). Returns false if `S` is not positive definite.
 pub(crate) fn cholesky_solve(s: &mut [f64], rhs: &mut [f64], n: usize) -> bool {
     for j in 0..n {
-        let mut d = s[j * n + j];
-        for k in 0..j {
-            d -= s[j * n + k] * s[j * n + k];
-        }
+        let rowj = &mut s[j * n..(j + 1) * n];
+        let d = rowj[j] - rowj[..j].iter().map(|t| t * t).sum::<f64>();
         if d.is_nan() || d <= 0.0 || !d.is_finite() {
             return false;
         }
         let d = d.sqrt();
-        s[j * n + j] = d;
+        rowj[j] = d;
+        // Column j below the diagonal: L[i][j] = (S[i][j] - L[i][..j] . L[j][..j]) / d, with
+        // S[i][j] the original entry (the lower triangle is overwritten column by column).
         for i in j + 1..n {
-            let mut t = s[i * n + j];
-            for k in 0..j {
-                t -= s[i * n + k] * s[j * n + k];
-            }
-            s[i * n + j] = t / d;
+            let (upper, lower) = s.split_at_mut(i * n);
+            let rowj = &upper[j * n..j * n + j + 1];
+            let rowi = &mut lower[..n];
+            let t = rowi[j]
+                - rowi[..j]
+                    .iter()
+                    .zip(&rowj[..j])
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>();
+            rowi[j] = t / rowj[j];
         }
     }
     cholesky_substitute(s, rhs, n);

@@ -38,8 +38,8 @@ fn dense_upper_csc(n: usize) -> CscMatrix<f64> {
 impl Condensed {
     /// For the condensing `cond` of the sparse QP whose `A` has the pattern `a_colptr`,
     /// `a_rowval` (equality rows first).
-    pub fn new(
-        cond: &Condensing,
+    pub fn new<const NX: usize, const NU: usize>(
+        cond: &Condensing<NX, NU>,
         stage_moves: &[usize],
         a_colptr: &[usize],
         a_rowval: &[usize],
@@ -93,9 +93,9 @@ impl Condensed {
 
     /// Solves the condensed QP of `cond` (lhs and rhs done); on success writes `y` to `y` and
     /// the inequality multipliers to `z_in`.
-    pub fn solve(
+    pub fn solve<const NX: usize, const NU: usize>(
         &mut self,
-        cond: &Condensing,
+        cond: &Condensing<NX, NU>,
         settings: &DefaultSettings<f64>,
         y: &mut [f64],
         z_in: &mut [f64],
@@ -136,7 +136,11 @@ impl Condensed {
         status
     }
 
-    fn solve_clarabel(&mut self, cond: &Condensing, settings: &DefaultSettings<f64>) -> QpStatus {
+    fn solve_clarabel<const NX: usize, const NU: usize>(
+        &mut self,
+        cond: &Condensing<NX, NU>,
+        settings: &DefaultSettings<f64>,
+    ) -> QpStatus {
         match &mut self.solver {
             Some(solver) => {
                 let ok = solver.update_P(&self.p_c.nzval).is_ok()

@@ -18,13 +18,11 @@
 //! equality multipliers (the costates) by the backward recursion of the sparse QP's
 //! stationarity in the states, in Clarabel's sign convention (`P d + q + A' z = 0`).
 
-/// The sparse QP's arrays, borrowed (CSC for `P`, upper triangle, and `A`).
+/// The sparse QP's arrays, borrowed (`P`'s upper triangle as CSC, `A`'s values).
 pub(crate) struct SparseView<'a> {
     pub p_colptr: &'a [usize],
     pub p_rowval: &'a [usize],
     pub p_nzval: &'a [f64],
-    pub a_colptr: &'a [usize],
-    pub a_rowval: &'a [usize],
     pub a_nzval: &'a [f64],
     pub q: &'a [f64],
     pub b: &'a [f64],
@@ -36,7 +34,7 @@ pub(crate) struct SparseView<'a> {
 
 /// The condensed QP and the buffers of the elimination (all allocated once).
 #[derive(Clone, Debug)]
-pub(crate) struct Condensing {
+pub(crate) struct Condensing<const NX: usize, const NU: usize> {
     pub nx: usize,
     pub nu: usize,
     pub hp: usize,
@@ -60,8 +58,16 @@ pub(crate) struct Condensing {
     gm: Vec<f64>,
     /// `e` (`(Hp + 1) NX`).
     e: Vec<f64>,
-    /// `P S`, row-major `n_var x n_y`.
-    ps: Vec<f64>,
+    /// `P`'s state blocks per stage `0..=Hp` (full, symmetric), flat `(i NX + k) NX + l`.
+    q_blocks: Vec<f64>,
+    /// `P`'s entries between a state (first) and a condensed variable (second).
+    cross: Vec<(usize, usize, f64)>,
+    /// `P`'s entries between states of different stages (none for a stage-wise cost).
+    coupled: Vec<(usize, usize, f64)>,
+    /// `P`'s block of the condensed variables (the constant part of `H`), row-major.
+    h_const: Vec<f64>,
+    /// `Q(i) G(i)` of one stage, row-major `NX x n_y`.
+    qg: Vec<f64>,
     /// Work vector of `n_var`.
     w: Vec<f64>,
     /// `H = S' P S`, dense symmetric, row-major `n_y x n_y`.
@@ -72,6 +78,11 @@ pub(crate) struct Condensing {
     pub ain_s: Vec<f64>,
     /// `b_in - A_in [e; 0]`.
     pub b_c: Vec<f64>,
+    /// The inequality rows' entries of `A` on states: (row among the inequalities, state
+    /// variable, `nzval` index).
+    in_states: Vec<(usize, usize, usize)>,
+    /// The same on condensed variables: (row, condensed variable, `nzval` index).
+    in_ys: Vec<(usize, usize, usize)>,
     /// Whether `H` and `A_in S` are those of the current linearisation.
     pub lhs_ready: bool,
     /// The sparse step `d` of the last [`Self::expand`].
@@ -93,12 +104,16 @@ fn p_times_add(v: &SparseView<'_>, x: &[f64], y: &mut [f64]) {
     }
 }
 
-impl Condensing {
+impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
     /// `dims = (NX, NU, Hp)`; `stage_moves[i]` is the free move of stage `i`, nondecreasing
-    /// from 0 with steps of at most one.
+    /// from 0 with steps of at most one. `P` (upper triangle, CSC) is the sparse QP's
+    /// constant Hessian: it is sorted here into stage blocks, state-move terms and the moves'
+    /// own block once.
     pub fn new(
         dims: (usize, usize, usize),
         stage_moves: &[usize],
+        p: (&[usize], &[usize], &[f64]),
+        a: (&[usize], &[usize]),
         n_var: usize,
         n_in: usize,
     ) -> Self {
@@ -109,7 +124,51 @@ impl Condensing {
         for i in 1..=hp {
             ncol[i] = ((stage_moves[i - 1] + 1) * nu).max(ncol[i - 1]).min(n_y);
         }
+        let (p_colptr, p_rowval, p_nzval) = p;
+        let mut q_blocks = vec![0.0; (hp + 1) * nx * nx];
+        let (mut cross, mut coupled) = (Vec::new(), Vec::new());
+        let mut h_const = vec![0.0; n_y * n_y];
+        for c in 0..n_var {
+            for idx in p_colptr[c]..p_colptr[c + 1] {
+                let (r, val) = (p_rowval[idx], p_nzval[idx]);
+                match (r < x_end, c < x_end) {
+                    (true, true) if r / nx == c / nx => {
+                        let (i, k, l) = (r / nx, r % nx, c % nx);
+                        q_blocks[(i * nx + k) * nx + l] = val;
+                        q_blocks[(i * nx + l) * nx + k] = val;
+                    }
+                    (true, true) => coupled.push((r, c, val)),
+                    (true, false) => cross.push((r, c - x_end, val)),
+                    (false, true) => cross.push((c, r - x_end, val)),
+                    (false, false) => {
+                        let (a, b) = (r - x_end, c - x_end);
+                        h_const[a * n_y + b] = val;
+                        h_const[b * n_y + a] = val;
+                    }
+                }
+            }
+        }
+        let (mut in_states, mut in_ys) = (Vec::new(), Vec::new());
+        for c in 0..n_var {
+            for idx in a.0[c]..a.0[c + 1] {
+                let r = a.1[idx];
+                if r >= x_end {
+                    if c < x_end {
+                        in_states.push((r - x_end, c, idx));
+                    } else {
+                        in_ys.push((r - x_end, c - x_end, idx));
+                    }
+                }
+            }
+        }
         Condensing {
+            in_states,
+            in_ys,
+            q_blocks,
+            cross,
+            coupled,
+            h_const,
+            qg: vec![0.0; nx * n_y],
             nx,
             nu,
             hp,
@@ -123,7 +182,6 @@ impl Condensing {
             b_dyn: vec![0.0; hp * nx * nu],
             gm: vec![0.0; x_end * n_y],
             e: vec![0.0; x_end],
-            ps: vec![0.0; n_var * n_y],
             w: vec![0.0; n_var],
             h: vec![0.0; n_y * n_y],
             g: vec![0.0; n_y],
@@ -143,79 +201,84 @@ impl Condensing {
 
     /// `G`, `H = S' P S` and `A_in S` from the linearisation (`A(i)`, `B(i)` in `A`, and `P`).
     pub fn lhs(&mut self, v: &SparseView<'_>) {
-        let (nx, nu, hp, n_y) = (self.nx, self.nu, self.hp, self.n_y);
-        let x_end = self.x_end();
+        let (nx, nu, hp, n_y) = (NX, NU, self.hp, self.n_y);
         for (t, &idx) in self.a_dyn.iter_mut().zip(v.idx_a) {
             *t = -v.a_nzval[idx];
         }
         for (t, &idx) in self.b_dyn.iter_mut().zip(v.idx_b) {
             *t = -v.a_nzval[idx];
         }
-        // G(i+1) = A(i) G(i) + B(i) E(b(i)) over the nonzero columns (G(0) = 0 stays zero).
+        // G(i+1) = A(i) G(i) + B(i) E(b(i)) over the nonzero columns (G(0) = 0 stays zero),
+        // row by row of G(i+1) as axpys of G(i)'s rows.
         for i in 0..hp {
             let (nc, nc1) = (self.ncol[i], self.ncol[i + 1]);
             let bj = self.stage_moves[i];
+            let (done, next) = self.gm.split_at_mut((i + 1) * nx * n_y);
+            let gi = &done[i * nx * n_y..];
             for k in 0..nx {
-                let row = ((i + 1) * nx + k) * n_y;
+                let row = &mut next[k * n_y..k * n_y + nc1];
+                row.iter_mut().for_each(|t| *t = 0.0);
                 let arow = &self.a_dyn[(i * nx + k) * nx..(i * nx + k + 1) * nx];
-                for c in 0..nc1 {
-                    let mut s = 0.0;
-                    if c < nc {
-                        for (l, &a) in arow.iter().enumerate() {
-                            s += a * self.gm[(i * nx + l) * n_y + c];
-                        }
+                for (l, &a) in arow.iter().enumerate() {
+                    for (t, g) in row[..nc].iter_mut().zip(&gi[l * n_y..l * n_y + nc]) {
+                        *t += a * g;
                     }
-                    self.gm[row + c] = s;
                 }
                 for m in 0..nu {
-                    self.gm[row + bj * nu + m] += self.b_dyn[(i * nx + k) * nu + m];
+                    row[bj * nu + m] += self.b_dyn[(i * nx + k) * nu + m];
                 }
             }
         }
-        // P S, row by row of the sparse variables: state row x of stage i has S's row G(x)
-        // (nonzero in columns 0..ncol[i]), row x_end + c the unit vector e_c.
-        self.ps.iter_mut().for_each(|t| *t = 0.0);
-        let (gm, ps, ncol) = (&self.gm, &mut self.ps, &self.ncol);
-        let s_row_add = |ps: &mut [f64], target: usize, src: usize, val: f64| {
-            if src < x_end {
-                let nc = ncol[src / nx];
-                let (t, s) = (&mut ps[target * n_y..target * n_y + nc], &gm[src * n_y..]);
-                for (tc, sc) in t.iter_mut().zip(s) {
-                    *tc += val * sc;
+        // H = P_yy + sum_i G(i)' Q(i) G(i) + the state-move and cross-stage terms of P: the
+        // upper triangle, then mirrored.
+        self.h.copy_from_slice(&self.h_const);
+        for i in 1..=hp {
+            let nc = self.ncol[i];
+            let q = &self.q_blocks[i * nx * nx..(i + 1) * nx * nx];
+            let gi = &self.gm[i * nx * n_y..(i + 1) * nx * n_y];
+            for k in 0..nx {
+                let qrow = &q[k * nx..(k + 1) * nx];
+                let out = &mut self.qg[k * n_y..k * n_y + nc];
+                out.iter_mut().for_each(|t| *t = 0.0);
+                for (l, &qv) in qrow.iter().enumerate() {
+                    if qv != 0.0 {
+                        for (t, gv) in out.iter_mut().zip(&gi[l * n_y..l * n_y + nc]) {
+                            *t += qv * gv;
+                        }
+                    }
                 }
-            } else {
-                ps[target * n_y + src - x_end] += val;
             }
-        };
-        for c in 0..self.n_var {
-            for idx in v.p_colptr[c]..v.p_colptr[c + 1] {
-                let (r, val) = (v.p_rowval[idx], v.p_nzval[idx]);
-                s_row_add(ps, r, c, val);
-                if r != c {
-                    s_row_add(ps, c, r, val);
+            for k in 0..nx {
+                let (grow, qgrow) = (&gi[k * n_y..k * n_y + nc], &self.qg[k * n_y..k * n_y + nc]);
+                for r in 0..nc {
+                    let gr = grow[r];
+                    if gr != 0.0 {
+                        let hrow = &mut self.h[r * n_y + r..r * n_y + nc];
+                        for (t, qv) in hrow.iter_mut().zip(&qgrow[r..]) {
+                            *t += gr * qv;
+                        }
+                    }
                 }
             }
         }
-        // H = S' (P S): upper triangle, then mirrored.
-        self.h.iter_mut().for_each(|t| *t = 0.0);
-        for x in nx..x_end {
+        // A state-move entry p of P (state x, condensed variable y) adds p G(x)[r] to H[r][y]
+        // and H[y][r] (twice on the diagonal).
+        for &(x, y, val) in &self.cross {
             let nc = self.ncol[x / nx];
-            let (grow, prow) = (&self.gm[x * n_y..x * n_y + n_y], &self.ps[x * n_y..]);
             for r in 0..nc {
-                let gr = grow[r];
-                if gr == 0.0 {
-                    continue;
-                }
-                let hrow = &mut self.h[r * n_y..(r + 1) * n_y];
-                for c in r..n_y {
-                    hrow[c] += gr * prow[c];
-                }
+                let t = val * self.gm[x * n_y + r];
+                let (a, b) = (r.min(y), r.max(y));
+                self.h[a * n_y + b] += if r == y { 2.0 * t } else { t };
             }
         }
-        for r in 0..n_y {
-            let prow = &self.ps[(x_end + r) * n_y..(x_end + r + 1) * n_y];
-            for c in r..n_y {
-                self.h[r * n_y + c] += prow[c];
+        // An entry p between states x1 and x2 of different stages adds
+        // p (G(x1)[r] G(x2)[c] + G(x2)[r] G(x1)[c]).
+        for &(x1, x2, val) in &self.coupled {
+            for r in 0..n_y {
+                for c in r..n_y {
+                    let (g1, g2) = (&self.gm[x1 * n_y..], &self.gm[x2 * n_y..]);
+                    self.h[r * n_y + c] += val * (g1[r] * g2[c] + g2[r] * g1[c]);
+                }
             }
         }
         for r in 0..n_y {
@@ -225,30 +288,22 @@ impl Condensing {
         }
         // A_in S.
         self.ain_s.iter_mut().for_each(|t| *t = 0.0);
-        for c in 0..self.n_var {
-            for idx in v.a_colptr[c]..v.a_colptr[c + 1] {
-                let r = v.a_rowval[idx];
-                if r < self.n_eq {
-                    continue;
-                }
-                let (ri, val) = (r - self.n_eq, v.a_nzval[idx]);
-                let row = &mut self.ain_s[ri * n_y..(ri + 1) * n_y];
-                if c < x_end {
-                    let nc = self.ncol[c / nx];
-                    for (t, s) in row[..nc].iter_mut().zip(&self.gm[c * n_y..]) {
-                        *t += val * s;
-                    }
-                } else {
-                    row[c - x_end] += val;
-                }
+        for &(ri, x, idx) in &self.in_states {
+            let (val, nc) = (v.a_nzval[idx], self.ncol[x / nx]);
+            let row = &mut self.ain_s[ri * n_y..ri * n_y + nc];
+            for (t, s) in row.iter_mut().zip(&self.gm[x * n_y..]) {
+                *t += val * s;
             }
+        }
+        for &(ri, y, idx) in &self.in_ys {
+            self.ain_s[ri * n_y + y] += v.a_nzval[idx];
         }
         self.lhs_ready = true;
     }
 
     /// `e`, `g` and `b_in - A_in [e; 0]` from `b` (initial state, defects, bounds) and `q`.
     pub fn rhs(&mut self, v: &SparseView<'_>) {
-        let (nx, hp, n_y) = (self.nx, self.hp, self.n_y);
+        let (nx, hp, n_y) = (NX, self.hp, self.n_y);
         let x_end = self.x_end();
         self.e[..nx].copy_from_slice(&v.b[..nx]);
         for i in 0..hp {
@@ -284,13 +339,8 @@ impl Condensing {
             }
         }
         self.b_c.copy_from_slice(&v.b[self.n_eq..]);
-        for c in 0..x_end {
-            for idx in v.a_colptr[c]..v.a_colptr[c + 1] {
-                let r = v.a_rowval[idx];
-                if r >= self.n_eq {
-                    self.b_c[r - self.n_eq] -= v.a_nzval[idx] * self.e[c];
-                }
-            }
+        for &(ri, x, idx) in &self.in_states {
+            self.b_c[ri] -= v.a_nzval[idx] * self.e[x];
         }
     }
 
@@ -298,7 +348,7 @@ impl Condensing {
     /// and the inequality multipliers `z_in` (Clarabel's sign, `>= 0`). Returns whether
     /// everything is finite.
     pub fn expand(&mut self, v: &SparseView<'_>, y: &[f64], z_in: &[f64]) -> bool {
-        let (nx, hp, n_y) = (self.nx, self.hp, self.n_y);
+        let (nx, hp, n_y) = (NX, self.hp, self.n_y);
         let x_end = self.x_end();
         self.step[..x_end].copy_from_slice(&self.e);
         self.step[x_end..].copy_from_slice(y);
@@ -315,13 +365,8 @@ impl Condensing {
         // r = P d + q + A_in' z_in on the state columns.
         self.w.copy_from_slice(v.q);
         p_times_add(v, &self.step, &mut self.w);
-        for c in 0..x_end {
-            for idx in v.a_colptr[c]..v.a_colptr[c + 1] {
-                let r = v.a_rowval[idx];
-                if r >= self.n_eq {
-                    self.w[c] += v.a_nzval[idx] * self.z[r];
-                }
-            }
+        for &(ri, x, idx) in &self.in_states {
+            self.w[x] += v.a_nzval[idx] * z_in[ri];
         }
         // Continuity block i (rows nx + i nx ..) has +I on x(i+1) and -A(i) on x(i). Column
         // x(i+1): r + z_c(i) - A(i+1)' z_c(i+1) = 0; column x(0): r + z_init - A(0)' z_c(0) = 0.

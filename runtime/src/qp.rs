@@ -207,7 +207,7 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     settings: DefaultSettings<f64>,
     solver: Option<DefaultSolver<f64>>,
     /// The state elimination, shared by the condensed back ends (when either is used).
-    condensing: Option<Condensing>,
+    condensing: Option<Condensing<NX, NU>>,
     /// Clarabel on the condensed QP (when `QpForm::Condensed`).
     condensed: Option<Condensed>,
     /// Its solution: the condensed variables and the inequality multipliers.
@@ -238,8 +238,6 @@ fn sparse_view<'a>(
         p_colptr: &p.colptr,
         p_rowval: &p.rowval,
         p_nzval: &p.nzval,
-        a_colptr: &a.colptr,
-        a_rowval: &a.rowval,
         a_nzval: &a.nzval,
         q,
         b,
@@ -493,8 +491,16 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         } else {
             Vec::new()
         };
-        let condensing = (qp.form == QpForm::Condensed || dense.is_some())
-            .then(|| Condensing::new((NX, NU, hp), &stage_moves, n, n_in));
+        let condensing = (qp.form == QpForm::Condensed || dense.is_some()).then(|| {
+            Condensing::new(
+                (NX, NU, hp),
+                &stage_moves,
+                (&p.colptr, &p.rowval, &p.nzval),
+                (&a.colptr, &a.rowval),
+                n,
+                n_in,
+            )
+        });
         let condensed = match (&condensing, qp.form) {
             (Some(c), QpForm::Condensed) => {
                 Some(Condensed::new(c, &stage_moves, &a.colptr, &a.rowval))
