@@ -1,6 +1,7 @@
 //! NMPC benchmarks: one RK4 interval with sensitivities, the linearisation (RTI preparation),
 //! the QP alone, the RTI feedback alone, a whole RTI step, SQP to convergence, for 1 and 4 RK4
-//! substeps, and the RTI step against the horizon (Hp = 10..80, Hc = 2 and Hc = Hp).
+//! substeps, the QP and the RTI step with a soft state bound, and the RTI step against the
+//! horizon (Hp = 10..80, Hc = 2 and Hc = Hp).
 //!
 //! Data: the states of a default-controller swing-up from hanging at rest (the first 2 s, 40
 //! samples), replayed in turn, so every figure is "during a swing-up", like the acados ones.
@@ -193,6 +194,45 @@ fn bench_parts(c: &mut Criterion) {
     }
 }
 
+/// The default OCP with the soft bound |theta1_dot| <= 10 rad/s (slacks with the exact L1
+/// penalty of `OcpDefinition::theta1_rate_bound_soft`, bound tightened so that it is active
+/// during the swing-up), 1 substep: the QP alone and the RTI step, beside the plain rows.
+fn bench_soft(c: &mut Criterion) {
+    let states = swing_up_states();
+    let mut g = c.benchmark_group("hp10_hc10_substeps1_soft10");
+    let mut def = ocp(1, 10, 10);
+    def.state_bounds = vec![runtime::StateBound {
+        lower: -10.0,
+        upper: 10.0,
+        ..OcpDefinition::theta1_rate_bound_soft()
+    }];
+    let mut r = Replay::new(def.clone(), QpForm::Condensed, &states);
+    g.bench_function("qp_alone", |b| {
+        b.iter_custom(|iters| {
+            timed(&mut r, iters, |r, x| {
+                r.solver.prepare();
+                let t = Instant::now();
+                black_box(r.solver.solve_qp(&x));
+                let e = t.elapsed();
+                let _ = r.solver.feedback(&x);
+                e
+            })
+        })
+    });
+    let mut r = Replay::new(def.clone(), QpForm::Condensed, &states);
+    g.bench_function("rti_step", |b| {
+        b.iter_custom(|iters| {
+            timed(&mut r, iters, |r, x| {
+                let t = Instant::now();
+                r.solver.prepare();
+                black_box(r.solver.feedback(&x));
+                t.elapsed()
+            })
+        })
+    });
+    g.finish();
+}
+
 fn bench_horizon(c: &mut Criterion) {
     let states = swing_up_states();
     let mut g = c.benchmark_group("rti_step_vs_horizon");
@@ -314,6 +354,6 @@ criterion_group! {
     name = benches;
     // No HTML plots: criterion's plotting backend needs system fonts a fresh machine lacks.
     config = Criterion::default().without_plots();
-    targets = closed_loop_worst_step, bench_controller, bench_interval, bench_parts, bench_horizon
+    targets = closed_loop_worst_step, bench_controller, bench_interval, bench_parts, bench_soft, bench_horizon
 }
 criterion_main!(benches);

@@ -71,6 +71,19 @@ impl Default for QpSettings {
     }
 }
 
+/// Which solver gave the last QP solution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QpBackend {
+    /// No solve yet, or the last one failed before a solver finished.
+    None,
+    /// The exact active-set methods on the condensed QP.
+    ActiveSet,
+    /// Clarabel on the condensed QP.
+    ClarabelCondensed,
+    /// Clarabel on the sparse QP.
+    ClarabelSparse,
+}
+
 /// What a row of the nonnegative cone bounds; `b` is recomputed from it at every update.
 #[derive(Clone, Copy, Debug)]
 enum IneqRow {
@@ -223,6 +236,8 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     box_rows: Vec<(usize, i8)>,
     /// Whether the last solve's step and multipliers are the condensing's expansion.
     last_condensed: bool,
+    /// Which solver gave the last solution.
+    pub backend: QpBackend,
 }
 
 /// The sparse QP's arrays as the condensing reads them.
@@ -548,6 +563,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             dense,
             box_rows,
             last_condensed: false,
+            backend: QpBackend::None,
             status: QpStatus::SetupFailed,
             iterations: 0,
         }
@@ -683,6 +699,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
     /// Solves the QP (creating Clarabel on the first call, updating it in place after).
     pub fn solve(&mut self) -> QpStatus {
         self.last_condensed = false;
+        self.backend = QpBackend::None;
         if let Some(cond) = &mut self.condensing {
             let view = sparse_view(&self.p, &self.a, &self.q, &self.b, &self.idx_a, &self.idx_b);
             if !cond.lhs_ready {
@@ -696,6 +713,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     CondensedStatus::Solved => {
                         self.status = if cond.expand(&view, &dense.x, &dense.z_in) {
                             self.last_condensed = true;
+                            self.backend = QpBackend::ActiveSet;
                             QpStatus::Solved
                         } else {
                             QpStatus::NumericalError
@@ -703,6 +721,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                         return self.status;
                     }
                     CondensedStatus::Infeasible => {
+                        self.backend = QpBackend::ActiveSet;
                         self.status = QpStatus::Infeasible;
                         return self.status;
                     }
@@ -718,6 +737,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     &mut self.condensed_z,
                 );
                 self.iterations = c.iterations;
+                self.backend = QpBackend::ClarabelCondensed;
                 if status.is_usable() {
                     if cond.expand(&view, &self.condensed_y, &self.condensed_z) {
                         self.last_condensed = true;
@@ -729,6 +749,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 return self.status;
             }
         }
+        self.backend = QpBackend::ClarabelSparse;
         let status = match &mut self.solver {
             Some(solver) => {
                 let ok = solver.update_q(&self.q).is_ok()

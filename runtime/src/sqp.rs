@@ -9,7 +9,7 @@ use crate::discretisation::{rk4, rk4_with_sensitivities};
 use crate::error::NmpcError;
 use crate::lqr;
 use crate::problem::{OcpDefinition, Softening, TerminalCost};
-use crate::qp::{QpData, QpSettings, QpStatus, SparseQp};
+use crate::qp::{QpBackend, QpData, QpSettings, QpStatus, SparseQp};
 use generated::Model;
 
 /// Settings of the SQP loop.
@@ -213,6 +213,17 @@ where
     /// Input at stage `i` (`0..Hp`) under move blocking.
     pub fn input(&self, i: usize) -> [f64; NU] {
         self.vs[self.ocp.block_of(i)]
+    }
+
+    /// The multipliers of the last QP (Clarabel's convention, `P d + q + A' z = 0`: the
+    /// initial-state and continuity rows, then the inequality rows; empty if it failed).
+    pub fn qp_multipliers(&self) -> &[f64] {
+        self.qp.multipliers()
+    }
+
+    /// Which solver gave the last QP solution.
+    pub fn qp_backend(&self) -> QpBackend {
+        self.qp.backend
     }
 
     /// Slacks of the soft bounds, per stage `1..=Hp` then per soft bound.

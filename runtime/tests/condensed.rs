@@ -187,3 +187,116 @@ fn condensed_general_qp_equals_sparse_clarabel_qp() {
         "{feasible} {infeasible} {state_active}"
     );
 }
+
+/// Soft state bounds (slacks with the exact L1 penalty) on the active-set path: the dual method
+/// handles the slacks as condensed variables. Against Clarabel on the sparse QP: the same step
+/// (states, moves, slacks), the same multipliers of every row and the same KKT residual, with
+/// the soft bound active at some stages (positive slacks) and input and rate bounds beside it.
+#[test]
+fn soft_bounds_on_the_active_set_path_equal_sparse_clarabel() {
+    let mut rng = Rng(0x50F7);
+    let (mut compared, mut slack_active, mut multipliers_compared) = (0, 0, 0);
+    for case in 0..30 {
+        let hp = [10, 8, 12][case % 3];
+        let hc = if case % 4 == 0 { 3 } else { hp };
+        let limit = [4.0, 2.0, 1.0][case % 3];
+        let def = OcpDefinition {
+            prediction_horizon: hp,
+            control_horizon: hc.into(),
+            input_rate_bounds: (case % 2 == 0).then(|| runtime::Bounds::symmetric([0.08])),
+            state_bounds: vec![runtime::StateBound {
+                index: 3,
+                lower: -limit,
+                upper: limit,
+                softening: runtime::Softening::Soft {
+                    linear_weight: [1.0e3, 20.0, 1.0][case % 3],
+                    quadratic_weight: [1.0, 0.5, 10.0][case % 3],
+                },
+            }],
+            ..OcpDefinition::furuta_default()
+        };
+        let x0 = [
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-2.0, 2.0),
+            rng.uniform(-3.2, 3.2),
+            rng.uniform(-4.0, 4.0),
+        ];
+        let x_hat: [f64; 4] = core::array::from_fn(|k| x0[k] + rng.uniform(-0.05, 0.05));
+        // The reference at a tighter tolerance than the default 1e-9: with penalty weights up
+        // to 1e3 the default leaves moves about 1e-5 off.
+        let mut b = {
+            let mut settings = SqpSettings::default();
+            settings.qp.condensed_box = false;
+            settings.qp.form = runtime::QpForm::Sparse;
+            settings.qp.tolerance = 1e-12;
+            SqpSolver::new(model(), def.clone(), settings).unwrap()
+        };
+        let mut a = solver(&def, true);
+        let u0 = rng.uniform(-0.1, 0.1);
+        for s in [&mut a, &mut b] {
+            s.set_previous_input(&[u0]);
+            s.initialise(&x0, &[u0]);
+        }
+        let (ra, rb) = (a.feedback(&x_hat), b.feedback(&x_hat));
+        assert!(
+            ra.status.is_usable() && rb.status.is_usable(),
+            "case {case}: soft bounds keep the QP feasible: {ra:?} {rb:?}"
+        );
+        assert_eq!(
+            a.qp_backend(),
+            runtime::qp::QpBackend::ActiveSet,
+            "case {case}"
+        );
+        assert_eq!(b.qp_backend(), runtime::qp::QpBackend::ClarabelSparse);
+        compared += 1;
+        for (va, vb) in a.moves().iter().zip(b.moves()) {
+            assert!(
+                (va[0] - vb[0]).abs() < 1e-6,
+                "case {case}: {va:?} vs {vb:?}"
+            );
+        }
+        for (xa, xb) in a.states().iter().zip(b.states()) {
+            for k in 0..4 {
+                assert!(
+                    (xa[k] - xb[k]).abs() < 1e-5 * (1.0 + xb[k].abs()),
+                    "case {case}: states {xa:?} vs {xb:?}"
+                );
+            }
+        }
+        for (sa, sb) in a.slacks().iter().zip(b.slacks()) {
+            assert!(
+                (sa - sb).abs() < 1e-6 * (1.0 + sb.abs()),
+                "case {case}: slacks {sa} vs {sb}"
+            );
+        }
+        slack_active += a.slacks().iter().filter(|&&s| s > 1e-6).count();
+        // The multipliers: the QP after the step is a new one, so compare those of a second
+        // linearisation and QP at the same iterate for both (prepare + solve_qp).
+        a.prepare();
+        b.prepare();
+        let (sa, sb) = (a.solve_qp(&x_hat), b.solve_qp(&x_hat));
+        assert!(sa.is_usable() && sb.is_usable(), "case {case}");
+        let (za, zb) = (a.qp_multipliers().to_vec(), b.qp_multipliers().to_vec());
+        assert_eq!(za.len(), zb.len());
+        let scale = 1.0 + zb.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (r, (p, q)) in za.iter().zip(&zb).enumerate() {
+            assert!(
+                (p - q).abs() < 1e-5 * scale,
+                "case {case}: multiplier {r}: {p} vs {q} (scale {scale})"
+            );
+        }
+        multipliers_compared += 1;
+        let scale = 1.0 + rb.kkt_residual.abs();
+        assert!(
+            (ra.kkt_residual - rb.kkt_residual).abs() < 1e-4 * scale,
+            "case {case}: KKT {} vs {}",
+            ra.kkt_residual,
+            rb.kkt_residual
+        );
+    }
+    eprintln!("{compared} compared, {slack_active} positive slacks, {multipliers_compared} multiplier sets");
+    assert!(
+        compared == 30 && slack_active > 20,
+        "{compared} {slack_active}"
+    );
+}
