@@ -37,7 +37,7 @@ pub(crate) struct ActiveSet {
     act: Vec<usize>,
     /// Cholesky factor of `H` (row-major, lower).
     hchol: Vec<f64>,
-    /// `J = L^-T Q` (row-major `n x n`) of the dual method.
+    /// `J = L^-T Q` (column-major `n x n`) of the dual method.
     work_y: Vec<f64>,
     /// `R` (row-major `n x n`, upper triangular in its first `q` rows and columns).
     work_s: Vec<f64>,
@@ -171,11 +171,9 @@ impl ActiveSet {
         if !cholesky_solve(&mut self.hchol, &mut self.x, n) {
             return CondensedStatus::NumericalError;
         }
-        let (j, l) = (&mut self.work_y, &self.hchol);
-        j.iter_mut().for_each(|t| *t = 0.0);
-        // Row i of L^-1 = (e_i - sum_{m<i} L[i][m] row m of L^-1) / L[i][i], stored transposed
-        // as column i of J (in `work_s` first, then transposed).
-        let linv = &mut self.work_s;
+        // J = L^-T, column-major: column i of J is row i of L^-1, and
+        // row i of L^-1 = (e_i - sum_{m<i} L[i][m] row m of L^-1) / L[i][i].
+        let (linv, l) = (&mut self.work_y, &self.hchol);
         linv.iter_mut().for_each(|t| *t = 0.0);
         for i in 0..n {
             let (done, rest) = linv.split_at_mut(i * n);
@@ -192,11 +190,6 @@ impl ActiveSet {
             let inv = 1.0 / l[i * n + i];
             row[..=i].iter_mut().for_each(|t| *t *= inv);
         }
-        for i in 0..n {
-            for k in 0..=i {
-                j[k * n + i] = linv[i * n + k];
-            }
-        }
         self.u.iter_mut().for_each(|t| *t = 0.0);
         self.act.clear();
         let max_iter = 10 * (n + m_ineq) + 20;
@@ -210,6 +203,33 @@ impl ActiveSet {
                     .sum();
                 dot - c0[r]
             };
+        // Warm start: a bound on a variable that H does not couple to any other (a soft
+        // bound's slack, `s >= 0`), violated at the unconstrained minimiser, is what the method
+        // would add first without moving any other variable or multiplier: add every such
+        // bound up front (the variable at its bound, its multiplier from its own row of
+        // stationarity, J and R updated as for any addition), skipping the per-iteration
+        // search and dual steps. One bound per variable; any further one is left to the loop.
+        self.active.iter_mut().for_each(|t| *t = 0);
+        for r in 0..m_ineq {
+            let (lo, hi, _) = self.span[r];
+            if hi != lo + 1 || self.active[lo] != 0 {
+                continue;
+            }
+            let k = lo;
+            let hrow = &cond.h[k * n..(k + 1) * n];
+            let decoupled = hrow.iter().enumerate().all(|(m, &t)| m == k || t == 0.0);
+            let ck = self.c[r * n + k];
+            if !decoupled || slack(&self.c, &self.c0, &self.x, r, self.span[r]) >= 0.0 {
+                continue;
+            }
+            self.active[k] = 1;
+            self.x[k] = self.c0[r] / ck;
+            self.u[r] = ((hrow[k] * self.x[k] + cond.g[k]) / ck).max(0.0);
+            for (jj, d) in self.work_h.iter_mut().enumerate() {
+                *d = ck * self.work_y[jj * n + k];
+            }
+            self.add_active(r);
+        }
         loop {
             // The most violated inactive constraint (relative to its normal's size).
             let mut p = None;
@@ -244,20 +264,19 @@ impl ActiveSet {
                 }
                 // d = J' n_p (over n_p's nonzeros); z = J2 d2; r = R^-1 d1.
                 let (j, d) = (&self.work_y, &mut self.work_h);
-                d.iter_mut().for_each(|t| *t = 0.0);
                 let (lo, hi, _) = self.span[p];
-                for k in lo..hi {
-                    let ck = self.c[p * n + k];
-                    if ck != 0.0 {
-                        for (dt, jt) in d.iter_mut().zip(&j[k * n..(k + 1) * n]) {
-                            *dt += ck * jt;
-                        }
-                    }
+                let cp = &self.c[p * n + lo..p * n + hi];
+                for (jj, dt) in d.iter_mut().enumerate() {
+                    let col = &j[jj * n + lo..jj * n + hi];
+                    *dt = col.iter().zip(cp).map(|(a, b)| a * b).sum();
                 }
                 let z = &mut self.work_z;
-                for (i, zi) in z.iter_mut().enumerate() {
-                    let row = &j[i * n..(i + 1) * n];
-                    *zi = row[q..].iter().zip(&d[q..]).map(|(a, b)| a * b).sum();
+                z.iter_mut().for_each(|t| *t = 0.0);
+                for jj in q..n {
+                    let dj = d[jj];
+                    for (zt, jt) in z.iter_mut().zip(&j[jj * n..(jj + 1) * n]) {
+                        *zt += dj * jt;
+                    }
                 }
                 let r = &mut self.work_r;
                 let rm = &self.work_s;
@@ -332,11 +351,8 @@ impl ActiveSet {
             let (c, s) = (a / h, b / h);
             d[k - 1] = h;
             d[k] = 0.0;
-            for i in 0..n {
-                let (ja, jb) = (j[i * n + k - 1], j[i * n + k]);
-                j[i * n + k - 1] = c * ja + s * jb;
-                j[i * n + k] = -s * ja + c * jb;
-            }
+            let (left, right) = j.split_at_mut(k * n);
+            rotate(&mut left[(k - 1) * n..], &mut right[..n], c, s);
         }
         for a in 0..=q {
             rm[a * n + q] = d[a];
@@ -368,11 +384,8 @@ impl ActiveSet {
                 rm[k * n + col] = c * ra + s * rb;
                 rm[(k + 1) * n + col] = -s * ra + c * rb;
             }
-            for i in 0..n {
-                let (ja, jb) = (j[i * n + k], j[i * n + k + 1]);
-                j[i * n + k] = c * ja + s * jb;
-                j[i * n + k + 1] = -s * ja + c * jb;
-            }
+            let (left, right) = j.split_at_mut((k + 1) * n);
+            rotate(&mut left[k * n..], &mut right[..n], c, s);
         }
     }
 
@@ -485,31 +498,39 @@ impl ActiveSet {
     }
 }
 
+/// `(a, b) <- (c a + s b, -s a + c b)` elementwise: a Givens rotation of two columns.
+fn rotate(a: &mut [f64], b: &mut [f64], c: f64, s: f64) {
+    for (x, y) in a.iter_mut().zip(b.iter_mut()) {
+        let (xa, yb) = (*x, *y);
+        *x = c * xa + s * yb;
+        *y = -s * xa + c * yb;
+    }
+}
+
 /// Solves `S y = rhs` in place for a symmetric positive definite `S` (row-major `n x n`,
 /// overwritten by its Cholesky factor). Returns false if `S` is not positive definite.
 pub(crate) fn cholesky_solve(s: &mut [f64], rhs: &mut [f64], n: usize) -> bool {
-    for j in 0..n {
-        let rowj = &mut s[j * n..(j + 1) * n];
-        let d = rowj[j] - rowj[..j].iter().map(|t| t * t).sum::<f64>();
-        if d.is_nan() || d <= 0.0 || !d.is_finite() {
-            return false;
-        }
-        let d = d.sqrt();
-        rowj[j] = d;
-        // Column j below the diagonal: L[i][j] = (S[i][j] - L[i][..j] . L[j][..j]) / d, with
-        // S[i][j] the original entry (the lower triangle is overwritten column by column).
-        for i in j + 1..n {
-            let (upper, lower) = s.split_at_mut(i * n);
-            let rowj = &upper[j * n..j * n + j + 1];
-            let rowi = &mut lower[..n];
+    // Row by row: row i of L is zero before the first nonzero of row i of S (no fill-in to
+    // the left of it), so a row with its diagonal entry only (a soft bound's slack) is free.
+    for i in 0..n {
+        let (done, rest) = s.split_at_mut(i * n);
+        let rowi = &mut rest[..n];
+        let fi = rowi[..i].iter().position(|&t| t != 0.0).unwrap_or(i);
+        for j in fi..i {
+            let rowj = &done[j * n..j * n + j + 1];
             let t = rowi[j]
-                - rowi[..j]
+                - rowi[fi..j]
                     .iter()
-                    .zip(&rowj[..j])
+                    .zip(&rowj[fi..j])
                     .map(|(a, b)| a * b)
                     .sum::<f64>();
             rowi[j] = t / rowj[j];
         }
+        let d = rowi[i] - rowi[fi..i].iter().map(|t| t * t).sum::<f64>();
+        if d.is_nan() || d <= 0.0 || !d.is_finite() {
+            return false;
+        }
+        rowi[i] = d.sqrt();
     }
     cholesky_substitute(s, rhs, n);
     true
