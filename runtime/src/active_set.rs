@@ -120,7 +120,23 @@ impl ActiveSet {
         {
             return CondensedStatus::NumericalError;
         }
-        let status = self.active_set(&cond.h, &cond.g);
+        // The method assumes H positive definite (a unique minimiser); the warm start never
+        // factorises all of H, so check it here: if H is not numerically positive definite
+        // (an ill-conditioned long horizon), the QP layer solves this QP with Clarabel.
+        self.chol.copy_from_slice(&cond.h);
+        self.rhs.iter_mut().for_each(|t| *t = 0.0);
+        if !cholesky_solve(&mut self.chol, &mut self.rhs, self.n) {
+            return CondensedStatus::NumericalError;
+        }
+        // Warm-started first; should that fail (a free subset's factorisation breaks down on an
+        // ill-conditioned H, or the iteration cap), cold-started from clamp(0) with every bound
+        // free, before the QP layer falls back to Clarabel.
+        let mut status = self.active_set(&cond.h, &cond.g, true);
+        if status != CondensedStatus::Solved {
+            let warm_iterations = self.iterations;
+            status = self.active_set(&cond.h, &cond.g, false);
+            self.iterations += warm_iterations;
+        }
         if status != CondensedStatus::Solved {
             return status;
         }
@@ -342,6 +358,17 @@ impl ActiveSet {
     fn add_active(&mut self, p: usize) {
         let (n, q) = (self.n, self.act.len());
         let (j, d, rm) = (&mut self.work_y, &mut self.work_h, &mut self.work_s);
+        // One nonzero beyond q (a bound on a variable H does not couple): a swap of two of
+        // J's columns past the active ones (any orthogonal change of those keeps J = L^-T Q)
+        // instead of a chain of rotations.
+        let mut beyond = (q..n).filter(|&k| d[k] != 0.0);
+        if let (Some(m), None) = (beyond.next(), beyond.next()) {
+            if m != q {
+                let (left, right) = j.split_at_mut(m * n);
+                left[q * n..(q + 1) * n].swap_with_slice(&mut right[..n]);
+                d.swap(q, m);
+            }
+        }
         for k in (q + 1..n).rev() {
             let (a, b) = (d[k - 1], d[k]);
             if b == 0.0 {
@@ -392,11 +419,13 @@ impl ActiveSet {
     /// Primal active-set method from the feasible point `clamp(0)` (no change of the iterate's
     /// moves), warm-started with the bounds that point is on: after a full RTI step and a shift
     /// they are the previous solution's active bounds.
-    fn active_set(&mut self, h: &[f64], g: &[f64]) -> CondensedStatus {
+    fn active_set(&mut self, h: &[f64], g: &[f64], warm: bool) -> CondensedStatus {
         let n = self.n;
         for i in 0..n {
             self.x[i] = 0.0f64.clamp(self.lo[i], self.hi[i]);
-            self.active[i] = if self.x[i] == self.hi[i] {
+            self.active[i] = if !warm {
+                0
+            } else if self.x[i] == self.hi[i] {
                 1
             } else if self.x[i] == self.lo[i] {
                 -1

@@ -300,3 +300,67 @@ fn soft_bounds_on_the_active_set_path_equal_sparse_clarabel() {
         "{compared} {slack_active}"
     );
 }
+
+/// The warm-started primal method along RTI closed loops (moves sit exactly on their bounds
+/// after each full step and shift, so the warm start is exercised at almost every sample),
+/// long horizons included: at every sample the active-set QP and Clarabel's sparse QP solve the
+/// same QP (same iterate, same measurement) and give the same moves.
+#[test]
+fn warm_started_active_set_along_rti_closed_loops_equals_sparse_clarabel() {
+    let (mut warm_bounds, mut compared) = (0, 0);
+    for (hp, ts) in [(10usize, 0.05), (20, 0.025)] {
+        let def = OcpDefinition {
+            prediction_horizon: hp,
+            control_horizon: hp.into(),
+            ts,
+            ..OcpDefinition::furuta_default()
+        };
+        let (mut a, mut b) = (solver(&def, true), {
+            let mut settings = SqpSettings::default();
+            settings.qp.condensed_box = false;
+            settings.qp.form = runtime::QpForm::Sparse;
+            SqpSolver::new(model(), def.clone(), settings).unwrap()
+        });
+        let mut x = [0.0; 4];
+        a.initialise(&x, &[0.0]);
+        let mut u_prev = 0.0;
+        for k in 0..(2.5 / ts) as usize {
+            // Both start from a's shifted plan.
+            let (states, moves) = (a.states().to_vec(), a.moves().to_vec());
+            b.set_previous_input(&[u_prev]);
+            b.set_iterate(&states, |j| moves[j]);
+            a.set_previous_input(&[u_prev]);
+            let bound = 0.35;
+            warm_bounds += moves
+                .iter()
+                .filter(|m| (m[0].abs() - bound).abs() < 1e-12)
+                .count();
+            let (ra, rb) = (a.feedback(&x), b.feedback(&x));
+            assert!(
+                ra.status.is_usable() && rb.status.is_usable(),
+                "{k}: {ra:?} {rb:?}"
+            );
+            compared += 1;
+            assert_eq!(a.qp_backend(), runtime::qp::QpBackend::ActiveSet);
+            // The applied move to 1e-7, the rest of the plan (the tail of a 20-move plan is
+            // the least determined, Clarabel's 1e-9 gap leaves it about 1e-6 off) to 1e-5.
+            for (j, (va, vb)) in a.moves().iter().zip(b.moves()).enumerate() {
+                assert!(
+                    (va[0] - vb[0]).abs() < if j == 0 { 1e-7 } else { 1e-5 },
+                    "Hp {hp}, sample {k}: {:?} vs {:?}",
+                    a.moves(),
+                    b.moves()
+                );
+            }
+            let u = a.moves()[0];
+            u_prev = u[0];
+            x = runtime::rk4(&model(), &x, &u, &[0.0], ts, 20);
+            a.shift();
+        }
+    }
+    eprintln!("{compared} samples compared, {warm_bounds} moves on a bound before the solve");
+    assert!(
+        warm_bounds >= 10,
+        "warm start exercised only {warm_bounds} times"
+    );
+}
