@@ -141,8 +141,10 @@ fn keys_without_a_shipped_scenario_change_the_closed_loop_as_they_say() {
     assert!(in_plant <= 10.0 * 1.05, "between the samples: {in_plant}");
     assert!(in_plant < base_peak - 2.0);
 
-    // The same bound soft: the QP may violate it at a price; still bounded, still upright,
-    // and a different plan from the hard one.
+    // The same bound soft: the QP may violate it at a price; still bounded, still upright.
+    // The penalty is exact (its linear weight, 1e3, exceeds the hard bound's multiplier) and
+    // every hard QP here is feasible, so the soft bound plans as the hard one does, to solver
+    // tolerance (while Clarabel solved the soft QPs, only its round-off told them apart).
     let soft = simulate(
         &dir,
         "soft10",
@@ -153,11 +155,13 @@ fn keys_without_a_shipped_scenario_change_the_closed_loop_as_they_say() {
     );
     assert!(soft.upright_between(5.0, 10.0));
     assert!(max_abs(&soft.col("theta1_dot")) <= 10.0 * 1.05);
-    assert_ne!(
-        soft.col("u"),
-        hard.col("u"),
-        "soft and hard bounds plan differently"
-    );
+    let (us, uh) = (soft.col("u"), hard.col("u"));
+    assert_eq!(us.len(), uh.len());
+    let gap = us
+        .iter()
+        .zip(&uh)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(gap < 1e-6, "soft and hard plans differ by {gap}");
 
     // More RK4 substeps in the prediction: a (slightly) different model, the same behaviour.
     let rk = simulate(

@@ -91,7 +91,7 @@ fn warm_up_converges_and_the_first_step_is_one_ordinary_rti_step() {
 }
 
 #[test]
-fn near_upright_the_saturated_lqr_guess_wins_and_the_pendulum_is_kept() {
+fn near_upright_both_guesses_converge_to_one_plan_and_the_pendulum_is_kept() {
     let plant = Simplified::default();
     let x0 = [0.0, 0.0, PI + 0.3, 0.0];
     let mut c = NmpcController::new(
@@ -101,7 +101,18 @@ fn near_upright_the_saturated_lqr_guess_wins_and_the_pendulum_is_kept() {
     )
     .unwrap();
     let first = c.warm_up(&x0).unwrap();
-    assert_eq!(first.chosen, InitialGuess::SaturatedLqr, "{first:?}");
+    // Both guesses converge here, to the same plan: their costs agree to about 1e-15
+    // (65.814978870322 each), so which one is kept is decided by round-off (the saturated LQR
+    // guess before the QP layer's condensing was rewritten, the hold-input guess after). What
+    // must hold is that the kept plan is a converged one and that it keeps the pendulum up.
+    assert!(
+        matches!(
+            first.chosen,
+            InitialGuess::SaturatedLqr | InitialGuess::HoldInput
+        ) && first.converged == first.candidates
+            && first.report.status == SqpStatus::Converged,
+        "{first:?}"
+    );
     let mut x = x0;
     for _ in 0..40 {
         let r = c.step(&x);
