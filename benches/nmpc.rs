@@ -125,6 +125,58 @@ fn bench_interval(c: &mut Criterion) {
     g.finish();
 }
 
+/// One timed call of each workload, given the next replayed state (untimed work around it).
+fn linearisation(r: &mut Replay, _: [f64; 4]) -> Duration {
+    let t = Instant::now();
+    r.solver.prepare();
+    t.elapsed()
+}
+
+fn qp_alone(r: &mut Replay, x: [f64; 4]) -> Duration {
+    r.solver.prepare();
+    let t = Instant::now();
+    black_box(r.solver.solve_qp(&x));
+    let e = t.elapsed();
+    let _ = r.solver.feedback(&x);
+    e
+}
+
+fn rti_feedback(r: &mut Replay, x: [f64; 4]) -> Duration {
+    r.solver.prepare();
+    let t = Instant::now();
+    black_box(r.solver.feedback(&x));
+    t.elapsed()
+}
+
+fn rti_step(r: &mut Replay, x: [f64; 4]) -> Duration {
+    let t = Instant::now();
+    r.solver.prepare();
+    black_box(r.solver.feedback(&x));
+    t.elapsed()
+}
+
+fn sqp_converged(r: &mut Replay, x: [f64; 4]) -> Duration {
+    let t = Instant::now();
+    black_box(r.solver.solve(&x));
+    t.elapsed()
+}
+
+type Workload = fn(&mut Replay, [f64; 4]) -> Duration;
+
+/// Benchmarks each workload on its own replay of `states` with the OCP `def`.
+fn bench_workloads(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    def: &OcpDefinition<4, 1>,
+    form: QpForm,
+    states: &[([f64; 4], f64)],
+    workloads: &[(&str, Workload)],
+) {
+    for &(name, f) in workloads {
+        let mut r = Replay::new(def.clone(), form, states);
+        g.bench_function(name, |b| b.iter_custom(|iters| timed(&mut r, iters, f)));
+    }
+}
+
 fn bench_parts(c: &mut Criterion) {
     let states = swing_up_states();
     for (substeps, form) in [
@@ -134,62 +186,14 @@ fn bench_parts(c: &mut Criterion) {
         (4, QpForm::Condensed),
     ] {
         let mut g = c.benchmark_group(format!("hp10_hc10_substeps{substeps}_{form:?}"));
-        let def = ocp(substeps, 10, 10);
-        let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("linearisation", |b| {
-            b.iter_custom(|iters| {
-                timed(&mut r, iters, |r, _| {
-                    let t = Instant::now();
-                    r.solver.prepare();
-                    t.elapsed()
-                })
-            })
-        });
-        let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("qp_alone", |b| {
-            b.iter_custom(|iters| {
-                timed(&mut r, iters, |r, x| {
-                    r.solver.prepare();
-                    let t = Instant::now();
-                    black_box(r.solver.solve_qp(&x));
-                    let e = t.elapsed();
-                    let _ = r.solver.feedback(&x);
-                    e
-                })
-            })
-        });
-        let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("rti_feedback", |b| {
-            b.iter_custom(|iters| {
-                timed(&mut r, iters, |r, x| {
-                    r.solver.prepare();
-                    let t = Instant::now();
-                    black_box(r.solver.feedback(&x));
-                    t.elapsed()
-                })
-            })
-        });
-        let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("rti_step", |b| {
-            b.iter_custom(|iters| {
-                timed(&mut r, iters, |r, x| {
-                    let t = Instant::now();
-                    r.solver.prepare();
-                    black_box(r.solver.feedback(&x));
-                    t.elapsed()
-                })
-            })
-        });
-        let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("sqp_converged", |b| {
-            b.iter_custom(|iters| {
-                timed(&mut r, iters, |r, x| {
-                    let t = Instant::now();
-                    black_box(r.solver.solve(&x));
-                    t.elapsed()
-                })
-            })
-        });
+        let workloads: [(&str, Workload); 5] = [
+            ("linearisation", linearisation),
+            ("qp_alone", qp_alone),
+            ("rti_feedback", rti_feedback),
+            ("rti_step", rti_step),
+            ("sqp_converged", sqp_converged),
+        ];
+        bench_workloads(&mut g, &ocp(substeps, 10, 10), form, &states, &workloads);
         g.finish();
     }
 }
@@ -206,30 +210,8 @@ fn bench_soft(c: &mut Criterion) {
         upper: 10.0,
         ..OcpDefinition::theta1_rate_bound_soft()
     }];
-    let mut r = Replay::new(def.clone(), QpForm::Condensed, &states);
-    g.bench_function("qp_alone", |b| {
-        b.iter_custom(|iters| {
-            timed(&mut r, iters, |r, x| {
-                r.solver.prepare();
-                let t = Instant::now();
-                black_box(r.solver.solve_qp(&x));
-                let e = t.elapsed();
-                let _ = r.solver.feedback(&x);
-                e
-            })
-        })
-    });
-    let mut r = Replay::new(def.clone(), QpForm::Condensed, &states);
-    g.bench_function("rti_step", |b| {
-        b.iter_custom(|iters| {
-            timed(&mut r, iters, |r, x| {
-                let t = Instant::now();
-                r.solver.prepare();
-                black_box(r.solver.feedback(&x));
-                t.elapsed()
-            })
-        })
-    });
+    let workloads: [(&str, Workload); 2] = [("qp_alone", qp_alone), ("rti_step", rti_step)];
+    bench_workloads(&mut g, &def, QpForm::Condensed, &states, &workloads);
     g.finish();
 }
 
@@ -245,14 +227,7 @@ fn bench_horizon(c: &mut Criterion) {
         ] {
             let mut r = Replay::new(ocp(1, hp, hc), form, &states);
             g.bench_function(BenchmarkId::new(label, hp), |b| {
-                b.iter_custom(|iters| {
-                    timed(&mut r, iters, |r, x| {
-                        let t = Instant::now();
-                        r.solver.prepare();
-                        black_box(r.solver.feedback(&x));
-                        t.elapsed()
-                    })
-                })
+                b.iter_custom(|iters| timed(&mut r, iters, rti_step))
             });
         }
     }
