@@ -1,6 +1,7 @@
 //! NMPC benchmarks: one RK4 interval with sensitivities, the linearisation (RTI preparation),
 //! the QP alone, the RTI feedback alone, a whole RTI step, SQP to convergence, for 1 and 4 RK4
-//! substeps, and the RTI step against the horizon (Hp = 10..80, Hc = 2 and Hc = Hp).
+//! substeps, the QP and the RTI step with a soft state bound, and the RTI step against the
+//! horizon (Hp = 10..80, Hc = 2 and Hc = Hp).
 //!
 //! Data: the states of a default-controller swing-up from hanging at rest (the first 2 s, 40
 //! samples), replayed in turn, so every figure is "during a swing-up", like the acados ones.
@@ -124,6 +125,58 @@ fn bench_interval(c: &mut Criterion) {
     g.finish();
 }
 
+/// One timed call of each workload, given the next replayed state (untimed work around it).
+fn linearisation(r: &mut Replay, _: [f64; 4]) -> Duration {
+    let t = Instant::now();
+    r.solver.prepare();
+    t.elapsed()
+}
+
+fn qp_alone(r: &mut Replay, x: [f64; 4]) -> Duration {
+    r.solver.prepare();
+    let t = Instant::now();
+    black_box(r.solver.solve_qp(&x));
+    let e = t.elapsed();
+    let _ = r.solver.feedback(&x);
+    e
+}
+
+fn rti_feedback(r: &mut Replay, x: [f64; 4]) -> Duration {
+    r.solver.prepare();
+    let t = Instant::now();
+    black_box(r.solver.feedback(&x));
+    t.elapsed()
+}
+
+fn rti_step(r: &mut Replay, x: [f64; 4]) -> Duration {
+    let t = Instant::now();
+    r.solver.prepare();
+    black_box(r.solver.feedback(&x));
+    t.elapsed()
+}
+
+fn sqp_converged(r: &mut Replay, x: [f64; 4]) -> Duration {
+    let t = Instant::now();
+    black_box(r.solver.solve(&x));
+    t.elapsed()
+}
+
+type Workload = fn(&mut Replay, [f64; 4]) -> Duration;
+
+/// Benchmarks each workload on its own replay of `states` with the OCP `def`.
+fn bench_workloads(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    def: &OcpDefinition<4, 1>,
+    form: QpForm,
+    states: &[([f64; 4], f64)],
+    workloads: &[(&str, Workload)],
+) {
+    for &(name, f) in workloads {
+        let mut r = Replay::new(def.clone(), form, states);
+        g.bench_function(name, |b| b.iter_custom(|iters| timed(&mut r, iters, f)));
+    }
+}
+
 fn bench_parts(c: &mut Criterion) {
     let states = swing_up_states();
     for (substeps, form) in [
@@ -133,64 +186,33 @@ fn bench_parts(c: &mut Criterion) {
         (4, QpForm::Condensed),
     ] {
         let mut g = c.benchmark_group(format!("hp10_hc10_substeps{substeps}_{form:?}"));
-        let def = ocp(substeps, 10, 10);
-        let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("linearisation", |b| {
-            b.iter_custom(|iters| {
-                timed(&mut r, iters, |r, _| {
-                    let t = Instant::now();
-                    r.solver.prepare();
-                    t.elapsed()
-                })
-            })
-        });
-        let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("qp_alone", |b| {
-            b.iter_custom(|iters| {
-                timed(&mut r, iters, |r, x| {
-                    r.solver.prepare();
-                    let t = Instant::now();
-                    black_box(r.solver.solve_qp(&x));
-                    let e = t.elapsed();
-                    let _ = r.solver.feedback(&x);
-                    e
-                })
-            })
-        });
-        let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("rti_feedback", |b| {
-            b.iter_custom(|iters| {
-                timed(&mut r, iters, |r, x| {
-                    r.solver.prepare();
-                    let t = Instant::now();
-                    black_box(r.solver.feedback(&x));
-                    t.elapsed()
-                })
-            })
-        });
-        let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("rti_step", |b| {
-            b.iter_custom(|iters| {
-                timed(&mut r, iters, |r, x| {
-                    let t = Instant::now();
-                    r.solver.prepare();
-                    black_box(r.solver.feedback(&x));
-                    t.elapsed()
-                })
-            })
-        });
-        let mut r = Replay::new(def.clone(), form, &states);
-        g.bench_function("sqp_converged", |b| {
-            b.iter_custom(|iters| {
-                timed(&mut r, iters, |r, x| {
-                    let t = Instant::now();
-                    black_box(r.solver.solve(&x));
-                    t.elapsed()
-                })
-            })
-        });
+        let workloads: [(&str, Workload); 5] = [
+            ("linearisation", linearisation),
+            ("qp_alone", qp_alone),
+            ("rti_feedback", rti_feedback),
+            ("rti_step", rti_step),
+            ("sqp_converged", sqp_converged),
+        ];
+        bench_workloads(&mut g, &ocp(substeps, 10, 10), form, &states, &workloads);
         g.finish();
     }
+}
+
+/// The default OCP with the soft bound |theta1_dot| <= 10 rad/s (slacks with the exact L1
+/// penalty of `OcpDefinition::theta1_rate_bound_soft`, bound tightened so that it is active
+/// during the swing-up), 1 substep: the QP alone and the RTI step, beside the plain rows.
+fn bench_soft(c: &mut Criterion) {
+    let states = swing_up_states();
+    let mut g = c.benchmark_group("hp10_hc10_substeps1_soft10");
+    let mut def = ocp(1, 10, 10);
+    def.state_bounds = vec![runtime::StateBound {
+        lower: -10.0,
+        upper: 10.0,
+        ..OcpDefinition::theta1_rate_bound_soft()
+    }];
+    let workloads: [(&str, Workload); 2] = [("qp_alone", qp_alone), ("rti_step", rti_step)];
+    bench_workloads(&mut g, &def, QpForm::Condensed, &states, &workloads);
+    g.finish();
 }
 
 fn bench_horizon(c: &mut Criterion) {
@@ -205,14 +227,7 @@ fn bench_horizon(c: &mut Criterion) {
         ] {
             let mut r = Replay::new(ocp(1, hp, hc), form, &states);
             g.bench_function(BenchmarkId::new(label, hp), |b| {
-                b.iter_custom(|iters| {
-                    timed(&mut r, iters, |r, x| {
-                        let t = Instant::now();
-                        r.solver.prepare();
-                        black_box(r.solver.feedback(&x));
-                        t.elapsed()
-                    })
-                })
+                b.iter_custom(|iters| timed(&mut r, iters, rti_step))
             });
         }
     }
@@ -314,6 +329,6 @@ criterion_group! {
     name = benches;
     // No HTML plots: criterion's plotting backend needs system fonts a fresh machine lacks.
     config = Criterion::default().without_plots();
-    targets = closed_loop_worst_step, bench_controller, bench_interval, bench_parts, bench_horizon
+    targets = closed_loop_worst_step, bench_controller, bench_interval, bench_parts, bench_soft, bench_horizon
 }
 criterion_main!(benches);

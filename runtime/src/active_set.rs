@@ -1,94 +1,55 @@
-//! The condensed QP for the common case where the only inequalities are bounds on the input
-//! moves: the states are eliminated through the linearised dynamics, leaving a dense,
-//! strictly convex QP in the `Hc * NU` moves with box constraints, solved exactly by a primal
-//! active-set method. Its solution and multipliers are returned in the sparse QP's layout and
-//! sign convention (Clarabel's: `P d + q + A' z = 0`, `z >= 0` on the inequality rows), so the
-//! SQP's KKT residual, line search and step are the same for both paths.
-//!
-//! Elimination: `dx(i) = e(i) + G(i) dv` with `e(0) = dx(0)`, `G(0) = 0`,
-//! `e(i+1) = A(i) e(i) + c(i)`, `G(i+1) = A(i) G(i) + B(i) S(b(i))` (`c(i)` the continuity defect,
-//! `S(j)` the selector of move `j`). With `M = [G; I]` and `d = M dv + [e; 0]` the sparse QP's
-//! `1/2 d' P d + q' d` becomes `1/2 dv' H dv + g' dv` with `H = M' P M`, `g = M'(P [e; 0] + q)`.
-//! The equality multipliers follow from the state columns of the stationarity condition by a
-//! backward recursion (the costates).
+//! Exact active-set methods for the condensed QP (states eliminated by
+//! [`crate::condensing::Condensing`]): `min 1/2 y' H y + g' y` over the moves and slacks `y`,
+//! `H` positive definite. A primal method when every inequality is an input bound (a box on
+//! the moves), warm-started from the bounds the iterate already sits on; otherwise
+//! Goldfarb and Idnani's dual method on the condensed rows `(A_in S) y <= b_c` (input-rate,
+//! hard and soft state bounds, `s >= 0`). The inequality multipliers are returned in the sparse
+//! QP's sign convention (Clarabel's: `P d + q + A' z = 0`, `z >= 0`); the condensing module
+//! expands the step and recovers the costates, so the SQP's KKT residual, line search and step
+//! are the same for every back end.
 
+use crate::condensing::Condensing;
 use alloc::vec;
 use alloc::vec::Vec;
 
-/// Workspace of the condensed box-constrained QP (all buffers allocated once).
+/// Workspace of the condensed active-set methods (all buffers allocated once).
 #[derive(Clone, Debug)]
-pub(crate) struct CondensedBox {
-    nx: usize,
-    hp: usize,
-    /// Number of condensed variables (`Hc * NU`).
+pub(crate) struct ActiveSet {
+    /// Number of condensed variables (moves and slacks).
     n: usize,
-    /// Number of sparse variables (`(Hp + 1) NX + Hc NU`).
-    n_var: usize,
-    /// Free move of stage `i`: `min(i, Hc - 1)`.
-    block: Vec<usize>,
-    nu: usize,
-    /// `M` (n_var x n), column-major.
-    m: Vec<f64>,
-    /// `[e; 0]` (n_var).
-    e: Vec<f64>,
-    /// `P M` (n_var x n), column-major.
-    pm: Vec<f64>,
-    /// `P [e; 0] + q` (n_var).
-    pe: Vec<f64>,
-    h: Vec<f64>,
-    g: Vec<f64>,
     lo: Vec<f64>,
     hi: Vec<f64>,
     /// Active state per variable: 0 free, -1 at lower, +1 at upper.
     active: Vec<i8>,
-    x: Vec<f64>,
+    /// The solution `y`.
+    pub x: Vec<f64>,
     trial: Vec<f64>,
     grad: Vec<f64>,
     chol: Vec<f64>,
     rhs: Vec<f64>,
     free: Vec<usize>,
-    /// General inequalities `C dv >= c0` (row-major `m_ineq x n`), for the general method.
+    /// General inequalities `C y >= c0` (row-major `m_ineq x n`), for the general method.
     c: Vec<f64>,
     c0: Vec<f64>,
+    /// Per general inequality: its normal's nonzero columns `lo..hi` and largest entry.
+    span: Vec<(usize, usize, f64)>,
     /// Multipliers of the general inequalities (0 when inactive).
     u: Vec<f64>,
     /// Active general inequalities, in order of addition.
     act: Vec<usize>,
     /// Cholesky factor of `H` (row-major, lower).
     hchol: Vec<f64>,
+    /// `J = L^-T Q` (column-major `n x n`) of the dual method.
     work_y: Vec<f64>,
+    /// `R` (row-major `n x n`, upper triangular in its first `q` rows and columns).
     work_s: Vec<f64>,
     work_h: Vec<f64>,
     work_z: Vec<f64>,
     work_r: Vec<f64>,
-    /// The sparse step `d` (n_var).
-    pub step: Vec<f64>,
-    /// Multipliers in the sparse layout (rows of the sparse QP).
-    pub z: Vec<f64>,
+    /// Inequality multipliers in the sparse QP's convention (one per inequality row).
+    pub z_in: Vec<f64>,
     /// Active-set iterations of the last solve.
     pub iterations: u32,
-}
-
-/// What the condensed solve needs from the sparse QP.
-pub(crate) struct SparseView<'a> {
-    /// Upper triangle of `P`, CSC.
-    pub p_colptr: &'a [usize],
-    pub p_rowval: &'a [usize],
-    pub p_nzval: &'a [f64],
-    pub q: &'a [f64],
-    pub b: &'a [f64],
-    /// `A(i)[k][l]` for flat `(i * NX + k) * NX + l`.
-    pub a_of: &'a dyn Fn(usize) -> f64,
-    /// `B(i)[k][m]` for flat `(i * NX + k) * NU + m`.
-    pub b_of: &'a dyn Fn(usize) -> f64,
-    /// The sparse `A`, CSC (for the inequality rows and `A' z`).
-    pub a_colptr: &'a [usize],
-    pub a_rowval: &'a [usize],
-    pub a_nzval: &'a [f64],
-    /// Per inequality row: (condensed variable, +1 upper / -1 lower) when every inequality is
-    /// an input bound (the box method), else empty (the general method).
-    pub rows: &'a [(usize, i8)],
-    pub n_eq: usize,
 }
 
 /// Outcome of the condensed solve.
@@ -100,26 +61,11 @@ pub(crate) enum CondensedStatus {
     NumericalError,
 }
 
-impl CondensedBox {
-    /// `stage_moves[i]`: the free move of stage `i` (move blocking), nondecreasing from 0.
-    pub fn new(nx: usize, nu: usize, hp: usize, stage_moves: &[usize], m_rows: usize) -> Self {
-        let hc = stage_moves.last().map_or(0, |&j| j + 1);
-        let n = hc * nu;
-        let n_eq = nx * (hp + 1);
-        let n_var = (hp + 1) * nx + n;
-        CondensedBox {
-            nx,
-            hp,
+impl ActiveSet {
+    /// `n` condensed variables, `n_in` inequality rows.
+    pub fn new(n: usize, n_in: usize) -> Self {
+        ActiveSet {
             n,
-            n_var,
-            block: stage_moves.to_vec(),
-            nu,
-            m: vec![0.0; n_var * n],
-            e: vec![0.0; n_var],
-            pm: vec![0.0; n_var * n],
-            pe: vec![0.0; n_var],
-            h: vec![0.0; n * n],
-            g: vec![0.0; n],
             lo: vec![f64::NEG_INFINITY; n],
             hi: vec![f64::INFINITY; n],
             active: vec![0; n],
@@ -129,225 +75,199 @@ impl CondensedBox {
             chol: vec![0.0; n * n],
             rhs: vec![0.0; n],
             free: Vec::with_capacity(n),
-            c: vec![0.0; m_rows.saturating_sub(n_eq) * n],
-            c0: vec![0.0; m_rows.saturating_sub(n_eq)],
-            u: vec![0.0; m_rows.saturating_sub(n_eq)],
-            act: Vec::with_capacity(n),
+            c: vec![0.0; n_in * n],
+            c0: vec![0.0; n_in],
+            u: vec![0.0; n_in],
+            span: vec![(0, 0, 0.0); n_in],
+            act: Vec::with_capacity(n + 1),
             hchol: vec![0.0; n * n],
             work_y: vec![0.0; n * n],
             work_s: vec![0.0; n * n],
             work_h: vec![0.0; n],
             work_z: vec![0.0; n],
-            work_r: vec![0.0; n],
-            step: vec![0.0; n_var],
-            z: vec![0.0; m_rows],
+            work_r: vec![0.0; n + 1],
+            z_in: vec![0.0; n_in],
             iterations: 0,
         }
     }
 
-    /// `y = P x` for the symmetric `P` stored as its upper triangle.
-    fn p_times(v: &SparseView<'_>, x: &[f64], y: &mut [f64]) {
-        y.iter_mut().for_each(|t| *t = 0.0);
-        for c in 0..x.len() {
-            for idx in v.p_colptr[c]..v.p_colptr[c + 1] {
-                let r = v.p_rowval[idx];
-                let val = v.p_nzval[idx];
-                y[r] += val * x[c];
-                if r != c {
-                    y[c] += val * x[r];
-                }
-            }
+    /// Solves the condensed QP of `cond` (its `h`, `g`, `ain_s`, `b_c`). `rows`: per inequality
+    /// row, (condensed variable, +1 upper / -1 lower) when every inequality is an input bound
+    /// (the box method), else empty (the general method).
+    pub fn solve<const NX: usize, const NU: usize>(
+        &mut self,
+        cond: &Condensing<NX, NU>,
+        rows: &[(usize, i8)],
+    ) -> CondensedStatus {
+        if cond.h.iter().chain(&cond.g).any(|t| !t.is_finite()) {
+            return CondensedStatus::NumericalError;
         }
-    }
-
-    pub fn solve(&mut self, v: &SparseView<'_>) -> CondensedStatus {
-        let (nx, nu, hp, n, n_var) = (self.nx, self.nu, self.hp, self.n, self.n_var);
-        // Elimination: e and G (as the state rows of M), then the identity rows of M.
-        self.m.iter_mut().for_each(|t| *t = 0.0);
-        self.e.iter_mut().for_each(|t| *t = 0.0);
-        self.e[..nx].copy_from_slice(&v.b[..nx]);
-        for i in 0..hp {
-            let (cur, next) = (i * nx, (i + 1) * nx);
-            let bj = self.block[i];
-            for k in 0..nx {
-                let mut s = v.b[nx + i * nx + k];
-                for l in 0..nx {
-                    s += (v.a_of)((i * nx + k) * nx + l) * self.e[cur + l];
-                }
-                self.e[next + k] = s;
-                for col in 0..n {
-                    let mut s = 0.0;
-                    for l in 0..nx {
-                        s += (v.a_of)((i * nx + k) * nx + l) * self.m[col * n_var + cur + l];
-                    }
-                    if col / nu == bj {
-                        s += (v.b_of)((i * nx + k) * nu + col % nu);
-                    }
-                    self.m[col * n_var + next + k] = s;
-                }
-            }
+        self.z_in.iter_mut().for_each(|t| *t = 0.0);
+        if rows.is_empty() {
+            return self.general(cond);
         }
-        let v0 = (hp + 1) * nx;
-        for col in 0..n {
-            self.m[col * n_var + v0 + col] = 1.0;
-        }
-        // H = M' P M, g = M' (P e + q).
-        for col in 0..n {
-            let (mc, pmc) = (
-                &self.m[col * n_var..(col + 1) * n_var],
-                &mut self.pm[col * n_var..(col + 1) * n_var],
-            );
-            Self::p_times(v, mc, pmc);
-        }
-        Self::p_times(v, &self.e, &mut self.pe);
-        for (t, qv) in self.pe.iter_mut().zip(v.q) {
-            *t += qv;
-        }
-        for r in 0..n {
-            for c in 0..n {
-                let mut s = 0.0;
-                for k in 0..n_var {
-                    s += self.m[r * n_var + k] * self.pm[c * n_var + k];
-                }
-                self.h[r * n + c] = s;
-            }
-            let mut s = 0.0;
-            for k in 0..n_var {
-                s += self.m[r * n_var + k] * self.pe[k];
-            }
-            self.g[r] = s;
-        }
-        // Symmetrise against round-off.
-        for r in 0..n {
-            for c in r + 1..n {
-                let avg = 0.5 * (self.h[r * n + c] + self.h[c * n + r]);
-                self.h[r * n + c] = avg;
-                self.h[c * n + r] = avg;
-            }
-        }
-        if v.rows.is_empty() {
-            let status = self.general(v);
-            if status != CondensedStatus::Solved {
-                return status;
-            }
-            return self.recover(v);
-        }
-        // Box bounds on dv from the inequality rows (b = hi - v for upper, v - lo for lower).
+        // Box bounds on y from the inequality rows (b = hi - v for upper, v - lo for lower).
         self.lo.iter_mut().for_each(|t| *t = f64::NEG_INFINITY);
         self.hi.iter_mut().for_each(|t| *t = f64::INFINITY);
-        for (r, &(var, side)) in v.rows.iter().enumerate() {
-            let bv = v.b[v.n_eq + r];
+        for (r, &(var, side)) in rows.iter().enumerate() {
+            let bv = cond.b_c[r];
             if side > 0 {
                 self.hi[var] = self.hi[var].min(bv);
             } else {
                 self.lo[var] = self.lo[var].max(-bv);
             }
         }
-        if self
-            .h
-            .iter()
-            .chain(&self.g)
-            .chain(&self.lo)
-            .chain(&self.hi)
-            .any(|t| t.is_nan())
+        if self.lo.iter().chain(&self.hi).any(|t| t.is_nan())
             || self.lo.iter().zip(&self.hi).any(|(l, h)| l > h)
         {
             return CondensedStatus::NumericalError;
         }
-        let status = self.active_set();
+        // The method assumes H positive definite (a unique minimiser); the warm start never
+        // factorises all of H, so check it here: if H is not numerically positive definite
+        // (an ill-conditioned long horizon), the QP layer solves this QP with Clarabel.
+        self.chol.copy_from_slice(&cond.h);
+        self.rhs.iter_mut().for_each(|t| *t = 0.0);
+        if !cholesky_solve(&mut self.chol, &mut self.rhs, self.n) {
+            return CondensedStatus::NumericalError;
+        }
+        // Warm-started first; should that fail (a free subset's factorisation breaks down on an
+        // ill-conditioned H, or the iteration cap), cold-started from clamp(0) with every bound
+        // free, before the QP layer falls back to Clarabel.
+        let mut status = self.active_set(&cond.h, &cond.g, true);
+        if status != CondensedStatus::Solved {
+            let warm_iterations = self.iterations;
+            status = self.active_set(&cond.h, &cond.g, false);
+            self.iterations += warm_iterations;
+        }
         if status != CondensedStatus::Solved {
             return status;
         }
-        self.recover(v)
-    }
-
-    /// `H^{-1} x` in place, from the stored Cholesky factor.
-    fn h_solve(hchol: &[f64], x: &mut [f64], n: usize) {
-        for i in 0..n {
-            let mut t = x[i];
-            for k in 0..i {
-                t -= hchol[i * n + k] * x[k];
-            }
-            x[i] = t / hchol[i * n + i];
+        // Multipliers of the active bounds from the reduced gradient.
+        self.gradient(&cond.h, &cond.g);
+        for (r, &(var, side)) in rows.iter().enumerate() {
+            self.z_in[r] = if self.active[var] == side {
+                (-(side as f64) * self.grad[var]).max(0.0)
+            } else {
+                0.0
+            };
         }
-        for i in (0..n).rev() {
-            let mut t = x[i];
-            for k in i + 1..n {
-                t -= hchol[k * n + i] * x[k];
-            }
-            x[i] = t / hchol[i * n + i];
-        }
+        CondensedStatus::Solved
     }
 
     /// Goldfarb and Idnani's dual active-set method (Math. Prog. 27, 1983) for general
-    /// inequalities `C dv >= c0` (each sparse row `A_r d <= b_r` condensed), with the
-    /// projections recomputed from `H`'s Cholesky factor at each step (`n` is small).
-    fn general(&mut self, v: &SparseView<'_>) -> CondensedStatus {
-        let (n, n_var, n_eq) = (self.n, self.n_var, v.n_eq);
+    /// inequalities `C y >= c0` (each sparse row `A_r d <= b_r` condensed), in the numerically
+    /// stable form of their paper: `J = L^-T Q` and the upper triangular `R` of
+    /// `L^-1 N = Q [R; 0]` (`H = L L'`, `N` the active normals) are updated by Givens rotations
+    /// when a constraint is added or dropped, `O(n^2)` per change instead of a refactorisation.
+    fn general<const NX: usize, const NU: usize>(
+        &mut self,
+        cond: &Condensing<NX, NU>,
+    ) -> CondensedStatus {
+        let n = self.n;
         let m_ineq = self.c0.len();
-        // C = -(A_ineq M), c0 = -(b - A_ineq e).
-        self.c.iter_mut().for_each(|t| *t = 0.0);
-        for r in 0..m_ineq {
-            self.c0[r] = -v.b[n_eq + r];
+        // C = -(A_in S), c0 = -b_c.
+        for (c, a) in self.c.iter_mut().zip(&cond.ain_s) {
+            *c = -a;
         }
-        for col in 0..n_var {
-            for idx in v.a_colptr[col]..v.a_colptr[col + 1] {
-                let row = v.a_rowval[idx];
-                if row < n_eq {
-                    continue;
-                }
-                let (r, val) = (row - n_eq, v.a_nzval[idx]);
-                for k in 0..n {
-                    self.c[r * n + k] -= val * self.m[k * n_var + col];
-                }
-                self.c0[r] += val * self.e[col];
-            }
+        for (c0, b) in self.c0.iter_mut().zip(&cond.b_c) {
+            *c0 = -b;
         }
-        if self
-            .h
-            .iter()
-            .chain(&self.g)
-            .chain(&self.c)
-            .chain(&self.c0)
-            .any(|t| !t.is_finite())
-        {
+        if self.c.iter().chain(&self.c0).any(|t| !t.is_finite()) {
             return CondensedStatus::NumericalError;
         }
-        // Cholesky of H; unconstrained minimiser.
-        self.hchol.copy_from_slice(&self.h);
-        for (t, g) in self.x.iter_mut().zip(&self.g) {
+        for (r, sp) in self.span.iter_mut().enumerate() {
+            let row = &self.c[r * n..(r + 1) * n];
+            let lo = row.iter().position(|&t| t != 0.0).unwrap_or(0);
+            let hi = row.iter().rposition(|&t| t != 0.0).map_or(lo, |k| k + 1);
+            *sp = (lo, hi, row.iter().fold(0.0f64, |m, v| m.max(v.abs())));
+        }
+        // Cholesky of H; unconstrained minimiser; J = L^-T (upper triangular, row-major).
+        self.hchol.copy_from_slice(&cond.h);
+        for (t, g) in self.x.iter_mut().zip(&cond.g) {
             *t = -g;
         }
         if !cholesky_solve(&mut self.hchol, &mut self.x, n) {
             return CondensedStatus::NumericalError;
         }
+        // J = L^-T, column-major: column i of J is row i of L^-1, and
+        // row i of L^-1 = (e_i - sum_{m<i} L[i][m] row m of L^-1) / L[i][i].
+        let (linv, l) = (&mut self.work_y, &self.hchol);
+        linv.iter_mut().for_each(|t| *t = 0.0);
+        for i in 0..n {
+            let (done, rest) = linv.split_at_mut(i * n);
+            let row = &mut rest[..n];
+            row[i] = 1.0;
+            for m in 0..i {
+                let lim = l[i * n + m];
+                if lim != 0.0 {
+                    for (t, v) in row[..=m].iter_mut().zip(&done[m * n..m * n + m + 1]) {
+                        *t -= lim * v;
+                    }
+                }
+            }
+            let inv = 1.0 / l[i * n + i];
+            row[..=i].iter_mut().for_each(|t| *t *= inv);
+        }
         self.u.iter_mut().for_each(|t| *t = 0.0);
         self.act.clear();
         let max_iter = 10 * (n + m_ineq) + 20;
         self.iterations = 0;
-        let slack = |c: &[f64], c0: &[f64], x: &[f64], r: usize| -> f64 {
-            let mut s = -c0[r];
-            for k in 0..n {
-                s += c[r * n + k] * x[k];
+        let slack =
+            |c: &[f64], c0: &[f64], x: &[f64], r: usize, (lo, hi, _): (usize, usize, f64)| {
+                let dot: f64 = c[r * n + lo..r * n + hi]
+                    .iter()
+                    .zip(&x[lo..hi])
+                    .map(|(a, b)| a * b)
+                    .sum();
+                dot - c0[r]
+            };
+        // Warm start: a bound on a variable that H does not couple to any other (a soft
+        // bound's slack, `s >= 0`), violated at the unconstrained minimiser, is what the method
+        // would add first without moving any other variable or multiplier: add every such
+        // bound up front (the variable at its bound, its multiplier from its own row of
+        // stationarity, J and R updated as for any addition), skipping the per-iteration
+        // search and dual steps. One bound per variable; any further one is left to the loop.
+        self.active.iter_mut().for_each(|t| *t = 0);
+        for r in 0..m_ineq {
+            let (lo, hi, _) = self.span[r];
+            if hi != lo + 1 || self.active[lo] != 0 {
+                continue;
             }
-            s
-        };
+            let k = lo;
+            let hrow = &cond.h[k * n..(k + 1) * n];
+            let decoupled = hrow.iter().enumerate().all(|(m, &t)| m == k || t == 0.0);
+            let ck = self.c[r * n + k];
+            if !decoupled || slack(&self.c, &self.c0, &self.x, r, self.span[r]) >= 0.0 {
+                continue;
+            }
+            self.active[k] = 1;
+            self.x[k] = self.c0[r] / ck;
+            self.u[r] = ((hrow[k] * self.x[k] + cond.g[k]) / ck).max(0.0);
+            for (jj, d) in self.work_h.iter_mut().enumerate() {
+                *d = ck * self.work_y[jj * n + k];
+            }
+            self.add_active(r);
+        }
         loop {
             // The most violated inactive constraint (relative to its normal's size).
             let mut p = None;
             let mut worst = 0.0;
             for r in 0..m_ineq {
-                if self.act.contains(&r) {
-                    continue;
-                }
-                let norm = (0..n).map(|k| self.c[r * n + k].abs()).fold(0.0, f64::max);
-                let s = slack(&self.c, &self.c0, &self.x, r);
-                if s < -1e-10 * (1.0 + norm + self.c0[r].abs()) && s / (1.0 + norm) < worst {
+                let sp = self.span[r];
+                let s = slack(&self.c, &self.c0, &self.x, r, sp);
+                let norm = sp.2;
+                if s < -1e-10 * (1.0 + norm + self.c0[r].abs())
+                    && s / (1.0 + norm) < worst
+                    && !self.act.contains(&r)
+                {
                     worst = s / (1.0 + norm);
                     p = Some(r);
                 }
             }
             let Some(p) = p else {
+                for (z, &u) in self.z_in.iter_mut().zip(&self.u) {
+                    *z = u.max(0.0);
+                }
                 return CondensedStatus::Solved;
             };
             let mut up = 0.0;
@@ -357,102 +277,163 @@ impl CondensedBox {
                     return CondensedStatus::MaxIterations;
                 }
                 let q = self.act.len();
-                // At most n linearly independent constraints can be active; more means the
-                // active set became degenerate (e.g. an input bound and a rate bound on the same
-                // move). The workspace holds n columns: report a numerical failure (the QP layer
-                // then solves this QP with Clarabel) instead of indexing past it.
                 if q > n {
                     return CondensedStatus::NumericalError;
                 }
-                // h = H^{-1} c_p; Y = H^{-1} N; S = N' Y; r = S^{-1} N' h; z = h - Y r.
-                self.work_h.copy_from_slice(&self.c[p * n..(p + 1) * n]);
-                Self::h_solve(&self.hchol, &mut self.work_h, n);
-                for (a, &j) in self.act.iter().enumerate() {
-                    let col = &mut self.work_y[a * n..(a + 1) * n];
-                    col.copy_from_slice(&self.c[j * n..(j + 1) * n]);
-                    Self::h_solve(&self.hchol, col, n);
+                // d = J' n_p (over n_p's nonzeros); z = J2 d2; r = R^-1 d1.
+                let (j, d) = (&self.work_y, &mut self.work_h);
+                let (lo, hi, _) = self.span[p];
+                let cp = &self.c[p * n + lo..p * n + hi];
+                for (jj, dt) in d.iter_mut().enumerate() {
+                    let col = &j[jj * n + lo..jj * n + hi];
+                    *dt = col.iter().zip(cp).map(|(a, b)| a * b).sum();
                 }
-                for (a, &ja) in self.act.iter().enumerate() {
-                    let mut t = 0.0;
-                    for k in 0..n {
-                        t += self.c[ja * n + k] * self.work_h[k];
-                    }
-                    self.work_r[a] = t;
-                    for b in 0..q {
-                        let mut t = 0.0;
-                        for k in 0..n {
-                            t += self.c[ja * n + k] * self.work_y[b * n + k];
-                        }
-                        self.work_s[a * q + b] = t;
+                let z = &mut self.work_z;
+                z.iter_mut().for_each(|t| *t = 0.0);
+                for jj in q..n {
+                    let dj = d[jj];
+                    for (zt, jt) in z.iter_mut().zip(&j[jj * n..(jj + 1) * n]) {
+                        *zt += dj * jt;
                     }
                 }
-                if q > 0 && !cholesky_solve(&mut self.work_s[..q * q], &mut self.work_r[..q], q) {
-                    return CondensedStatus::NumericalError;
-                }
-                for k in 0..n {
-                    let mut t = self.work_h[k];
-                    for a in 0..q {
-                        t -= self.work_y[a * n + k] * self.work_r[a];
+                let r = &mut self.work_r;
+                let rm = &self.work_s;
+                for a in (0..q).rev() {
+                    let mut t = d[a];
+                    for b in a + 1..q {
+                        t -= rm[a * n + b] * r[b];
                     }
-                    self.work_z[k] = t;
+                    r[a] = t / rm[a * n + a];
                 }
-                let cp_h: f64 = (0..n).map(|k| self.c[p * n + k] * self.work_h[k]).sum();
-                let z_cp: f64 = (0..n).map(|k| self.c[p * n + k] * self.work_z[k]).sum();
+                let d_norm2: f64 = d.iter().map(|t| t * t).sum();
+                let z_cp: f64 = d[q..].iter().map(|t| t * t).sum();
                 // Largest dual step keeping the active multipliers nonnegative.
                 let mut t2 = f64::INFINITY;
                 let mut drop = None;
                 for a in 0..q {
-                    if self.work_r[a] > 0.0 {
-                        let t = self.u[self.act[a]] / self.work_r[a];
+                    if r[a] > 0.0 {
+                        let t = self.u[self.act[a]] / r[a];
                         if t < t2 {
                             t2 = t;
                             drop = Some(a);
                         }
                     }
                 }
-                let dependent = z_cp <= 1e-12 * cp_h.max(f64::MIN_POSITIVE);
+                let dependent = z_cp <= 1e-12 * d_norm2.max(f64::MIN_POSITIVE);
                 if dependent {
                     let Some(a) = drop else {
                         return CondensedStatus::Infeasible;
                     };
                     for b in 0..q {
-                        let j = self.act[b];
-                        self.u[j] -= t2 * self.work_r[b];
+                        let jb = self.act[b];
+                        self.u[jb] -= t2 * self.work_r[b];
                     }
                     up += t2;
-                    let j = self.act.remove(a);
-                    self.u[j] = 0.0;
+                    self.drop_active(a);
                     continue;
                 }
-                let t1 = -slack(&self.c, &self.c0, &self.x, p) / z_cp;
+                let t1 = -slack(&self.c, &self.c0, &self.x, p, self.span[p]) / z_cp;
                 let t = t1.min(t2).max(0.0);
                 for k in 0..n {
                     self.x[k] += t * self.work_z[k];
                 }
                 for b in 0..q {
-                    let j = self.act[b];
-                    self.u[j] -= t * self.work_r[b];
+                    let jb = self.act[b];
+                    self.u[jb] -= t * self.work_r[b];
                 }
                 up += t;
                 if t1 <= t2 {
                     self.u[p] = up;
-                    self.act.push(p);
+                    self.add_active(p);
                     break;
                 }
                 if let Some(a) = drop {
-                    let j = self.act.remove(a);
-                    self.u[j] = 0.0;
+                    self.drop_active(a);
                 }
             }
         }
     }
 
-    /// Primal active-set method from the feasible point `clamp(0)`.
-    fn active_set(&mut self) -> CondensedStatus {
+    /// Adds constraint `p` (whose `d = J' n_p` is in `work_h`): rotates `d`'s components
+    /// `q+1..n` into component `q` (the same rotations on `J`'s columns) and appends `d[..=q]`
+    /// as `R`'s new column.
+    fn add_active(&mut self, p: usize) {
+        let (n, q) = (self.n, self.act.len());
+        let (j, d, rm) = (&mut self.work_y, &mut self.work_h, &mut self.work_s);
+        // One nonzero beyond q (a bound on a variable H does not couple): a swap of two of
+        // J's columns past the active ones (any orthogonal change of those keeps J = L^-T Q)
+        // instead of a chain of rotations.
+        let mut beyond = (q..n).filter(|&k| d[k] != 0.0);
+        if let (Some(m), None) = (beyond.next(), beyond.next()) {
+            if m != q {
+                let (left, right) = j.split_at_mut(m * n);
+                left[q * n..(q + 1) * n].swap_with_slice(&mut right[..n]);
+                d.swap(q, m);
+            }
+        }
+        for k in (q + 1..n).rev() {
+            let (a, b) = (d[k - 1], d[k]);
+            if b == 0.0 {
+                continue;
+            }
+            let h = crate::math::hypot(a, b);
+            let (c, s) = (a / h, b / h);
+            d[k - 1] = h;
+            d[k] = 0.0;
+            let (left, right) = j.split_at_mut(k * n);
+            rotate(&mut left[(k - 1) * n..], &mut right[..n], c, s);
+        }
+        for a in 0..=q {
+            rm[a * n + q] = d[a];
+        }
+        self.act.push(p);
+    }
+
+    /// Drops the `a`-th active constraint (multiplier set to 0): removes `R`'s column `a` and
+    /// restores its triangular form by rotations of rows `a..q` (the same on `J`'s columns).
+    fn drop_active(&mut self, a: usize) {
+        let (n, q) = (self.n, self.act.len());
+        let jdx = self.act.remove(a);
+        self.u[jdx] = 0.0;
+        let (j, rm) = (&mut self.work_y, &mut self.work_s);
+        for col in a..q - 1 {
+            for row in 0..=col + 1 {
+                rm[row * n + col] = rm[row * n + col + 1];
+            }
+        }
+        for k in a..q - 1 {
+            let (x, y) = (rm[k * n + k], rm[(k + 1) * n + k]);
+            if y == 0.0 {
+                continue;
+            }
+            let h = crate::math::hypot(x, y);
+            let (c, s) = (x / h, y / h);
+            for col in k..q - 1 {
+                let (ra, rb) = (rm[k * n + col], rm[(k + 1) * n + col]);
+                rm[k * n + col] = c * ra + s * rb;
+                rm[(k + 1) * n + col] = -s * ra + c * rb;
+            }
+            let (left, right) = j.split_at_mut((k + 1) * n);
+            rotate(&mut left[k * n..], &mut right[..n], c, s);
+        }
+    }
+
+    /// Primal active-set method from the feasible point `clamp(0)` (no change of the iterate's
+    /// moves), warm-started with the bounds that point is on: after a full RTI step and a shift
+    /// they are the previous solution's active bounds.
+    fn active_set(&mut self, h: &[f64], g: &[f64], warm: bool) -> CondensedStatus {
         let n = self.n;
         for i in 0..n {
             self.x[i] = 0.0f64.clamp(self.lo[i], self.hi[i]);
-            self.active[i] = 0;
+            self.active[i] = if !warm {
+                0
+            } else if self.x[i] == self.hi[i] {
+                1
+            } else if self.x[i] == self.lo[i] {
+                -1
+            } else {
+                0
+            };
         }
         let max_iter = 10 * n + 20;
         self.iterations = 0;
@@ -466,15 +447,15 @@ impl CondensedBox {
             self.free.extend((0..n).filter(|&i| self.active[i] == 0));
             let nf = self.free.len();
             for (a, &i) in self.free.iter().enumerate() {
-                let mut s = -self.g[i];
+                let mut s = -g[i];
                 for j in 0..n {
                     if self.active[j] != 0 {
-                        s -= self.h[i * n + j] * self.x[j];
+                        s -= h[i * n + j] * self.x[j];
                     }
                 }
                 self.rhs[a] = s;
                 for (b, &j) in self.free.iter().enumerate() {
-                    self.chol[a * nf + b] = self.h[i * n + j];
+                    self.chol[a * nf + b] = h[i * n + j];
                 }
             }
             if !cholesky_solve(&mut self.chol[..nf * nf], &mut self.rhs[..nf], nf) {
@@ -513,7 +494,7 @@ impl CondensedBox {
                 continue;
             }
             // At the subspace minimiser: check the multipliers of the active bounds.
-            self.gradient();
+            self.gradient(h, g);
             let mut worst = 0.0;
             let mut release = None;
             for i in 0..n {
@@ -528,7 +509,7 @@ impl CondensedBox {
                     release = Some(i);
                 }
             }
-            let scale = 1e-12 * (1.0 + self.g.iter().fold(0.0f64, |m, t| m.max(t.abs())));
+            let scale = 1e-12 * (1.0 + g.iter().fold(0.0f64, |m, t| m.max(t.abs())));
             match release {
                 Some(i) if -worst > scale => self.active[i] = 0,
                 _ => return CondensedStatus::Solved,
@@ -536,122 +517,70 @@ impl CondensedBox {
         }
     }
 
-    fn gradient(&mut self) {
+    fn gradient(&mut self, h: &[f64], g: &[f64]) {
         let n = self.n;
         for i in 0..n {
-            let mut s = self.g[i];
+            let mut s = g[i];
             for j in 0..n {
-                s += self.h[i * n + j] * self.x[j];
+                s += h[i * n + j] * self.x[j];
             }
             self.grad[i] = s;
         }
     }
+}
 
-    /// The sparse step `d = M dv + e` and the multipliers in the sparse convention.
-    fn recover(&mut self, v: &SparseView<'_>) -> CondensedStatus {
-        let (nx, hp, n, n_var) = (self.nx, self.hp, self.n, self.n_var);
-        for k in 0..n_var {
-            let mut s = self.e[k];
-            for col in 0..n {
-                s += self.m[col * n_var + k] * self.x[col];
-            }
-            self.step[k] = s;
-        }
-        // Inequality multipliers (Clarabel's sign): the box method's from the reduced
-        // gradient, the general method's directly.
-        self.z.iter_mut().for_each(|t| *t = 0.0);
-        if v.rows.is_empty() {
-            for (r, &u) in self.u.iter().enumerate() {
-                self.z[v.n_eq + r] = u.max(0.0);
-            }
-        } else {
-            self.gradient();
-            for (r, &(var, side)) in v.rows.iter().enumerate() {
-                self.z[v.n_eq + r] = if self.active[var] == side {
-                    (-(side as f64) * self.grad[var]).max(0.0)
-                } else {
-                    0.0
-                };
-            }
-        }
-        // w = P d + q + A_ineq' z_ineq (reuse pe).
-        Self::p_times(v, &self.step, &mut self.pe);
-        for (t, qv) in self.pe.iter_mut().zip(v.q) {
-            *t += qv;
-        }
-        for col in 0..n_var {
-            for idx in v.a_colptr[col]..v.a_colptr[col + 1] {
-                let row = v.a_rowval[idx];
-                if row >= v.n_eq {
-                    self.pe[col] += v.a_nzval[idx] * self.z[row];
-                }
-            }
-        }
-        // Costates: row block c(i) (continuity i, rows nx + i nx ..) has +I on x(i+1) and
-        // -A(i) on x(i); column x(i+1): w + z_c(i) - A(i+1)' z_c(i+1) = 0.
-        for i in (0..hp).rev() {
-            let row = nx + i * nx;
-            for k in 0..nx {
-                let mut s = -self.pe[(i + 1) * nx + k];
-                if i + 1 < hp {
-                    let next = nx + (i + 1) * nx;
-                    for l in 0..nx {
-                        s += (v.a_of)(((i + 1) * nx + l) * nx + k) * self.z[next + l];
-                    }
-                }
-                self.z[row + k] = s;
-            }
-        }
-        // Initial-state rows: column x(0): w + z_init - A(0)' z_c(0) = 0.
-        for k in 0..nx {
-            let mut s = -self.pe[k];
-            for l in 0..nx {
-                s += (v.a_of)(l * nx + k) * self.z[nx + l];
-            }
-            self.z[k] = s;
-        }
-        if self.step.iter().chain(&self.z).all(|t| t.is_finite()) {
-            CondensedStatus::Solved
-        } else {
-            CondensedStatus::NumericalError
-        }
+/// `(a, b) <- (c a + s b, -s a + c b)` elementwise: a Givens rotation of two columns.
+fn rotate(a: &mut [f64], b: &mut [f64], c: f64, s: f64) {
+    for (x, y) in a.iter_mut().zip(b.iter_mut()) {
+        let (xa, yb) = (*x, *y);
+        *x = c * xa + s * yb;
+        *y = -s * xa + c * yb;
     }
 }
 
 /// Solves `S y = rhs` in place for a symmetric positive definite `S` (row-major `n x n`,
 /// overwritten by its Cholesky factor). Returns false if `S` is not positive definite.
-fn cholesky_solve(s: &mut [f64], rhs: &mut [f64], n: usize) -> bool {
-    for j in 0..n {
-        let mut d = s[j * n + j];
-        for k in 0..j {
-            d -= s[j * n + k] * s[j * n + k];
+pub(crate) fn cholesky_solve(s: &mut [f64], rhs: &mut [f64], n: usize) -> bool {
+    // Row by row: row i of L is zero before the first nonzero of row i of S (no fill-in to
+    // the left of it), so a row with its diagonal entry only (a soft bound's slack) is free.
+    for i in 0..n {
+        let (done, rest) = s.split_at_mut(i * n);
+        let rowi = &mut rest[..n];
+        let fi = rowi[..i].iter().position(|&t| t != 0.0).unwrap_or(i);
+        for j in fi..i {
+            let rowj = &done[j * n..j * n + j + 1];
+            let t = rowi[j]
+                - rowi[fi..j]
+                    .iter()
+                    .zip(&rowj[fi..j])
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>();
+            rowi[j] = t / rowj[j];
         }
+        let d = rowi[i] - rowi[fi..i].iter().map(|t| t * t).sum::<f64>();
         if d.is_nan() || d <= 0.0 || !d.is_finite() {
             return false;
         }
-        let d = crate::math::sqrt(d);
-        s[j * n + j] = d;
-        for i in j + 1..n {
-            let mut t = s[i * n + j];
-            for k in 0..j {
-                t -= s[i * n + k] * s[j * n + k];
-            }
-            s[i * n + j] = t / d;
-        }
+        rowi[i] = crate::math::sqrt(d);
     }
+    cholesky_substitute(s, rhs, n);
+    true
+}
+
+/// `x <- (L L')^{-1} x` in place, for the Cholesky factor `L` (row-major, lower).
+fn cholesky_substitute(l: &[f64], x: &mut [f64], n: usize) {
     for i in 0..n {
-        let mut t = rhs[i];
+        let mut t = x[i];
         for k in 0..i {
-            t -= s[i * n + k] * rhs[k];
+            t -= l[i * n + k] * x[k];
         }
-        rhs[i] = t / s[i * n + i];
+        x[i] = t / l[i * n + i];
     }
     for i in (0..n).rev() {
-        let mut t = rhs[i];
+        let mut t = x[i];
         for k in i + 1..n {
-            t -= s[k * n + i] * rhs[k];
+            t -= l[k * n + i] * x[k];
         }
-        rhs[i] = t / s[i * n + i];
+        x[i] = t / l[i * n + i];
     }
-    true
 }

@@ -9,7 +9,7 @@ use crate::discretisation::{rk4, rk4_with_sensitivities};
 use crate::error::NmpcError;
 use crate::lqr;
 use crate::problem::{OcpDefinition, Softening, TerminalCost};
-use crate::qp::{QpData, QpSettings, QpStatus, SparseQp};
+use crate::qp::{QpBackend, QpData, QpSettings, QpStatus, SparseQp};
 use alloc::vec;
 use alloc::vec::Vec;
 use generated::Model;
@@ -131,19 +131,22 @@ where
         settings: SqpSettings,
     ) -> Result<Self, NmpcError> {
         ocp.validate()?;
-        // Without Clarabel every QP goes to the active-set path, which takes no slacks.
+        // Without Clarabel every QP goes to the active-set path (soft bounds included): only
+        // the forced Clarabel form has no solver.
         #[cfg(not(feature = "clarabel"))]
         {
-            if ocp
-                .state_bounds
-                .iter()
-                .any(|sb| matches!(sb.softening, Softening::Soft { .. }))
-            {
-                return Err(NmpcError::NeedsClarabel("a soft state bound"));
-            }
             if !settings.qp.condensed_box {
                 return Err(NmpcError::NeedsClarabel(
                     "QpSettings::condensed_box = false",
+                ));
+            }
+            // The active-set methods need a positive definite condensed Hessian.
+            if ocp.state_bounds.iter().any(|sb| {
+                matches!(sb.softening, crate::problem::Softening::Soft { quadratic_weight, .. }
+                    if quadratic_weight.is_nan() || quadratic_weight <= 0.0)
+            }) {
+                return Err(NmpcError::NeedsClarabel(
+                    "a soft state bound without a positive quadratic weight",
                 ));
             }
         }
@@ -231,6 +234,17 @@ where
     /// Input at stage `i` (`0..Hp`) under move blocking.
     pub fn input(&self, i: usize) -> [f64; NU] {
         self.vs[self.ocp.block_of(i)]
+    }
+
+    /// The multipliers of the last QP (Clarabel's convention, `P d + q + A' z = 0`: the
+    /// initial-state and continuity rows, then the inequality rows; empty if it failed).
+    pub fn qp_multipliers(&self) -> &[f64] {
+        self.qp.multipliers()
+    }
+
+    /// Which solver gave the last QP solution.
+    pub fn qp_backend(&self) -> QpBackend {
+        self.qp.backend
     }
 
     /// Slacks of the soft bounds, per stage `1..=Hp` then per soft bound.

@@ -185,22 +185,31 @@ fn invalid_definitions_are_rejected_with_typed_errors() {
 #[cfg(not(feature = "clarabel"))]
 #[test]
 fn without_clarabel_soft_bounds_and_forced_clarabel_are_refused() {
-    let soft = OcpDefinition {
+    let soft = |quadratic_weight: f64| OcpDefinition {
         state_bounds: vec![StateBound {
             index: 3,
             lower: -10.0,
             upper: 10.0,
             softening: Softening::Soft {
                 linear_weight: 1.0,
-                quadratic_weight: 1.0,
+                quadratic_weight,
             },
         }],
         ..OcpDefinition::furuta_default()
     };
-    let err = NmpcController::new(model(), soft, ControllerSettings::furuta())
+    // A soft bound with a quadratic weight goes to the active-set method (slacks condensed):
+    // accepted, and it solves.
+    let mut c = NmpcController::new(model(), soft(1.0), ControllerSettings::furuta()).unwrap();
+    let r = c.step(&[0.0, 0.0, 3.0, 0.0]);
+    assert_eq!(r.outcome, runtime::StepOutcome::Solved, "{r:?}");
+    // Without one the condensed Hessian is singular: only Clarabel takes it.
+    let err = NmpcController::new(model(), soft(0.0), ControllerSettings::furuta())
         .err()
-        .expect("a soft bound needs Clarabel");
-    assert_eq!(err, NmpcError::NeedsClarabel("a soft state bound"));
+        .expect("a purely linear soft penalty needs Clarabel");
+    assert_eq!(
+        err,
+        NmpcError::NeedsClarabel("a soft state bound without a positive quadratic weight")
+    );
     assert!(err.to_string().contains("`clarabel` feature"), "{err}");
 
     let mut settings = ControllerSettings::furuta();

@@ -21,4 +21,3 @@ pub fn crate_references(text: &str) -> Vec<String> {
     out.retain(|r| !r.is_empty());
     out
 }
-

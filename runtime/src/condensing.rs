@@ -1,0 +1,393 @@
+//! State elimination for both condensed QP back ends (Clarabel on the condensed QP in
+//! [`crate::condensed`], the exact active-set methods in [`crate::active_set`]): written once.
+//!
+//! With `y = [dv; ds]` (moves and slacks) the linearised dynamics give every state increment
+//! as `dx(i) = G(i) y + e(i)`, with `e(0) = dx(0)` (the initial-condition rows), `G(0) = 0`,
+//! `e(i+1) = A(i) e(i) + c(i)` (`c(i)` the continuity defect) and
+//! `G(i+1) = A(i) G(i) + B(i) E(b(i))` (`E(j)` the selector of move `j`, `b(i)` the free move of
+//! stage `i`). With `S = [G; I]` the sparse QP's step is `d = S y + [e; 0]` and its objective
+//! `1/2 d' P d + q' d` becomes `1/2 y' H y + g' y` with `H = S' P S`, `g = S'(P [e; 0] + q)`;
+//! the inequality rows `A_in d <= b_in` become `(A_in S) y <= b_in - A_in [e; 0]`.
+//!
+//! The work is split as RTI splits it: [`Condensing::lhs`] (`G`, `H`, `A_in S`: everything that
+//! depends on the linearisation only, run in the preparation) and [`Condensing::rhs`] (`e`, `g`
+//! and the condensed bounds, which depend on the measured state). `G(i)` is stored with only
+//! its nonzero columns touched (stage `i` depends on the moves of stages `0..i`), and `H` is
+//! accumulated stage by stage over those columns. After a back end has solved for `y` and the
+//! inequality multipliers, [`Condensing::expand`] gives the sparse step and recovers the
+//! equality multipliers (the costates) by the backward recursion of the sparse QP's
+//! stationarity in the states, in Clarabel's sign convention (`P d + q + A' z = 0`).
+
+use alloc::vec;
+use alloc::vec::Vec;
+
+/// The sparse QP's arrays, borrowed (`P`'s upper triangle as CSC, `A`'s values).
+pub(crate) struct SparseView<'a> {
+    pub p_colptr: &'a [usize],
+    pub p_rowval: &'a [usize],
+    pub p_nzval: &'a [f64],
+    pub a_nzval: &'a [f64],
+    pub q: &'a [f64],
+    pub b: &'a [f64],
+    /// `nzval` index of `-A(i)[k][l]`, flat `(i * NX + k) * NX + l`.
+    pub idx_a: &'a [usize],
+    /// `nzval` index of `-B(i)[k][m]`, flat `(i * NX + k) * NU + m`.
+    pub idx_b: &'a [usize],
+}
+
+/// The condensed QP and the buffers of the elimination (all allocated once).
+#[derive(Clone, Debug)]
+// nx, nu and n_in are read by the Clarabel condensed form only.
+#[cfg_attr(not(feature = "clarabel"), allow(dead_code))]
+pub(crate) struct Condensing<const NX: usize, const NU: usize> {
+    pub nx: usize,
+    pub nu: usize,
+    pub hp: usize,
+    /// Number of sparse variables.
+    pub n_var: usize,
+    /// Number of equality rows (`(Hp + 1) NX`), the first rows of `A`.
+    pub n_eq: usize,
+    /// Number of inequality rows.
+    pub n_in: usize,
+    /// Number of condensed variables (moves and slacks).
+    pub n_y: usize,
+    /// The free move of each stage `0..Hp`.
+    stage_moves: Vec<usize>,
+    /// Number of possibly nonzero columns of `G(i)`, per stage `0..=Hp`.
+    ncol: Vec<usize>,
+    /// `A(i)` (flat `(i NX + k) NX + l`) and `B(i)` (flat `(i NX + k) NU + m`), copied out of
+    /// the sparse `A` by [`Self::lhs`].
+    a_dyn: Vec<f64>,
+    b_dyn: Vec<f64>,
+    /// `G`, row-major `(Hp + 1) NX x n_y`.
+    gm: Vec<f64>,
+    /// `e` (`(Hp + 1) NX`).
+    e: Vec<f64>,
+    /// `P`'s state blocks per stage `0..=Hp` (full, symmetric), flat `(i NX + k) NX + l`.
+    q_blocks: Vec<f64>,
+    /// `P`'s entries between a state (first) and a condensed variable (second).
+    cross: Vec<(usize, usize, f64)>,
+    /// `P`'s entries between states of different stages (none for a stage-wise cost).
+    coupled: Vec<(usize, usize, f64)>,
+    /// `P`'s block of the condensed variables (the constant part of `H`), row-major.
+    h_const: Vec<f64>,
+    /// `Q(i) G(i)` of one stage, row-major `NX x n_y`.
+    qg: Vec<f64>,
+    /// Work vector of `n_var`.
+    w: Vec<f64>,
+    /// `H = S' P S`, dense symmetric, row-major `n_y x n_y`.
+    pub h: Vec<f64>,
+    /// `g = S'(P [e; 0] + q)`.
+    pub g: Vec<f64>,
+    /// `A_in S`, row-major `n_in x n_y`.
+    pub ain_s: Vec<f64>,
+    /// `b_in - A_in [e; 0]`.
+    pub b_c: Vec<f64>,
+    /// The inequality rows' entries of `A` on states: (row among the inequalities, state
+    /// variable, `nzval` index).
+    in_states: Vec<(usize, usize, usize)>,
+    /// The same on condensed variables: (row, condensed variable, `nzval` index).
+    in_ys: Vec<(usize, usize, usize)>,
+    /// Whether `H` and `A_in S` are those of the current linearisation.
+    pub lhs_ready: bool,
+    /// The sparse step `d` of the last [`Self::expand`].
+    pub step: Vec<f64>,
+    /// All multipliers of the sparse QP (equalities, then inequalities).
+    pub z: Vec<f64>,
+}
+
+/// `y += P x` for the symmetric `P` given by its upper triangle (CSC).
+fn p_times_add(v: &SparseView<'_>, x: &[f64], y: &mut [f64]) {
+    for c in 0..x.len() {
+        for idx in v.p_colptr[c]..v.p_colptr[c + 1] {
+            let (r, val) = (v.p_rowval[idx], v.p_nzval[idx]);
+            y[r] += val * x[c];
+            if r != c {
+                y[c] += val * x[r];
+            }
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
+    /// `dims = (NX, NU, Hp)`; `stage_moves[i]` is the free move of stage `i`, nondecreasing
+    /// from 0 with steps of at most one. `P` (upper triangle, CSC) is the sparse QP's
+    /// constant Hessian: it is sorted here into stage blocks, state-move terms and the moves'
+    /// own block once.
+    pub fn new(
+        dims: (usize, usize, usize),
+        stage_moves: &[usize],
+        p: (&[usize], &[usize], &[f64]),
+        a: (&[usize], &[usize]),
+        n_var: usize,
+        n_in: usize,
+    ) -> Self {
+        let (nx, nu, hp) = dims;
+        let x_end = (hp + 1) * nx;
+        let n_y = n_var - x_end;
+        let mut ncol = vec![0usize; hp + 1];
+        for i in 1..=hp {
+            ncol[i] = ((stage_moves[i - 1] + 1) * nu).max(ncol[i - 1]).min(n_y);
+        }
+        let (p_colptr, p_rowval, p_nzval) = p;
+        let mut q_blocks = vec![0.0; (hp + 1) * nx * nx];
+        let (mut cross, mut coupled) = (Vec::new(), Vec::new());
+        let mut h_const = vec![0.0; n_y * n_y];
+        for c in 0..n_var {
+            for idx in p_colptr[c]..p_colptr[c + 1] {
+                let (r, val) = (p_rowval[idx], p_nzval[idx]);
+                match (r < x_end, c < x_end) {
+                    (true, true) if r / nx == c / nx => {
+                        let (i, k, l) = (r / nx, r % nx, c % nx);
+                        q_blocks[(i * nx + k) * nx + l] = val;
+                        q_blocks[(i * nx + l) * nx + k] = val;
+                    }
+                    (true, true) => coupled.push((r, c, val)),
+                    (true, false) => cross.push((r, c - x_end, val)),
+                    (false, true) => cross.push((c, r - x_end, val)),
+                    (false, false) => {
+                        let (a, b) = (r - x_end, c - x_end);
+                        h_const[a * n_y + b] = val;
+                        h_const[b * n_y + a] = val;
+                    }
+                }
+            }
+        }
+        let (mut in_states, mut in_ys) = (Vec::new(), Vec::new());
+        for c in 0..n_var {
+            for idx in a.0[c]..a.0[c + 1] {
+                let r = a.1[idx];
+                if r >= x_end {
+                    if c < x_end {
+                        in_states.push((r - x_end, c, idx));
+                    } else {
+                        in_ys.push((r - x_end, c - x_end, idx));
+                    }
+                }
+            }
+        }
+        Condensing {
+            in_states,
+            in_ys,
+            q_blocks,
+            cross,
+            coupled,
+            h_const,
+            qg: vec![0.0; nx * n_y],
+            nx,
+            nu,
+            hp,
+            n_var,
+            n_eq: x_end,
+            n_in,
+            n_y,
+            stage_moves: stage_moves.to_vec(),
+            ncol,
+            a_dyn: vec![0.0; hp * nx * nx],
+            b_dyn: vec![0.0; hp * nx * nu],
+            gm: vec![0.0; x_end * n_y],
+            e: vec![0.0; x_end],
+            w: vec![0.0; n_var],
+            h: vec![0.0; n_y * n_y],
+            g: vec![0.0; n_y],
+            ain_s: vec![0.0; n_in * n_y],
+            b_c: vec![0.0; n_in],
+            lhs_ready: false,
+            step: vec![0.0; n_var],
+            z: vec![0.0; x_end + n_in],
+        }
+    }
+
+    /// Index of the first state variable (`0`) past the states: the first move.
+    #[inline]
+    pub fn x_end(&self) -> usize {
+        self.n_eq
+    }
+
+    /// `G`, `H = S' P S` and `A_in S` from the linearisation (`A(i)`, `B(i)` in `A`, and `P`).
+    pub fn lhs(&mut self, v: &SparseView<'_>) {
+        let (nx, nu, hp, n_y) = (NX, NU, self.hp, self.n_y);
+        for (t, &idx) in self.a_dyn.iter_mut().zip(v.idx_a) {
+            *t = -v.a_nzval[idx];
+        }
+        for (t, &idx) in self.b_dyn.iter_mut().zip(v.idx_b) {
+            *t = -v.a_nzval[idx];
+        }
+        // G(i+1) = A(i) G(i) + B(i) E(b(i)) over the nonzero columns (G(0) = 0 stays zero),
+        // row by row of G(i+1) as axpys of G(i)'s rows.
+        for i in 0..hp {
+            let (nc, nc1) = (self.ncol[i], self.ncol[i + 1]);
+            let bj = self.stage_moves[i];
+            let (done, next) = self.gm.split_at_mut((i + 1) * nx * n_y);
+            let gi = &done[i * nx * n_y..];
+            for k in 0..nx {
+                let row = &mut next[k * n_y..k * n_y + nc1];
+                row.iter_mut().for_each(|t| *t = 0.0);
+                let arow = &self.a_dyn[(i * nx + k) * nx..(i * nx + k + 1) * nx];
+                for (l, &a) in arow.iter().enumerate() {
+                    for (t, g) in row[..nc].iter_mut().zip(&gi[l * n_y..l * n_y + nc]) {
+                        *t += a * g;
+                    }
+                }
+                for m in 0..nu {
+                    row[bj * nu + m] += self.b_dyn[(i * nx + k) * nu + m];
+                }
+            }
+        }
+        // H = P_yy + sum_i G(i)' Q(i) G(i) + the state-move and cross-stage terms of P: the
+        // upper triangle, then mirrored.
+        self.h.copy_from_slice(&self.h_const);
+        for i in 1..=hp {
+            let nc = self.ncol[i];
+            let q = &self.q_blocks[i * nx * nx..(i + 1) * nx * nx];
+            let gi = &self.gm[i * nx * n_y..(i + 1) * nx * n_y];
+            for k in 0..nx {
+                let qrow = &q[k * nx..(k + 1) * nx];
+                let out = &mut self.qg[k * n_y..k * n_y + nc];
+                out.iter_mut().for_each(|t| *t = 0.0);
+                for (l, &qv) in qrow.iter().enumerate() {
+                    if qv != 0.0 {
+                        for (t, gv) in out.iter_mut().zip(&gi[l * n_y..l * n_y + nc]) {
+                            *t += qv * gv;
+                        }
+                    }
+                }
+            }
+            for k in 0..nx {
+                let (grow, qgrow) = (&gi[k * n_y..k * n_y + nc], &self.qg[k * n_y..k * n_y + nc]);
+                for r in 0..nc {
+                    let gr = grow[r];
+                    if gr != 0.0 {
+                        let hrow = &mut self.h[r * n_y + r..r * n_y + nc];
+                        for (t, qv) in hrow.iter_mut().zip(&qgrow[r..]) {
+                            *t += gr * qv;
+                        }
+                    }
+                }
+            }
+        }
+        // A state-move entry p of P (state x, condensed variable y) adds p G(x)[r] to H[r][y]
+        // and H[y][r] (twice on the diagonal).
+        for &(x, y, val) in &self.cross {
+            let nc = self.ncol[x / nx];
+            for r in 0..nc {
+                let t = val * self.gm[x * n_y + r];
+                let (a, b) = (r.min(y), r.max(y));
+                self.h[a * n_y + b] += if r == y { 2.0 * t } else { t };
+            }
+        }
+        // An entry p between states x1 and x2 of different stages adds
+        // p (G(x1)[r] G(x2)[c] + G(x2)[r] G(x1)[c]).
+        for &(x1, x2, val) in &self.coupled {
+            for r in 0..n_y {
+                for c in r..n_y {
+                    let (g1, g2) = (&self.gm[x1 * n_y..], &self.gm[x2 * n_y..]);
+                    self.h[r * n_y + c] += val * (g1[r] * g2[c] + g2[r] * g1[c]);
+                }
+            }
+        }
+        for r in 0..n_y {
+            for c in r + 1..n_y {
+                self.h[c * n_y + r] = self.h[r * n_y + c];
+            }
+        }
+        // A_in S.
+        self.ain_s.iter_mut().for_each(|t| *t = 0.0);
+        for &(ri, x, idx) in &self.in_states {
+            let (val, nc) = (v.a_nzval[idx], self.ncol[x / nx]);
+            let row = &mut self.ain_s[ri * n_y..ri * n_y + nc];
+            for (t, s) in row.iter_mut().zip(&self.gm[x * n_y..]) {
+                *t += val * s;
+            }
+        }
+        for &(ri, y, idx) in &self.in_ys {
+            self.ain_s[ri * n_y + y] += v.a_nzval[idx];
+        }
+        self.lhs_ready = true;
+    }
+
+    /// `e`, `g` and `b_in - A_in [e; 0]` from `b` (initial state, defects, bounds) and `q`.
+    pub fn rhs(&mut self, v: &SparseView<'_>) {
+        let (nx, hp, n_y) = (NX, self.hp, self.n_y);
+        let x_end = self.x_end();
+        self.e[..nx].copy_from_slice(&v.b[..nx]);
+        for i in 0..hp {
+            for k in 0..nx {
+                let arow = &self.a_dyn[(i * nx + k) * nx..(i * nx + k + 1) * nx];
+                let mut s = v.b[nx + i * nx + k];
+                for (l, &a) in arow.iter().enumerate() {
+                    s += a * self.e[i * nx + l];
+                }
+                self.e[(i + 1) * nx + k] = s;
+            }
+        }
+        // w = P [e; 0] + q; g = S' w.
+        self.w.copy_from_slice(v.q);
+        let (e, w) = (&self.e, &mut self.w);
+        for c in 0..self.n_var {
+            for idx in v.p_colptr[c]..v.p_colptr[c + 1] {
+                let (r, val) = (v.p_rowval[idx], v.p_nzval[idx]);
+                if c < x_end {
+                    w[r] += val * e[c];
+                }
+                if r != c && r < x_end {
+                    w[c] += val * e[r];
+                }
+            }
+        }
+        self.g.copy_from_slice(&self.w[x_end..]);
+        for x in nx..x_end {
+            let nc = self.ncol[x / nx];
+            let wx = self.w[x];
+            for (gc, s) in self.g[..nc].iter_mut().zip(&self.gm[x * n_y..]) {
+                *gc += s * wx;
+            }
+        }
+        self.b_c.copy_from_slice(&v.b[self.n_eq..]);
+        for &(ri, x, idx) in &self.in_states {
+            self.b_c[ri] -= v.a_nzval[idx] * self.e[x];
+        }
+    }
+
+    /// The sparse step `d = S y + [e; 0]` and all multipliers, from the condensed solution `y`
+    /// and the inequality multipliers `z_in` (Clarabel's sign, `>= 0`). Returns whether
+    /// everything is finite.
+    pub fn expand(&mut self, v: &SparseView<'_>, y: &[f64], z_in: &[f64]) -> bool {
+        let (nx, hp, n_y) = (NX, self.hp, self.n_y);
+        let x_end = self.x_end();
+        self.step[..x_end].copy_from_slice(&self.e);
+        self.step[x_end..].copy_from_slice(y);
+        for x in nx..x_end {
+            let nc = self.ncol[x / nx];
+            let s: f64 = self.gm[x * n_y..x * n_y + nc]
+                .iter()
+                .zip(y)
+                .map(|(a, b)| a * b)
+                .sum();
+            self.step[x] += s;
+        }
+        self.z[self.n_eq..].copy_from_slice(z_in);
+        // r = P d + q + A_in' z_in on the state columns.
+        self.w.copy_from_slice(v.q);
+        p_times_add(v, &self.step, &mut self.w);
+        for &(ri, x, idx) in &self.in_states {
+            self.w[x] += v.a_nzval[idx] * z_in[ri];
+        }
+        // Continuity block i (rows nx + i nx ..) has +I on x(i+1) and -A(i) on x(i). Column
+        // x(i+1): r + z_c(i) - A(i+1)' z_c(i+1) = 0; column x(0): r + z_init - A(0)' z_c(0) = 0.
+        for l in 0..nx {
+            self.z[nx + (hp - 1) * nx + l] = -self.w[hp * nx + l];
+        }
+        for i in (0..hp).rev() {
+            let target = if i == 0 { 0 } else { nx + (i - 1) * nx };
+            for l in 0..nx {
+                let mut acc = -self.w[i * nx + l];
+                for k in 0..nx {
+                    acc += self.a_dyn[(i * nx + k) * nx + l] * self.z[nx + i * nx + k];
+                }
+                self.z[target + l] = acc;
+            }
+        }
+        self.step.iter().chain(&self.z).all(|t| t.is_finite())
+    }
+}
