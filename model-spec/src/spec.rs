@@ -3,7 +3,8 @@
 //! ```toml
 //! name = "pendulum"
 //! doc = "A point mass on a massless rod."
-//! coordinates = ["theta"]            # velocities are named theta_dot
+//! coordinates = ["theta"]            # velocities are named theta_dot; or, with its kind,
+//!                                    # [{ name = "theta", kind = "angle" }]
 //!
 //! [parameters]
 //! m = { value = 0.1, unit = "kg", doc = "mass" }
@@ -33,11 +34,25 @@
 //! the order they are written. Output expressions may use the parameters, the coordinates, the
 //! velocities and the inputs (not the disturbances, which are not measured).
 //!
-//! Every error names the file, the line and column, and the field, and all errors of a file
-//! are reported together.
+//! # Coordinate kinds
+//!
+//! Each coordinate is an `angle` (the model is `2*pi`-periodic in it: a controller may wrap it
+//! and track its branch) or `linear` (a length, or an angle that must not be wrapped). An entry of
+//! `coordinates` is a name, or a table `{ name = "s", kind = "linear" }`. A plain name gets its
+//! kind by a rule, applied by the derivation (which reads the parsed expressions): `angle`
+//! if the coordinate occurs in the energies, the damping or the outputs, and every occurrence is
+//! inside `sin`, `cos` or `tan` of an argument whose derivative with respect to it is an integer
+//! constant (`cos(phi)`, `sin(2*phi - theta)`: adding `2*pi` changes nothing); otherwise `linear`
+//! (also when it occurs nowhere, a cyclic coordinate such as a motor's angle: the rule cannot
+//! tell, and not wrapping is the safe side). Give the kind explicitly when the rule's answer is
+//! not the one meant.
+//!
+//! Every error names the file, the line and column, and the field. The declarations' errors
+//! (this module) and the expressions' (the parse stage) are reported together; the few that
+//! only the derivation can find (a mass matrix that is not positive definite, a derived mass
+//! that is not positive, an expression too deep once derived parameters are substituted) come
+//! once those are fixed.
 
-use crate::graph::{ExprId, Graph};
-use crate::parse::{parse_expr_with, ParseError};
 use serde::Deserialize;
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
@@ -166,7 +181,7 @@ struct RawSpec {
     name: Spanned<String>,
     #[serde(default)]
     doc: Option<String>,
-    coordinates: Spanned<Vec<Spanned<String>>>,
+    coordinates: Spanned<Vec<Spanned<RawCoordinate>>>,
     #[serde(default)]
     parameters: BTreeMap<Spanned<String>, Spanned<RawParam>>,
     energy: Spanned<RawEnergy>,
@@ -335,6 +350,79 @@ pub struct Derived {
     pub doc: String,
 }
 
+/// What kind of quantity a generalized coordinate is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum CoordinateKind {
+    /// An angle in radians: the model is `2*pi`-periodic in it (it may be wrapped).
+    Angle,
+    /// Anything else: a length, or an angle that must not be wrapped.
+    Linear,
+}
+
+impl CoordinateKind {
+    /// The name used in spec files: `angle` or `linear`.
+    pub fn name(self) -> &'static str {
+        match self {
+            CoordinateKind::Angle => "angle",
+            CoordinateKind::Linear => "linear",
+        }
+    }
+
+    /// The kind a spec file names, if any.
+    pub fn from_name(name: &str) -> Option<CoordinateKind> {
+        [CoordinateKind::Angle, CoordinateKind::Linear]
+            .into_iter()
+            .find(|k| k.name() == name)
+    }
+}
+
+impl fmt::Display for CoordinateKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A `coordinates` entry as written: `"name"` or `{ name = "...", kind = "..." }`.
+enum RawCoordinate {
+    Name(String),
+    Table {
+        name: Option<Spanned<String>>,
+        kind: Option<Spanned<String>>,
+    },
+}
+
+impl<'de> Deserialize<'de> for RawCoordinate {
+    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = RawCoordinate;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a coordinate name or a table { name, kind }")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<RawCoordinate, E> {
+                Ok(RawCoordinate::Name(v.to_string()))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> Result<RawCoordinate, A::Error> {
+                let (mut name, mut kind) = (None, None);
+                while let Some(key) = map.next_key::<String>()? {
+                    match key.as_str() {
+                        "name" => name = Some(map.next_value::<Spanned<String>>()?),
+                        "kind" => kind = Some(map.next_value::<Spanned<String>>()?),
+                        other => {
+                            return Err(serde::de::Error::unknown_field(other, &["name", "kind"]))
+                        }
+                    }
+                }
+                Ok(RawCoordinate::Table { name, kind })
+            }
+        }
+        de.deserialize_any(V)
+    }
+}
+
 /// A checked spec: names resolved, in declaration order.
 #[derive(Clone, Debug)]
 pub struct Spec {
@@ -346,6 +434,9 @@ pub struct Spec {
     pub doc: String,
     /// Generalized coordinates `q`; the velocity of `q` is named `q_dot`.
     pub coordinates: Vec<String>,
+    /// Each coordinate's kind as the spec gives it (`None`: a plain name, whose kind the rule of
+    /// the [module docs](self#coordinate-kinds) decides).
+    pub kinds: Vec<Option<CoordinateKind>>,
     /// Parameters given by value.
     pub parameters: Vec<Parameter>,
     /// Parameters given by expressions, in dependency order.
@@ -378,11 +469,11 @@ impl Spec {
             .collect()
     }
 
-    /// Reads and checks a spec file.
-    pub fn from_file(path: &std::path::Path) -> Result<Spec, SpecErrors> {
+    /// Reads a spec file and checks its declarations: see [`Spec::read`].
+    pub fn read_file(path: &std::path::Path) -> Result<(Spec, Vec<SpecError>), SpecErrors> {
         let file = path.display().to_string();
         match std::fs::read_to_string(path) {
-            Ok(text) => Spec::parse(&file, &text),
+            Ok(text) => Spec::read(&file, &text),
             Err(e) => Err(SpecErrors(vec![SpecError {
                 file,
                 line: 0,
@@ -393,8 +484,13 @@ impl Spec {
         }
     }
 
-    /// Parses and checks a spec's text; `file` names it in messages.
-    pub fn parse(file: &str, text: &str) -> Result<Spec, SpecErrors> {
+    /// Reads a spec's text (`file` names it in messages) and checks its declarations (names,
+    /// values, sections). The error is a text that is not a spec at all (TOML syntax, a
+    /// missing section, a value of the wrong type); otherwise the spec as far as it could be
+    /// read comes with the declaration errors found in it, so that the next stage
+    /// (`parse::parse_spec`) can report its expressions' errors together with them.
+    /// The expression strings are not looked at here.
+    pub fn read(file: &str, text: &str) -> Result<(Spec, Vec<SpecError>), SpecErrors> {
         let source = Source {
             file: file.to_string(),
             text: text.to_string(),
@@ -407,7 +503,7 @@ impl Spec {
                 return Err(SpecErrors(vec![source.error(offset, &field, message)]));
             }
         };
-        check(source, raw)
+        Ok(check(source, raw))
     }
 }
 
@@ -600,7 +696,9 @@ const GENERATED_NAMES: &[&str] = &[
     "ND",
     "NP",
     "NOMINAL",
+    "MODEL_NAME",
     "STATE_NAMES",
+    "ANGLES",
     "INPUT_NAMES",
     "DISTURBANCE_NAMES",
     "PARAMETER_NAMES",
@@ -665,7 +763,8 @@ fn sorted_by_position<K: Ord, V>(
     v
 }
 
-fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
+/// Checks the declarations: the spec as far as it could be read, and what is wrong with it.
+fn check(source: Source, raw: RawSpec) -> (Spec, Vec<SpecError>) {
     let mut cx = Ctxt {
         source,
         errors: Vec::new(),
@@ -685,8 +784,40 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
             "at least one generalized coordinate is needed",
         );
     }
-    for c in raw.coordinates.get_ref() {
+    let mut kinds = Vec::new();
+    for c in raw.coordinates.into_inner() {
+        let span = c.span();
+        let (c, kind) = match c.into_inner() {
+            RawCoordinate::Name(n) => (Spanned::new(span, n), None),
+            RawCoordinate::Table {
+                name: Some(n),
+                kind,
+            } => (n, kind),
+            RawCoordinate::Table { name: None, .. } => {
+                cx.err(
+                    span.start,
+                    "coordinates",
+                    "missing `name` (the coordinate's name, e.g. { name = \"phi\", kind = \"angle\" })",
+                );
+                continue;
+            }
+        };
         let n = c.get_ref().clone();
+        kinds.push(kind.and_then(|k| {
+            let known = CoordinateKind::from_name(k.get_ref());
+            if known.is_none() {
+                cx.err(
+                    k.span().start,
+                    &format!("coordinates.{n}.kind"),
+                    format!(
+                        "unknown coordinate kind `{}`: expected `angle` (2*pi-periodic, may be \
+                         wrapped) or `linear`",
+                        k.get_ref()
+                    ),
+                );
+            }
+            known
+        }));
         let velocity = format!("{n}_dot");
         if let Some(why) = identifier_problem(&n) {
             cx.err(c.span().start, "coordinates", why);
@@ -863,6 +994,7 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         name,
         doc: raw.doc.unwrap_or_default(),
         coordinates,
+        kinds,
         parameters,
         derived,
         kinetic,
@@ -872,99 +1004,7 @@ fn check(source: Source, raw: RawSpec) -> Result<Spec, SpecErrors> {
         disturbances,
         outputs,
     };
-    if cx.errors.is_empty() {
-        return Ok(spec);
-    }
-    // Report the expressions' errors (unknown symbols, syntax) together with the declarations'.
-    let mut errors = cx.errors;
-    if let Err(more) = crate::lagrange::derive(
-        &spec,
-        &mut Graph::new(),
-        crate::lagrange::ParamMode::Symbolic,
-    ) {
-        errors.extend(more.0);
-    }
-    errors.extend(crate::lagrange::output_errors(&spec));
-    errors.sort_by_key(|e| (e.line, e.column));
-    errors.dedup();
-    Err(SpecErrors(errors))
-}
-
-/// Which symbols an expression may use.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum Scope {
-    /// Parameters only (derived parameters may use the ones declared before them).
-    Parameters,
-    /// Parameters and coordinates (potential energy, damping).
-    Configuration,
-    /// Parameters, coordinates and velocities (kinetic energy).
-    State,
-    /// Parameters, coordinates, velocities and inputs (outputs `y(q, q_dot, u)`).
-    Output,
-}
-
-/// Parses a located expression of the spec into `g`, resolving names in `scope`; each
-/// parameter name resolves to `params[name]` (a symbol, a constant, or an expansion).
-pub(crate) fn parse_located(
-    spec: &Spec,
-    g: &mut Graph,
-    loc: &Located,
-    scope: Scope,
-    params: &HashMap<String, ExprId>,
-    errors: &mut Vec<SpecError>,
-) -> Option<ExprId> {
-    let coords: Vec<String> = spec.coordinates.clone();
-    let vels: Vec<String> = (0..coords.len()).map(|i| spec.velocity(i)).collect();
-    let mut resolve = |g: &mut Graph, name: &str, at: usize| -> Result<ExprId, ParseError> {
-        if let Some(&e) = params.get(name) {
-            return Ok(e);
-        }
-        let is_coord = coords.iter().any(|c| c == name);
-        let is_vel = vels.iter().any(|c| c == name);
-        let is_input = spec.inputs.iter().any(|(n, _)| n == name);
-        let allowed = match scope {
-            Scope::Parameters => false,
-            Scope::Configuration => is_coord,
-            Scope::State => is_coord || is_vel,
-            Scope::Output => is_coord || is_vel || is_input,
-        };
-        if allowed {
-            return Ok(g.sym(name));
-        }
-        let message = if is_coord || is_vel {
-            let what = if is_coord { "coordinate" } else { "velocity" };
-            let place = match scope {
-                Scope::Parameters => "a parameter's definition",
-                Scope::Configuration => "an expression of the configuration only",
-                Scope::State | Scope::Output => {
-                    unreachable!("every state symbol is allowed in State and Output scope")
-                }
-            };
-            format!("the {what} `{name}` cannot appear in {place}")
-        } else if spec.parameters.iter().any(|p| p.name == name)
-            || spec.derived.iter().any(|p| p.name == name)
-        {
-            format!("parameter `{name}` is used before it is defined")
-        } else if spec.disturbances.iter().any(|(n, _)| n == name) && scope == Scope::Output {
-            format!("the disturbance `{name}` cannot appear in an output (it is not measured)")
-        } else {
-            format!("unknown symbol `{name}`")
-        };
-        Err(ParseError {
-            offset: at,
-            message,
-        })
-    };
-    match parse_expr_with(g, &loc.text, &mut resolve) {
-        Ok(e) => Some(e),
-        Err(pe) => {
-            errors.push(
-                spec.source
-                    .error(loc.file_offset(pe.offset), &loc.field, pe.message),
-            );
-            None
-        }
-    }
+    (spec, cx.errors)
 }
 
 impl Spec {

@@ -35,7 +35,7 @@
 use generated::Model;
 use nalgebra::{SMatrix, SVector};
 
-use crate::plant::rk4_step;
+use crate::discretisation::rk4;
 
 /// Errors of the estimator.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -140,21 +140,32 @@ pub struct EkfSettings<const NX: usize, const ND: usize> {
     pub angles: [bool; NX],
 }
 
-impl EkfSettings<4, 1> {
-    /// Defaults for the Furuta pendulum at `ts`, tuned for sensor noise of half-width
-    /// `noise_amplitude` (0: noise-free measurement, a small floor variance is used).
-    pub fn furuta(ts: f64, noise_amplitude: f64) -> Self {
+impl<const NX: usize, const ND: usize> EkfSettings<NX, ND> {
+    /// Defaults for a mechanism at `ts` whose states alternate position and rate
+    /// (`q0, q0_dot, q1, q1_dot, ...`, the generated models' order), tuned for sensor noise of
+    /// half-width `noise_amplitude` (0: noise-free measurement, a small floor variance is
+    /// used); `angles` marks the angle coordinates (the model's `ANGLES`). Process noise
+    /// `1e-8` per sample on positions, `1e-7` on rates, `1e-8` on each disturbance.
+    pub fn mechanism(ts: f64, noise_amplitude: f64, angles: [bool; NX]) -> Self {
         let r = (noise_amplitude * noise_amplitude / 3.0).max(1e-10);
         EkfSettings {
             ts,
             substeps: 10,
-            state_noise: [1e-8, 1e-7, 1e-8, 1e-7],
-            disturbance_noise: [1e-8],
-            measurement_noise: [r; 4],
-            initial_state_variance: [r.max(1e-6); 4],
-            initial_disturbance_variance: [1e-4],
-            angles: [true, false, true, false],
+            state_noise: core::array::from_fn(|i| if i % 2 == 0 { 1e-8 } else { 1e-7 }),
+            disturbance_noise: [1e-8; ND],
+            measurement_noise: [r; NX],
+            initial_state_variance: [r.max(1e-6); NX],
+            initial_disturbance_variance: [1e-4; ND],
+            angles,
         }
+    }
+}
+
+impl EkfSettings<4, 1> {
+    /// Defaults for the Furuta pendulum at `ts` ([`EkfSettings::mechanism`] with `theta0` and
+    /// `theta1` angles).
+    pub fn furuta(ts: f64, noise_amplitude: f64) -> Self {
+        Self::mechanism(ts, noise_amplitude, [true, false, true, false])
     }
 }
 
@@ -532,12 +543,14 @@ where
 
     /// The one-sample prediction of the state alone (no covariance), e.g. for checks.
     pub fn predict_state(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
-        let h = self.settings.ts / self.settings.substeps as f64;
-        let mut x = *x;
-        for _ in 0..self.settings.substeps {
-            x = rk4_step(&self.model, &x, u, d, h);
-        }
-        x
+        rk4(
+            &self.model,
+            x,
+            u,
+            d,
+            self.settings.ts,
+            self.settings.substeps,
+        )
     }
 }
 
@@ -616,6 +629,11 @@ mod tests {
     /// A 1-state integrator with a disturbance: xdot = u + d.
     struct Integrator;
     impl Model<1, 1, 1> for Integrator {
+        const NAME: &'static str = "integrator";
+        const STATE_NAMES: [&'static str; 1] = ["x"];
+        const INPUT_NAMES: [&'static str; 1] = ["u"];
+        const DISTURBANCE_NAMES: [&'static str; 1] = ["d"];
+        const ANGLES: [bool; 1] = [false];
         fn dynamics(&self, _x: &[f64; 1], u: &[f64; 1], d: &[f64; 1]) -> [f64; 1] {
             [u[0] + d[0]]
         }

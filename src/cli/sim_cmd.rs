@@ -1,12 +1,14 @@
 //! `furuta simulate`, `furuta run-all` (also `furuta` with no subcommand) and `furuta control`.
 
+use crate::closed_loop::{estimator_from_scenario, metrics_context, run, AppliedInputs};
+use crate::log::ClosedLoopLog;
+use crate::metrics::{Limits, Metrics};
+use crate::models::ModelJob;
 use crate::report::{write_comparison, write_run, write_summary_with, Staging};
-use runtime::closed_loop::{estimator_from_scenario, metrics_context, run, Controller};
+use crate::scenario::Scenario;
+use crate::scenario_nmpc::controller_for;
+use generated::Model;
 use runtime::estimator::Estimator;
-use runtime::log::ClosedLoopLog;
-use runtime::metrics::{Limits, Metrics};
-use runtime::scenario::Scenario;
-use runtime::scenario_nmpc::ScenarioNmpc;
 use serde_json::{json, Value};
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
@@ -25,12 +27,12 @@ pub struct Run {
 /// Runs one scenario's closed loop (no files written), showing progress on stderr when
 /// `progress` is set.
 pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, String> {
-    let mut controller = ScenarioNmpc::new(scenario)
-        .map_err(|e| format!("{}: controller: {e}", scenario.file.display()))?;
+    let mut controller =
+        controller_for(scenario, None).map_err(|e| format!("{}: {e}", scenario.file.display()))?;
     let started = Instant::now();
     let name = scenario.name.clone();
     let mut on_progress_line = false;
-    let log = run(scenario, &mut controller, |k, n| {
+    let log = run(scenario, controller.as_mut(), |k, n| {
         if progress && (k % 100 == 0 || k == n) {
             on_progress_line = k != n;
             eprint!(
@@ -50,7 +52,7 @@ pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, Str
         }
         format!("{}: {e}", scenario.file.display())
     })?;
-    let metrics = runtime::metrics::compute(&log, &metrics_context(scenario));
+    let metrics = crate::metrics::compute(&log, &metrics_context(scenario));
     Ok(Run {
         scenario: scenario.clone(),
         log,
@@ -107,8 +109,11 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
             log: &r.log,
             metrics: &m,
         };
-        // The page of the output folder, with this run added, written with the run's files.
-        crate::replay::update_index(out, staging.dir(), &replay).map_err(|e| e.to_string())?;
+        // The page of the output folder, with this run added, written with the run's files
+        // (the page draws the Furuta rig: other mechanisms are left out of it).
+        if r.scenario.controller.model.starts_with("furuta") {
+            crate::replay::update_index(out, staging.dir(), &replay).map_err(|e| e.to_string())?;
+        }
         staging.commit()?;
         Ok(m)
     });
@@ -116,7 +121,7 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
         Ok(m) => {
             let text = format!(
                 "{}\nwrote {}\n",
-                runtime::metrics::markdown_table(&[(
+                crate::metrics::markdown_table(&[(
                     r.scenario.name.clone(),
                     limits(&r.scenario),
                     m
@@ -157,7 +162,7 @@ pub const PULSE_SCAN_STEP: f64 = 0.0005;
 
 /// The largest pulse magnitude (same start and duration as the scenario's pulse) below which
 /// every tested magnitude is rejected (the pendulum back within 0.05 rad of upright within
-/// 2 s and staying, no fallback step: [`runtime::metrics::rejects_pulse`]), scanning up from
+/// 2 s and staying, no fallback step: [`crate::metrics::rejects_pulse`]), scanning up from
 /// [`PULSE_SCAN_STEP`] in steps of it; returns (largest rejected, first not rejected). A scan
 /// rather than a bisection: the rejected set need not be an interval (a bisection steps over
 /// a hole). `None` without a pulse; the scan stops at 1 N m.
@@ -165,10 +170,10 @@ pub fn largest_rejected_pulse(base: &Scenario) -> Option<(f64, f64)> {
     let pulse = base.disturbance.pulse?;
     let rejects = |magnitude: f64| -> bool {
         let mut s = base.clone();
-        s.disturbance.pulse = Some(runtime::scenario::Pulse { magnitude, ..pulse });
+        s.disturbance.pulse = Some(crate::scenario::Pulse { magnitude, ..pulse });
         // Enough time after the pulse to see recovery (or a fall).
         s.duration = (pulse.start + pulse.duration + 4.0).min(base.duration);
-        simulate_scenario(&s, false).is_ok_and(|r| runtime::metrics::rejects_pulse(&r.metrics))
+        simulate_scenario(&s, false).is_ok_and(|r| crate::metrics::rejects_pulse(&r.metrics))
     };
     let sign = if pulse.magnitude < 0.0 { -1.0 } else { 1.0 };
     let mut last_rejected = 0.0;
@@ -205,13 +210,24 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
     loaded.iter().for_each(warn_about);
     let started = Instant::now();
     let staging = Staging::begin(out)?;
-    let total = loaded.len() * 2;
+    let total: usize = loaded
+        .iter()
+        .map(|s| 1 + usize::from(s.controller.model.starts_with("furuta")))
+        .sum();
     let mut runs: Vec<Run> = Vec::new();
     // A run that fails is reported and the others go on: their results are kept.
     let mut failed: Vec<(String, String)> = Vec::new();
     for (i, s) in loaded
         .iter()
-        .flat_map(|s| [s.clone(), s.with_seed_settings()])
+        .flat_map(|s| {
+            // The seed's exact settings are the Furuta pendulum's: compared only there.
+            let seed = s
+                .controller
+                .model
+                .starts_with("furuta")
+                .then(|| s.with_seed_settings());
+            std::iter::once(s.clone()).chain(seed)
+        })
         .enumerate()
     {
         eprintln!("[{}/{total}] {}", i + 1, s.name);
@@ -263,9 +279,12 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
         }
     }
     write_summary_with(out, &rows, &extra).map_err(|e| e.to_string())?;
+    // The replay page draws the Furuta rig: the other mechanisms' runs are in the CSVs and
+    // figures.
     let replay: Vec<crate::replay::ReplayRun<'_>> = runs
         .iter()
         .zip(&rows)
+        .filter(|(r, _)| r.scenario.controller.model.starts_with("furuta"))
         .map(|(r, (_, _, m))| crate::replay::ReplayRun {
             scenario: &r.scenario,
             log: &r.log,
@@ -276,7 +295,7 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
     staging.commit()?;
     crate::cli::print_stdout(&format!(
         "{}\n{extra}\nall scenarios in {:.1} s; results in {}\n",
-        runtime::metrics::markdown_table(&rows),
+        crate::metrics::markdown_table(&rows),
         started.elapsed().as_secs_f64(),
         out_final.display()
     ))
@@ -299,12 +318,7 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
 
 /// `furuta control SCENARIO`: the scenario's controller (and estimator) against an outside
 /// plant, one JSON line per sample on stdin, one answer line per sample on stdout.
-pub fn control<R: BufRead, W: Write, E: Write>(
-    path: &Path,
-    input: R,
-    mut out: W,
-    mut err: E,
-) -> i32 {
+pub fn control<R: BufRead, W: Write, E: Write>(path: &Path, input: R, out: W, mut err: E) -> i32 {
     let scenario = match Scenario::load(path) {
         Ok(s) => s,
         Err(e) => {
@@ -313,27 +327,81 @@ pub fn control<R: BufRead, W: Write, E: Write>(
         }
     };
     warn_about(&scenario);
-    let mut controller = match ScenarioNmpc::new(&scenario) {
+    struct Job<'a, R, W, E> {
+        scenario: &'a Scenario,
+        input: R,
+        out: W,
+        err: E,
+    }
+    impl<R: BufRead, W: Write, E: Write> ModelJob for Job<'_, R, W, E> {
+        type Output = i32;
+        fn run<C, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+            self,
+            model: C,
+        ) -> i32
+        where
+            C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+        {
+            control_loop::<C, R, W, E, NX, NU, ND, NZ>(
+                self.scenario,
+                model,
+                self.input,
+                self.out,
+                self.err,
+            )
+        }
+    }
+    let model = scenario.controller.model.clone();
+    let job = Job {
+        scenario: &scenario,
+        input,
+        out,
+        err,
+    };
+    match crate::models::run_model(&model, job) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("{}: {e}", scenario.file.display());
+            1
+        }
+    }
+}
+
+/// [`control`] on the scenario's controller model.
+fn control_loop<C, R, W, E, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+    scenario: &Scenario,
+    model: C,
+    input: R,
+    mut out: W,
+    mut err: E,
+) -> i32
+where
+    C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+    R: BufRead,
+    W: Write,
+    E: Write,
+{
+    let mut controller = match controller_for(scenario, None) {
         Ok(c) => c,
         Err(e) => {
-            let _ = writeln!(err, "{}: controller: {e}", scenario.file.display());
+            let _ = writeln!(err, "{}: {e}", scenario.file.display());
             return 1;
         }
     };
     // The estimator is built at the first measurement (it starts there); a scenario whose
     // estimator cannot be built is refused now, as `simulate` refuses it.
-    if let Err(e) = estimator_from_scenario(&scenario, scenario.initial_state) {
+    let x0: [f64; NX] = core::array::from_fn(|i| scenario.initial_state[i]);
+    if let Err(e) = estimator_from_scenario::<C, NX, NU, ND, NZ>(scenario, model.clone(), x0) {
         let _ = writeln!(err, "{}: estimator: {e}", scenario.file.display());
         return 1;
     }
-    let mut estimator: Option<Estimator<_, 4, 1, 1, 5>> = None;
-    let mut applied =
-        runtime::closed_loop::AppliedInputs::new(scenario.controller.delay, scenario.controller.ts);
+    let mut estimator: Option<Estimator<C, NX, NU, ND, NZ>> = None;
+    let mut applied = AppliedInputs::<NU>::new(scenario.controller.delay, scenario.controller.ts);
     let mut first = true;
     let mut t_prev: Option<f64> = None;
     // An answer later than the sample time misses the next sample.
     let deadline_us = scenario.controller.ts * 1e6;
-    let mut u_prev = 0.0f64;
+    let mut u_prev = [0.0f64; NU];
     let u_max = scenario.controller.u_max.unwrap_or(f64::INFINITY);
     for (i, line) in crate::cli::lines(input).enumerate() {
         let lineno = i + 1;
@@ -350,7 +418,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(
         }
         let started = Instant::now();
         let sample = line
-            .and_then(|l| parse_sample(&l))
+            .and_then(|l| parse_sample::<NX>(&l))
             .and_then(|(t, y)| match t_prev {
                 Some(tp) if t <= tp => Err(format!(
                     "`t` = {t} does not increase (the previous sample's t = {tp}): sample ignored"
@@ -362,7 +430,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(
                 t_prev = Some(t);
                 let est = match &mut estimator {
                     Some(e) => e,
-                    None => match estimator_from_scenario(&scenario, y) {
+                    None => match estimator_from_scenario(scenario, model.clone(), y) {
                         Ok(e) => estimator.insert(e),
                         Err(e) => {
                             let _ = writeln!(
@@ -385,26 +453,31 @@ pub fn control<R: BufRead, W: Write, E: Write>(
                             Estimator::Ekf(_) => "updated".to_string(),
                             Estimator::Off => "off".to_string(),
                         };
-                        (v.x, v.d[0], note)
+                        (v.x, v.d, note)
                     }
                     Err(e) => match est.prior() {
-                        Some(p) => (p.x, p.d[0], e.to_string()),
-                        None => (y, 0.0, e.to_string()),
+                        Some(p) => (p.x, p.d, e.to_string()),
+                        None => (y, [0.0; ND], e.to_string()),
                     },
                 };
                 if first {
                     // The first plan, before the first answer (as the simulator's warm-up).
-                    controller.warm_up(&x, d);
+                    controller.warm_up(&x, &d);
                     first = false;
                 }
-                let o = controller.step(t, &x, d);
+                let o = controller.step(t, &x, &d);
+                let u: [f64; NU] = if o.u.len() == NU && o.u.iter().all(|v| v.is_finite()) {
+                    core::array::from_fn(|k| o.u[k])
+                } else {
+                    u_prev
+                };
                 // With a dead time the estimate describes t - delay: the update spans the
-                // inputs applied then (runtime::closed_loop::AppliedInputs).
-                let _ = applied.advance(est, o.u);
-                u_prev = o.u;
+                // inputs applied then (crate::closed_loop::AppliedInputs).
+                let _ = applied.advance(est, u);
+                u_prev = u;
                 let solve_us = started.elapsed().as_secs_f64() * 1e6;
                 json!({
-                    "u": o.u,
+                    "u": one_or_many(&u),
                     "status": o.status,
                     "solve_us": solve_us,
                     "deadline_missed": solve_us > deadline_us,
@@ -416,19 +489,20 @@ pub fn control<R: BufRead, W: Write, E: Write>(
                 let _ = writeln!(err, "line {lineno}: {msg}");
                 // The previous plan's next input, bounded; the estimator is not advanced.
                 let planned = controller
-                    .controller()
-                    .planned_inputs()
-                    .get(1)
-                    .map(|u| u[0])
+                    .planned_input(1)
+                    .filter(|u| u.len() == NU)
+                    .map(|u| core::array::from_fn::<f64, NU, _>(|k| u[k]))
                     .unwrap_or(u_prev);
-                let u = if planned.is_finite() {
-                    planned.clamp(-u_max, u_max)
-                } else {
-                    0.0
-                };
+                let u = planned.map(|v| {
+                    if v.is_finite() {
+                        v.clamp(-u_max, u_max)
+                    } else {
+                        0.0
+                    }
+                });
                 let solve_us = started.elapsed().as_secs_f64() * 1e6;
                 json!({
-                    "u": u,
+                    "u": one_or_many(&u),
                     "status": format!("bad_input_line_{lineno}: {msg}"),
                     "solve_us": solve_us,
                     "deadline_missed": solve_us > deadline_us,
@@ -446,7 +520,15 @@ pub fn control<R: BufRead, W: Write, E: Write>(
     0
 }
 
-fn parse_sample(line: &str) -> Result<(f64, [f64; 4]), String> {
+/// An input as JSON: a number for a single input (the seed's pendulum), else an array.
+fn one_or_many(u: &[f64]) -> Value {
+    match u {
+        [v] => json!(v),
+        _ => json!(u),
+    }
+}
+
+fn parse_sample<const NX: usize>(line: &str) -> Result<(f64, [f64; NX]), String> {
     let v: Value = serde_json::from_str(line).map_err(|e| format!("not valid JSON: {e}"))?;
     let t = v
         .get("t")
@@ -455,11 +537,11 @@ fn parse_sample(line: &str) -> Result<(f64, [f64; 4]), String> {
     let y = v
         .get("y")
         .and_then(Value::as_array)
-        .ok_or("missing `y` (4 numbers)")?;
-    if y.len() != 4 {
-        return Err(format!("`y` has {} values, expected 4", y.len()));
+        .ok_or(format!("missing `y` ({NX} numbers)"))?;
+    if y.len() != NX {
+        return Err(format!("`y` has {} values, expected {NX}", y.len()));
     }
-    let mut out = [0.0; 4];
+    let mut out = [0.0; NX];
     for (k, e) in y.iter().enumerate() {
         out[k] = e
             .as_f64()

@@ -1,0 +1,397 @@
+//! The NMPC as a scenario's controller: [`ScenarioNmpc`] builds an [`NmpcController`] on the
+//! scenario's controller model (`[controller] model`, nominal parameters; the simplified
+//! Furuta model by default) from its `[controller]` section, and implements [`Controller`]
+//! for the closed loop; [`controller_for`] picks the model by name.
+//!
+//! With the estimator on, the estimated disturbance `d`, filtered ([`DisturbancePath`]),
+//! enters the prediction model, and the pendulum's reference is moved to the equilibrium that
+//! disturbance implies (target calculation for offset-free control): the pendulum angle at
+//! which the model at rest has zero acceleration under `d`, by Newton's method on the
+//! generated dynamics and their exact Jacobian ([`equilibrium_angle`]; for the Furuta
+//! pendulum `theta1 = pi - asin(d / (g m2 l2))`). With a constant torque the upright is no
+//! longer an equilibrium, and insisting on it pulls `theta0` away from its reference.
+
+use generated::Model;
+
+use crate::closed_loop::{ClosedLoopError, ControlOutput, Controller};
+use crate::scenario::{BoundKind, ControllerConfig, IterationMode, Scenario, TerminalKind};
+use runtime::controller::{ControllerSettings, NmpcController, SolveMode, StepOutcome, StepReport};
+use runtime::error::NmpcError;
+use runtime::problem::{Bounds, OcpDefinition, Softening, StateBound, TerminalCost};
+
+/// The OCP a scenario's `[controller]` section describes, for a model with `NX` states and
+/// `NU` inputs: the Furuta defaults ([`OcpDefinition::furuta_default`]: Ts, Hp, Hc, 2 RK4
+/// substeps) with the file's values; `u_max` and `du_max` apply to every input.
+pub fn ocp_from_config<const NX: usize, const NU: usize>(
+    c: &ControllerConfig,
+) -> OcpDefinition<NX, NU> {
+    let base = OcpDefinition::furuta_default();
+    let mut state_weight = [[0.0; NX]; NX];
+    for (i, row) in state_weight.iter_mut().enumerate() {
+        row[i] = c.q.get(i).copied().unwrap_or(0.0);
+    }
+    let mut reference = [0.0; NX];
+    for (r, v) in reference.iter_mut().zip(&c.reference) {
+        *r = *v;
+    }
+    let mut input_rate_weight = [[0.0; NU]; NU];
+    for (i, row) in input_rate_weight.iter_mut().enumerate() {
+        row[i] = c.r;
+    }
+    let soft = OcpDefinition::theta1_rate_bound_soft();
+    OcpDefinition {
+        ts: c.ts,
+        substeps: c.rk4_substeps.unwrap_or(base.substeps),
+        prediction_horizon: c.hp,
+        control_horizon: c.hc.clone(),
+        state_weight,
+        input_rate_weight,
+        terminal_cost: match c.terminal_cost {
+            TerminalKind::Lqr => {
+                TerminalCost::ScaledLqr(c.terminal_scale.unwrap_or(OcpDefinition::TERMINAL_SCALE))
+            }
+            TerminalKind::LqrPlusStage => {
+                TerminalCost::LqrPlusStage(c.terminal_scale.unwrap_or(1.0))
+            }
+            TerminalKind::None => TerminalCost::None,
+        },
+        reference,
+        input_reference: [0.0; NU],
+        input_bounds: c.u_max.map(|m| Bounds::symmetric([m; NU])),
+        input_rate_bounds: c.du_max.map(|m| Bounds::symmetric([m; NU])),
+        state_bounds: c
+            .state_bounds
+            .iter()
+            .map(|b| StateBound {
+                index: b.index,
+                lower: -b.max,
+                upper: b.max,
+                softening: match b.kind {
+                    BoundKind::Hard => Softening::Hard,
+                    BoundKind::Soft { penalty } => match (soft.softening, penalty) {
+                        (
+                            Softening::Soft {
+                                quadratic_weight, ..
+                            },
+                            Some(p),
+                        ) => Softening::Soft {
+                            linear_weight: p,
+                            quadratic_weight,
+                        },
+                        (s, _) => s,
+                    },
+                },
+            })
+            .collect(),
+    }
+}
+
+/// The controller settings a scenario's `[controller]` section describes.
+pub fn settings_from_config(c: &ControllerConfig) -> ControllerSettings {
+    let mut s = ControllerSettings::furuta();
+    match c.mode {
+        Some(IterationMode::Rti) => s.mode = SolveMode::RealTimeIteration,
+        Some(IterationMode::Sqp) => s.mode = SolveMode::SqpToConvergence,
+        None => {}
+    }
+    s.delay = c.delay;
+    s
+}
+
+/// A one-word status of a step report (no commas, for the CSV).
+pub fn status_word<const NU: usize>(r: &StepReport<NU>) -> String {
+    match r.outcome {
+        StepOutcome::Solved => format!("{:?}", r.sqp_status).to_lowercase(),
+        StepOutcome::Fallback(why) => format!("fallback_{why:?}")
+            .to_lowercase()
+            .replace([' ', '(', ')', ','], "_"),
+    }
+}
+
+/// Time constant \[s\] of the first-order filter between the EKF's disturbance estimate and the
+/// NMPC. The NMPC holds the disturbance it is given constant over its horizon; given the raw
+/// estimate of a 0.1 s pulse it keeps pushing after the pulse has ended (measured on 6.4: peak
+/// deviation 0.39 rad, against 0.17 with the EKF off). Filtered, a constant torque still comes
+/// through whole (offset-free: the steady theta0 error stays below 0.002 rad with 0.002 N m)
+/// while a short pulse mostly does not (6.4: 0.21 rad with 1 s; 0.23 with 0.5 s, 0.19 with
+/// 2 s, but 2 s leaves a 0.005 rad theta0 error 10 s after the pulse).
+pub const TARGET_TIME_CONSTANT: f64 = 0.25;
+
+/// Distance \[rad\] of the pendulum from its reference beyond which the disturbance estimate
+/// is taken as zero: see [`DisturbancePath::gate`].
+pub const DISTURBANCE_GATE: f64 = 0.5;
+
+/// Window \[s\] of the running median on the disturbance estimate, before the first-order
+/// filter: see [`DisturbancePath`].
+pub const MEDIAN_WINDOW: f64 = 1.0;
+
+/// How the estimator's disturbance estimate reaches the NMPC.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DisturbancePath {
+    /// Time constant \[s\] of the first-order filter on the estimate.
+    pub time_constant: f64,
+    /// Window \[s\] of the running median taken before the first-order filter (0: none).
+    pub median_window: f64,
+    /// The filtered estimate enters the prediction model (held over the horizon).
+    pub in_prediction: bool,
+    /// The reference moves to the equilibrium the filtered estimate implies.
+    pub in_target: bool,
+    /// Beyond this distance \[rad\] of the pendulum from its reference the estimate is taken
+    /// as zero (during the swing-up the estimate is model mismatch, not a torque).
+    pub gate: f64,
+}
+
+impl Default for DisturbancePath {
+    fn default() -> Self {
+        DisturbancePath {
+            time_constant: TARGET_TIME_CONSTANT,
+            median_window: MEDIAN_WINDOW,
+            in_prediction: true,
+            in_target: true,
+            gate: DISTURBANCE_GATE,
+        }
+    }
+}
+
+/// The largest shift of the pendulum's reference the disturbance may cause \[rad\]
+/// (`asin(0.5)`: half the largest gravity torque).
+pub const MAX_TARGET_SHIFT: f64 = core::f64::consts::FRAC_PI_6;
+
+/// The angle of state `pendulum` near `reference[pendulum]` at which `model` at rest (the
+/// other states at `reference`, velocities zero, input `u`) has zero acceleration in the
+/// pendulum's rate `rate` under the disturbance `d`: Newton's method with the exact Jacobian,
+/// the shift kept within [`MAX_TARGET_SHIFT`].
+pub fn equilibrium_angle<M, const NX: usize, const NU: usize, const ND: usize>(
+    model: &M,
+    reference: &[f64; NX],
+    pendulum: usize,
+    rate: usize,
+    u: &[f64; NU],
+    d: &[f64; ND],
+) -> f64
+where
+    M: Model<NX, NU, ND>,
+{
+    let r = reference[pendulum];
+    let mut x = *reference;
+    for _ in 0..30 {
+        let j = model.jacobians(&x, u, d);
+        let (f, slope) = (j.xdot[rate], j.dfdx[rate][pendulum]);
+        if !(f.is_finite() && slope.is_finite()) || slope == 0.0 {
+            break;
+        }
+        let next = (x[pendulum] - f / slope).clamp(r - MAX_TARGET_SHIFT, r + MAX_TARGET_SHIFT);
+        let done = (next - x[pendulum]).abs() <= 1e-15 * (1.0 + r.abs());
+        x[pendulum] = next;
+        if done {
+            break;
+        }
+    }
+    x[pendulum]
+}
+
+/// The NMPC of a scenario on model `M`, as a closed-loop [`Controller`].
+pub struct ScenarioNmpc<M, const NX: usize, const NU: usize, const ND: usize> {
+    inner: NmpcController<M, NX, NU, ND>,
+    reference: [f64; NX],
+    pendulum: usize,
+    rate: usize,
+    use_disturbance: bool,
+    last_disturbance: [f64; ND],
+    /// The disturbance estimate filtered ([`DisturbancePath`]): what the prediction uses and
+    /// the reference is moved for.
+    target_disturbance: [f64; ND],
+    ts: f64,
+    /// How the disturbance estimate reaches the NMPC.
+    pub disturbance_path: DisturbancePath,
+    /// The last estimates per disturbance, newest first (for the running median), and a
+    /// sorting scratch.
+    recent: Vec<[f64; ND]>,
+    scratch: Vec<f64>,
+    seen: usize,
+    /// The last step's full report (for `furuta control` and diagnostics).
+    pub last_report: Option<StepReport<NU>>,
+}
+
+/// Builds the NMPC of `scenario` on its controller model, chosen by name, as a boxed
+/// [`Controller`] (with `settings`, or the scenario's when `None`).
+pub fn controller_for(
+    scenario: &Scenario,
+    settings: Option<ControllerSettings>,
+) -> Result<Box<dyn Controller + Send>, ClosedLoopError> {
+    struct Build<'a>(&'a Scenario, Option<ControllerSettings>);
+    impl crate::models::ModelJob for Build<'_> {
+        type Output = Result<Box<dyn Controller + Send>, ClosedLoopError>;
+        fn run<C, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+            self,
+            model: C,
+        ) -> Self::Output
+        where
+            C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+        {
+            let settings = self
+                .1
+                .unwrap_or_else(|| settings_from_config(&self.0.controller));
+            Ok(Box::new(ScenarioNmpc::build(model, self.0, settings)?))
+        }
+    }
+    crate::models::run_model(&scenario.controller.model, Build(scenario, settings))?
+}
+
+impl ScenarioNmpc<generated::furuta_simplified::Nominal, 4, 1, 1> {
+    /// The controller of a Furuta `scenario` on the simplified model (validating its OCP).
+    pub fn new(scenario: &Scenario) -> Result<Self, NmpcError> {
+        Self::with_settings(scenario, settings_from_config(&scenario.controller))
+    }
+
+    /// As [`ScenarioNmpc::new`] with explicit controller settings (for experiments).
+    pub fn with_settings(
+        scenario: &Scenario,
+        settings: ControllerSettings,
+    ) -> Result<Self, NmpcError> {
+        Self::build(generated::furuta_simplified::Nominal, scenario, settings)
+    }
+}
+
+impl<M, const NX: usize, const NU: usize, const ND: usize> ScenarioNmpc<M, NX, NU, ND>
+where
+    M: Model<NX, NU, ND>,
+{
+    /// The controller of `scenario` on `model` with `settings` (validating its OCP).
+    pub fn build(
+        model: M,
+        scenario: &Scenario,
+        settings: ControllerSettings,
+    ) -> Result<Self, NmpcError> {
+        let c = &scenario.controller;
+        let ocp = ocp_from_config::<NX, NU>(c);
+        let reference = ocp.reference;
+        let inner = NmpcController::new(model, ocp, settings)?;
+        let pendulum = scenario.pendulum;
+        let rate_name = format!("{}_dot", M::STATE_NAMES[pendulum]);
+        let rate = M::STATE_NAMES
+            .iter()
+            .position(|n| *n == rate_name)
+            .unwrap_or(pendulum + 1);
+        Ok(ScenarioNmpc {
+            inner,
+            reference,
+            pendulum,
+            rate,
+            use_disturbance: scenario.estimator.enabled,
+            last_disturbance: [0.0; ND],
+            target_disturbance: [0.0; ND],
+            ts: c.ts,
+            disturbance_path: DisturbancePath::default(),
+            recent: vec![[0.0; ND]; 200],
+            scratch: vec![0.0; 200],
+            seen: 0,
+            last_report: None,
+        })
+    }
+
+    /// The wrapped controller.
+    pub fn controller(&self) -> &NmpcController<M, NX, NU, ND> {
+        &self.inner
+    }
+
+    /// Hands the filtered disturbance estimate to the NMPC (prediction and/or target).
+    fn apply_disturbance(&mut self) {
+        let filtered = self.target_disturbance;
+        if filtered == self.last_disturbance {
+            return;
+        }
+        self.last_disturbance = filtered;
+        let path = self.disturbance_path;
+        if path.in_prediction {
+            self.inner.solver_mut().set_disturbance(&filtered);
+        }
+        if path.in_target {
+            let mut r = self.reference;
+            r[self.pendulum] = equilibrium_angle(
+                self.inner.solver().model(),
+                &self.reference,
+                self.pendulum,
+                self.rate,
+                &[0.0; NU],
+                &filtered,
+            );
+            // A one-entry reference applies to every stage; it cannot fail.
+            let _ = self.inner.solver_mut().set_reference(&[r]);
+        }
+    }
+
+    /// The filtered disturbance after the estimate `d` (gated, running median, low-pass).
+    fn filter_disturbance(&mut self, x: &[f64; NX], d: [f64; ND]) {
+        // Far from the reference (the swing-up) the estimate is mostly model mismatch at
+        // high speed, not a torque to compensate: the disturbance path sees zero there.
+        let gate = self.disturbance_path.gate;
+        let two_pi = 2.0 * core::f64::consts::PI;
+        let e = (x[self.pendulum] - self.reference[self.pendulum]).rem_euclid(two_pi);
+        let far = e.min(two_pi - e) > gate;
+        let d = if far { [0.0; ND] } else { d };
+        let n = self.recent.len();
+        self.recent.copy_within(0..n - 1, 1);
+        self.recent[0] = d;
+        self.seen += 1;
+        let w = ((self.disturbance_path.median_window / self.ts).round() as usize).clamp(1, n);
+        let m = w.min(self.seen);
+        let alpha = (self.ts / self.disturbance_path.time_constant).min(1.0);
+        for k in 0..ND {
+            let dk = if m > 1 {
+                for (s, r) in self.scratch[..m].iter_mut().zip(&self.recent[..m]) {
+                    *s = r[k];
+                }
+                self.scratch[..m].sort_unstable_by(f64::total_cmp);
+                if m % 2 == 1 {
+                    self.scratch[m / 2]
+                } else {
+                    0.5 * (self.scratch[m / 2 - 1] + self.scratch[m / 2])
+                }
+            } else {
+                d[k]
+            };
+            self.target_disturbance[k] += alpha * (dk - self.target_disturbance[k]);
+        }
+    }
+}
+
+/// A slice of the simulator's as the model's array (missing entries 0).
+fn array<const N: usize>(v: &[f64]) -> [f64; N] {
+    core::array::from_fn(|i| v.get(i).copied().unwrap_or(0.0))
+}
+
+impl<M, const NX: usize, const NU: usize, const ND: usize> Controller
+    for ScenarioNmpc<M, NX, NU, ND>
+where
+    M: Model<NX, NU, ND>,
+{
+    fn warm_up(&mut self, x: &[f64], d: &[f64]) {
+        let (x, d) = (array::<NX>(x), array::<ND>(d));
+        if self.use_disturbance && d.iter().all(|v| v.is_finite()) {
+            self.target_disturbance = d;
+            self.apply_disturbance();
+        }
+        let _ = self.inner.warm_up(&x);
+    }
+
+    fn step(&mut self, _t: f64, x: &[f64], d: &[f64]) -> ControlOutput {
+        let (x, d) = (array::<NX>(x), array::<ND>(d));
+        if self.use_disturbance && d.iter().all(|v| v.is_finite()) {
+            self.filter_disturbance(&x, d);
+            self.apply_disturbance();
+        }
+        let report = self.inner.step(&x);
+        self.last_report = Some(report);
+        ControlOutput {
+            u: report.input.to_vec(),
+            status: status_word(&report),
+            ok: report.outcome == StepOutcome::Solved,
+            iterations: report.sqp_iterations as u32,
+        }
+    }
+
+    fn planned_input(&self, k: usize) -> Option<Vec<f64>> {
+        self.inner.planned_inputs().get(k).map(|u| u.to_vec())
+    }
+}
