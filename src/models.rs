@@ -9,6 +9,7 @@
 //! time).
 
 use generated::{cartpole, furuta_full, furuta_simplified, Model};
+use runtime::OutputEval;
 
 /// What the simulator knows of a model besides its functions.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -27,6 +28,8 @@ pub struct ModelInfo {
     pub parameter_names: &'static [&'static str],
     /// The spec's parameter values.
     pub nominal_parameters: &'static [f64],
+    /// Output names (`generated::Outputs::NAMES`; `"energy"` first).
+    pub output_names: &'static [&'static str],
 }
 
 impl ModelInfo {
@@ -38,6 +41,11 @@ impl ModelInfo {
     /// The index of the state called `name`.
     pub fn state_index(&self, name: &str) -> Option<usize> {
         self.state_names.iter().position(|n| *n == name)
+    }
+
+    /// The index of the output called `name`.
+    pub fn output_index(&self, name: &str) -> Option<usize> {
+        self.output_names.iter().position(|n| *n == name)
     }
 
     /// The default pendulum of a model: its last angle coordinate (theta1 of the Furuta
@@ -58,6 +66,7 @@ macro_rules! info {
             angles: &$m::ANGLES,
             parameter_names: &$m::PARAMETER_NAMES,
             nominal_parameters: &PARAMS,
+            output_names: &$m::OUTPUT_NAMES,
         }
     }};
 }
@@ -100,7 +109,8 @@ pub trait PairJob {
         P: Model<NX, NU, ND> + Clone + Send + Sync + 'static;
 }
 
-/// Something to run on a controller model alone (see [`PairJob`]).
+/// Something to run on a controller model alone (see [`PairJob`]), given with its outputs
+/// (for the NMPC's output terms).
 pub trait ModelJob {
     /// What the job returns.
     type Output;
@@ -108,6 +118,7 @@ pub trait ModelJob {
     fn run<C, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
         self,
         controller: C,
+        outputs: OutputEval<C, NX, NU>,
     ) -> Self::Output
     where
         C: Model<NX, NU, ND> + Clone + Send + Sync + 'static;
@@ -221,9 +232,21 @@ pub fn run_pair<J: PairJob>(
 /// Runs `job` on the controller model `controller` (its `Nominal` handle).
 pub fn run_model<J: ModelJob>(controller: &str, job: J) -> Result<J::Output, ModelError> {
     Ok(match controller {
-        "furuta_simplified" => job.run::<_, 4, 1, 1, 5>(furuta_simplified::Nominal),
-        "furuta_full" => job.run::<_, 4, 1, 1, 5>(furuta_full::Nominal),
-        "cartpole" => job.run::<_, 4, 1, 1, 5>(cartpole::Nominal),
+        "furuta_simplified" => {
+            let m = furuta_simplified::Nominal;
+            let outputs = OutputEval::new(&m);
+            job.run::<_, 4, 1, 1, 5>(m, outputs)
+        }
+        "furuta_full" => {
+            let m = furuta_full::Nominal;
+            let outputs = OutputEval::new(&m);
+            job.run::<_, 4, 1, 1, 5>(m, outputs)
+        }
+        "cartpole" => {
+            let m = cartpole::Nominal;
+            let outputs = OutputEval::new(&m);
+            job.run::<_, 4, 1, 1, 5>(m, outputs)
+        }
         other => return Err(ModelError::Unknown(other.into())),
     })
 }

@@ -44,6 +44,17 @@
 //! s = { max = 0.45, limit = 0.5, kind = "soft", penalty = 1000.0 }  # limit (>= max, default
 //!                           # max): the physical bound checked in the plant; kind hard | soft
 //!
+//! [[controller.output_costs]]  # optional, repeatable: weight * (y - reference)^2 on a model
+//! output = "energy"         # output (the model's output names; "energy" = T + V always exists)
+//! weight = 1.0              # >= 0
+//! reference = "upright"     # a number, or "upright": the output at the controller's reference
+//!                           # state with zero input
+//! stages = "both"           # "stage" (1..Hp-1), "terminal" (Hp) or "both" (1..=Hp)
+//!
+//! [controller.output_bounds]  # optional: min <= y <= max on model outputs, by name, at 1..=Hp
+//! tip_height = { min = -0.1, kind = "soft", penalty = 1000.0 }  # min and/or max (min <= max);
+//!                           # kind hard | soft (default hard), penalty as for state bounds
+//!
 //! [metrics]                 # optional
 //! pendulum = "theta1"       # the angle coordinate the swing-up metrics watch (default: the
 //!                           # model's last angle coordinate)
@@ -198,6 +209,46 @@ pub struct StateBoundConfig {
     pub kind: BoundKind,
 }
 
+/// The reference of an output cost term.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum OutputReference {
+    /// A number.
+    Value(f64),
+    /// The output's value at the controller's reference state with zero input (`"upright"`).
+    Upright,
+}
+
+/// A nonlinear least-squares cost term `weight * (y - reference)^2` on a model output
+/// (`[[controller.output_costs]]`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct OutputCostConfig {
+    /// The output's name.
+    pub name: String,
+    /// Its index in the model's outputs.
+    pub index: usize,
+    /// Weight, >= 0.
+    pub weight: f64,
+    /// Reference.
+    pub reference: OutputReference,
+    /// Stages.
+    pub stages: runtime::OutputStages,
+}
+
+/// A bound `min <= y <= max` on a model output (`[controller.output_bounds]`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct OutputBoundConfig {
+    /// The output's name.
+    pub name: String,
+    /// Its index in the model's outputs.
+    pub index: usize,
+    /// Lower bound (`-inf`: none).
+    pub min: f64,
+    /// Upper bound (`+inf`: none).
+    pub max: f64,
+    /// Hard or soft.
+    pub kind: BoundKind,
+}
+
 /// Controller settings of a scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ControllerConfig {
@@ -230,6 +281,10 @@ pub struct ControllerConfig {
     pub u_max: Option<f64>,
     /// State bounds (`[controller.state_bounds]`, or the Furuta shorthand `theta1_dot_max`).
     pub state_bounds: Vec<StateBoundConfig>,
+    /// Output cost terms (`[[controller.output_costs]]`).
+    pub output_costs: Vec<OutputCostConfig>,
+    /// Output bounds (`[controller.output_bounds]`).
+    pub output_bounds: Vec<OutputBoundConfig>,
     /// The reference state (default: the pendulum at `pi`, everything else 0; for the Furuta
     /// pendulum upright at rest, `[0, 0, pi, 0]`).
     pub reference: Vec<f64>,
@@ -615,6 +670,131 @@ impl Scenario {
             sb.finish()?;
             state_bounds.sort_by_key(|b| b.index);
         }
+        let output_index = |t: &Table<'_, '_>, key: &str, name: &str, span: &Range<usize>| {
+            info.output_index(name).ok_or_else(|| {
+                t.invalid(
+                    key,
+                    span,
+                    format!(
+                        "\"{name}\" is not an output of the {model_name} model; expected one of: {}",
+                        info.output_names.join(", ")
+                    ),
+                )
+            })
+        };
+        let mut output_costs = Vec::new();
+        for mut t in c.array_of_tables("output_costs")? {
+            let (name, name_span) = t.required_string("output")?;
+            let index = output_index(&t, "output", &name, &name_span)?;
+            let (weight, w_span) = t.required_f64("weight")?;
+            t.check(
+                weight >= 0.0 && weight.is_finite(),
+                "weight",
+                &w_span,
+                || format!("must be finite and >= 0, found {weight}"),
+            )?;
+            let reference = match t.get("reference") {
+                None => return Err(t.missing("reference")),
+                Some(v) => match v.get_ref() {
+                    DeValue::String(text) if text.as_ref() == "upright" => OutputReference::Upright,
+                    DeValue::Float(_) | DeValue::Integer(_) => {
+                        let r = t.number("reference", v)?;
+                        t.check(r.is_finite(), "reference", &v.span(), || {
+                            "must be finite".into()
+                        })?;
+                        OutputReference::Value(r)
+                    }
+                    _ => return Err(t.wrong_type("reference", v, "a number or \"upright\"")),
+                },
+            };
+            let (stages_text, stages_span) = t.required_string("stages")?;
+            let stages = match stages_text.as_str() {
+                "stage" => runtime::OutputStages::Stage,
+                "terminal" => runtime::OutputStages::Terminal,
+                "both" => runtime::OutputStages::Both,
+                other => {
+                    return Err(t.invalid(
+                        "stages",
+                        &stages_span,
+                        format!("expected \"stage\", \"terminal\" or \"both\", found \"{other}\""),
+                    ))
+                }
+            };
+            t.finish()?;
+            output_costs.push(OutputCostConfig {
+                name,
+                index,
+                weight,
+                reference,
+                stages,
+            });
+        }
+        let mut output_bounds = Vec::new();
+        if let Some(mut ob) = c.table("output_bounds")? {
+            let keys: Vec<(String, Range<usize>)> = ob
+                .table
+                .iter()
+                .map(|(k, _)| (k.get_ref().to_string(), k.span()))
+                .collect();
+            for (name, key_span) in keys {
+                let Some(index) = info.output_index(&name) else {
+                    return Err(src.error(
+                        key_span,
+                        Some(ob.full_key(&name)),
+                        ScenarioErrorKind::UnknownKey,
+                        format!(
+                            "not an output of the {model_name} model; expected one of: {}",
+                            info.output_names.join(", ")
+                        ),
+                    ));
+                };
+                let mut b = ob
+                    .table(&name)?
+                    .ok_or_else(|| ob.invalid(&name, &key_span, "expected a table".into()))?;
+                let side =
+                    |b: &mut Table<'_, '_>, key: &str| -> Result<Option<f64>, ScenarioError> {
+                        match b.f64(key)? {
+                            None => Ok(None),
+                            Some((v, span)) => {
+                                b.check(v.is_finite(), key, &span, || {
+                                    format!("must be finite, found {v}")
+                                })?;
+                                Ok(Some(v))
+                            }
+                        }
+                    };
+                let min = side(&mut b, "min")?;
+                let max = side(&mut b, "max")?;
+                let (min, max) = match (min, max) {
+                    (None, None) => {
+                        return Err(ob.invalid(&name, &key_span, "give min, max or both".into()))
+                    }
+                    (lo, hi) => (lo.unwrap_or(f64::NEG_INFINITY), hi.unwrap_or(f64::INFINITY)),
+                };
+                if min > max {
+                    return Err(ob.invalid(
+                        &name,
+                        &key_span,
+                        format!("min = {min} is above max = {max}"),
+                    ));
+                }
+                let penalty = b.positive("penalty")?;
+                let kind = match b.string("kind")? {
+                    None => BoundKind::Hard,
+                    Some((s, span)) => b.bound_kind("kind", &s, &span, penalty)?,
+                };
+                b.finish()?;
+                output_bounds.push(OutputBoundConfig {
+                    name,
+                    index,
+                    min,
+                    max,
+                    kind,
+                });
+            }
+            ob.finish()?;
+            output_bounds.sort_by_key(|b| b.index);
+        }
         let reference = match c.f64_vec("reference", nx)? {
             Some((v, span)) => {
                 c.check(plausible_state(&v), "reference", &span, || {
@@ -664,6 +844,8 @@ impl Scenario {
             delay,
             u_max,
             state_bounds,
+            output_costs,
+            output_bounds,
             reference,
             rk4_substeps,
             mode,
@@ -886,6 +1068,8 @@ impl Scenario {
         s.controller.du_reading = DuReading::Weight;
         s.controller.r = 0.01;
         s.controller.du_max = None;
+        s.controller.output_costs.clear();
+        s.controller.output_bounds.clear();
         s.name = format!("{}-seed", self.name);
         s
     }
@@ -1413,6 +1597,28 @@ impl<'s, 'i> Table<'s, 'i> {
             }
             _ => Err(self.wrong_type(key, v, "a table")),
         }
+    }
+
+    /// An array of tables (`[[key]]`), each named `key[i]` in messages; empty if absent.
+    fn array_of_tables(&mut self, key: &str) -> Result<Vec<Table<'s, 'i>>, ScenarioError> {
+        let Some(v) = self.get(key) else {
+            return Ok(Vec::new());
+        };
+        let DeValue::Array(items) = v.get_ref() else {
+            return Err(self.wrong_type(key, v, "an array of tables ([[...]])"));
+        };
+        let mut out = Vec::new();
+        for (i, item) in items.iter().enumerate() {
+            match item.get_ref() {
+                DeValue::Table(t) => {
+                    let mut sub = Table::new(self.src, t, format!("{}[{i}]", self.full_key(key)));
+                    sub.span_start = item.span().start;
+                    out.push(sub);
+                }
+                _ => return Err(self.wrong_type(key, item, "an array of tables ([[...]])")),
+            }
+        }
+        Ok(out)
     }
 
     fn required_table(&mut self, key: &str) -> Result<Table<'s, 'i>, ScenarioError> {

@@ -14,10 +14,16 @@
 use generated::Model;
 
 use crate::closed_loop::{ClosedLoopError, ControlOutput, Controller};
-use crate::scenario::{BoundKind, ControllerConfig, IterationMode, Scenario, TerminalKind};
+use crate::scenario::{
+    BoundKind, ControllerConfig, IterationMode, OutputReference, Scenario, TerminalKind,
+};
 use runtime::controller::{ControllerSettings, NmpcController, SolveMode, StepOutcome, StepReport};
 use runtime::error::NmpcError;
-use runtime::problem::{Bounds, OcpDefinition, Softening, StateBound, TerminalCost};
+use runtime::problem::{
+    Bounds, OcpDefinition, OutputBound, OutputCost, OutputTerms, Softening, StateBound,
+    TerminalCost,
+};
+use runtime::OutputEval;
 
 /// The OCP a scenario's `[controller]` section describes, for a model with `NX` states and
 /// `NU` inputs: the Furuta defaults ([`OcpDefinition::furuta_default`]: Ts, Hp, Hc, 2 RK4
@@ -80,6 +86,59 @@ pub fn ocp_from_config<const NX: usize, const NU: usize>(
                         },
                         (s, _) => s,
                     },
+                },
+            })
+            .collect(),
+        outputs: OutputTerms::default(),
+    }
+}
+
+/// The output cost terms and bounds of a scenario's `[controller]` section
+/// (`[[controller.output_costs]]`, `[controller.output_bounds]`) for `model`: a reference
+/// `"upright"` is the output at `reference` with zero input; a soft bound's penalty is the
+/// state bounds' default unless the file gives one.
+pub fn output_terms_from_config<M, const NX: usize, const NU: usize>(
+    c: &ControllerConfig,
+    model: &M,
+    outputs: &OutputEval<M, NX, NU>,
+    reference: &[f64; NX],
+) -> OutputTerms {
+    let soft = OcpDefinition::theta1_rate_bound_soft().softening;
+    OutputTerms {
+        costs: c
+            .output_costs
+            .iter()
+            .map(|t| OutputCost {
+                output: t.index,
+                weight: t.weight,
+                reference: match t.reference {
+                    OutputReference::Value(v) => v,
+                    OutputReference::Upright => {
+                        outputs.value(model, reference, &[0.0; NU], t.index)
+                    }
+                },
+                stages: t.stages,
+            })
+            .collect(),
+        bounds: c
+            .output_bounds
+            .iter()
+            .map(|b| OutputBound {
+                output: b.index,
+                lower: b.min,
+                upper: b.max,
+                softening: match (b.kind, soft) {
+                    (BoundKind::Hard, _) => Softening::Hard,
+                    (
+                        BoundKind::Soft { penalty: Some(p) },
+                        Softening::Soft {
+                            quadratic_weight, ..
+                        },
+                    ) => Softening::Soft {
+                        linear_weight: p,
+                        quadratic_weight,
+                    },
+                    (BoundKind::Soft { .. }, s) => s,
                 },
             })
             .collect(),
@@ -225,6 +284,7 @@ pub fn controller_for(
         fn run<C, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
             self,
             model: C,
+            outputs: OutputEval<C, NX, NU>,
         ) -> Self::Output
         where
             C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
@@ -232,7 +292,9 @@ pub fn controller_for(
             let settings = self
                 .1
                 .unwrap_or_else(|| settings_from_config(&self.0.controller));
-            Ok(Box::new(ScenarioNmpc::build(model, self.0, settings)?))
+            Ok(Box::new(ScenarioNmpc::build(
+                model, outputs, self.0, settings,
+            )?))
         }
     }
     crate::models::run_model(&scenario.controller.model, Build(scenario, settings))?
@@ -249,7 +311,8 @@ impl ScenarioNmpc<generated::furuta_simplified::Nominal, 4, 1, 1> {
         scenario: &Scenario,
         settings: ControllerSettings,
     ) -> Result<Self, NmpcError> {
-        Self::build(generated::furuta_simplified::Nominal, scenario, settings)
+        let model = generated::furuta_simplified::Nominal;
+        Self::build(model, OutputEval::new(&model), scenario, settings)
     }
 }
 
@@ -257,16 +320,19 @@ impl<M, const NX: usize, const NU: usize, const ND: usize> ScenarioNmpc<M, NX, N
 where
     M: Model<NX, NU, ND>,
 {
-    /// The controller of `scenario` on `model` with `settings` (validating its OCP).
+    /// The controller of `scenario` on `model` (with its `outputs`, for the output terms) with
+    /// `settings` (validating its OCP).
     pub fn build(
         model: M,
+        outputs: OutputEval<M, NX, NU>,
         scenario: &Scenario,
         settings: ControllerSettings,
     ) -> Result<Self, NmpcError> {
         let c = &scenario.controller;
-        let ocp = ocp_from_config::<NX, NU>(c);
+        let mut ocp = ocp_from_config::<NX, NU>(c);
+        ocp.outputs = output_terms_from_config(c, &model, &outputs, &ocp.reference);
         let reference = ocp.reference;
-        let inner = NmpcController::new(model, ocp, settings)?;
+        let inner = NmpcController::with_outputs(model, ocp, settings, outputs)?;
         let pendulum = scenario.pendulum;
         let rate_name = format!("{}_dot", M::STATE_NAMES[pendulum]);
         let rate = M::STATE_NAMES

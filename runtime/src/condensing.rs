@@ -107,8 +107,8 @@ fn p_times_add(v: &SparseView<'_>, x: &[f64], y: &mut [f64]) {
 impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
     /// `dims = (NX, NU, Hp)`; `stage_moves[i]` is the free move of stage `i`, nondecreasing
     /// from 0 with steps of at most one. `P` (upper triangle, CSC) is the sparse QP's
-    /// constant Hessian: it is sorted here into stage blocks, state-move terms and the moves'
-    /// own block once.
+    /// Hessian: it is sorted here into stage blocks, state-move terms and the moves' own block
+    /// ([`Self::set_hessian`], again whenever `P` changes).
     pub fn new(
         dims: (usize, usize, usize),
         stage_moves: &[usize],
@@ -124,30 +124,9 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
         for i in 1..=hp {
             ncol[i] = ((stage_moves[i - 1] + 1) * nu).max(ncol[i - 1]).min(n_y);
         }
-        let (p_colptr, p_rowval, p_nzval) = p;
-        let mut q_blocks = vec![0.0; (hp + 1) * nx * nx];
-        let (mut cross, mut coupled) = (Vec::new(), Vec::new());
-        let mut h_const = vec![0.0; n_y * n_y];
-        for c in 0..n_var {
-            for idx in p_colptr[c]..p_colptr[c + 1] {
-                let (r, val) = (p_rowval[idx], p_nzval[idx]);
-                match (r < x_end, c < x_end) {
-                    (true, true) if r / nx == c / nx => {
-                        let (i, k, l) = (r / nx, r % nx, c % nx);
-                        q_blocks[(i * nx + k) * nx + l] = val;
-                        q_blocks[(i * nx + l) * nx + k] = val;
-                    }
-                    (true, true) => coupled.push((r, c, val)),
-                    (true, false) => cross.push((r, c - x_end, val)),
-                    (false, true) => cross.push((c, r - x_end, val)),
-                    (false, false) => {
-                        let (a, b) = (r - x_end, c - x_end);
-                        h_const[a * n_y + b] = val;
-                        h_const[b * n_y + a] = val;
-                    }
-                }
-            }
-        }
+        let q_blocks = vec![0.0; (hp + 1) * nx * nx];
+        let (cross, coupled) = (Vec::new(), Vec::new());
+        let h_const = vec![0.0; n_y * n_y];
         let (mut in_states, mut in_ys) = (Vec::new(), Vec::new());
         for c in 0..n_var {
             for idx in a.0[c]..a.0[c + 1] {
@@ -161,7 +140,7 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
                 }
             }
         }
-        Condensing {
+        let mut cond = Condensing {
             in_states,
             in_ys,
             q_blocks,
@@ -190,6 +169,42 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             lhs_ready: false,
             step: vec![0.0; n_var],
             z: vec![0.0; x_end + n_in],
+        };
+        cond.set_hessian(p);
+        cond
+    }
+
+    /// Sorts the sparse QP's Hessian `P` (upper triangle, CSC, the pattern given to
+    /// [`Self::new`]) into stage blocks, state-move terms and the moves' own block. [`Self::new`]
+    /// does it once; the QP calls it again before [`Self::lhs`] when `P` changes with the
+    /// linearisation (output cost terms). No allocation: the pattern, hence the number of
+    /// entries of each kind, is fixed.
+    pub fn set_hessian(&mut self, p: (&[usize], &[usize], &[f64])) {
+        let (nx, n_y, x_end) = (self.nx, self.n_y, self.n_eq);
+        let (p_colptr, p_rowval, p_nzval) = p;
+        self.q_blocks.iter_mut().for_each(|t| *t = 0.0);
+        self.h_const.iter_mut().for_each(|t| *t = 0.0);
+        self.cross.clear();
+        self.coupled.clear();
+        for c in 0..self.n_var {
+            for idx in p_colptr[c]..p_colptr[c + 1] {
+                let (r, val) = (p_rowval[idx], p_nzval[idx]);
+                match (r < x_end, c < x_end) {
+                    (true, true) if r / nx == c / nx => {
+                        let (i, k, l) = (r / nx, r % nx, c % nx);
+                        self.q_blocks[(i * nx + k) * nx + l] = val;
+                        self.q_blocks[(i * nx + l) * nx + k] = val;
+                    }
+                    (true, true) => self.coupled.push((r, c, val)),
+                    (true, false) => self.cross.push((r, c - x_end, val)),
+                    (false, true) => self.cross.push((c, r - x_end, val)),
+                    (false, false) => {
+                        let (a, b) = (r - x_end, c - x_end);
+                        self.h_const[a * n_y + b] = val;
+                        self.h_const[b * n_y + a] = val;
+                    }
+                }
+            }
         }
     }
 

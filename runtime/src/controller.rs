@@ -207,11 +207,33 @@ impl<M, const NX: usize, const NU: usize, const ND: usize> NmpcController<M, NX,
 where
     M: Model<NX, NU, ND>,
 {
-    /// Builds the solver (validating the OCP, computing the LQR terminal cost if asked).
+    /// Builds the solver (validating the OCP, computing the LQR terminal cost if asked). An
+    /// OCP with output terms needs [`Self::with_outputs`].
     pub fn new(
         model: M,
         ocp: OcpDefinition<NX, NU>,
         settings: ControllerSettings,
+    ) -> Result<Self, NmpcError> {
+        Self::build(model, ocp, settings, None)
+    }
+
+    /// As [`Self::new`], with the model's outputs for the OCP's output cost terms and bounds
+    /// ([`OcpDefinition::outputs`]): `OutputEval::new(&model)` for a model implementing
+    /// [`generated::Outputs`] (every generated model does).
+    pub fn with_outputs(
+        model: M,
+        ocp: OcpDefinition<NX, NU>,
+        settings: ControllerSettings,
+        outputs: crate::outputs::OutputEval<M, NX, NU>,
+    ) -> Result<Self, NmpcError> {
+        Self::build(model, ocp, settings, Some(outputs))
+    }
+
+    fn build(
+        model: M,
+        ocp: OcpDefinition<NX, NU>,
+        settings: ControllerSettings,
+        outputs: Option<crate::outputs::OutputEval<M, NX, NU>>,
     ) -> Result<Self, NmpcError> {
         for &k in &settings.angle_states {
             if k >= NX {
@@ -221,7 +243,10 @@ where
         let (hp, hc) = (ocp.prediction_horizon, ocp.moves());
         let n_sent = (settings.delay / ocp.ts).ceil() as usize + 1;
         // The solver validates the OCP before anything is computed from it.
-        let solver = SqpSolver::new(model, ocp, settings.sqp)?;
+        let solver = match outputs {
+            Some(out) => SqpSolver::with_outputs(model, ocp, settings.sqp, out)?,
+            None => SqpSolver::new(model, ocp, settings.sqp)?,
+        };
         let max_delay = ControllerSettings::MAX_DELAY_SAMPLES * solver.ocp().ts;
         if !(settings.delay.is_finite() && settings.delay >= 0.0 && settings.delay <= max_delay) {
             return Err(NmpcError::Setting {

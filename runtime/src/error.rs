@@ -49,6 +49,20 @@ pub enum OcpError {
         /// State dimension.
         nx: usize,
     },
+    /// Output cost terms or bounds, but the solver was built without the model's outputs.
+    #[error(
+        "the OCP has output cost terms or bounds: build the solver with the model's outputs \
+         (SqpSolver::with_outputs / NmpcController::with_outputs)"
+    )]
+    OutputsUnavailable,
+    /// An output term on an output that does not exist.
+    #[error("output term on output {index}, but the model has {ny} outputs")]
+    OutputIndex {
+        /// Given index.
+        index: usize,
+        /// Number of outputs.
+        ny: usize,
+    },
     /// A non-finite value where a number is needed.
     #[error("{0} must be finite")]
     NonFinite(&'static str),

@@ -131,6 +131,7 @@ pub mod discretisation;
 pub mod error;
 pub mod estimator;
 pub mod lqr;
+pub mod outputs;
 pub mod problem;
 pub mod qp;
 mod qp_status;
@@ -142,6 +143,10 @@ pub use controller::{
 };
 pub use discretisation::{rk4, rk4_with_sensitivities, Discretised};
 pub use error::{LqrError, NmpcError, OcpError};
-pub use problem::{Bounds, ControlHorizon, OcpDefinition, Softening, StateBound, TerminalCost};
+pub use outputs::OutputEval;
+pub use problem::{
+    Bounds, ControlHorizon, OcpDefinition, OutputBound, OutputCost, OutputStages, OutputTerms,
+    Softening, StateBound, TerminalCost,
+};
 pub use qp::{QpForm, QpSettings, QpStatus};
 pub use sqp::{SqpReport, SqpSettings, SqpSolver, SqpStatus};

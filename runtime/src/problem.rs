@@ -56,6 +56,81 @@ pub struct StateBound {
     pub softening: Softening,
 }
 
+/// Which stages an output cost term applies to. Stage `i` (`1..=Hp`) evaluates the output at
+/// `(x(i), u(i))`, `u(i)` the move of stage `i` (at `Hp` the last move, as the terminal cost).
+/// Stage 0 is left out as it is for `Q`: its state is the measurement.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OutputStages {
+    /// Stages `1..Hp` (not `Hp`).
+    Stage,
+    /// Stage `Hp` only.
+    Terminal,
+    /// Stages `1..=Hp`.
+    Both,
+}
+
+impl OutputStages {
+    /// Whether stage `i` (`1..=hp`) carries the term.
+    #[inline]
+    pub fn contains(self, i: usize, hp: usize) -> bool {
+        match self {
+            OutputStages::Stage => i < hp,
+            OutputStages::Terminal => i == hp,
+            OutputStages::Both => true,
+        }
+    }
+}
+
+/// A nonlinear least-squares cost term `weight * (y_k(x(i), u(i)) - reference)^2` on model
+/// output `k` ([`generated::Outputs`]), summed over its [`OutputStages`]. The QP takes its
+/// Gauss-Newton Hessian `2 weight J' J` and gradient `2 weight J' (y - reference)` with the
+/// exact Jacobian `J = [dy/dx, dy/du]` at the iterate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OutputCost {
+    /// Index into the model's outputs (0 is the energy `T + V`).
+    pub output: usize,
+    /// Weight `>= 0`.
+    pub weight: f64,
+    /// Reference value of the output.
+    pub reference: f64,
+    /// Stages.
+    pub stages: OutputStages,
+}
+
+/// A bound `lower <= y_k(x(i), u(i)) <= upper` on model output `k` at stages `1..=Hp`,
+/// linearised in the QP (`lower <= y + J_x dx(i) + J_u dv <= upper`, exact Jacobians), hard or
+/// soft (one slack per stage, as [`StateBound`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OutputBound {
+    /// Index into the model's outputs.
+    pub output: usize,
+    /// Lower bound (`f64::NEG_INFINITY` for none).
+    pub lower: f64,
+    /// Upper bound (`f64::INFINITY` for none).
+    pub upper: f64,
+    /// Hard or soft.
+    pub softening: Softening,
+}
+
+/// Cost terms and bounds on the model's outputs. Empty by default: the OCP is then exactly the
+/// quadratic one, and any model can be used. With terms, the solver needs the model's
+/// [`generated::Outputs`] ([`crate::SqpSolver::with_outputs`],
+/// [`crate::NmpcController::with_outputs`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct OutputTerms {
+    /// Nonlinear least-squares cost terms.
+    pub costs: Vec<OutputCost>,
+    /// Bounds.
+    pub bounds: Vec<OutputBound>,
+}
+
+impl OutputTerms {
+    /// Whether there are no terms.
+    pub fn is_empty(&self) -> bool {
+        self.costs.is_empty() && self.bounds.is_empty()
+    }
+}
+
 /// The terminal cost on `z = [x(Hp) - r(Hp); u(Hp-1) - u_ref]`.
 #[derive(Clone, Debug, PartialEq)]
 pub enum TerminalCost {
@@ -197,6 +272,8 @@ pub struct OcpDefinition<const NX: usize, const NU: usize> {
     pub input_rate_bounds: Option<Bounds<NU>>,
     /// Bounds on states, hard or soft.
     pub state_bounds: Vec<StateBound>,
+    /// Nonlinear least-squares costs and bounds on the model's outputs (none by default).
+    pub outputs: OutputTerms,
 }
 
 fn diag<const N: usize>(d: [f64; N]) -> [[f64; N]; N] {
@@ -243,6 +320,7 @@ impl OcpDefinition<4, 1> {
             input_bounds: Some(Bounds::symmetric([0.35])),
             input_rate_bounds: None,
             state_bounds: Vec::new(),
+            outputs: OutputTerms::default(),
         }
     }
 
@@ -384,6 +462,28 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
                 }
             }
         }
+        let valid = |w: f64| w.is_finite() && w >= 0.0;
+        let check_soft = |s: Softening| match s {
+            Softening::Soft {
+                linear_weight,
+                quadratic_weight,
+            } if !valid(linear_weight) || !valid(quadratic_weight) => {
+                Err(OcpError::Weight("soft bound penalty"))
+            }
+            _ => Ok(()),
+        };
+        for c in &self.outputs.costs {
+            if !valid(c.weight) {
+                return Err(OcpError::Weight("output cost weight"));
+            }
+            if !c.reference.is_finite() {
+                return Err(OcpError::NonFinite("output cost reference"));
+            }
+        }
+        for b in &self.outputs.bounds {
+            check_interval(b.lower, b.upper, "output_bounds")?;
+            check_soft(b.softening)?;
+        }
         for sb in &self.state_bounds {
             if sb.index >= NX {
                 return Err(OcpError::StateIndex {
@@ -392,16 +492,7 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
                 });
             }
             check_interval(sb.lower, sb.upper, "state_bounds")?;
-            if let Softening::Soft {
-                linear_weight,
-                quadratic_weight,
-            } = sb.softening
-            {
-                let valid = |w: f64| w.is_finite() && w >= 0.0;
-                if !valid(linear_weight) || !valid(quadratic_weight) {
-                    return Err(OcpError::Weight("soft bound penalty"));
-                }
-            }
+            check_soft(sb.softening)?;
         }
         Ok(())
     }

@@ -12,7 +12,9 @@
 //! input, input-rate, hard and soft state bounds and `s >= 0`.
 //!
 //! The sparsity pattern is built once (every entry that can ever be nonzero is structural, so
-//! values change without changing the pattern); `P` never changes, and each update writes
+//! values change without changing the pattern); `P` changes only with output cost terms
+//! (their Gauss-Newton blocks `2 w J' J`, rewritten at every linearisation; without them `P`
+//! is constant), and each update writes
 //! `q`, `b` and the `A(i)`, `B(i)` entries of `A` through precomputed indices. Clarabel is
 //! created on the first solve (so that its equilibration sees representative data) with
 //! presolve off and structural zeros kept, then updated with `update_q/A/b`.
@@ -20,7 +22,7 @@
 use crate::active_set::{ActiveSet, CondensedStatus};
 use crate::condensed::Condensed;
 use crate::condensing::{Condensing, SparseView};
-use crate::problem::{OcpDefinition, Softening};
+use crate::problem::{OcpDefinition, OutputCost, Softening};
 pub use crate::qp_status::QpStatus;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -109,6 +111,23 @@ enum IneqRow {
         lo: f64,
         slack: Option<usize>,
     },
+    /// `J dx(i) (- ds) <= hi - y_k(i) (+ s)` for output `k` (`J = [dy/dx, dy/du]` on `x(i)`
+    /// and the move of stage `i`; its entries from `out_idx[row * (NX + NU)..]`).
+    OutputUpper {
+        i: usize,
+        k: usize,
+        hi: f64,
+        slack: Option<usize>,
+        row: usize,
+    },
+    /// `-J dx(i) (- ds) <= y_k(i) - lo (+ s)`.
+    OutputLower {
+        i: usize,
+        k: usize,
+        lo: f64,
+        slack: Option<usize>,
+        row: usize,
+    },
     /// `-ds <= s`.
     SlackNonnegative { slack: usize },
 }
@@ -121,6 +140,8 @@ enum Value {
     DynA(usize, usize, usize),
     /// `-B(i)[k][m]`.
     DynB(usize, usize, usize),
+    /// Entry `c` of output row `row`'s Jacobian (flat `row * (NX + NU) + c`).
+    Out(usize),
 }
 
 /// Compresses triplets to CSC (duplicates summed). Returns the matrix and, per triplet, its
@@ -195,6 +216,17 @@ pub(crate) struct QpData<'a, const NX: usize, const NU: usize> {
     pub b: &'a [[[f64; NU]; NX]],
     pub reference: &'a [[f64; NX]],
     pub u_prev: &'a [f64; NU],
+    /// The outputs and their Jacobians at stages `1..=Hp` (flat `(i - 1) * ny + k`), when the
+    /// OCP has output terms.
+    pub outputs: Option<OutputData<'a, NX, NU>>,
+}
+
+/// The model's outputs along the iterate (stages `1..=Hp`).
+pub(crate) struct OutputData<'a, const NX: usize, const NU: usize> {
+    pub ny: usize,
+    pub y: &'a [f64],
+    pub dydx: &'a [[f64; NX]],
+    pub dydu: &'a [[f64; NU]],
 }
 
 /// The sparse QP with its Clarabel solver.
@@ -217,6 +249,19 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     terminal: Option<Vec<f64>>,
     input_reference: [f64; NU],
     soft_weights: Vec<(f64, f64)>,
+    /// The output cost terms and the move of each stage (for the output terms).
+    output_costs: Vec<OutputCost>,
+    stage_moves: Vec<usize>,
+    /// `P` without the output costs' Gauss-Newton terms (when there are output costs).
+    p_const: Vec<f64>,
+    /// Stages `1..=Hp` with output costs, and per such stage the `nzval` indices of the upper
+    /// triangle of the block on `[x(i); v(b(i))]` (row-major over `r <= c`).
+    gn_stages: Vec<usize>,
+    gn_idx: Vec<usize>,
+    /// `nzval` indices of the output rows' Jacobian entries, `NX + NU` per row.
+    out_idx: Vec<usize>,
+    /// Scratch `[dy/dx, dy/du]` of one output.
+    jz: Vec<f64>,
     settings: DefaultSettings<f64>,
     solver: Option<DefaultSolver<f64>>,
     /// The state elimination, shared by the condensed back ends (when either is used).
@@ -270,7 +315,9 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         let soft: Vec<_> = ocp
             .state_bounds
             .iter()
-            .filter_map(|sb| match sb.softening {
+            .map(|sb| sb.softening)
+            .chain(ocp.outputs.bounds.iter().map(|ob| ob.softening))
+            .filter_map(|softening| match softening {
                 Softening::Soft {
                     linear_weight,
                     quadratic_weight,
@@ -341,7 +388,45 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 pt.push((s, s, 2.0 * l2));
             }
         }
+        // The output costs' Gauss-Newton blocks on [x(i); v(b(i))]: structural zeros, written
+        // at every linearisation.
+        let nz = NX + NU;
+        let zg = |i: usize, r: usize| {
+            if r < NX {
+                layout.x(i) + r
+            } else {
+                layout.v(ocp.block_of(i)) + r - NX
+            }
+        };
+        let gn_stages: Vec<usize> = (1..=hp)
+            .filter(|&i| ocp.outputs.costs.iter().any(|c| c.stages.contains(i, hp)))
+            .collect();
+        for &i in &gn_stages {
+            for r in 0..nz {
+                for c in r..nz {
+                    pt.push((zg(i, r), zg(i, c), 0.0));
+                }
+            }
+        }
         let (p, _) = compress(n, n, &pt);
+        let find = |row: usize, col: usize| {
+            (p.colptr[col]..p.colptr[col + 1])
+                .find(|&idx| p.rowval[idx] == row)
+                .expect("the Gauss-Newton block is structural")
+        };
+        let mut gn_idx = Vec::with_capacity(gn_stages.len() * nz * (nz + 1) / 2);
+        for &i in &gn_stages {
+            for r in 0..nz {
+                for c in r..nz {
+                    gn_idx.push(find(zg(i, r), zg(i, c)));
+                }
+            }
+        }
+        let p_const = if gn_stages.is_empty() {
+            Vec::new()
+        } else {
+            p.nzval.clone()
+        };
 
         // A: equalities, then inequalities.
         let mut at: Vec<(usize, usize, Value)> = Vec::new();
@@ -433,6 +518,42 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     rows.push(IneqRow::SlackNonnegative { slack: s });
                 }
             }
+            let mut n_out_rows = rows
+                .iter()
+                .filter(|r| matches!(r, IneqRow::OutputUpper { .. } | IneqRow::OutputLower { .. }))
+                .count();
+            for ob in &ocp.outputs.bounds {
+                let slack = match ob.softening {
+                    Softening::Hard => None,
+                    Softening::Soft { .. } => {
+                        soft_idx += 1;
+                        Some(layout.slack_index(i, soft_idx - 1))
+                    }
+                };
+                if ob.upper.is_finite() {
+                    rows.push(IneqRow::OutputUpper {
+                        i,
+                        k: ob.output,
+                        hi: ob.upper,
+                        slack,
+                        row: n_out_rows,
+                    });
+                    n_out_rows += 1;
+                }
+                if ob.lower.is_finite() {
+                    rows.push(IneqRow::OutputLower {
+                        i,
+                        k: ob.output,
+                        lo: ob.lower,
+                        slack,
+                        row: n_out_rows,
+                    });
+                    n_out_rows += 1;
+                }
+                if let Some(s) = slack {
+                    rows.push(IneqRow::SlackNonnegative { slack: s });
+                }
+            }
         }
         for (r, row) in rows.iter().enumerate() {
             let r = n_eq + r;
@@ -466,11 +587,24 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                         at.push((r, layout.s(s), Value::Const(-1.0)));
                     }
                 }
+                IneqRow::OutputUpper { i, slack, row, .. }
+                | IneqRow::OutputLower { i, slack, row, .. } => {
+                    for c in 0..nz {
+                        at.push((r, zg(i, c), Value::Out(row * nz + c)));
+                    }
+                    if let Some(s) = slack {
+                        at.push((r, layout.s(s), Value::Const(-1.0)));
+                    }
+                }
                 IneqRow::SlackNonnegative { slack } => {
                     at.push((r, layout.s(slack), Value::Const(-1.0)))
                 }
             }
         }
+        let n_out_rows = rows
+            .iter()
+            .filter(|r| matches!(r, IneqRow::OutputUpper { .. } | IneqRow::OutputLower { .. }))
+            .count();
         let m_rows = n_eq + rows.len();
         let numeric: Vec<(usize, usize, f64)> = at
             .iter()
@@ -479,10 +613,12 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         let (a, map) = compress(m_rows, n, &numeric);
         let mut idx_a = vec![0usize; hp * NX * NX];
         let mut idx_b = vec![0usize; hp * NX * NU];
+        let mut out_idx = vec![0usize; n_out_rows * nz];
         for (t, &(_, _, v)) in at.iter().enumerate() {
             match v {
                 Value::DynA(i, k, l) => idx_a[(i * NX + k) * NX + l] = map[t],
                 Value::DynB(i, k, m) => idx_b[(i * NX + k) * NU + m] = map[t],
+                Value::Out(f) => out_idx[f] = map[t],
                 Value::Const(_) => {}
             }
         }
@@ -554,6 +690,13 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             terminal,
             input_reference: ocp.input_reference,
             soft_weights: soft,
+            output_costs: ocp.outputs.costs.clone(),
+            stage_moves,
+            p_const,
+            gn_stages,
+            gn_idx,
+            out_idx,
+            jz: vec![0.0; nz],
             settings,
             solver: None,
             condensing,
@@ -643,6 +786,36 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 self.q[l.s(s)] += l1 + 2.0 * l2 * data.slacks[s];
             }
         }
+        // Output costs w (y - r)^2: P gets 2 w J' J on [x(i); v(b(i))], q gets 2 w J' (y - r).
+        let nz = NX + NU;
+        let ntri = nz * (nz + 1) / 2;
+        if let Some(out) = &data.outputs {
+            if !self.gn_stages.is_empty() {
+                self.p.nzval.copy_from_slice(&self.p_const);
+            }
+            for (si, &i) in self.gn_stages.iter().enumerate() {
+                let mv = if i < hp { self.stage_moves[i] } else { hc - 1 };
+                for c in &self.output_costs {
+                    if !c.stages.contains(i, hp) {
+                        continue;
+                    }
+                    let f = (i - 1) * out.ny + c.output;
+                    self.jz[..NX].copy_from_slice(&out.dydx[f]);
+                    self.jz[NX..].copy_from_slice(&out.dydu[f]);
+                    let res = out.y[f] - c.reference;
+                    let w2 = 2.0 * c.weight;
+                    let mut t = si * ntri;
+                    for r in 0..nz {
+                        for cc in r..nz {
+                            self.p.nzval[self.gn_idx[t]] += w2 * self.jz[r] * self.jz[cc];
+                            t += 1;
+                        }
+                        let col = if r < NX { l.x(i) + r } else { l.v(mv) + r - NX };
+                        self.q[col] += w2 * self.jz[r] * res;
+                    }
+                }
+            }
+        }
         // b: equalities.
         for k in 0..NX {
             self.b[k] = 0.0;
@@ -672,12 +845,57 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 IneqRow::StateLower { i, k, lo, slack } => {
                     data.xs[i][k] - lo + slack.map_or(0.0, |s| data.slacks[s])
                 }
+                IneqRow::OutputUpper {
+                    i,
+                    k,
+                    hi,
+                    slack,
+                    row,
+                } => match &data.outputs {
+                    Some(out) => {
+                        let f = (i - 1) * out.ny + k;
+                        for c in 0..nz {
+                            let j = if c < NX {
+                                out.dydx[f][c]
+                            } else {
+                                out.dydu[f][c - NX]
+                            };
+                            self.a.nzval[self.out_idx[row * nz + c]] = j;
+                        }
+                        hi - out.y[f] + slack.map_or(0.0, |s| data.slacks[s])
+                    }
+                    None => f64::NAN,
+                },
+                IneqRow::OutputLower {
+                    i,
+                    k,
+                    lo,
+                    slack,
+                    row,
+                } => match &data.outputs {
+                    Some(out) => {
+                        let f = (i - 1) * out.ny + k;
+                        for c in 0..nz {
+                            let j = if c < NX {
+                                out.dydx[f][c]
+                            } else {
+                                out.dydu[f][c - NX]
+                            };
+                            self.a.nzval[self.out_idx[row * nz + c]] = -j;
+                        }
+                        out.y[f] - lo + slack.map_or(0.0, |s| data.slacks[s])
+                    }
+                    None => f64::NAN,
+                },
                 IneqRow::SlackNonnegative { slack } => data.slacks[slack],
             };
         }
         // The condensed Hessian and rows depend on the linearisation only: condense them here
         // (the RTI preparation), leaving the measurement-dependent part to the solve.
         if let Some(c) = &mut self.condensing {
+            if !self.gn_stages.is_empty() {
+                c.set_hessian((&self.p.colptr, &self.p.rowval, &self.p.nzval));
+            }
             c.lhs(&sparse_view(
                 &self.p,
                 &self.a,
@@ -752,7 +970,8 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         self.backend = QpBackend::ClarabelSparse;
         let status = match &mut self.solver {
             Some(solver) => {
-                let ok = solver.update_q(&self.q).is_ok()
+                let ok = (self.gn_stages.is_empty() || solver.update_P(&self.p.nzval).is_ok())
+                    && solver.update_q(&self.q).is_ok()
                     && solver.update_A(&self.a.nzval).is_ok()
                     && solver.update_b(&self.b).is_ok();
                 if ok {

@@ -8,8 +8,9 @@
 use crate::discretisation::{rk4, rk4_with_sensitivities};
 use crate::error::NmpcError;
 use crate::lqr;
+use crate::outputs::OutputEval;
 use crate::problem::{OcpDefinition, Softening, TerminalCost};
-use crate::qp::{QpBackend, QpData, QpSettings, QpStatus, SparseQp};
+use crate::qp::{OutputData, QpBackend, QpData, QpSettings, QpStatus, SparseQp};
 use generated::Model;
 
 /// Settings of the SQP loop.
@@ -115,6 +116,12 @@ pub struct SqpSolver<M, const NX: usize, const NU: usize, const ND: usize> {
     qp: SparseQp<NX, NU>,
     prepared: bool,
     merit_weight: f64,
+    /// The model's outputs, when the OCP has output terms.
+    outputs: Option<OutputEval<M, NX, NU>>,
+    /// Outputs and Jacobians along the iterate, stages `1..=Hp` (flat `(i - 1) * ny + k`).
+    out_y: Vec<f64>,
+    out_dydx: Vec<[f64; NX]>,
+    out_dydu: Vec<[f64; NU]>,
 }
 
 impl<M, const NX: usize, const NU: usize, const ND: usize> SqpSolver<M, NX, NU, ND>
@@ -122,13 +129,49 @@ where
     M: Model<NX, NU, ND>,
 {
     /// Validates `ocp`, computes the LQR terminal cost if asked, builds the QP pattern and
-    /// allocates the workspace. The initial iterate is zero; call [`Self::initialise`].
+    /// allocates the workspace. The initial iterate is zero; call [`Self::initialise`]. An OCP
+    /// with output terms ([`OcpDefinition::outputs`]) needs [`Self::with_outputs`].
     pub fn new(
         model: M,
         ocp: OcpDefinition<NX, NU>,
         settings: SqpSettings,
     ) -> Result<Self, NmpcError> {
+        Self::build(model, ocp, settings, None)
+    }
+
+    /// As [`Self::new`], with the model's outputs for the OCP's output cost terms and bounds
+    /// (`OutputEval::new(&model)` for a model implementing [`generated::Outputs`]); checks
+    /// that every term names an existing output.
+    pub fn with_outputs(
+        model: M,
+        ocp: OcpDefinition<NX, NU>,
+        settings: SqpSettings,
+        outputs: OutputEval<M, NX, NU>,
+    ) -> Result<Self, NmpcError> {
+        Self::build(model, ocp, settings, Some(outputs))
+    }
+
+    fn build(
+        model: M,
+        ocp: OcpDefinition<NX, NU>,
+        settings: SqpSettings,
+        outputs: Option<OutputEval<M, NX, NU>>,
+    ) -> Result<Self, NmpcError> {
         ocp.validate()?;
+        let outputs = if ocp.outputs.is_empty() {
+            None
+        } else {
+            let out = outputs.ok_or(crate::error::OcpError::OutputsUnavailable)?;
+            let ny = out.len();
+            let terms = ocp.outputs.costs.iter().map(|c| c.output);
+            for index in terms.chain(ocp.outputs.bounds.iter().map(|b| b.output)) {
+                if index >= ny {
+                    return Err(crate::error::OcpError::OutputIndex { index, ny }.into());
+                }
+            }
+            Some(out)
+        };
+        let n_out = outputs.map_or(0, |o| o.len() * ocp.prediction_horizon);
         // The LQR cost-to-go at the reference times a factor.
         let cost_to_go = |factor: f64| -> Result<Vec<f64>, crate::error::OcpError> {
             Ok(lqr::terminal_cost_to_go(&model, &ocp, &[0.0; ND])?
@@ -176,6 +219,10 @@ where
             qp,
             prepared: false,
             merit_weight: 0.0,
+            outputs,
+            out_y: vec![0.0; n_out],
+            out_dydx: vec![[0.0; NX]; n_out],
+            out_dydu: vec![[0.0; NU]; n_out],
             ocp,
         })
     }
@@ -303,13 +350,30 @@ where
     }
 
     fn reset_slacks(&mut self) {
-        let n_soft = self.qp.layout.n_soft;
         for i in 1..=self.ocp.prediction_horizon {
-            let mut bi = 0;
-            for sb in &self.ocp.state_bounds {
-                if let Softening::Soft { .. } = sb.softening {
-                    let x = self.xs[i][sb.index];
-                    self.slacks[(i - 1) * n_soft + bi] = (x - sb.upper).max(sb.lower - x).max(0.0);
+            self.reset_stage_slacks(i);
+        }
+    }
+
+    /// The slacks of stage `i` at the smallest values that satisfy its soft bounds (state
+    /// bounds, then output bounds).
+    fn reset_stage_slacks(&mut self, i: usize) {
+        let n_soft = self.qp.layout.n_soft;
+        let mut bi = 0;
+        for sb in &self.ocp.state_bounds {
+            if let Softening::Soft { .. } = sb.softening {
+                let x = self.xs[i][sb.index];
+                self.slacks[(i - 1) * n_soft + bi] = (x - sb.upper).max(sb.lower - x).max(0.0);
+                bi += 1;
+            }
+        }
+        if let Some(out) = &self.outputs {
+            let u = self.vs[self.ocp.block_of(i)];
+            for ob in &self.ocp.outputs.bounds {
+                if let Softening::Soft { .. } = ob.softening {
+                    let y = out.value(&self.model, &self.xs[i], &u, ob.output);
+                    let s = (y - ob.upper).max(ob.lower - y).max(0.0);
+                    self.slacks[(i - 1) * n_soft + bi] = if s.is_finite() { s } else { 0.0 };
                     bi += 1;
                 }
             }
@@ -372,16 +436,7 @@ where
     }
 
     fn reset_last_slacks(&mut self) {
-        let hp = self.ocp.prediction_horizon;
-        let n_soft = self.qp.layout.n_soft;
-        let mut bi = 0;
-        for sb in &self.ocp.state_bounds {
-            if let Softening::Soft { .. } = sb.softening {
-                let x = self.xs[hp][sb.index];
-                self.slacks[(hp - 1) * n_soft + bi] = (x - sb.upper).max(sb.lower - x).max(0.0);
-                bi += 1;
-            }
-        }
+        self.reset_stage_slacks(self.ocp.prediction_horizon);
     }
 
     /// Whether every entry of the iterate is finite.
@@ -410,6 +465,22 @@ where
             self.a[i] = lin.a;
             self.b[i] = lin.b;
         }
+        let outputs = self.outputs.map(|out| {
+            let ny = out.len();
+            for i in 1..=self.ocp.prediction_horizon {
+                let u = self.vs[self.ocp.block_of(i)];
+                let f = (i - 1) * ny;
+                out.jacobians(
+                    &self.model,
+                    &self.xs[i],
+                    &u,
+                    &mut self.out_y[f..f + ny],
+                    &mut self.out_dydx[f..f + ny],
+                    &mut self.out_dydu[f..f + ny],
+                );
+            }
+            ny
+        });
         self.qp.linearise(&QpData {
             xs: &self.xs,
             vs: &self.vs,
@@ -419,6 +490,12 @@ where
             b: &self.b,
             reference: &self.reference,
             u_prev: &self.u_prev,
+            outputs: outputs.map(|ny| OutputData {
+                ny,
+                y: &self.out_y,
+                dydx: &self.out_dydx,
+                dydu: &self.out_dydu,
+            }),
         });
     }
 
@@ -659,6 +736,20 @@ where
                 let x = xs[i][sb.index];
                 v += (x - sb.upper - s).max(0.0) + (sb.lower - x - s).max(0.0);
             }
+            if let Some(out) = &self.outputs {
+                let u = vs[self.ocp.block_of(i)];
+                for ob in &self.ocp.outputs.bounds {
+                    let s = match ob.softening {
+                        Softening::Hard => 0.0,
+                        Softening::Soft { .. } => {
+                            bi += 1;
+                            slacks[(i - 1) * n_soft + bi - 1]
+                        }
+                    };
+                    let y = out.value(&self.model, &xs[i], &u, ob.output);
+                    v += (y - ob.upper - s).max(0.0) + (ob.lower - y - s).max(0.0);
+                }
+            }
         }
         v
     }
@@ -709,14 +800,27 @@ where
                 }
             }
         }
+        if let Some(out) = &self.outputs {
+            for i in 1..=hp {
+                let u = vs[self.ocp.block_of(i)];
+                for c in &self.ocp.outputs.costs {
+                    if c.stages.contains(i, hp) {
+                        let r = out.value(&self.model, &xs[i], &u, c.output) - c.reference;
+                        j += c.weight * r * r;
+                    }
+                }
+            }
+        }
         let n_soft = self.qp.layout.n_soft;
         if n_soft > 0 {
             let mut bi = 0;
-            for sb in &self.ocp.state_bounds {
+            let softenings = self.ocp.state_bounds.iter().map(|sb| sb.softening);
+            let output_softenings = self.ocp.outputs.bounds.iter().map(|ob| ob.softening);
+            for softening in softenings.chain(output_softenings) {
                 if let Softening::Soft {
                     linear_weight,
                     quadratic_weight,
-                } = sb.softening
+                } = softening
                 {
                     for i in 0..hp {
                         let s = slacks[i * n_soft + bi];

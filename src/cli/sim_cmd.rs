@@ -338,6 +338,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(path: &Path, input: R, out: W, mu
         fn run<C, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
             self,
             model: C,
+            _outputs: runtime::OutputEval<C, NX, NU>,
         ) -> i32
         where
             C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
