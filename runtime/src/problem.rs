@@ -97,9 +97,16 @@ pub struct OutputCost {
     pub stages: OutputStages,
 }
 
-/// A bound `lower <= y_k(x(i), u(i)) <= upper` on model output `k` at stages `1..=Hp`,
-/// linearised in the QP (`lower <= y + J_x dx(i) + J_u dv <= upper`, exact Jacobians), hard or
-/// soft (one slack per stage, as [`StateBound`]).
+/// A bound `lower <= y_k(x(i), u(i)) <= upper` on model output `k`, linearised in the QP
+/// (`lower <= y + J_x dx(i) + J_u dv <= upper`, exact Jacobians), hard or soft (one slack per
+/// stage, as [`StateBound`]).
+///
+/// Soft bounds apply at stages `1..=Hp` (as state bounds). Hard bounds apply at stages
+/// `0..=Hp`: at stage 0 the applied move acts, so an output of the input (the motor's power
+/// `tau1 theta0_dot`) is bounded for the move sent to the plant as well; an output of the state
+/// alone is fixed at stage 0 by the measurement, so a hard bound on it must hold at the
+/// measurement (else the QP is infeasible and the controller falls back): bound such outputs
+/// softly when the start may violate them.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OutputBound {
     /// Index into the model's outputs.

@@ -216,12 +216,12 @@ pub(crate) struct QpData<'a, const NX: usize, const NU: usize> {
     pub b: &'a [[[f64; NU]; NX]],
     pub reference: &'a [[f64; NX]],
     pub u_prev: &'a [f64; NU],
-    /// The outputs and their Jacobians at stages `1..=Hp` (flat `(i - 1) * ny + k`), when the
-    /// OCP has output terms.
+    /// The outputs and their Jacobians at stages `0..=Hp` (flat `i * ny + k`), when the OCP
+    /// has output terms.
     pub outputs: Option<OutputData<'a, NX, NU>>,
 }
 
-/// The model's outputs along the iterate (stages `1..=Hp`).
+/// The model's outputs along the iterate (stages `0..=Hp`).
 pub(crate) struct OutputData<'a, const NX: usize, const NU: usize> {
     pub ny: usize,
     pub y: &'a [f64],
@@ -486,6 +486,37 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                         });
                     }
                 }
+            }
+        }
+        // Hard output bounds also at stage 0, where the applied move acts: an output of the
+        // input (the motor's power) is bounded there too. (An output of the state alone is
+        // fixed there by the measurement: a hard bound on it must hold at the measurement.)
+        for ob in &ocp.outputs.bounds {
+            if ob.softening != Softening::Hard {
+                continue;
+            }
+            let row = rows
+                .iter()
+                .filter(|r| matches!(r, IneqRow::OutputUpper { .. } | IneqRow::OutputLower { .. }))
+                .count();
+            if ob.upper.is_finite() {
+                rows.push(IneqRow::OutputUpper {
+                    i: 0,
+                    k: ob.output,
+                    hi: ob.upper,
+                    slack: None,
+                    row,
+                });
+            }
+            if ob.lower.is_finite() {
+                let row = row + usize::from(ob.upper.is_finite());
+                rows.push(IneqRow::OutputLower {
+                    i: 0,
+                    k: ob.output,
+                    lo: ob.lower,
+                    slack: None,
+                    row,
+                });
             }
         }
         for i in 1..=hp {
@@ -799,7 +830,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     if !c.stages.contains(i, hp) {
                         continue;
                     }
-                    let f = (i - 1) * out.ny + c.output;
+                    let f = i * out.ny + c.output;
                     self.jz[..NX].copy_from_slice(&out.dydx[f]);
                     self.jz[NX..].copy_from_slice(&out.dydu[f]);
                     let res = out.y[f] - c.reference;
@@ -853,7 +884,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     row,
                 } => match &data.outputs {
                     Some(out) => {
-                        let f = (i - 1) * out.ny + k;
+                        let f = i * out.ny + k;
                         for c in 0..nz {
                             let j = if c < NX {
                                 out.dydx[f][c]
@@ -874,7 +905,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     row,
                 } => match &data.outputs {
                     Some(out) => {
-                        let f = (i - 1) * out.ny + k;
+                        let f = i * out.ny + k;
                         for c in 0..nz {
                             let j = if c < NX {
                                 out.dydx[f][c]

@@ -118,7 +118,7 @@ pub struct SqpSolver<M, const NX: usize, const NU: usize, const ND: usize> {
     merit_weight: f64,
     /// The model's outputs, when the OCP has output terms.
     outputs: Option<OutputEval<M, NX, NU>>,
-    /// Outputs and Jacobians along the iterate, stages `1..=Hp` (flat `(i - 1) * ny + k`).
+    /// Outputs and Jacobians along the iterate, stages `0..=Hp` (flat `i * ny + k`).
     out_y: Vec<f64>,
     out_dydx: Vec<[f64; NX]>,
     out_dydu: Vec<[f64; NU]>,
@@ -171,7 +171,7 @@ where
             }
             Some(out)
         };
-        let n_out = outputs.map_or(0, |o| o.len() * ocp.prediction_horizon);
+        let n_out = outputs.map_or(0, |o| o.len() * (ocp.prediction_horizon + 1));
         // The LQR cost-to-go at the reference times a factor.
         let cost_to_go = |factor: f64| -> Result<Vec<f64>, crate::error::OcpError> {
             Ok(lqr::terminal_cost_to_go(&model, &ocp, &[0.0; ND])?
@@ -467,9 +467,9 @@ where
         }
         let outputs = self.outputs.map(|out| {
             let ny = out.len();
-            for i in 1..=self.ocp.prediction_horizon {
+            for i in 0..=self.ocp.prediction_horizon {
                 let u = self.vs[self.ocp.block_of(i)];
-                let f = (i - 1) * ny;
+                let f = i * ny;
                 out.jacobians(
                     &self.model,
                     &self.xs[i],
@@ -723,6 +723,15 @@ where
             }
         }
         let n_soft = self.qp.layout.n_soft;
+        if let Some(out) = &self.outputs {
+            // Hard output bounds at stage 0 (see `OutputBound`).
+            for ob in &self.ocp.outputs.bounds {
+                if ob.softening == Softening::Hard {
+                    let y = out.value(&self.model, &xs[0], &vs[0], ob.output);
+                    v += (y - ob.upper).max(0.0) + (ob.lower - y).max(0.0);
+                }
+            }
+        }
         for i in 1..xs.len() {
             let mut bi = 0;
             for sb in &self.ocp.state_bounds {

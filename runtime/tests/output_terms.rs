@@ -210,7 +210,7 @@ fn output_bound_on_a_state_equals_the_state_bound() {
             quadratic_weight: 2.0,
         },
     ] {
-        let (lo, hi) = (-0.4, 0.6);
+        let (lo, hi) = (-0.25, 1.05);
         let mut with_state = base(10, ControlHorizon::Blocks(vec![2, 3, 5]));
         with_state.state_bounds = vec![StateBound {
             index: 3,
