@@ -8,8 +8,8 @@
 
 use generated::Model;
 use runtime::{
-    rk4, Bounds, ControlHorizon, ControllerSettings, NmpcController, OcpDefinition, Softening,
-    StateBound, StepOutcome, TerminalCost,
+    rk4, Bounds, ControlHorizon, ControllerSettings, NmpcController, OcpDefinition, OutputTerms,
+    Softening, StateBound, StepOutcome, TerminalCost,
 };
 use std::f64::consts::PI;
 use std::process::ExitCode;
@@ -71,6 +71,8 @@ fn ocp() -> OcpDefinition<NX, NU> {
                 quadratic_weight: 1.0,
             },
         }],
+        // No cost terms or bounds on the model's outputs (energy, ...): see OutputTerms.
+        outputs: OutputTerms::default(),
     }
 }
 
