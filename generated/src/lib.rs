@@ -51,6 +51,13 @@ pub trait Model<const NX: usize, const NU: usize, const ND: usize> {
     /// it, so it may be wrapped and its branch tracked); velocities and `linear` coordinates are
     /// `false`.
     const ANGLES: [bool; NX];
+    /// Per entry of `dfdx` (as [`Model::jacobians`] returns it), its value when it is the same
+    /// constant at every point (`Some(0.0)` for a structural zero, `Some(1.0)` for the unit
+    /// entry of a position row `xdot_i = q_dot`), `None` when it varies. The integrator's
+    /// sensitivity products skip the zeros and add instead of multiplying by the ones. The
+    /// default, all `None`, claims nothing; a wrong `Some` gives wrong sensitivities (checked by
+    /// a debug assertion).
+    const DFDX_CONSTANTS: [[Option<f64>; NX]; NX] = [[None; NX]; NX];
     /// `xdot = f(x, u, d)`.
     fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX];
     /// `xdot` with `d xdot/dx`, `d xdot/du` and `d xdot/dd`, sharing subexpressions.
@@ -105,6 +112,7 @@ macro_rules! generated_model {
                 const INPUT_NAMES: [&'static str; NU] = INPUT_NAMES;
                 const DISTURBANCE_NAMES: [&'static str; ND] = DISTURBANCE_NAMES;
                 const ANGLES: [bool; NX] = ANGLES;
+                const DFDX_CONSTANTS: [[Option<f64>; NX]; NX] = DFDX_CONSTANTS;
                 #[inline]
                 fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
                     dynamics(x, u, d)
@@ -126,6 +134,7 @@ macro_rules! generated_model {
                 const INPUT_NAMES: [&'static str; NU] = INPUT_NAMES;
                 const DISTURBANCE_NAMES: [&'static str; ND] = DISTURBANCE_NAMES;
                 const ANGLES: [bool; NX] = ANGLES;
+                const DFDX_CONSTANTS: [[Option<f64>; NX]; NX] = Params::DFDX_CONSTANTS;
                 #[inline]
                 fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
                     Params::dynamics(self, x, u, d)

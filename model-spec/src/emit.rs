@@ -381,6 +381,26 @@ fn functions(model: &Model, der: &Derivation, methods: bool) -> TokenStream {
         let bd = matrix(&o[nx + nx * nx + nx * nu..], nx, nd);
         quote!(Jacobians { xdot: [#(#xdot),*], dfdx: #a, dfdu: #b, dfdd: #bd })
     });
+    // Which entries of dfdx are the same constant at every point (structural zeros, the ones
+    // of the velocity rows): the integrator skips the zeros and adds instead of multiplying by
+    // the ones.
+    let dfdx_constants: Vec<TokenStream> = der
+        .dfdx
+        .iter()
+        .map(|row| {
+            let entries = row.iter().map(|&e| match g.as_const(e) {
+                Some(v) => {
+                    let v = lit(v);
+                    quote!(Some(#v))
+                }
+                None => quote!(None),
+            });
+            quote!([#(#entries),*])
+        })
+        .collect();
+    let d_constants = format!(
+        " Per entry of `dfdx` (as returned by `dynamics_jacobians`, with {src}), its value when it is the same constant at every point, `None` when it varies."
+    );
     let mass_roots: Vec<ExprId> = der.mass.iter().flatten().copied().collect();
     let mass_body = function_body(g, &bind_q, &mass_roots, |o| matrix(o, n, n));
     let e_body = function_body(g, &bind_x, &[der.energy], |o| o[0].clone());
@@ -402,6 +422,8 @@ fn functions(model: &Model, der: &Derivation, methods: bool) -> TokenStream {
         #[allow(unused_variables, unused_parens, clippy::all)]
     };
     quote! {
+        #[doc = #d_constants]
+        #vis const DFDX_CONSTANTS: [[Option<f64>; NX]; NX] = [#(#dfdx_constants),*];
         #[doc = #d_dyn]
         #attrs
         #vis fn dynamics(#recv x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] { #dyn_body }

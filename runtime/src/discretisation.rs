@@ -7,6 +7,13 @@
 //! scheme): for a stage point `X = x + c h k` with sensitivity `S_X = S + c h S_k`,
 //! `S_k' = (df/dx)(X) S_X + [0, df/du, df/dd](X)`. The result is the exact derivative of the
 //! discrete map (up to round-off), never a finite-difference approximation.
+//!
+//! The products `J_x S_X` use the model's [`Model::DFDX_CONSTANTS`]: for the generated
+//! mechanical models the position rows of `J_x` are unit vectors and cyclic coordinates give
+//! zero columns, so those rows are additions and the zeros are skipped; the first stage of the
+//! first substep (`S = I`) needs no product at all. The operations that remain run in the
+//! order of the plain propagation, so the results are the same bit for bit
+//! (`runtime/tests/rk4_reference.rs` keeps the plain version as the reference).
 
 use generated::Model;
 
@@ -45,6 +52,7 @@ impl<const NX: usize, const NU: usize, const ND: usize> Sens<NX, NU, ND> {
     }
 
     /// `self + c * k`.
+    #[inline(always)]
     fn axpy(&self, c: f64, k: &Self) -> Self {
         let mut out = *self;
         for i in 0..NX {
@@ -61,8 +69,36 @@ impl<const NX: usize, const NU: usize, const ND: usize> Sens<NX, NU, ND> {
         out
     }
 
+    /// The first stage's derivative sensitivity when `S` is the identity (the first substep):
+    /// `J_x I + [0, J_u, J_d] = [J_x, J_u, J_d]`, no product needed.
+    #[inline(always)]
+    fn stage_at_identity(jac: &generated::Jacobians<NX, NU, ND>) -> Self {
+        Sens {
+            x: jac.dfdx,
+            u: jac.dfdu,
+            d: jac.dfdd,
+        }
+    }
+
     /// Stage derivative sensitivity: `J_x S + [0, J_u, J_d]`.
-    fn stage(jac: &generated::Jacobians<NX, NU, ND>, s: &Self) -> Self {
+    ///
+    /// `constants` is the model's [`Model::DFDX_CONSTANTS`]: an entry of `J_x` known to be
+    /// `0` everywhere (a cyclic coordinate, a decoupled rate) is skipped, one known to be `1`
+    /// (the position rows `xdot_i = x_{i+1}` of a mechanical state `[q_0, q_0_dot, ...]`) adds
+    /// the row of `S` without a multiply, the others multiply. The pattern is a constant of the
+    /// model type, so after inlining the choice costs nothing. The sums run in the order of the
+    /// plain product, so the result is the plain product's bit for bit (up to the sign of a
+    /// zero) for finite `S`.
+    #[inline(always)]
+    fn stage(
+        jac: &generated::Jacobians<NX, NU, ND>,
+        constants: &[[Option<f64>; NX]; NX],
+        s: &Self,
+    ) -> Self {
+        debug_assert!(
+            (0..NX).all(|i| (0..NX).all(|l| constants[i][l].is_none_or(|c| c == jac.dfdx[i][l]))),
+            "the model's DFDX_CONSTANTS disagree with its jacobians"
+        );
         let mut out = Sens {
             x: [[0.0; NX]; NX],
             u: jac.dfdu,
@@ -70,15 +106,31 @@ impl<const NX: usize, const NU: usize, const ND: usize> Sens<NX, NU, ND> {
         };
         for i in 0..NX {
             for l in 0..NX {
-                let f = jac.dfdx[i][l];
-                for j in 0..NX {
-                    out.x[i][j] += f * s.x[l][j];
-                }
-                for j in 0..NU {
-                    out.u[i][j] += f * s.u[l][j];
-                }
-                for j in 0..ND {
-                    out.d[i][j] += f * s.d[l][j];
+                match constants[i][l] {
+                    Some(0.0) => {}
+                    Some(1.0) => {
+                        for j in 0..NX {
+                            out.x[i][j] += s.x[l][j];
+                        }
+                        for j in 0..NU {
+                            out.u[i][j] += s.u[l][j];
+                        }
+                        for j in 0..ND {
+                            out.d[i][j] += s.d[l][j];
+                        }
+                    }
+                    _ => {
+                        let f = jac.dfdx[i][l];
+                        for j in 0..NX {
+                            out.x[i][j] += f * s.x[l][j];
+                        }
+                        for j in 0..NU {
+                            out.u[i][j] += f * s.u[l][j];
+                        }
+                        for j in 0..ND {
+                            out.d[i][j] += f * s.d[l][j];
+                        }
+                    }
                 }
             }
         }
@@ -148,21 +200,25 @@ where
     let h = ts / substeps as f64;
     let mut x = *x;
     let mut s = Sens::<NX, NU, ND>::identity();
-    for _ in 0..substeps {
+    for step in 0..substeps {
         let j1 = model.jacobians(&x, u, d);
-        let s1 = Sens::stage(&j1, &s);
+        let s1 = if step == 0 {
+            Sens::stage_at_identity(&j1)
+        } else {
+            Sens::stage(&j1, &M::DFDX_CONSTANTS, &s)
+        };
         let x2 = add_scaled(&x, 0.5 * h, &j1.xdot);
         let sx2 = s.axpy(0.5 * h, &s1);
         let j2 = model.jacobians(&x2, u, d);
-        let s2 = Sens::stage(&j2, &sx2);
+        let s2 = Sens::stage(&j2, &M::DFDX_CONSTANTS, &sx2);
         let x3 = add_scaled(&x, 0.5 * h, &j2.xdot);
         let sx3 = s.axpy(0.5 * h, &s2);
         let j3 = model.jacobians(&x3, u, d);
-        let s3 = Sens::stage(&j3, &sx3);
+        let s3 = Sens::stage(&j3, &M::DFDX_CONSTANTS, &sx3);
         let x4 = add_scaled(&x, h, &j3.xdot);
         let sx4 = s.axpy(h, &s3);
         let j4 = model.jacobians(&x4, u, d);
-        let s4 = Sens::stage(&j4, &sx4);
+        let s4 = Sens::stage(&j4, &M::DFDX_CONSTANTS, &sx4);
         for i in 0..NX {
             x[i] += h / 6.0 * (j1.xdot[i] + 2.0 * j2.xdot[i] + 2.0 * j3.xdot[i] + j4.xdot[i]);
         }
