@@ -30,111 +30,86 @@ pub struct Discretised<const NX: usize, const NU: usize, const ND: usize> {
     pub bd: [[f64; ND]; NX],
 }
 
-/// Sensitivity of a stage point with respect to the interval's `(x, u, d)`.
-#[derive(Clone, Copy)]
-struct Sens<const NX: usize, const NU: usize, const ND: usize> {
-    x: [[f64; NX]; NX],
-    u: [[f64; NU]; NX],
-    d: [[f64; ND]; NX],
-}
-
-impl<const NX: usize, const NU: usize, const ND: usize> Sens<NX, NU, ND> {
-    fn identity() -> Self {
-        let mut x = [[0.0; NX]; NX];
-        for (i, row) in x.iter_mut().enumerate() {
-            row[i] = 1.0;
-        }
-        Sens {
-            x,
-            u: [[0.0; NU]; NX],
-            d: [[0.0; ND]; NX],
-        }
-    }
-
-    /// `self + c * k`.
-    #[inline(always)]
-    fn axpy(&self, c: f64, k: &Self) -> Self {
-        let mut out = *self;
-        for i in 0..NX {
-            for j in 0..NX {
-                out.x[i][j] += c * k.x[i][j];
-            }
-            for j in 0..NU {
-                out.u[i][j] += c * k.u[i][j];
-            }
-            for j in 0..ND {
-                out.d[i][j] += c * k.d[i][j];
-            }
-        }
-        out
-    }
-
-    /// The first stage's derivative sensitivity when `S` is the identity (the first substep):
-    /// `J_x I + [0, J_u, J_d] = [J_x, J_u, J_d]`, no product needed.
-    #[inline(always)]
-    fn stage_at_identity(jac: &generated::Jacobians<NX, NU, ND>) -> Self {
-        Sens {
-            x: jac.dfdx,
-            u: jac.dfdu,
-            d: jac.dfdd,
-        }
-    }
-
-    /// Stage derivative sensitivity: `J_x S + [0, J_u, J_d]`.
-    ///
-    /// `constants` is the model's [`Model::DFDX_CONSTANTS`]: an entry of `J_x` known to be
-    /// `0` everywhere (a cyclic coordinate, a decoupled rate) is skipped, one known to be `1`
-    /// (the position rows `xdot_i = x_{i+1}` of a mechanical state `[q_0, q_0_dot, ...]`) adds
-    /// the row of `S` without a multiply, the others multiply. The pattern is a constant of the
-    /// model type, so after inlining the choice costs nothing. The sums run in the order of the
-    /// plain product, so the result is the plain product's bit for bit (up to the sign of a
-    /// zero) for finite `S`.
-    #[inline(always)]
-    fn stage(
-        jac: &generated::Jacobians<NX, NU, ND>,
-        constants: &[[Option<f64>; NX]; NX],
-        s: &Self,
-    ) -> Self {
-        debug_assert!(
-            (0..NX).all(|i| (0..NX).all(|l| constants[i][l].is_none_or(|c| c == jac.dfdx[i][l]))),
-            "the model's DFDX_CONSTANTS disagree with its jacobians"
-        );
-        let mut out = Sens {
-            x: [[0.0; NX]; NX],
-            u: jac.dfdu,
-            d: jac.dfdd,
-        };
-        for i in 0..NX {
-            for l in 0..NX {
-                match constants[i][l] {
-                    Some(0.0) => {}
-                    Some(1.0) => {
-                        for j in 0..NX {
-                            out.x[i][j] += s.x[l][j];
-                        }
-                        for j in 0..NU {
-                            out.u[i][j] += s.u[l][j];
-                        }
-                        for j in 0..ND {
-                            out.d[i][j] += s.d[l][j];
-                        }
+/// `k = J_x s + b` for `W` sensitivity columns side by side at one stage (`s[i][w]`: row `i`
+/// of column `w`), `b(i, w)` the columns' entries of `[0, J_u, J_d]`.
+///
+/// `constants` is the model's [`Model::DFDX_CONSTANTS`]: an entry of `J_x` known to be `0`
+/// everywhere (a cyclic coordinate, a decoupled rate) is skipped, one known to be `1` (the
+/// position rows `xdot_i = x_{i+1}` of a mechanical state `[q_0, q_0_dot, ...]`) adds without a
+/// multiply, the others multiply. The pattern is a constant of the model type, so after
+/// inlining the choice costs nothing. The sum runs in the order of the plain product, so the
+/// result is the plain product's bit for bit (up to the sign of a zero) for finite `s`.
+#[inline(always)]
+fn stage_columns<const NX: usize, const W: usize>(
+    dfdx: &[[f64; NX]; NX],
+    constants: &[[Option<f64>; NX]; NX],
+    b: impl Fn(usize, usize) -> f64,
+    s: &[[f64; W]; NX],
+) -> [[f64; W]; NX] {
+    let mut k = [[0.0; W]; NX];
+    for i in 0..NX {
+        let mut v: [f64; W] = core::array::from_fn(|w| b(i, w));
+        for l in 0..NX {
+            match constants[i][l] {
+                Some(0.0) => {}
+                Some(1.0) => {
+                    for w in 0..W {
+                        v[w] += s[l][w];
                     }
-                    _ => {
-                        let f = jac.dfdx[i][l];
-                        for j in 0..NX {
-                            out.x[i][j] += f * s.x[l][j];
-                        }
-                        for j in 0..NU {
-                            out.u[i][j] += f * s.u[l][j];
-                        }
-                        for j in 0..ND {
-                            out.d[i][j] += f * s.d[l][j];
-                        }
+                }
+                _ => {
+                    let f = dfdx[i][l];
+                    for w in 0..W {
+                        v[w] += f * s[l][w];
                     }
                 }
             }
         }
-        out
+        k[i] = v;
+    }
+    k
+}
+
+/// `s + c k` on `W` columns side by side.
+#[inline(always)]
+fn add_scaled_columns<const NX: usize, const W: usize>(
+    s: &[[f64; W]; NX],
+    c: f64,
+    k: &[[f64; W]; NX],
+) -> [[f64; W]; NX] {
+    core::array::from_fn(|i| core::array::from_fn(|w| s[i][w] + c * k[i][w]))
+}
+
+/// One RK4 substep of `W` sensitivity columns side by side (columns of `[A, B, Bd]`), given
+/// the four stage Jacobians: `k_n = J_n s_n + b_n` with `s_1 = s`, `s_2 = s + h/2 k_1`,
+/// `s_3 = s + h/2 k_2`, `s_4 = s + h k_3`, then `s + h/6 k_1 + h/3 k_2 + h/3 k_3 + h/6 k_4`
+/// (summed in that order). `k1`, when given, is `k_1` already known (the first substep, where
+/// the columns are those of `[I, 0, 0]`).
+#[inline(always)]
+fn substep_columns<const NX: usize, const NU: usize, const ND: usize, const W: usize>(
+    jac: &[generated::Jacobians<NX, NU, ND>; 4],
+    constants: &[[Option<f64>; NX]; NX],
+    b: impl Fn(&generated::Jacobians<NX, NU, ND>, usize, usize) -> f64,
+    h: f64,
+    s: &mut [[f64; W]; NX],
+    k1: Option<[[f64; W]; NX]>,
+) {
+    let k1 =
+        k1.unwrap_or_else(|| stage_columns(&jac[0].dfdx, constants, |i, w| b(&jac[0], i, w), s));
+    let s2 = add_scaled_columns(s, 0.5 * h, &k1);
+    let k2 = stage_columns(&jac[1].dfdx, constants, |i, w| b(&jac[1], i, w), &s2);
+    let s3 = add_scaled_columns(s, 0.5 * h, &k2);
+    let k3 = stage_columns(&jac[2].dfdx, constants, |i, w| b(&jac[2], i, w), &s3);
+    let s4 = add_scaled_columns(s, h, &k3);
+    let k4 = stage_columns(&jac[3].dfdx, constants, |i, w| b(&jac[3], i, w), &s4);
+    for i in 0..NX {
+        for w in 0..W {
+            s[i][w] = s[i][w]
+                + h / 6.0 * k1[i][w]
+                + h / 3.0 * k2[i][w]
+                + h / 3.0 * k3[i][w]
+                + h / 6.0 * k4[i][w];
+        }
     }
 }
 
@@ -199,39 +174,74 @@ where
     );
     let h = ts / substeps as f64;
     let mut x = *x;
-    let mut s = Sens::<NX, NU, ND>::identity();
+    // The sensitivities column by column: the columns of `[A, B, Bd]` are independent once
+    // the stage Jacobians are known, so they go through the four stages in registers, the
+    // columns of `A` two by two (`a[i][2p..2p + 2]`, one SSE2 register per row), those of `B`
+    // and `Bd` one by one.
+    let mut a = [[0.0; NX]; NX];
+    for (i, row) in a.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    let mut bu = [[0.0; NU]; NX];
+    let mut bd = [[0.0; ND]; NX];
+    let constants = &M::DFDX_CONSTANTS;
     for step in 0..substeps {
+        // The state through the stages (the stage points do not depend on the sensitivities).
         let j1 = model.jacobians(&x, u, d);
-        let s1 = if step == 0 {
-            Sens::stage_at_identity(&j1)
-        } else {
-            Sens::stage(&j1, &M::DFDX_CONSTANTS, &s)
-        };
-        let x2 = add_scaled(&x, 0.5 * h, &j1.xdot);
-        let sx2 = s.axpy(0.5 * h, &s1);
-        let j2 = model.jacobians(&x2, u, d);
-        let s2 = Sens::stage(&j2, &M::DFDX_CONSTANTS, &sx2);
-        let x3 = add_scaled(&x, 0.5 * h, &j2.xdot);
-        let sx3 = s.axpy(0.5 * h, &s2);
-        let j3 = model.jacobians(&x3, u, d);
-        let s3 = Sens::stage(&j3, &M::DFDX_CONSTANTS, &sx3);
-        let x4 = add_scaled(&x, h, &j3.xdot);
-        let sx4 = s.axpy(h, &s3);
-        let j4 = model.jacobians(&x4, u, d);
-        let s4 = Sens::stage(&j4, &M::DFDX_CONSTANTS, &sx4);
+        debug_assert!(
+            (0..NX).all(|i| (0..NX).all(|l| constants[i][l].is_none_or(|c| c == j1.dfdx[i][l]))),
+            "the model's DFDX_CONSTANTS disagree with its jacobians"
+        );
+        let j2 = model.jacobians(&add_scaled(&x, 0.5 * h, &j1.xdot), u, d);
+        let j3 = model.jacobians(&add_scaled(&x, 0.5 * h, &j2.xdot), u, d);
+        let j4 = model.jacobians(&add_scaled(&x, h, &j3.xdot), u, d);
         for i in 0..NX {
             x[i] += h / 6.0 * (j1.xdot[i] + 2.0 * j2.xdot[i] + 2.0 * j3.xdot[i] + j4.xdot[i]);
         }
-        s = s
-            .axpy(h / 6.0, &s1)
-            .axpy(h / 3.0, &s2)
-            .axpy(h / 3.0, &s3)
-            .axpy(h / 6.0, &s4);
+        let jac = [j1, j2, j3, j4];
+        // In the first substep the columns are those of `[I, 0, 0]`, whose first stage
+        // derivative is the column of `[J_x, J_u, J_d]` itself.
+        let first = step == 0;
+        for p in 0..NX / 2 {
+            let mut cols: [[f64; 2]; NX] = core::array::from_fn(|i| [a[i][2 * p], a[i][2 * p + 1]]);
+            let k1 = first.then(|| {
+                core::array::from_fn(|i| [jac[0].dfdx[i][2 * p], jac[0].dfdx[i][2 * p + 1]])
+            });
+            substep_columns(&jac, constants, |_, _, _| 0.0, h, &mut cols, k1);
+            for i in 0..NX {
+                [a[i][2 * p], a[i][2 * p + 1]] = cols[i];
+            }
+        }
+        if NX % 2 == 1 {
+            let c = NX - 1;
+            let mut col: [[f64; 1]; NX] = core::array::from_fn(|i| [a[i][c]]);
+            let k1 = first.then(|| core::array::from_fn(|i| [jac[0].dfdx[i][c]]));
+            substep_columns(&jac, constants, |_, _, _| 0.0, h, &mut col, k1);
+            for i in 0..NX {
+                a[i][c] = col[i][0];
+            }
+        }
+        for c in 0..NU {
+            let mut col: [[f64; 1]; NX] = core::array::from_fn(|i| [bu[i][c]]);
+            let k1 = first.then(|| core::array::from_fn(|i| [jac[0].dfdu[i][c]]));
+            substep_columns(&jac, constants, |j, i, _| j.dfdu[i][c], h, &mut col, k1);
+            for i in 0..NX {
+                bu[i][c] = col[i][0];
+            }
+        }
+        for c in 0..ND {
+            let mut col: [[f64; 1]; NX] = core::array::from_fn(|i| [bd[i][c]]);
+            let k1 = first.then(|| core::array::from_fn(|i| [jac[0].dfdd[i][c]]));
+            substep_columns(&jac, constants, |j, i, _| j.dfdd[i][c], h, &mut col, k1);
+            for i in 0..NX {
+                bd[i][c] = col[i][0];
+            }
+        }
     }
     Discretised {
         x_next: x,
-        a: s.x,
-        b: s.u,
-        bd: s.d,
+        a,
+        b: bu,
+        bd,
     }
 }
