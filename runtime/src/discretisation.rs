@@ -177,7 +177,7 @@ where
     // The sensitivities column by column: the columns of `[A, B, Bd]` are independent once
     // the stage Jacobians are known, so they go through the four stages in registers, the
     // columns of `A` two by two (`a[i][2p..2p + 2]`, one SSE2 register per row), those of `B`
-    // and `Bd` one by one.
+    // and `Bd` together when there is one of each, else one by one.
     let mut a = [[0.0; NX]; NX];
     for (i, row) in a.iter_mut().enumerate() {
         row[i] = 1.0;
@@ -221,20 +221,39 @@ where
                 a[i][c] = col[i][0];
             }
         }
-        for c in 0..NU {
-            let mut col: [[f64; 1]; NX] = core::array::from_fn(|i| [bu[i][c]]);
-            let k1 = first.then(|| core::array::from_fn(|i| [jac[0].dfdu[i][c]]));
-            substep_columns(&jac, constants, |j, i, _| j.dfdu[i][c], h, &mut col, k1);
+        if NU == 1 && ND == 1 {
+            // One input and one disturbance (the Furuta models, the cart-pole): B and Bd side
+            // by side.
+            let mut cols: [[f64; 2]; NX] = core::array::from_fn(|i| [bu[i][0], bd[i][0]]);
+            let k1 =
+                first.then(|| core::array::from_fn(|i| [jac[0].dfdu[i][0], jac[0].dfdd[i][0]]));
+            let b = |j: &generated::Jacobians<NX, NU, ND>, i: usize, w: usize| {
+                if w == 0 {
+                    j.dfdu[i][0]
+                } else {
+                    j.dfdd[i][0]
+                }
+            };
+            substep_columns(&jac, constants, b, h, &mut cols, k1);
             for i in 0..NX {
-                bu[i][c] = col[i][0];
+                [bu[i][0], bd[i][0]] = cols[i];
             }
-        }
-        for c in 0..ND {
-            let mut col: [[f64; 1]; NX] = core::array::from_fn(|i| [bd[i][c]]);
-            let k1 = first.then(|| core::array::from_fn(|i| [jac[0].dfdd[i][c]]));
-            substep_columns(&jac, constants, |j, i, _| j.dfdd[i][c], h, &mut col, k1);
-            for i in 0..NX {
-                bd[i][c] = col[i][0];
+        } else {
+            for c in 0..NU {
+                let mut col: [[f64; 1]; NX] = core::array::from_fn(|i| [bu[i][c]]);
+                let k1 = first.then(|| core::array::from_fn(|i| [jac[0].dfdu[i][c]]));
+                substep_columns(&jac, constants, |j, i, _| j.dfdu[i][c], h, &mut col, k1);
+                for i in 0..NX {
+                    bu[i][c] = col[i][0];
+                }
+            }
+            for c in 0..ND {
+                let mut col: [[f64; 1]; NX] = core::array::from_fn(|i| [bd[i][c]]);
+                let k1 = first.then(|| core::array::from_fn(|i| [jac[0].dfdd[i][c]]));
+                substep_columns(&jac, constants, |j, i, _| j.dfdd[i][c], h, &mut col, k1);
+                for i in 0..NX {
+                    bd[i][c] = col[i][0];
+                }
             }
         }
     }
