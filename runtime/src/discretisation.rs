@@ -113,6 +113,27 @@ fn substep_columns<const NX: usize, const NU: usize, const ND: usize, const W: u
     }
 }
 
+/// One RK4 substep of the columns of `m` (`B` or `Bd`) one by one, `block` the matching block
+/// of the Jacobian (`J_u` or `J_d`); `first`: the first substep, where `m` is zero.
+#[inline(always)]
+fn substep_single_columns<const NX: usize, const NU: usize, const ND: usize, const N: usize>(
+    jac: &[generated::Jacobians<NX, NU, ND>; 4],
+    constants: &[[Option<f64>; NX]; NX],
+    h: f64,
+    first: bool,
+    m: &mut [[f64; N]; NX],
+    block: impl Fn(&generated::Jacobians<NX, NU, ND>) -> &[[f64; N]; NX],
+) {
+    for c in 0..N {
+        let mut col: [[f64; 1]; NX] = core::array::from_fn(|i| [m[i][c]]);
+        let k1 = first.then(|| core::array::from_fn(|i| [block(&jac[0])[i][c]]));
+        substep_columns(jac, constants, |j, i, _| block(j)[i][c], h, &mut col, k1);
+        for i in 0..NX {
+            m[i][c] = col[i][0];
+        }
+    }
+}
+
 #[inline]
 fn add_scaled<const N: usize>(x: &[f64; N], c: f64, k: &[f64; N]) -> [f64; N] {
     let mut out = *x;
@@ -239,22 +260,8 @@ where
                 [bu[i][0], bd[i][0]] = cols[i];
             }
         } else {
-            for c in 0..NU {
-                let mut col: [[f64; 1]; NX] = core::array::from_fn(|i| [bu[i][c]]);
-                let k1 = first.then(|| core::array::from_fn(|i| [jac[0].dfdu[i][c]]));
-                substep_columns(&jac, constants, |j, i, _| j.dfdu[i][c], h, &mut col, k1);
-                for i in 0..NX {
-                    bu[i][c] = col[i][0];
-                }
-            }
-            for c in 0..ND {
-                let mut col: [[f64; 1]; NX] = core::array::from_fn(|i| [bd[i][c]]);
-                let k1 = first.then(|| core::array::from_fn(|i| [jac[0].dfdd[i][c]]));
-                substep_columns(&jac, constants, |j, i, _| j.dfdd[i][c], h, &mut col, k1);
-                for i in 0..NX {
-                    bd[i][c] = col[i][0];
-                }
-            }
+            substep_single_columns(&jac, constants, h, first, &mut bu, |j| &j.dfdu);
+            substep_single_columns(&jac, constants, h, first, &mut bd, |j| &j.dfdd);
         }
     }
     Discretised {
