@@ -15,7 +15,7 @@ use generated::{OutputJacobians, Outputs};
 use nalgebra::DMatrix;
 use runtime::{
     ControlHorizon, NmpcError, OcpDefinition, OcpError, OutputBound, OutputCost, OutputEval,
-    OutputStages, OutputTerms, QpForm, QpSettings, Softening, SqpSettings, SqpSolver, SqpStatus,
+    OutputStages, OutputTerms, QpSettings, Softening, SqpSettings, SqpSolver, SqpStatus,
     StateBound, TerminalCost,
 };
 
@@ -69,12 +69,14 @@ fn solve(def: OcpDefinition<4, 1>, qp: QpSettings) -> Vec<f64> {
     s.moves().iter().map(|v| v[0]).collect()
 }
 
-/// The three QP back ends: the active set on the condensed QP, Clarabel on the condensed QP,
-/// Clarabel on the sparse QP.
-fn backends() -> [(&'static str, QpSettings); 3] {
+/// The QP back ends: the active set on the condensed QP, and with the `clarabel` feature
+/// Clarabel on the condensed QP and on the sparse QP.
+fn backends() -> Vec<(&'static str, QpSettings)> {
     let d = QpSettings::default();
-    [
-        ("active set", d),
+    #[allow(unused_mut)]
+    let mut all = vec![("active set", d)];
+    #[cfg(feature = "clarabel")]
+    all.extend([
         (
             "Clarabel condensed",
             QpSettings {
@@ -86,11 +88,12 @@ fn backends() -> [(&'static str, QpSettings); 3] {
             "Clarabel sparse",
             QpSettings {
                 condensed_box: false,
-                form: QpForm::Sparse,
+                form: runtime::QpForm::Sparse,
                 ..d
             },
         ),
-    ]
+    ]);
+    all
 }
 
 /// Dense least squares over the moves, written from the definition: `x(i) = a(i) + G(i) v`,
