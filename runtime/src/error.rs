@@ -104,7 +104,8 @@ pub enum NmpcError {
         why: &'static str,
     },
     /// The OCP or the QP settings need the Clarabel back end, and the crate was built without
-    /// its `clarabel` feature: soft state bounds (slack variables) or
+    /// its `clarabel` feature: a soft state bound whose slack has no positive quadratic
+    /// weight (the active-set methods need a positive definite condensed Hessian) or
     /// `QpSettings::condensed_box = false`. Not returned when the feature is on.
     #[error("{0} needs the Clarabel QP back end: build runtime with its `clarabel` feature")]
     NeedsClarabel(&'static str),

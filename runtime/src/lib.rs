@@ -32,8 +32,9 @@
 //! # Solution method
 //!
 //! Multiple shooting: states and moves are decision variables and continuity is an equality
-//! constraint. Gauss-Newton SQP: the cost is an exact quadratic, so the QP Hessian is the
-//! cost's (constant); only the dynamics are linearised, with exact RK4 sensitivities
+//! constraint. Gauss-Newton SQP: the cost is an exact quadratic (plus, when the OCP has
+//! output terms, Gauss-Newton terms `2 w J'J` from the outputs' exact Jacobians, rewritten at
+//! each linearisation), so the QP Hessian is the cost's; only the dynamics are linearised, with exact RK4 sensitivities
 //! ([`discretisation`]) from the generated Jacobians. The QP ([`qp`]) is built once with its
 //! full sparsity pattern and updated in place. It is condensed (states eliminated, the
 //! Hessian in the preparation) and solved exactly by an active-set method (a primal one for
@@ -125,17 +126,19 @@
 //!   timer counter), and are zero when none is given. Also switches on `std` in `nalgebra`,
 //!   `thiserror` and `generated`.
 //! - `clarabel` (implies `std`: Clarabel needs it): the Clarabel interior-point back end, the
-//!   sparse and condensed [`QpForm`]s. It is what solves QPs with soft state bounds (slack
-//!   variables), QPs with `QpSettings::condensed_box = false`, and, as a second method, a QP on
-//!   which the active-set method stops at its iteration cap or a degenerate active set.
-//!   Without it every QP goes to the active-set methods: an OCP with a soft state bound, or
-//!   `condensed_box = false`, is refused at construction ([`NmpcError::NeedsClarabel`]), the
+//!   sparse and condensed [`QpForm`]s. It is what solves QPs with soft state bounds whose
+//!   slack has no quadratic weight, QPs with `QpSettings::condensed_box = false`, and, as a
+//!   second method, a QP on which the active-set method stops at its iteration cap or a
+//!   degenerate active set. Without it every QP goes to the active-set methods (soft bounds
+//!   with a quadratic slack weight included, the default): an OCP with a purely linear soft
+//!   penalty, or `condensed_box = false`, is refused at construction
+//!   ([`NmpcError::NeedsClarabel`]), the
 //!   [`QpForm`] setting has no effect, and an active-set failure is reported as the step's QP
 //!   status (the controller then applies its fallback input) instead of being retried.
 //!
 //! `cargo build -p runtime --no-default-features` and `cargo test -p runtime
-//! --no-default-features` run in CI (the tests that compare against Clarabel or use soft bounds
-//! need `clarabel` and run in the default build), and `runtime/no_std_check` (a `no_std` crate
+//! --no-default-features` run in CI (the tests that compare against Clarabel need `clarabel`
+//! and run in the default build), and `runtime/no_std_check` (a `no_std` crate
 //! with its own panic handler, which fails to build if anything in the graph links `std`)
 //! proves that the build is really `no_std`. The models of the tests come from `generated`'s
 //! default features; the crate itself uses only its `Model` trait.
