@@ -23,7 +23,7 @@ use generated::Model;
 
 use crate::log::{ClosedLoopLog, LogLayout, LogRow};
 use crate::metrics::{Limits, MetricsContext};
-use crate::models::{ModelError, PairJob};
+use crate::models::{array, rate_of, ModelError, PairJob};
 use crate::plant::{Disturbance, Plant, PlantError, PlantSettings, SensorNoise};
 use crate::scenario::{Scenario, ScenarioError};
 use runtime::estimator::{Ekf, EkfSettings, Estimator};
@@ -39,6 +39,14 @@ pub struct ControlOutput {
     pub ok: bool,
     /// Iterations spent (however the controller counts them).
     pub iterations: u32,
+}
+
+impl ControlOutput {
+    /// The input as the model's array, if it has the model's length and is finite (what may
+    /// be applied; otherwise the caller holds the previous input).
+    pub fn input<const NU: usize>(&self) -> Option<[f64; NU]> {
+        (self.u.len() == NU && self.u.iter().all(|v| v.is_finite())).then(|| array(&self.u))
+    }
 }
 
 /// A feedback controller, called once per sample. The state and disturbance come in the
@@ -77,11 +85,6 @@ pub enum ClosedLoopError {
     /// The estimator's settings are invalid.
     #[error("estimator: {0}")]
     Estimator(#[from] runtime::estimator::EstimatorError),
-}
-
-/// The array of a state-length slice of the scenario (checked when the file was read).
-fn array<const N: usize>(v: &[f64]) -> [f64; N] {
-    core::array::from_fn(|i| v.get(i).copied().unwrap_or(0.0))
 }
 
 /// The plant a scenario describes on `model` (the scenario's plant model with its
@@ -160,12 +163,6 @@ where
     )?)))
 }
 
-/// The index of the rate of the state `i` (`<name>_dot`), if the model has one.
-fn rate_of(names: &[&str], i: usize) -> Option<usize> {
-    let rate = format!("{}_dot", names[i]);
-    names.iter().position(|n| *n == rate)
-}
-
 /// The metrics context of a scenario: its bounds, its pulse's start, its pendulum.
 pub fn metrics_context(scenario: &Scenario) -> MetricsContext {
     let info = scenario.model_info();
@@ -193,20 +190,13 @@ pub fn metrics_context(scenario: &Scenario) -> MetricsContext {
 /// and of every bounded state.
 pub fn log_layout(scenario: &Scenario) -> LogLayout {
     let info = scenario.model_info();
-    let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect();
     let mut peak_columns: Vec<usize> = rate_of(info.state_names, scenario.pendulum)
         .into_iter()
         .chain(scenario.controller.state_bounds.iter().map(|b| b.index))
         .collect();
     peak_columns.sort_unstable();
     peak_columns.dedup();
-    LogLayout {
-        model: info.name.to_string(),
-        state_names: names(info.state_names),
-        input_names: names(info.input_names),
-        disturbance_names: names(info.disturbance_names),
-        peak_columns,
-    }
+    LogLayout::new(info, peak_columns)
 }
 
 /// Runs a scenario's closed loop with its own NMPC ([`crate::scenario_nmpc::controller_for`]).
@@ -318,8 +308,8 @@ where
         let solve_us = start.elapsed().as_secs_f64() * 1e6;
         // The disturbance at the sample time, before the plant moves on.
         let d_now = plant.disturbance_at(t);
-        let (u, status, ok) = if out.u.len() == NU && out.u.iter().all(|v| v.is_finite()) {
-            (array::<NU>(&out.u), out.status, out.ok)
+        let (u, status, ok) = if let Some(u) = out.input::<NU>() {
+            (u, out.status, out.ok)
         } else {
             (
                 u_prev,

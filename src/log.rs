@@ -55,13 +55,19 @@ impl LogLayout {
     /// The layout of the Furuta models' logs: states `theta0, theta0_dot, theta1, theta1_dot`,
     /// input `tau1`, disturbance `tau2`, the peak of `theta1_dot`.
     pub fn furuta() -> Self {
+        let info = crate::models::info("furuta_simplified").expect("a registered model");
+        LogLayout::new(info, vec![3])
+    }
+
+    /// The layout of a log of `model`, with the peaks of the states `peak_columns`.
+    pub fn new(model: &crate::models::ModelInfo, peak_columns: Vec<usize>) -> Self {
         let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect();
         LogLayout {
-            model: "furuta_simplified".into(),
-            state_names: names(&generated::furuta_simplified::STATE_NAMES),
-            input_names: names(&generated::furuta_simplified::INPUT_NAMES),
-            disturbance_names: names(&generated::furuta_simplified::DISTURBANCE_NAMES),
-            peak_columns: vec![3],
+            model: model.name.to_string(),
+            state_names: names(model.state_names),
+            input_names: names(model.input_names),
+            disturbance_names: names(model.disturbance_names),
+            peak_columns,
         }
     }
 

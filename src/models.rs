@@ -11,6 +11,18 @@
 use generated::{cartpole, furuta_full, furuta_simplified, Model};
 use runtime::OutputEval;
 
+/// A slice of the simulator's (scenario vectors, a controller's input) as the model's array:
+/// its first `N` entries, missing ones 0 (the lengths were checked when the file was read).
+pub fn array<const N: usize>(v: &[f64]) -> [f64; N] {
+    core::array::from_fn(|i| v.get(i).copied().unwrap_or(0.0))
+}
+
+/// The index of the rate of state `i` among `state_names` (`<name>_dot`), if there is one.
+pub fn rate_of(state_names: &[&str], i: usize) -> Option<usize> {
+    let rate = format!("{}_dot", state_names[i]);
+    state_names.iter().position(|n| *n == rate)
+}
+
 /// What the simulator knows of a model besides its functions.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ModelInfo {

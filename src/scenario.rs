@@ -1113,6 +1113,12 @@ impl Scenario {
         crate::models::info(&self.controller.model).expect("checked when the file was read")
     }
 
+    /// Whether the controller's model is a Furuta pendulum (the seed's mechanism): the
+    /// seed's exact settings and the replay page (which draws the Furuta rig) apply only then.
+    pub fn is_furuta(&self) -> bool {
+        self.controller.model.starts_with("furuta")
+    }
+
     /// The bound on the state called `name`, if the scenario has one.
     pub fn state_bound(&self, name: &str) -> Option<&StateBoundConfig> {
         self.controller.state_bounds.iter().find(|b| b.name == name)

@@ -11,6 +11,7 @@
 //! pendulum `theta1 = pi - asin(d / (g m2 l2))`). With a constant torque the upright is no
 //! longer an equilibrium, and insisting on it pulls `theta0` away from its reference.
 
+use crate::models::array;
 use generated::Model;
 
 use crate::closed_loop::{ClosedLoopError, ControlOutput, Controller};
@@ -334,11 +335,7 @@ where
         let reference = ocp.reference;
         let inner = NmpcController::with_outputs(model, ocp, settings, outputs)?;
         let pendulum = scenario.pendulum;
-        let rate_name = format!("{}_dot", M::STATE_NAMES[pendulum]);
-        let rate = M::STATE_NAMES
-            .iter()
-            .position(|n| *n == rate_name)
-            .unwrap_or(pendulum + 1);
+        let rate = crate::models::rate_of(&M::STATE_NAMES, pendulum).unwrap_or(pendulum + 1);
         Ok(ScenarioNmpc {
             inner,
             reference,
@@ -420,11 +417,6 @@ where
             self.target_disturbance[k] += alpha * (dk - self.target_disturbance[k]);
         }
     }
-}
-
-/// A slice of the simulator's as the model's array (missing entries 0).
-fn array<const N: usize>(v: &[f64]) -> [f64; N] {
-    core::array::from_fn(|i| v.get(i).copied().unwrap_or(0.0))
 }
 
 impl<M, const NX: usize, const NU: usize, const ND: usize> Controller

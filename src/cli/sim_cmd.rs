@@ -111,7 +111,7 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
         };
         // The page of the output folder, with this run added, written with the run's files
         // (the page draws the Furuta rig: other mechanisms are left out of it).
-        if r.scenario.controller.model.starts_with("furuta") {
+        if r.scenario.is_furuta() {
             crate::replay::update_index(out, staging.dir(), &replay).map_err(|e| e.to_string())?;
         }
         staging.commit()?;
@@ -210,10 +210,7 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
     loaded.iter().for_each(warn_about);
     let started = Instant::now();
     let staging = Staging::begin(out)?;
-    let total: usize = loaded
-        .iter()
-        .map(|s| 1 + usize::from(s.controller.model.starts_with("furuta")))
-        .sum();
+    let total: usize = loaded.iter().map(|s| 1 + usize::from(s.is_furuta())).sum();
     let mut runs: Vec<Run> = Vec::new();
     // A run that fails is reported and the others go on: their results are kept.
     let mut failed: Vec<(String, String)> = Vec::new();
@@ -221,11 +218,7 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
         .iter()
         .flat_map(|s| {
             // The seed's exact settings are the Furuta pendulum's: compared only there.
-            let seed = s
-                .controller
-                .model
-                .starts_with("furuta")
-                .then(|| s.with_seed_settings());
+            let seed = s.is_furuta().then(|| s.with_seed_settings());
             std::iter::once(s.clone()).chain(seed)
         })
         .enumerate()
@@ -284,7 +277,7 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
     let replay: Vec<crate::replay::ReplayRun<'_>> = runs
         .iter()
         .zip(&rows)
-        .filter(|(r, _)| r.scenario.controller.model.starts_with("furuta"))
+        .filter(|(r, _)| r.scenario.is_furuta())
         .map(|(r, (_, _, m))| crate::replay::ReplayRun {
             scenario: &r.scenario,
             log: &r.log,
@@ -391,7 +384,7 @@ where
     };
     // The estimator is built at the first measurement (it starts there); a scenario whose
     // estimator cannot be built is refused now, as `simulate` refuses it.
-    let x0: [f64; NX] = core::array::from_fn(|i| scenario.initial_state[i]);
+    let x0: [f64; NX] = crate::models::array(&scenario.initial_state);
     if let Err(e) = estimator_from_scenario::<C, NX, NU, ND, NZ>(scenario, model.clone(), x0) {
         let _ = writeln!(err, "{}: estimator: {e}", scenario.file.display());
         return 1;
@@ -467,11 +460,7 @@ where
                     first = false;
                 }
                 let o = controller.step(t, &x, &d);
-                let u: [f64; NU] = if o.u.len() == NU && o.u.iter().all(|v| v.is_finite()) {
-                    core::array::from_fn(|k| o.u[k])
-                } else {
-                    u_prev
-                };
+                let u: [f64; NU] = o.input().unwrap_or(u_prev);
                 // With a dead time the estimate describes t - delay: the update spans the
                 // inputs applied then (crate::closed_loop::AppliedInputs).
                 let _ = applied.advance(est, u);
@@ -492,7 +481,7 @@ where
                 let planned = controller
                     .planned_input(1)
                     .filter(|u| u.len() == NU)
-                    .map(|u| core::array::from_fn::<f64, NU, _>(|k| u[k]))
+                    .map(|u| crate::models::array::<NU>(&u))
                     .unwrap_or(u_prev);
                 let u = planned.map(|v| {
                     if v.is_finite() {
