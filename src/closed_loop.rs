@@ -60,6 +60,18 @@ pub trait Controller {
     /// NMPC's [`runtime::NmpcController::warm_up`]) so that the first sample is not late.
     fn warm_up(&mut self, _x: &[f64], _d: &[f64]) {}
 
+    /// The sample's raw measurement (what the estimator was given), before [`Self::step`]:
+    /// what an online identification fits (an estimate made on the nominal model would bias
+    /// it toward that model). Ignored by default.
+    fn observe(&mut self, _y: &[f64]) {}
+
+    /// After a [`Self::step`] that changed the controller's model (online identification),
+    /// the model's parameter values, in its `PARAMETER_NAMES` order, once; the closed loop
+    /// hands them to the estimator, so that both predict with the same model.
+    fn model_update(&mut self) -> Option<Vec<f64>> {
+        None
+    }
+
     /// The input the controller's plan holds `k` samples after the last step's (`None`: no
     /// plan), for a sample whose measurement is unusable.
     fn planned_input(&self, _k: usize) -> Option<Vec<f64>> {
@@ -85,6 +97,9 @@ pub enum ClosedLoopError {
     /// The estimator's settings are invalid.
     #[error("estimator: {0}")]
     Estimator(#[from] runtime::estimator::EstimatorError),
+    /// The online identification's settings are invalid.
+    #[error("{0}")]
+    Identification(String),
 }
 
 /// The plant a scenario describes on `model` (the scenario's plant model with its
@@ -230,7 +245,7 @@ pub fn run(
             plant_model: P,
         ) -> Self::Output
         where
-            C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+            C: crate::identification::Tunable<NX, NU, ND> + Clone + Send + Sync + 'static,
             P: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
         {
             run_models::<C, P, NX, NU, ND, NZ>(
@@ -264,7 +279,7 @@ fn run_models<C, P, const NX: usize, const NU: usize, const ND: usize, const NZ:
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<ClosedLoopLog, ClosedLoopError>
 where
-    C: Model<NX, NU, ND>,
+    C: crate::identification::Tunable<NX, NU, ND>,
     P: Model<NX, NU, ND>,
 {
     let ts = scenario.controller.ts;
@@ -304,8 +319,16 @@ where
             },
         };
         let start = Instant::now();
+        controller.observe(&y);
         let out = controller.step(t, &estimate.x, &estimate.d);
         let solve_us = start.elapsed().as_secs_f64() * 1e6;
+        if let Some(values) = controller.model_update() {
+            if values.len() == C::PARAMETER_NAMES.len() {
+                let m =
+                    (0..values.len()).fold(controller_model, |m, i| m.with_parameter(i, values[i]));
+                estimator.set_model(m);
+            }
+        }
         // The disturbance at the sample time, before the plant moves on.
         let d_now = plant.disturbance_at(t);
         let (u, status, ok) = if let Some(u) = out.input::<NU>() {

@@ -15,6 +15,7 @@ pub use runtime;
 
 // The simulator: plant, scenario files, closed and open loop, logs and metrics.
 pub mod closed_loop;
+pub mod identification;
 pub mod log;
 pub mod metrics;
 pub mod models;

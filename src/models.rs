@@ -105,8 +105,9 @@ pub fn names() -> String {
 }
 
 /// Something to run on a controller model and a plant model of the same dimensions: the
-/// controller's model with its spec's parameters folded in (`Nominal`), the plant's with the
-/// scenario's parameter values (`Params`). `NZ = NX + ND` (the EKF's augmented state).
+/// controller's model with its spec's parameters as run-time values (`Params::NOMINAL`, so
+/// that the estimator can take identified ones, [`crate::closed_loop::Controller::model_update`]),
+/// the plant's with the scenario's parameter values (`Params`). `NZ = NX + ND` (the EKF's augmented state).
 pub trait PairJob {
     /// What the job returns.
     type Output;
@@ -117,7 +118,7 @@ pub trait PairJob {
         plant: P,
     ) -> Self::Output
     where
-        C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+        C: crate::identification::Tunable<NX, NU, ND> + Clone + Send + Sync + 'static,
         P: Model<NX, NU, ND> + Clone + Send + Sync + 'static;
 }
 
@@ -134,6 +135,21 @@ pub trait ModelJob {
     ) -> Self::Output
     where
         C: Model<NX, NU, ND> + Clone + Send + Sync + 'static;
+}
+
+/// As [`ModelJob`], on the model's run-time-parameter handle (`Params`), whose parameters
+/// can be changed (online identification).
+pub trait TunableJob {
+    /// What the job returns.
+    type Output;
+    /// Runs the job on the model.
+    fn run<C, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+        self,
+        controller: C,
+        outputs: OutputEval<C, NX, NU>,
+    ) -> Self::Output
+    where
+        C: crate::identification::Tunable<NX, NU, ND> + Clone + Send + Sync + 'static;
 }
 
 /// Why a pair of models cannot be run.
@@ -210,23 +226,23 @@ pub fn run_pair<J: PairJob>(
     use furuta_simplified as fs;
     Ok(match (controller, plant) {
         ("furuta_simplified", "furuta_full") => job.run::<_, _, 4, 1, 1, 5>(
-            fs::Nominal,
+            fs::Params::NOMINAL,
             ff::Params::from_array(params(plant, plant_params)?),
         ),
         ("furuta_simplified", "furuta_simplified") => job.run::<_, _, 4, 1, 1, 5>(
-            fs::Nominal,
+            fs::Params::NOMINAL,
             fs::Params::from_array(params(plant, plant_params)?),
         ),
         ("furuta_full", "furuta_full") => job.run::<_, _, 4, 1, 1, 5>(
-            ff::Nominal,
+            ff::Params::NOMINAL,
             ff::Params::from_array(params(plant, plant_params)?),
         ),
         ("furuta_full", "furuta_simplified") => job.run::<_, _, 4, 1, 1, 5>(
-            ff::Nominal,
+            ff::Params::NOMINAL,
             fs::Params::from_array(params(plant, plant_params)?),
         ),
         ("cartpole", "cartpole") => job.run::<_, _, 4, 1, 1, 5>(
-            cp::Nominal,
+            cp::Params::NOMINAL,
             cp::Params::from_array(params(plant, plant_params)?),
         ),
         // check_pair accepted it, so it is a pair of equal dimensions missing above.
@@ -256,6 +272,29 @@ pub fn run_model<J: ModelJob>(controller: &str, job: J) -> Result<J::Output, Mod
         }
         "cartpole" => {
             let m = cartpole::Nominal;
+            let outputs = OutputEval::new(&m);
+            job.run::<_, 4, 1, 1, 5>(m, outputs)
+        }
+        other => return Err(ModelError::Unknown(other.into())),
+    })
+}
+
+/// Runs `job` on the controller model `controller` with its spec's parameters as run-time
+/// values (its `Params` handle).
+pub fn run_tunable_model<J: TunableJob>(controller: &str, job: J) -> Result<J::Output, ModelError> {
+    Ok(match controller {
+        "furuta_simplified" => {
+            let m = furuta_simplified::Params::NOMINAL;
+            let outputs = OutputEval::new(&m);
+            job.run::<_, 4, 1, 1, 5>(m, outputs)
+        }
+        "furuta_full" => {
+            let m = furuta_full::Params::NOMINAL;
+            let outputs = OutputEval::new(&m);
+            job.run::<_, 4, 1, 1, 5>(m, outputs)
+        }
+        "cartpole" => {
+            let m = cartpole::Params::NOMINAL;
             let outputs = OutputEval::new(&m);
             job.run::<_, 4, 1, 1, 5>(m, outputs)
         }

@@ -292,6 +292,8 @@ pub struct ControllerConfig {
     pub rk4_substeps: Option<usize>,
     /// RTI or SQP to convergence (`None`: the controller's default).
     pub mode: Option<IterationMode>,
+    /// Online identification of the controller model's parameters (`[controller.identify]`).
+    pub identify: Option<crate::identification::IdentifySettings>,
 }
 
 /// One parameter override of the plant model, kept with its place for later checks.
@@ -817,6 +819,14 @@ impl Scenario {
                 Some(n)
             }
         };
+        let identify = match c.table("identify")? {
+            None => None,
+            Some(mut t) => {
+                let s = parse_identify(&mut t, info, &model_name, ts)?;
+                t.finish()?;
+                Some(s)
+            }
+        };
         let mode = match c.string("mode")? {
             None => None,
             Some((m, _)) if m == "rti" => Some(IterationMode::Rti),
@@ -849,6 +859,7 @@ impl Scenario {
             reference,
             rk4_substeps,
             mode,
+            identify,
         };
 
         // [plant]
@@ -1152,6 +1163,92 @@ pub const PLAUSIBLE_TORQUE: f64 = 350.0;
 /// The controller model of a file that names none.
 pub const DEFAULT_MODEL: &str = "furuta_simplified";
 
+/// `[controller.identify]`: the parameters to identify online and how (see
+/// [`crate::identification`]).
+fn parse_identify(
+    t: &mut Table<'_, '_>,
+    info: &crate::models::ModelInfo,
+    model_name: &str,
+    ts: f64,
+) -> Result<crate::identification::IdentifySettings, ScenarioError> {
+    let mut s = crate::identification::IdentifySettings::default();
+    let Some((names, span)) = t.string_vec("parameters")? else {
+        return Err(t.missing("parameters"));
+    };
+    t.check(!names.is_empty(), "parameters", &span, || {
+        "name at least one parameter".into()
+    })?;
+    for (name, span) in names {
+        t.check(
+            info.parameter_names.contains(&name.as_str()),
+            "parameters",
+            &span,
+            || {
+                format!(
+                    "{name:?} is not a parameter of the {model_name} model; expected some of: {}",
+                    info.parameter_names.join(", ")
+                )
+            },
+        )?;
+        s.parameters.push(name);
+    }
+    if let Some((v, span)) = t.f64("window")? {
+        t.check(v.is_finite() && v >= 2.0 * ts, "window", &span, || {
+            format!("must be at least two samples ({} s), found {v}", 2.0 * ts)
+        })?;
+        s.window = v;
+    }
+    if let Some((v, span)) = t.f64("every")? {
+        t.check(v.is_finite() && v >= ts, "every", &span, || {
+            format!("must be at least one sample ({ts} s), found {v}")
+        })?;
+        s.every = v;
+    }
+    if let Some(v) = t.positive("duration")? {
+        s.duration = v;
+    }
+    if let Some(v) = t.positive("prior")? {
+        s.prior = v;
+    }
+    if let Some(v) = t.positive("residual_scale")? {
+        s.residual_scale = v;
+    }
+    if let Some(v) = t.positive("robust_scale")? {
+        s.robust_scale = v;
+    }
+    if let Some((v, span)) = t.usize("substeps")? {
+        t.check((1..=100).contains(&v), "substeps", &span, || {
+            format!("must be 1..=100, found {v}")
+        })?;
+        s.substeps = v;
+    }
+    if let Some((v, span)) = t.usize("iterations")? {
+        t.check((1..=20).contains(&v), "iterations", &span, || {
+            format!("must be 1..=20, found {v}")
+        })?;
+        s.iterations = v;
+    }
+    if let Some((v, span)) = t.usize("stop_after")? {
+        t.check(v <= 1000, "stop_after", &span, || {
+            format!("must be <= 1000, found {v}")
+        })?;
+        s.stop_after = v;
+    }
+    if let Some((v, span)) = t.f64("significance")? {
+        t.check(v.is_finite() && v >= 0.0, "significance", &span, || {
+            format!("must be finite and >= 0, found {v}")
+        })?;
+        s.significance = v;
+    }
+    if let Some((v, span)) = t.f64("min_change")? {
+        t.check(v.is_finite() && v >= 0.0, "min_change", &span, || {
+            format!("must be finite and >= 0, found {v}")
+        })?;
+        s.min_change = v;
+    }
+    Ok(s)
+}
+
 fn plausible_state(v: &[f64]) -> bool {
     v.iter().all(|x| x.abs() <= PLAUSIBLE_STATE)
 }
@@ -1279,6 +1376,8 @@ type Value<'i> = Spanned<DeValue<'i>>;
 
 /// A value found in the file with its byte span.
 type Found<T> = Option<(T, Range<usize>)>;
+/// A value with its span in the file.
+type WithSpan<T> = (T, Range<usize>);
 
 /// One table being read: remembers which keys were asked for, so that [`Table::finish`] can
 /// refuse the others.
@@ -1517,6 +1616,24 @@ impl<'s, 'i> Table<'s, 'i> {
                 _ => Err(self.wrong_type(key, v, "a string")),
             },
         }
+    }
+
+    /// An optional array of strings, each with its span.
+    fn string_vec(&mut self, key: &str) -> Result<Found<Vec<WithSpan<String>>>, ScenarioError> {
+        let Some(v) = self.get(key) else {
+            return Ok(None);
+        };
+        let DeValue::Array(items) = v.get_ref() else {
+            return Err(self.wrong_type(key, v, "an array of strings"));
+        };
+        let mut out = Vec::new();
+        for item in items.iter() {
+            match item.get_ref() {
+                DeValue::String(text) => out.push((text.to_string(), item.span())),
+                _ => return Err(self.wrong_type(key, item, "a string")),
+            }
+        }
+        Ok(Some((out, v.span())))
     }
 
     fn required_string(&mut self, key: &str) -> Result<(String, Range<usize>), ScenarioError> {

@@ -15,10 +15,13 @@ use crate::models::array;
 use generated::Model;
 
 use crate::closed_loop::{ClosedLoopError, ControlOutput, Controller};
+use crate::identification::{Adapt, IdentifySettings, ParameterFit, Tunable};
 use crate::scenario::{
     BoundKind, ControllerConfig, IterationMode, OutputReference, Scenario, TerminalKind,
 };
-use runtime::controller::{ControllerSettings, NmpcController, SolveMode, StepOutcome, StepReport};
+use runtime::controller::{
+    dead_time_split, ControllerSettings, NmpcController, SolveMode, StepOutcome, StepReport,
+};
 use runtime::error::NmpcError;
 use runtime::problem::{
     Bounds, OcpDefinition, OutputBound, OutputCost, OutputTerms, Softening, StateBound,
@@ -271,6 +274,19 @@ pub struct ScenarioNmpc<M, const NX: usize, const NU: usize, const ND: usize> {
     seen: usize,
     /// The last step's full report (for `furuta control` and diagnostics).
     pub last_report: Option<StepReport<NU>>,
+    /// Online identification of the model's parameters (`[controller.identify]`).
+    identify: Option<Box<dyn Adapt<M, NX, NU, ND>>>,
+    /// The previous step's state, and the inputs sent at the last two steps (what the plant
+    /// ran on between the last two measurements, the dead time included).
+    prev_x: Option<[f64; NX]>,
+    /// The inputs sent, newest first (as many as the dead time spans, plus two).
+    sent: Vec<[f64; NU]>,
+    /// Whole samples of dead time.
+    delay_samples: usize,
+    /// The sample's raw measurement ([`Controller::observe`]), if the loop gives one.
+    measurement: Option<[f64; NX]>,
+    /// Whether the last step changed the model ([`Controller::model_update`]).
+    model_changed: bool,
 }
 
 /// Builds the NMPC of `scenario` on its controller model, chosen by name, as a boxed
@@ -297,6 +313,34 @@ pub fn controller_for(
                 model, outputs, self.0, settings,
             )?))
         }
+    }
+    if let Some(identify) = &scenario.controller.identify {
+        struct BuildTunable<'a>(&'a Scenario, Option<ControllerSettings>, IdentifySettings);
+        impl crate::models::TunableJob for BuildTunable<'_> {
+            type Output = Result<Box<dyn Controller + Send>, ClosedLoopError>;
+            fn run<C, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+                self,
+                model: C,
+                outputs: OutputEval<C, NX, NU>,
+            ) -> Self::Output
+            where
+                C: Tunable<NX, NU, ND> + Clone + Send + Sync + 'static,
+            {
+                let settings = self
+                    .1
+                    .unwrap_or_else(|| settings_from_config(&self.0.controller));
+                let ts = self.0.controller.ts;
+                let fraction = dead_time_split(settings.delay, ts).1.clamp(0.0, 0.999 * ts);
+                let fit = ParameterFit::new(model, self.2, ts, fraction)
+                    .map_err(|e| ClosedLoopError::Identification(e.to_string()))?;
+                Ok(Box::new(
+                    ScenarioNmpc::build(model, outputs, self.0, settings)?
+                        .with_identification(Box::new(fit)),
+                ))
+            }
+        }
+        let job = BuildTunable(scenario, settings, identify.clone());
+        return crate::models::run_tunable_model(&scenario.controller.model, job)?;
     }
     crate::models::run_model(&scenario.controller.model, Build(scenario, settings))?
 }
@@ -330,6 +374,7 @@ where
         settings: ControllerSettings,
     ) -> Result<Self, NmpcError> {
         let c = &scenario.controller;
+        let settings_delay = settings.delay;
         let mut ocp = ocp_from_config::<NX, NU>(c);
         ocp.outputs = output_terms_from_config(c, &model, &outputs, &ocp.reference);
         let reference = ocp.reference;
@@ -350,7 +395,52 @@ where
             scratch: vec![0.0; 200],
             seen: 0,
             last_report: None,
+            identify: None,
+            prev_x: None,
+            sent: vec![[0.0; NU]; dead_time_split(settings_delay, c.ts).0 + 2],
+            delay_samples: dead_time_split(settings_delay, c.ts).0,
+            measurement: None,
+            model_changed: false,
         })
+    }
+
+    /// Identifies the model's parameters online with `fit` (see [`crate::identification`]).
+    pub fn with_identification(mut self, fit: Box<dyn Adapt<M, NX, NU, ND>>) -> Self {
+        self.identify = Some(fit);
+        self
+    }
+
+    /// The identified parameters so far (empty without identification).
+    pub fn identified(&self) -> Vec<(String, f64)> {
+        self.identify
+            .as_ref()
+            .map(|i| i.estimate())
+            .unwrap_or_default()
+    }
+
+    /// Records the last interval and, when a fit is due and takes, hands the model to the
+    /// NMPC.
+    fn adapt(&mut self, x: &[f64; NX]) {
+        let Some(id) = self.identify.as_mut() else {
+            return;
+        };
+        // The measurements lag the input's switching instants by the dead time: between the
+        // last two, the plant ran on the inputs sent `n + 1` and `n` steps ago.
+        if let Some(prev) = self.prev_x {
+            let n = self.delay_samples;
+            id.record(&prev, &self.sent[n + 1], &self.sent[n], x);
+        }
+        // The model is changed only near the reference (the catch and after): a new model in
+        // the middle of the swing-up would leave the one-QP-per-step plan behind.
+        let two_pi = 2.0 * core::f64::consts::PI;
+        let e = (x[self.pendulum] - self.reference[self.pendulum]).rem_euclid(two_pi);
+        if e.min(two_pi - e) > self.disturbance_path.gate {
+            return;
+        }
+        if let Some(m) = id.maybe_fit(&self.last_disturbance) {
+            self.inner.set_model(m);
+            self.model_changed = true;
+        }
     }
 
     /// The wrapped controller.
@@ -439,13 +529,33 @@ where
             self.filter_disturbance(&x, d);
             self.apply_disturbance();
         }
+        let measured = self.measurement.take().unwrap_or(x);
+        self.adapt(&measured);
         let report = self.inner.step(&x);
         self.last_report = Some(report);
+        if self.identify.is_some() {
+            self.prev_x = Some(measured);
+            self.sent.rotate_right(1);
+            self.sent[0] = report.input;
+        }
         ControlOutput {
             u: report.input.to_vec(),
             status: status_word(&report),
             ok: report.outcome == StepOutcome::Solved,
             iterations: report.sqp_iterations as u32,
+        }
+    }
+
+    fn model_update(&mut self) -> Option<Vec<f64>> {
+        if !core::mem::take(&mut self.model_changed) {
+            return None;
+        }
+        self.identify.as_ref().map(|i| i.parameters())
+    }
+
+    fn observe(&mut self, y: &[f64]) {
+        if self.identify.is_some() && y.len() == NX {
+            self.measurement = Some(array::<NX>(y));
         }
     }
 

@@ -280,20 +280,31 @@ impl furuta::closed_loop::Controller for SaturatedLqr {
 }
 
 #[test]
-fn at_30_percent_the_plants_lost_are_lost_by_the_saturated_lqr_too() {
+fn at_30_percent_49_of_50_plants_swing_up_and_hold_and_those_lost_without_identification_are_lost_by_the_saturated_lqr_too(
+) {
     use furuta::sweep::{run_scenario, SweepSettings, ALTERNATION_LIMIT};
-    // Measured (BENCHMARKS.md): 6.2 (Q1) 47/50, 6.3-q3 (Q3) 43/50 at Ts = 50 ms, 48/50 at
-    // Ts = 25 ms with Hp = 20. Regression guards at those figures.
-    let q1 = mismatch_failures(&load("6.2-input-bounds"), 0.3, 50);
-    eprintln!("6.2, +-30 %: {}/50 (failed {q1:?})", 50 - q1.len());
-    assert!(q1.len() <= 3, "6.2: failed plants {q1:?}");
-    let base = load("6.3-q3");
+    // With the online identification of the shipped scenarios (measured, BENCHMARKS.md:
+    // 50, 50 and 49 of 50).
+    for name in ["6.2-input-bounds", "6.3-q3", "6.4-disturbance"] {
+        let failed = mismatch_failures(&load(name), 0.3, 50);
+        eprintln!(
+            "{name}, +-30 %: {}/50 (failed {failed:?})",
+            50 - failed.len()
+        );
+        assert!(failed.len() <= 1, "{name}: failed plants {failed:?}");
+    }
+    // Without it (the nominal model throughout) 6.3-q3 loses 7 (43/50).
+    let mut base = load("6.3-q3");
+    base.controller.identify = None;
     let failed = mismatch_failures(&base, 0.3, 50);
     eprintln!(
-        "6.3-q3, +-30 %: {}/50 (failed {failed:?})",
+        "6.3-q3 without identification, +-30 %: {}/50 (failed {failed:?})",
         50 - failed.len()
     );
-    assert!(failed.len() <= 7, "6.3-q3: failed plants {failed:?}");
+    assert!(
+        (4..=9).contains(&failed.len()),
+        "6.3-q3 without identification: failed plants {failed:?}"
+    );
     // Not the RTI, the terminal cost or the estimator (6.3-q3 has none): the saturated LQR of
     // the same weights, started 0.1 rad from upright on the same plants, oscillates or falls
     // too, for any R from 0.01 to 10.
@@ -322,7 +333,8 @@ fn at_30_percent_the_plants_lost_are_lost_by_the_saturated_lqr_too() {
             );
         }
     }
-    // Halving the sample time (Hp = 20 keeps the 0.5 s horizon) keeps most of them.
+    // Halving the sample time (Hp = 20 keeps the 0.5 s horizon) keeps most of them, without
+    // identification too.
     let mut fast = base.clone();
     fast.controller.ts = 0.025;
     fast.controller.hp = 20;

@@ -360,6 +360,14 @@ where
         self.u_prev
     }
 
+    /// Replaces the prediction model (e.g. by one with identified parameters): see
+    /// [`crate::sqp::SqpSolver::set_model`]. The terminal cost and the saturated-LQR gain of
+    /// the first plans stay those of the model the controller was built with; the plan is kept
+    /// as the next warm start. Allocates nothing.
+    pub fn set_model(&mut self, model: M) {
+        self.solver.set_model(model);
+    }
+
     /// Forgets the warm start (the next step makes a first plan again).
     pub fn reset(&mut self) {
         self.initialised = false;

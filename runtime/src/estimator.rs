@@ -219,6 +219,12 @@ impl<M, const NX: usize, const NU: usize, const ND: usize, const NZ: usize> Ekf<
 where
     M: Model<NX, NU, ND>,
 {
+    /// Replaces the model the filter predicts with (e.g. by one with identified parameters);
+    /// the estimate and its covariance are kept.
+    pub fn set_model(&mut self, model: M) {
+        self.model = model;
+    }
+
     /// A filter starting from `x0`, `d0` with the settings' initial variances.
     pub fn new(
         model: M,
@@ -571,6 +577,13 @@ impl<M, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>
 where
     M: Model<NX, NU, ND>,
 {
+    /// Replaces the EKF's model ([`Ekf::set_model`]); nothing without an EKF.
+    pub fn set_model(&mut self, model: M) {
+        if let Estimator::Ekf(e) = self {
+            e.set_model(model);
+        }
+    }
+
     /// The state and disturbance the controller should use at this sample, from the
     /// measurement `y`. With the EKF, a non-finite `y` is an error (the estimate stays the
     /// prior, available from [`Estimator::prior`]).

@@ -193,29 +193,7 @@ where
             Some(out)
         };
         let n_out = outputs.map_or(0, |o| o.len() * (ocp.prediction_horizon + 1));
-        // The LQR cost-to-go at the reference times a factor.
-        let cost_to_go = |factor: f64| -> Result<Vec<f64>, crate::error::OcpError> {
-            Ok(lqr::terminal_cost_to_go(&model, &ocp, &[0.0; ND])?
-                .into_iter()
-                .map(|v| factor * v)
-                .collect())
-        };
-        let terminal = match &ocp.terminal_cost {
-            TerminalCost::None => None,
-            TerminalCost::Matrix(m) => Some(m.clone()),
-            TerminalCost::Lqr => Some(cost_to_go(1.0)?),
-            TerminalCost::ScaledLqr(factor) => Some(cost_to_go(*factor)?),
-            TerminalCost::LqrPlusStage(factor) => {
-                let mut m = cost_to_go(*factor)?;
-                let nz = NX + NU;
-                for r in 0..NX {
-                    for c in 0..NX {
-                        m[r * nz + c] += ocp.state_weight[r][c];
-                    }
-                }
-                Some(m)
-            }
-        };
+        let terminal = resolve_terminal::<M, NX, NU, ND>(&model, &ocp)?;
         let qp = SparseQp::new(&ocp, terminal.clone(), &settings.qp);
         let (hp, hc) = (ocp.prediction_horizon, ocp.moves());
         let n_slack = qp.layout.n_slack();
@@ -256,6 +234,17 @@ where
     /// The model.
     pub fn model(&self) -> &M {
         &self.model
+    }
+
+    /// Replaces the prediction model (e.g. by one with identified parameters). The terminal
+    /// cost stays the one resolved at construction (an LQR cost-to-go is recomputed only by
+    /// building a new solver: with the stage cost over the horizon, the first move hardly
+    /// depends on it, and recomputing it takes a Riccati solve and a new QP pattern). The
+    /// iterate is kept as the next warm start; the next call re-linearises on the new model.
+    /// Allocates nothing.
+    pub fn set_model(&mut self, model: M) {
+        self.model = model;
+        self.prepared = false;
     }
 
     /// The resolved terminal matrix on `[x - r; u - u_ref]` ((NX+NU)^2, row-major), if any.
@@ -862,4 +851,37 @@ where
         }
         j
     }
+}
+
+/// The terminal matrix the OCP asks for on `model` ((NX+NU)^2, row-major), if any: the LQR
+/// cost-to-go at the reference times a factor, with the stage weight added where asked.
+fn resolve_terminal<M, const NX: usize, const NU: usize, const ND: usize>(
+    model: &M,
+    ocp: &OcpDefinition<NX, NU>,
+) -> Result<Option<Vec<f64>>, crate::error::OcpError>
+where
+    M: Model<NX, NU, ND>,
+{
+    let cost_to_go = |factor: f64| -> Result<Vec<f64>, crate::error::OcpError> {
+        Ok(lqr::terminal_cost_to_go(model, ocp, &[0.0; ND])?
+            .into_iter()
+            .map(|v| factor * v)
+            .collect())
+    };
+    Ok(match &ocp.terminal_cost {
+        TerminalCost::None => None,
+        TerminalCost::Matrix(m) => Some(m.clone()),
+        TerminalCost::Lqr => Some(cost_to_go(1.0)?),
+        TerminalCost::ScaledLqr(factor) => Some(cost_to_go(*factor)?),
+        TerminalCost::LqrPlusStage(factor) => {
+            let mut m = cost_to_go(*factor)?;
+            let nz = NX + NU;
+            for r in 0..NX {
+                for c in 0..NX {
+                    m[r * nz + c] += ocp.state_weight[r][c];
+                }
+            }
+            Some(m)
+        }
+    })
 }

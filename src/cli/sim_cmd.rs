@@ -459,6 +459,7 @@ where
                     controller.warm_up(&x, &d);
                     first = false;
                 }
+                controller.observe(&y);
                 let o = controller.step(t, &x, &d);
                 let u: [f64; NU] = o.input().unwrap_or(u_prev);
                 // With a dead time the estimate describes t - delay: the update spans the
