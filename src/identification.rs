@@ -40,6 +40,23 @@ pub trait Tunable<const NX: usize, const NU: usize, const ND: usize>:
     fn with_parameter(&self, i: usize, value: f64) -> Self;
 }
 
+/// `model` with every parameter set from `values` (in its `PARAMETER_NAMES` order), if
+/// `values` has one per parameter.
+pub fn with_parameters<M, const NX: usize, const NU: usize, const ND: usize>(
+    model: M,
+    values: &[f64],
+) -> Option<M>
+where
+    M: Tunable<NX, NU, ND>,
+{
+    (values.len() == M::PARAMETER_NAMES.len()).then(|| {
+        values
+            .iter()
+            .enumerate()
+            .fold(model, |m, (i, &v)| m.with_parameter(i, v))
+    })
+}
+
 /// Implements [`Tunable`] for a generated model module's `Params`.
 macro_rules! impl_tunable {
     ($($m:ident),*) => {$(

@@ -3,11 +3,9 @@
 use crate::closed_loop::{estimator_from_scenario, metrics_context, run, AppliedInputs};
 use crate::log::ClosedLoopLog;
 use crate::metrics::{Limits, Metrics};
-use crate::models::ModelJob;
 use crate::report::{write_comparison, write_run, write_summary_with, Staging};
 use crate::scenario::Scenario;
 use crate::scenario_nmpc::controller_for;
-use generated::Model;
 use runtime::estimator::Estimator;
 use serde_json::{json, Value};
 use std::io::{BufRead, Write};
@@ -326,7 +324,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(path: &Path, input: R, out: W, mu
         out: W,
         err: E,
     }
-    impl<R: BufRead, W: Write, E: Write> ModelJob for Job<'_, R, W, E> {
+    impl<R: BufRead, W: Write, E: Write> crate::models::TunableJob for Job<'_, R, W, E> {
         type Output = i32;
         fn run<C, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
             self,
@@ -334,7 +332,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(path: &Path, input: R, out: W, mu
             _outputs: runtime::OutputEval<C, NX, NU>,
         ) -> i32
         where
-            C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+            C: crate::identification::Tunable<NX, NU, ND> + Clone + Send + Sync + 'static,
         {
             control_loop::<C, R, W, E, NX, NU, ND, NZ>(
                 self.scenario,
@@ -352,7 +350,7 @@ pub fn control<R: BufRead, W: Write, E: Write>(path: &Path, input: R, out: W, mu
         out,
         err,
     };
-    match crate::models::run_model(&model, job) {
+    match crate::models::run_tunable_model(&model, job) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("{}: {e}", scenario.file.display());
@@ -370,7 +368,7 @@ fn control_loop<C, R, W, E, const NX: usize, const NU: usize, const ND: usize, c
     mut err: E,
 ) -> i32
 where
-    C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+    C: crate::identification::Tunable<NX, NU, ND> + Clone + Send + Sync + 'static,
     R: BufRead,
     W: Write,
     E: Write,
@@ -461,6 +459,13 @@ where
                 }
                 controller.observe(&y);
                 let o = controller.step(t, &x, &d);
+                if let Some(values) = controller.model_update() {
+                    // The EKF predicts with the identified model too (as in the simulator).
+                    if let Some(m) = crate::identification::with_parameters(model.clone(), &values)
+                    {
+                        est.set_model(m);
+                    }
+                }
                 let u: [f64; NU] = o.input().unwrap_or(u_prev);
                 // With a dead time the estimate describes t - delay: the update spans the
                 // inputs applied then (crate::closed_loop::AppliedInputs).
