@@ -383,7 +383,7 @@ where
     // The estimator is built at the first measurement (it starts there); a scenario whose
     // estimator cannot be built is refused now, as `simulate` refuses it.
     let x0: [f64; NX] = crate::models::array(&scenario.initial_state);
-    if let Err(e) = estimator_from_scenario::<C, NX, NU, ND, NZ>(scenario, model.clone(), x0) {
+    if let Err(e) = estimator_from_scenario::<C, NX, NU, ND, NZ>(scenario, model, x0) {
         let _ = writeln!(err, "{}: estimator: {e}", scenario.file.display());
         return 1;
     }
@@ -422,7 +422,7 @@ where
                 t_prev = Some(t);
                 let est = match &mut estimator {
                     Some(e) => e,
-                    None => match estimator_from_scenario(scenario, model.clone(), y) {
+                    None => match estimator_from_scenario(scenario, model, y) {
                         Ok(e) => estimator.insert(e),
                         Err(e) => {
                             let _ = writeln!(
@@ -461,8 +461,7 @@ where
                 let o = controller.step(t, &x, &d);
                 if let Some(values) = controller.model_update() {
                     // The EKF predicts with the identified model too (as in the simulator).
-                    if let Some(m) = crate::identification::with_parameters(model.clone(), &values)
-                    {
+                    if let Some(m) = crate::identification::with_parameters(model, &values) {
                         est.set_model(m);
                     }
                 }
