@@ -39,6 +39,11 @@
 //! reference = [0.0, 0.0, 3.141592653589793, 0.0]  # optional, default: the pendulum at pi, rest 0
 //! rk4_substeps = 1          # optional: RK4 substeps per interval in the prediction, >= 1
 //! mode = "rti"              # optional: "rti" (real-time iteration) or "sqp" (to convergence)
+//! prediction_feedback = "tvlqr"  # optional: pre-stabilised predictions, "tvlqr" (Riccati along
+//!                           # the linearisation) or "lqr" (the upright gain): the input of stage
+//!                           # i is the plan's plus K(i) (x(i) - plan) plus the offset of its
+//!                           # block, and the hc blocks' offsets are the only free variables
+//!                           # (runtime::PredictionFeedback); default none
 //!
 //! [controller.state_bounds]  # optional: |x_i| <= max on any state, by name
 //! s = { max = 0.45, limit = 0.5, kind = "soft", penalty = 1000.0 }  # limit (>= max, default
@@ -292,6 +297,9 @@ pub struct ControllerConfig {
     pub rk4_substeps: Option<usize>,
     /// RTI or SQP to convergence (`None`: the controller's default).
     pub mode: Option<IterationMode>,
+    /// Pre-stabilised predictions with this gain, the `hc` blocks' offsets free
+    /// ([`runtime::PredictionFeedback`]; `None`: the moves are free, the default).
+    pub prediction_feedback: Option<runtime::FeedbackGain>,
 }
 
 /// One parameter override of the plant model, kept with its place for later checks.
@@ -829,6 +837,18 @@ impl Scenario {
                 ))
             }
         };
+        let prediction_feedback = match c.string("prediction_feedback")? {
+            None => None,
+            Some((m, _)) if m == "tvlqr" => Some(runtime::FeedbackGain::Tvlqr),
+            Some((m, _)) if m == "lqr" => Some(runtime::FeedbackGain::Lqr),
+            Some((other, span)) => {
+                return Err(c.invalid(
+                    "prediction_feedback",
+                    &span,
+                    format!("expected \"tvlqr\" or \"lqr\", found \"{other}\""),
+                ))
+            }
+        };
         c.finish()?;
         let controller = ControllerConfig {
             model: model_name.clone(),
@@ -849,6 +869,7 @@ impl Scenario {
             reference,
             rk4_substeps,
             mode,
+            prediction_feedback,
         };
 
         // [plant]
@@ -1070,6 +1091,7 @@ impl Scenario {
         s.controller.du_max = None;
         s.controller.output_costs.clear();
         s.controller.output_bounds.clear();
+        s.controller.prediction_feedback = None;
         s.name = format!("{}-seed", self.name);
         s
     }

@@ -21,8 +21,8 @@ use crate::scenario::{
 use runtime::controller::{ControllerSettings, NmpcController, SolveMode, StepOutcome, StepReport};
 use runtime::error::NmpcError;
 use runtime::problem::{
-    Bounds, OcpDefinition, OutputBound, OutputCost, OutputTerms, Softening, StateBound,
-    TerminalCost,
+    Bounds, ControlHorizon, OcpDefinition, OutputBound, OutputCost, OutputTerms,
+    PredictionFeedback, Softening, StateBound, TerminalCost,
 };
 use runtime::OutputEval;
 
@@ -50,7 +50,12 @@ pub fn ocp_from_config<const NX: usize, const NU: usize>(
         ts: c.ts,
         substeps: c.rk4_substeps.unwrap_or(base.substeps),
         prediction_horizon: c.hp,
-        control_horizon: c.hc.clone(),
+        // Pre-stabilised predictions: one input per stage in the iterate, the hc blocks' offsets
+        // free.
+        control_horizon: match c.prediction_feedback {
+            Some(_) => ControlHorizon::Moves(c.hp),
+            None => c.hc.clone(),
+        },
         state_weight,
         input_rate_weight,
         terminal_cost: match c.terminal_cost {
@@ -91,6 +96,10 @@ pub fn ocp_from_config<const NX: usize, const NU: usize>(
             })
             .collect(),
         outputs: OutputTerms::default(),
+        prediction_feedback: c.prediction_feedback.map(|gain| PredictionFeedback {
+            offsets: c.hc.clone(),
+            gain,
+        }),
     }
 }
 

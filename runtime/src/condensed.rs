@@ -37,12 +37,14 @@ fn dense_upper_csc(n: usize) -> CscMatrix<f64> {
 
 impl Condensed {
     /// For the condensing `cond` of the sparse QP whose `A` has the pattern `a_colptr`,
-    /// `a_rowval` (equality rows first).
+    /// `a_rowval` (equality rows first); `dense`: every row that has an entry is dense in `y`
+    /// (pre-stabilised predictions).
     pub fn new<const NX: usize, const NU: usize>(
         cond: &Condensing<NX, NU>,
         stage_moves: &[usize],
         a_colptr: &[usize],
         a_rowval: &[usize],
+        dense: bool,
     ) -> Self {
         let (nx, nu, n_y, n_in, n_eq) = (cond.nx, cond.nu, cond.n_y, cond.n_in, cond.n_eq);
         let x_end = cond.x_end();
@@ -53,7 +55,12 @@ impl Condensed {
                     continue;
                 }
                 let ri = r - n_eq;
-                if c < x_end {
+                if dense {
+                    // Pre-stabilised predictions: every row may depend on every offset.
+                    mask[ri * n_y..(ri + 1) * n_y]
+                        .iter_mut()
+                        .for_each(|t| *t = true);
+                } else if c < x_end {
                     let stage = c / nx;
                     if stage > 0 {
                         let last_move = stage_moves[stage - 1];

@@ -33,6 +33,29 @@ pub(crate) struct SparseView<'a> {
     pub idx_a: &'a [usize],
     /// `nzval` index of `-B(i)[k][m]`, flat `(i * NX + k) * NU + m`.
     pub idx_b: &'a [usize],
+    /// The prediction gains `K(i)[m][l]`, flat `(i NU + m) NX + l`, with pre-stabilised
+    /// predictions (empty otherwise).
+    pub gains: &'a [f64],
+}
+
+/// Pre-stabilised predictions ([`crate::PredictionFeedback`]): the sparse QP has one input per
+/// stage, and the condensed variables are the offsets `dw` and the slacks. With
+/// `du(i) = K(i) dx(i) + E(c(i)) dw` the whole sparse step is `d = S y + s0`, `S` kept dense
+/// (`n_var x n_y`): `dx(i+1)` rows `A(i) dx(i) + B(i) du(i)` of `S`, `du(i)` rows
+/// `K(i) G(i) + E(c(i))`, slack rows the identity; `s0` the same recursion on the initial
+/// increment and the defects.
+#[derive(Clone, Debug)]
+struct FeedbackMap {
+    /// The offset block of each stage `0..Hp`.
+    offsets: Vec<usize>,
+    /// Number of offset variables (blocks times `NU`).
+    n_w: usize,
+    /// `S`, row-major `n_var x n_y`.
+    s: Vec<f64>,
+    /// `s0` (`n_var`).
+    s0: Vec<f64>,
+    /// `P S`, row-major `n_var x n_y`.
+    ps: Vec<f64>,
 }
 
 /// The condensed QP and the buffers of the elimination (all allocated once).
@@ -94,6 +117,8 @@ pub(crate) struct Condensing<const NX: usize, const NU: usize> {
     pub step: Vec<f64>,
     /// All multipliers of the sparse QP (equalities, then inequalities).
     pub z: Vec<f64>,
+    /// Pre-stabilised predictions (none: the moves are the condensed variables).
+    feedback: Option<FeedbackMap>,
 }
 
 /// `y += P x` for the symmetric `P` given by its upper triangle (CSC).
@@ -114,17 +139,34 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
     /// from 0 with steps of at most one. `P` (upper triangle, CSC) is the sparse QP's
     /// Hessian: it is sorted here into stage blocks, state-move terms and the moves' own block
     /// ([`Self::set_hessian`], again whenever `P` changes).
+    ///
+    /// `offsets`: with pre-stabilised predictions, the offset block of each stage (the sparse
+    /// QP then has one input per stage, `stage_moves` the identity).
     pub fn new(
         dims: (usize, usize, usize),
         stage_moves: &[usize],
         p: (&[usize], &[usize], &[f64]),
         a: (&[usize], &[usize]),
-        n_var: usize,
-        n_in: usize,
+        (n_var, n_in): (usize, usize),
+        offsets: Option<&[usize]>,
     ) -> Self {
         let (nx, nu, hp) = dims;
         let x_end = (hp + 1) * nx;
-        let n_y = n_var - x_end;
+        let feedback = offsets.map(|o| {
+            let n_w = (o.iter().copied().max().unwrap_or(0) + 1) * nu;
+            let n_y = n_w + n_var - x_end - hp * nu;
+            FeedbackMap {
+                offsets: o.to_vec(),
+                n_w,
+                s: vec![0.0; n_var * n_y],
+                s0: vec![0.0; n_var],
+                ps: vec![0.0; n_var * n_y],
+            }
+        });
+        let n_y = match &feedback {
+            Some(f) => f.n_w + n_var - x_end - hp * nu,
+            None => n_var - x_end,
+        };
         let mut ncol = vec![0usize; hp + 1];
         for i in 1..=hp {
             ncol[i] = ((stage_moves[i - 1] + 1) * nu).max(ncol[i - 1]).min(n_y);
@@ -174,6 +216,7 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             lhs_ready: false,
             step: vec![0.0; n_var],
             z: vec![0.0; x_end + n_in],
+            feedback,
         };
         cond.set_hessian(p);
         cond
@@ -185,6 +228,10 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
     /// linearisation (output cost terms). No allocation: the pattern, hence the number of
     /// entries of each kind, is fixed.
     pub fn set_hessian(&mut self, p: (&[usize], &[usize], &[f64])) {
+        if self.feedback.is_some() {
+            // Pre-stabilised predictions read P from the sparse QP directly.
+            return;
+        }
         let (nx, n_y, x_end) = (self.nx, self.n_y, self.n_eq);
         let (p_colptr, p_rowval, p_nzval) = p;
         self.q_blocks.iter_mut().for_each(|t| *t = 0.0);
@@ -227,6 +274,10 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
         }
         for (t, &idx) in self.b_dyn.iter_mut().zip(v.idx_b) {
             *t = -v.a_nzval[idx];
+        }
+        if self.feedback.is_some() {
+            self.lhs_feedback(v);
+            return;
         }
         // G(i+1) = A(i) G(i) + B(i) E(b(i)) over the nonzero columns (G(0) = 0 stays zero),
         // row by row of G(i+1) as axpys of G(i)'s rows.
@@ -323,6 +374,10 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
 
     /// `e`, `g` and `b_in - A_in [e; 0]` from `b` (initial state, defects, bounds) and `q`.
     pub fn rhs(&mut self, v: &SparseView<'_>) {
+        if self.feedback.is_some() {
+            self.rhs_feedback(v);
+            return;
+        }
         let (nx, hp, n_y) = (NX, self.hp, self.n_y);
         let x_end = self.x_end();
         self.e[..nx].copy_from_slice(&v.b[..nx]);
@@ -370,16 +425,24 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
     pub fn expand(&mut self, v: &SparseView<'_>, y: &[f64], z_in: &[f64]) -> bool {
         let (nx, hp, n_y) = (NX, self.hp, self.n_y);
         let x_end = self.x_end();
-        self.step[..x_end].copy_from_slice(&self.e);
-        self.step[x_end..].copy_from_slice(y);
-        for x in nx..x_end {
-            let nc = self.ncol[x / nx];
-            let s: f64 = self.gm[x * n_y..x * n_y + nc]
-                .iter()
-                .zip(y)
-                .map(|(a, b)| a * b)
-                .sum();
-            self.step[x] += s;
+        if let Some(f) = &self.feedback {
+            self.step.copy_from_slice(&f.s0);
+            for (r, t) in self.step.iter_mut().enumerate() {
+                let row = &f.s[r * n_y..(r + 1) * n_y];
+                *t += row.iter().zip(y).map(|(a, b)| a * b).sum::<f64>();
+            }
+        } else {
+            self.step[..x_end].copy_from_slice(&self.e);
+            self.step[x_end..].copy_from_slice(y);
+            for x in nx..x_end {
+                let nc = self.ncol[x / nx];
+                let s: f64 = self.gm[x * n_y..x * n_y + nc]
+                    .iter()
+                    .zip(y)
+                    .map(|(a, b)| a * b)
+                    .sum();
+                self.step[x] += s;
+            }
         }
         self.z[self.n_eq..].copy_from_slice(z_in);
         // r = P d + q + A_in' z_in on the state columns.
@@ -404,5 +467,150 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             }
         }
         self.step.iter().chain(&self.z).all(|t| t.is_finite())
+    }
+    /// [`Self::lhs`] with pre-stabilised predictions: `S`, `H = S' P S`, `A_in S`.
+    fn lhs_feedback(&mut self, v: &SparseView<'_>) {
+        let (nx, nu, hp, n_y, n_var) = (NX, NU, self.hp, self.n_y, self.n_var);
+        let x_end = self.n_eq;
+        let Some(f) = &mut self.feedback else {
+            return;
+        };
+        let s = &mut f.s;
+        s.iter_mut().for_each(|t| *t = 0.0);
+        for i in 0..hp {
+            let (xi, ui, xn) = (i * nx, x_end + i * nu, (i + 1) * nx);
+            // du(i) rows: K(i) G(i) + E(c(i)).
+            for m in 0..nu {
+                for l in 0..nx {
+                    let kv = v.gains[(i * nu + m) * nx + l];
+                    if kv != 0.0 {
+                        for c in 0..n_y {
+                            s[(ui + m) * n_y + c] += kv * s[(xi + l) * n_y + c];
+                        }
+                    }
+                }
+                s[(ui + m) * n_y + f.offsets[i] * nu + m] += 1.0;
+            }
+            // dx(i+1) rows: A(i) G(i) + B(i) U(i).
+            for k in 0..nx {
+                for l in 0..nx {
+                    let av = self.a_dyn[(i * nx + k) * nx + l];
+                    for c in 0..n_y {
+                        s[(xn + k) * n_y + c] += av * s[(xi + l) * n_y + c];
+                    }
+                }
+                for m in 0..nu {
+                    let bv = self.b_dyn[(i * nx + k) * nu + m];
+                    for c in 0..n_y {
+                        s[(xn + k) * n_y + c] += bv * s[(ui + m) * n_y + c];
+                    }
+                }
+            }
+        }
+        let slack0 = x_end + hp * nu;
+        for r in slack0..n_var {
+            s[r * n_y + f.n_w + r - slack0] = 1.0;
+        }
+        // P S, P symmetric from its upper triangle.
+        let ps = &mut f.ps;
+        ps.iter_mut().for_each(|t| *t = 0.0);
+        for c in 0..n_var {
+            for idx in v.p_colptr[c]..v.p_colptr[c + 1] {
+                let (r, val) = (v.p_rowval[idx], v.p_nzval[idx]);
+                for k in 0..n_y {
+                    ps[r * n_y + k] += val * s[c * n_y + k];
+                }
+                if r != c {
+                    for k in 0..n_y {
+                        ps[c * n_y + k] += val * s[r * n_y + k];
+                    }
+                }
+            }
+        }
+        // H = S' (P S), the upper triangle, mirrored.
+        self.h.iter_mut().for_each(|t| *t = 0.0);
+        for r in 0..n_var {
+            let (srow, psrow) = (&s[r * n_y..(r + 1) * n_y], &ps[r * n_y..(r + 1) * n_y]);
+            for a in 0..n_y {
+                let sa = srow[a];
+                if sa != 0.0 {
+                    for b in a..n_y {
+                        self.h[a * n_y + b] += sa * psrow[b];
+                    }
+                }
+            }
+        }
+        for a in 0..n_y {
+            for b in a + 1..n_y {
+                self.h[b * n_y + a] = self.h[a * n_y + b];
+            }
+        }
+        // A_in S.
+        self.ain_s.iter_mut().for_each(|t| *t = 0.0);
+        let entries = self
+            .in_states
+            .iter()
+            .map(|&(ri, x, idx)| (ri, x, idx))
+            .chain(self.in_ys.iter().map(|&(ri, y, idx)| (ri, x_end + y, idx)));
+        for (ri, col, idx) in entries {
+            let val = v.a_nzval[idx];
+            for k in 0..n_y {
+                self.ain_s[ri * n_y + k] += val * s[col * n_y + k];
+            }
+        }
+        self.lhs_ready = true;
+    }
+
+    /// [`Self::rhs`] with pre-stabilised predictions: `s0`, `g = S'(P s0 + q)`,
+    /// `b_in - A_in s0`.
+    fn rhs_feedback(&mut self, v: &SparseView<'_>) {
+        let (nx, nu, hp, n_y, n_var) = (NX, NU, self.hp, self.n_y, self.n_var);
+        let x_end = self.n_eq;
+        let Some(f) = &mut self.feedback else {
+            return;
+        };
+        let s0 = &mut f.s0;
+        s0.iter_mut().for_each(|t| *t = 0.0);
+        s0[..nx].copy_from_slice(&v.b[..nx]);
+        for i in 0..hp {
+            let (xi, ui, xn) = (i * nx, x_end + i * nu, (i + 1) * nx);
+            for m in 0..nu {
+                let mut t = 0.0;
+                for l in 0..nx {
+                    t += v.gains[(i * nu + m) * nx + l] * s0[xi + l];
+                }
+                s0[ui + m] = t;
+            }
+            for k in 0..nx {
+                let mut t = v.b[nx + i * nx + k];
+                for l in 0..nx {
+                    t += self.a_dyn[(i * nx + k) * nx + l] * s0[xi + l];
+                }
+                for m in 0..nu {
+                    t += self.b_dyn[(i * nx + k) * nu + m] * s0[ui + m];
+                }
+                s0[xn + k] = t;
+            }
+        }
+        self.e.copy_from_slice(&s0[..x_end]);
+        // w = P s0 + q; g = S' w.
+        self.w.copy_from_slice(v.q);
+        p_times_add(v, s0, &mut self.w);
+        self.g.iter_mut().for_each(|t| *t = 0.0);
+        for r in 0..n_var {
+            let wr = self.w[r];
+            if wr != 0.0 {
+                for (gc, sv) in self.g.iter_mut().zip(&f.s[r * n_y..(r + 1) * n_y]) {
+                    *gc += sv * wr;
+                }
+            }
+        }
+        self.b_c.copy_from_slice(&v.b[self.n_eq..]);
+        for &(ri, x, idx) in &self.in_states {
+            self.b_c[ri] -= v.a_nzval[idx] * s0[x];
+        }
+        for &(ri, y, idx) in &self.in_ys {
+            self.b_c[ri] -= v.a_nzval[idx] * s0[x_end + y];
+        }
     }
 }

@@ -29,6 +29,17 @@ pub enum OcpError {
         /// What is wrong.
         why: String,
     },
+    /// Pre-stabilised predictions need one input per stage in the iterate.
+    #[error(
+        "prediction feedback needs one input per stage (control horizon Hc = Hp = {hp}, found \
+         {moves} moves); its free offsets are PredictionFeedback::offsets"
+    )]
+    FeedbackLayout {
+        /// Moves of the control horizon.
+        moves: usize,
+        /// Prediction horizon.
+        hp: usize,
+    },
     /// A weight matrix is not finite, symmetric and (semi)definite on its diagonal.
     #[error("{0} must be finite and symmetric with a nonnegative (R: positive) diagonal")]
     Weight(&'static str),

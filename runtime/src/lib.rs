@@ -167,6 +167,7 @@ mod csc;
 pub mod discretisation;
 pub mod error;
 pub mod estimator;
+mod feedback;
 pub mod lqr;
 mod math;
 pub mod outputs;
@@ -183,8 +184,8 @@ pub use discretisation::{rk4, rk4_with_sensitivities, Discretised};
 pub use error::{LqrError, NmpcError, OcpError};
 pub use outputs::OutputEval;
 pub use problem::{
-    Bounds, ControlHorizon, OcpDefinition, OutputBound, OutputCost, OutputStages, OutputTerms,
-    Softening, StateBound, TerminalCost,
+    Bounds, ControlHorizon, FeedbackGain, OcpDefinition, OutputBound, OutputCost, OutputStages,
+    OutputTerms, PredictionFeedback, Softening, StateBound, TerminalCost,
 };
 pub use qp::{QpForm, QpSettings, QpStatus};
 pub use sqp::{SqpReport, SqpSettings, SqpSolver, SqpStatus};

@@ -134,17 +134,35 @@ pub fn state_feedback_gain<M, const NX: usize, const NU: usize, const ND: usize>
 where
     M: Model<NX, NU, ND> + ?Sized,
 {
+    Ok(state_feedback(model, ocp, disturbance)?.1)
+}
+
+/// The regulator of [`state_feedback_gain`] with its cost-to-go: `(P, K)`, `P` NX x NX and `K`
+/// NU x NX, both row-major (`x' P x` includes the stage cost of `x`).
+pub fn state_feedback<M, const NX: usize, const NU: usize, const ND: usize>(
+    model: &M,
+    ocp: &OcpDefinition<NX, NU>,
+    disturbance: &[f64; ND],
+) -> Result<(Vec<f64>, Vec<f64>), LqrError>
+where
+    M: Model<NX, NU, ND> + ?Sized,
+{
     let lin = reference_linearisation(model, ocp, disturbance);
     let a = DMatrix::<f64>::from_fn(NX, NX, |i, j| lin.a[i][j]);
     let b = DMatrix::<f64>::from_fn(NX, NU, |i, j| lin.b[i][j]);
     let q = DMatrix::<f64>::from_fn(NX, NX, |i, j| ocp.state_weight[i][j]);
     let r = DMatrix::<f64>::from_fn(NU, NU, |i, j| ocp.input_rate_weight[i][j]);
-    let (_, k) = discrete_riccati(&a, &b, &q, &r, 1e-12, 200_000)?;
-    let mut out = vec![0.0; NU * NX];
-    for i in 0..NU {
+    let (p, k) = discrete_riccati(&a, &b, &q, &r, 1e-12, 200_000)?;
+    let mut pk = (vec![0.0; NX * NX], vec![0.0; NU * NX]);
+    for i in 0..NX {
         for j in 0..NX {
-            out[i * NX + j] = k[(i, j)];
+            pk.0[i * NX + j] = p[(i, j)];
         }
     }
-    Ok(out)
+    for i in 0..NU {
+        for j in 0..NX {
+            pk.1[i * NX + j] = k[(i, j)];
+        }
+    }
+    Ok(pk)
 }

@@ -251,6 +251,43 @@ impl ControlHorizon {
     }
 }
 
+/// Which stabilising gain the prediction feeds back ([`PredictionFeedback`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FeedbackGain {
+    /// The upright (reference) discrete LQR gain ([`crate::lqr::state_feedback_gain`]: stage
+    /// weight `Q`, the OCP's `R` taken as a weight on `u`), the same at every stage.
+    Lqr,
+    /// A time-varying LQR along the current linearisation: the backward Riccati recursion
+    /// `K(i) = -(R + B(i)' P(i+1) B(i))^-1 B(i)' P(i+1) A(i)`,
+    /// `P(i) = Q + (A(i) + B(i) K(i))' P(i+1) (A(i) + B(i) K(i)) + K(i)' R K(i)` from `P(Hp)` the
+    /// reference LQR cost-to-go of [`FeedbackGain::Lqr`] (so near the reference `K(i)` is the
+    /// LQR gain), `Q` the stage weight and the OCP's `R` taken as a weight on `u`. Recomputed
+    /// at every linearisation (the RTI preparation), without allocation.
+    Tvlqr,
+}
+
+/// Pre-stabilised ("closed-loop paradigm") predictions (Rossiter, Kouvaritakis and Rice,
+/// Automatica 34(1), 1998): the input of stage `i` in the QP is
+/// `u(i) = ubar(i) + K(i) (x(i) - xbar(i)) + dw(c(i))`, with `(xbar, ubar)` the current iterate,
+/// `K(i)` a stabilising gain ([`FeedbackGain`]) and `dw(0..n)` the only free decision variables,
+/// one per block of [`Self::offsets`] (`c(i)` the block of stage `i`). The QP's step is that
+/// two- (or `n`-) dimensional family; the states follow the closed-loop linearised dynamics
+/// `dx(i+1) = (A(i) + B(i) K(i)) dx(i) + B(i) dw(c(i)) + defect`.
+///
+/// The iterate keeps one input per stage (the OCP's [`OcpDefinition::control_horizon`] must be
+/// `Hp` moves): cost, rate weight and bounds apply to every stage's input as for `Hc = Hp`.
+/// Input (and rate) bounds become general rows on `dw`. A stage whose planned input sits on
+/// a bound gets a zero gain for that input (the clamped rows of control-limited DDP, Tassa,
+/// Mansard and Todorov, ICRA 2014), so that the feedback does not push a saturated input
+/// through its bound.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PredictionFeedback {
+    /// The free offsets as a move-blocking layout on `Hp` (`Moves(2)` is blocks `[1, Hp - 1]`).
+    pub offsets: ControlHorizon,
+    /// The gain.
+    pub gain: FeedbackGain,
+}
+
 /// The OCP (seed eq. 22 with an optional terminal term):
 /// `J = sum_{i=1}^{Hp} ||x(i) - r(i)||_Q^2 + sum_{j=0}^{Hc-1} ||dv(j)||_R^2`, `dv(j) = v(j) -
 /// v(j-1)`, `v(-1)` the input applied last, `u(i) = v(b(i))` with `b(i)` the block of stage `i`
@@ -285,6 +322,9 @@ pub struct OcpDefinition<const NX: usize, const NU: usize> {
     pub state_bounds: Vec<StateBound>,
     /// Nonlinear least-squares costs and bounds on the model's outputs (none by default).
     pub outputs: OutputTerms,
+    /// Pre-stabilised predictions with a few free offsets (none by default: the moves of
+    /// [`Self::control_horizon`] are the QP's free variables).
+    pub prediction_feedback: Option<PredictionFeedback>,
 }
 
 fn diag<const N: usize>(d: [f64; N]) -> [[f64; N]; N] {
@@ -332,6 +372,7 @@ impl OcpDefinition<4, 1> {
             input_rate_bounds: None,
             state_bounds: Vec::new(),
             outputs: OutputTerms::default(),
+            prediction_feedback: None,
         }
     }
 
@@ -428,6 +469,15 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
             });
         }
         self.control_horizon.validate(hp)?;
+        if let Some(pf) = &self.prediction_feedback {
+            pf.offsets.validate(hp)?;
+            if self.moves() != hp {
+                return Err(OcpError::FeedbackLayout {
+                    moves: self.moves(),
+                    hp,
+                });
+            }
+        }
         check_weight(&self.state_weight, "state_weight Q", false)?;
         check_weight(&self.input_rate_weight, "input_rate_weight R", true)?;
         if let TerminalCost::ScaledLqr(f) | TerminalCost::LqrPlusStage(f) = self.terminal_cost {

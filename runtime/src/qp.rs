@@ -25,6 +25,7 @@ use crate::condensed::Condensed;
 use crate::condensing::{Condensing, SparseView};
 #[cfg(not(feature = "clarabel"))]
 use crate::csc::CscMatrix;
+use crate::feedback::Gains;
 use crate::problem::{OcpDefinition, OutputCost, Softening};
 pub use crate::qp_status::QpStatus;
 use alloc::vec;
@@ -296,18 +297,21 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     last_condensed: bool,
     /// Which solver gave the last solution.
     pub backend: QpBackend,
+    /// The prediction gains of pre-stabilised predictions (none: the moves are free).
+    gains: Option<Gains<NX, NU>>,
 }
 
 /// The sparse QP's arrays as the condensing reads them.
-fn sparse_view<'a>(
+fn sparse_view<'a, const NX: usize, const NU: usize>(
     p: &'a CscMatrix<f64>,
     a: &'a CscMatrix<f64>,
     q: &'a [f64],
     b: &'a [f64],
-    idx_a: &'a [usize],
-    idx_b: &'a [usize],
+    (idx_a, idx_b): (&'a [usize], &'a [usize]),
+    gains: &'a Option<Gains<NX, NU>>,
 ) -> SparseView<'a> {
     SparseView {
+        gains: gains.as_ref().map_or(&[], |g| &g.k),
         p_colptr: &p.colptr,
         p_rowval: &p.rowval,
         p_nzval: &p.nzval,
@@ -320,8 +324,15 @@ fn sparse_view<'a>(
 }
 
 impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
-    /// Builds the pattern for `ocp` (validated) and the resolved terminal matrix.
-    pub fn new(ocp: &OcpDefinition<NX, NU>, terminal: Option<Vec<f64>>, qp: &QpSettings) -> Self {
+    /// Builds the pattern for `ocp` (validated) and the resolved terminal matrix. `gains`: the
+    /// prediction gains when `ocp` has [`OcpDefinition::prediction_feedback`] (its QP is then
+    /// always condensed onto the offsets).
+    pub fn new(
+        ocp: &OcpDefinition<NX, NU>,
+        terminal: Option<Vec<f64>>,
+        qp: &QpSettings,
+        gains: Option<Gains<NX, NU>>,
+    ) -> Self {
         let hp = ocp.prediction_horizon;
         let hc = ocp.moves();
         let stage_moves = ocp.stage_moves();
@@ -678,29 +689,50 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         // a positive quadratic slack weight.
         let eligible = soft.iter().all(|&(_, l2)| l2 > 0.0);
         let n_in = m_rows - n_eq;
-        let n_y = n - layout.v(0);
+        // Pre-stabilised predictions: the offset block of every stage; the QP is condensed
+        // onto the offsets (and slacks), its input bounds general rows.
+        let offsets: Option<Vec<usize>> = ocp.prediction_feedback.as_ref().map(|pf| {
+            let layout = OcpDefinition::<NX, NU> {
+                control_horizon: pf.offsets.clone(),
+                ..ocp.clone()
+            };
+            layout.stage_moves()
+        });
+        let feedback = offsets.is_some() && gains.is_some();
+        let form = if feedback { QpForm::Condensed } else { qp.form };
+        let n_y = match &offsets {
+            Some(o) if feedback => {
+                (o.iter().copied().max().unwrap_or(0) + 1) * NU + layout.n_slack()
+            }
+            _ => n - layout.v(0),
+        };
         let dense = (qp.condensed_box && eligible).then(|| ActiveSet::new(n_y, n_in));
-        // The box method only when every inequality is an input bound; else the general one.
-        let box_rows = if box_rows.len() == rows.len() {
+        // The box method only when every inequality is an input bound on a free move; else the
+        // general one.
+        let box_rows = if box_rows.len() == rows.len() && !feedback {
             box_rows
         } else {
             Vec::new()
         };
-        let condensing = (qp.form == QpForm::Condensed || dense.is_some()).then(|| {
+        let condensing = (form == QpForm::Condensed || dense.is_some()).then(|| {
             Condensing::new(
                 (NX, NU, hp),
                 &stage_moves,
                 (&p.colptr, &p.rowval, &p.nzval),
                 (&a.colptr, &a.rowval),
-                n,
-                n_in,
+                (n, n_in),
+                offsets.as_deref().filter(|_| feedback),
             )
         });
         #[cfg(feature = "clarabel")]
-        let condensed = match (&condensing, qp.form) {
-            (Some(c), QpForm::Condensed) => {
-                Some(Condensed::new(c, &stage_moves, &a.colptr, &a.rowval))
-            }
+        let condensed = match (&condensing, form) {
+            (Some(c), QpForm::Condensed) => Some(Condensed::new(
+                c,
+                &stage_moves,
+                &a.colptr,
+                &a.rowval,
+                feedback,
+            )),
             _ => None,
         };
         #[cfg(feature = "clarabel")]
@@ -761,6 +793,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             box_rows,
             last_condensed: false,
             backend: QpBackend::None,
+            gains: gains.filter(|_| feedback),
             status: QpStatus::SetupFailed,
             iterations: 0,
         }
@@ -946,6 +979,9 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         }
         // The condensed Hessian and rows depend on the linearisation only: condense them here
         // (the RTI preparation), leaving the measurement-dependent part to the solve.
+        if let Some(g) = &mut self.gains {
+            g.update(data.a, data.b, data.vs);
+        }
         if let Some(c) = &mut self.condensing {
             if !self.gn_stages.is_empty() {
                 c.set_hessian((&self.p.colptr, &self.p.rowval, &self.p.nzval));
@@ -955,8 +991,8 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 &self.a,
                 &self.q,
                 &self.b,
-                &self.idx_a,
-                &self.idx_b,
+                (&self.idx_a, &self.idx_b),
+                &self.gains,
             ));
         }
     }
@@ -973,7 +1009,14 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         self.last_condensed = false;
         self.backend = QpBackend::None;
         if let Some(cond) = &mut self.condensing {
-            let view = sparse_view(&self.p, &self.a, &self.q, &self.b, &self.idx_a, &self.idx_b);
+            let view = sparse_view(
+                &self.p,
+                &self.a,
+                &self.q,
+                &self.b,
+                (&self.idx_a, &self.idx_b),
+                &self.gains,
+            );
             if !cond.lhs_ready {
                 cond.lhs(&view);
             }
@@ -1035,6 +1078,11 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 self.status = status;
                 return self.status;
             }
+        }
+        // Pre-stabilised predictions have no sparse form (it would free every input).
+        if self.gains.is_some() {
+            self.status = QpStatus::MaxIterations;
+            return self.status;
         }
         #[cfg(feature = "clarabel")]
         {

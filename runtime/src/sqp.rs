@@ -7,6 +7,7 @@
 
 use crate::discretisation::{rk4, rk4_with_sensitivities};
 use crate::error::NmpcError;
+use crate::feedback::Gains;
 use crate::lqr;
 use crate::outputs::OutputEval;
 use crate::problem::{OcpDefinition, Softening, TerminalCost};
@@ -216,7 +217,23 @@ where
                 Some(m)
             }
         };
-        let qp = SparseQp::new(&ocp, terminal.clone(), &settings.qp);
+        // Pre-stabilised predictions: the reference LQR (the gain, and P(Hp) of the recursion).
+        let gains = match &ocp.prediction_feedback {
+            Some(pf) => {
+                let (p, k) = lqr::state_feedback(&model, &ocp, &[0.0; ND])
+                    .map_err(crate::error::OcpError::from)?;
+                Some(Gains::new(
+                    pf.gain,
+                    (&p, &k),
+                    ocp.state_weight,
+                    ocp.input_rate_weight,
+                    ocp.input_bounds,
+                    ocp.prediction_horizon,
+                ))
+            }
+            None => None,
+        };
+        let qp = SparseQp::new(&ocp, terminal.clone(), &settings.qp, gains);
         let (hp, hc) = (ocp.prediction_horizon, ocp.moves());
         let n_slack = qp.layout.n_slack();
         let n_var = qp.layout.n_var();
