@@ -44,6 +44,11 @@
 //!                           # i is the plan's plus K(i) (x(i) - plan) plus the offset of its
 //!                           # block, and the hc blocks' offsets are the only free variables
 //!                           # (runtime::PredictionFeedback); default none
+//! prediction_feedback_region = 50.0  # optional: feed back only stages whose planned state has
+//!                           # an upright-LQR cost-to-go (x - r)'P(x - r) <= this, > 0 (default:
+//!                           # every stage); needs prediction_feedback
+//! output_costs_outside_region = true  # optional: the output cost terms only at stages outside
+//!                           # that region (energy shaping off near the upright); default false
 //!
 //! [controller.state_bounds]  # optional: |x_i| <= max on any state, by name
 //! s = { max = 0.45, limit = 0.5, kind = "soft", penalty = 1000.0 }  # limit (>= max, default
@@ -300,6 +305,10 @@ pub struct ControllerConfig {
     /// Pre-stabilised predictions with this gain, the `hc` blocks' offsets free
     /// ([`runtime::PredictionFeedback`]; `None`: the moves are free, the default).
     pub prediction_feedback: Option<runtime::FeedbackGain>,
+    /// The feedback region of [`runtime::PredictionFeedback::region`] (`INFINITY`: every stage).
+    pub prediction_feedback_region: f64,
+    /// [`runtime::PredictionFeedback::output_costs_outside`].
+    pub output_costs_outside_region: bool,
 }
 
 /// One parameter override of the plant model, kept with its place for later checks.
@@ -849,6 +858,30 @@ impl Scenario {
                 ))
             }
         };
+        let prediction_feedback_region = match c.positive_spanned("prediction_feedback_region")? {
+            None => f64::INFINITY,
+            Some((v, span)) => {
+                c.check(
+                    prediction_feedback.is_some(),
+                    "prediction_feedback_region",
+                    &span,
+                    || "needs `prediction_feedback` in [controller]".into(),
+                )?;
+                v
+            }
+        };
+        let output_costs_outside_region = match c.bool("output_costs_outside_region")? {
+            None => false,
+            Some((v, span)) => {
+                c.check(
+                    !v || prediction_feedback_region.is_finite(),
+                    "output_costs_outside_region",
+                    &span,
+                    || "needs `prediction_feedback_region` in [controller]".into(),
+                )?;
+                v
+            }
+        };
         c.finish()?;
         let controller = ControllerConfig {
             model: model_name.clone(),
@@ -870,6 +903,8 @@ impl Scenario {
             rk4_substeps,
             mode,
             prediction_feedback,
+            prediction_feedback_region,
+            output_costs_outside_region,
         };
 
         // [plant]
@@ -1526,6 +1561,16 @@ impl<'s, 'i> Table<'s, 'i> {
             None => Err(self.missing(key)),
             Some(v) => match v.get_ref() {
                 DeValue::Boolean(b) => Ok((*b, v.span())),
+                _ => Err(self.wrong_type(key, v, "true or false")),
+            },
+        }
+    }
+
+    fn bool(&mut self, key: &str) -> Result<Option<(bool, Range<usize>)>, ScenarioError> {
+        match self.get(key) {
+            None => Ok(None),
+            Some(v) => match v.get_ref() {
+                DeValue::Boolean(b) => Ok(Some((*b, v.span()))),
                 _ => Err(self.wrong_type(key, v, "true or false")),
             },
         }

@@ -99,6 +99,8 @@ pub fn ocp_from_config<const NX: usize, const NU: usize>(
         prediction_feedback: c.prediction_feedback.map(|gain| PredictionFeedback {
             offsets: c.hc.clone(),
             gain,
+            region: c.prediction_feedback_region,
+            output_costs_outside: c.output_costs_outside_region,
         }),
     }
 }

@@ -3,11 +3,16 @@
 //! [`Gains::update`] writes `K(i)` for stages `0..Hp` from the linearisation (`A(i)`, `B(i)`)
 //! and the planned inputs, without allocation: the reference LQR gain at every stage
 //! ([`FeedbackGain::Lqr`]) or the backward Riccati recursion along the linearisation
-//! ([`FeedbackGain::Tvlqr`]). Inputs on a bound get a zero gain (clamped).
+//! ([`FeedbackGain::Tvlqr`]). Inputs on a bound get a zero gain (clamped), and so do stages
+//! outside the feedback region ([`crate::PredictionFeedback::region`]).
 
 use crate::problem::{Bounds, FeedbackGain};
 use alloc::vec;
 use alloc::vec::Vec;
+
+/// The linearisation `A(i)`, `B(i)` of stages `0..Hp`.
+type Linearisation<'a, const NX: usize, const NU: usize> =
+    (&'a [[[f64; NX]; NX]], &'a [[[f64; NU]; NX]]);
 
 /// The gains and what they are computed from (all allocated once).
 #[derive(Clone, Debug)]
@@ -21,6 +26,8 @@ pub(crate) struct Gains<const NX: usize, const NU: usize> {
     q: [[f64; NX]; NX],
     r: [[f64; NU]; NU],
     bounds: Option<Bounds<NU>>,
+    /// The largest cost-to-go `(x - r)' P (x - r)` fed back.
+    region: f64,
     /// `K(i)[m][l]`, flat `(i NU + m) NX + l`.
     pub k: Vec<f64>,
 }
@@ -85,7 +92,7 @@ impl<const NX: usize, const NU: usize> Gains<NX, NU> {
         q: [[f64; NX]; NX],
         r: [[f64; NU]; NU],
         bounds: Option<Bounds<NU>>,
-        hp: usize,
+        (region, hp): (f64, usize),
     ) -> Self {
         let (p, k) = lqr;
         Gains {
@@ -95,19 +102,62 @@ impl<const NX: usize, const NU: usize> Gains<NX, NU> {
             q,
             r,
             bounds,
+            region,
             k: vec![0.0; hp * NU * NX],
         }
     }
 
-    /// `K(i)` for stages `0..Hp` at the linearisation `a`, `b` with the planned inputs `u` (one
-    /// per stage). A non-finite or indefinite Riccati step leaves that stage's gain zero.
-    pub fn update(&mut self, a: &[[[f64; NX]; NX]], b: &[[[f64; NU]; NX]], u: &[[f64; NU]]) {
+    /// With the reference LQR gain ([`FeedbackGain::Lqr`]), the feedback part of the input at
+    /// state `x` with reference `r`: `-K (x - r)` inside the region, 0 outside. The iterate's
+    /// inputs are kept on `u(i) = w(c(i)) + policy(x(i), r(i))`, so that the OCP has only the
+    /// offsets `w` as its free inputs. `None` for the time-varying gain (its nominal is the
+    /// iterate itself).
+    pub fn policy(&self, x: &[f64; NX], r: &[f64; NX]) -> Option<[f64; NU]> {
+        if self.kind != FeedbackGain::Lqr {
+            return None;
+        }
+        let inside = self.inside(x, r);
+        Some(core::array::from_fn(|m| {
+            if inside {
+                (0..NX).map(|l| self.k_ref[m][l] * (x[l] - r[l])).sum()
+            } else {
+                0.0
+            }
+        }))
+    }
+
+    /// Whether the planned state `x` is inside the feedback region around `r`.
+    pub fn inside(&self, x: &[f64; NX], r: &[f64; NX]) -> bool {
+        if self.region == f64::INFINITY {
+            return true;
+        }
+        let mut v = 0.0;
+        for i in 0..NX {
+            for j in 0..NX {
+                v += (x[i] - r[i]) * self.p_ref[i][j] * (x[j] - r[j]);
+            }
+        }
+        v <= self.region
+    }
+
+    /// `K(i)` for stages `0..Hp` at the linearisation `a`, `b` with the planned states `x` and
+    /// inputs `u` (one per stage) and the reference `r`. A non-finite or indefinite Riccati
+    /// step leaves that stage's gain zero.
+    pub fn update(
+        &mut self,
+        (a, b): Linearisation<'_, NX, NU>,
+        x: &[[f64; NX]],
+        u: &[[f64; NU]],
+        r: &[[f64; NX]],
+    ) {
         let hp = a.len();
         match self.kind {
             FeedbackGain::Lqr => {
+                // No clamping: the gain is part of the policy the iterate follows
+                // ([`Self::policy`]).
                 for i in 0..hp {
+                    let on = self.inside(&x[i], &r[i]);
                     for m in 0..NU {
-                        let on = !clamped(&self.bounds, &u[i], m);
                         for l in 0..NX {
                             self.k[(i * NU + m) * NX + l] = if on { self.k_ref[m][l] } else { 0.0 };
                         }
@@ -118,6 +168,7 @@ impl<const NX: usize, const NU: usize> Gains<NX, NU> {
                 let mut p = self.p_ref;
                 for i in (0..hp).rev() {
                     let (ai, bi) = (&a[i], &b[i]);
+                    let inside = self.inside(&x[i], &r[i]);
                     // PB = P B, PA = P A.
                     let mut pb = [[0.0; NU]; NX];
                     let mut pa = [[0.0; NX]; NX];
@@ -148,7 +199,7 @@ impl<const NX: usize, const NU: usize> Gains<NX, NU> {
                         }
                     }
                     for m in 0..NU {
-                        if clamped(&self.bounds, &u[i], m) {
+                        if !inside || clamped(&self.bounds, &u[i], m) {
                             for n in 0..NU {
                                 s[m][n] = 0.0;
                                 s[n][m] = 0.0;

@@ -280,12 +280,25 @@ pub enum FeedbackGain {
 /// a bound gets a zero gain for that input (the clamped rows of control-limited DDP, Tassa,
 /// Mansard and Todorov, ICRA 2014), so that the feedback does not push a saturated input
 /// through its bound.
+///
+/// [`Self::region`] restricts the feedback to the neighbourhood of the reference: a stage whose
+/// planned state has an LQR cost-to-go `(xbar(i) - r(i))' P (xbar(i) - r(i))` above it gets a
+/// zero gain (there the offsets are plain held moves, as without feedback), so that far from
+/// the reference (the swing-up) the prediction is the open-loop one, and near it the LQR
+/// plus the offsets.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PredictionFeedback {
     /// The free offsets as a move-blocking layout on `Hp` (`Moves(2)` is blocks `[1, Hp - 1]`).
     pub offsets: ControlHorizon,
     /// The gain.
     pub gain: FeedbackGain,
+    /// The largest LQR cost-to-go (of [`FeedbackGain::Lqr`]'s `P`) at which a stage is fed
+    /// back, `> 0` (`f64::INFINITY`: every stage).
+    pub region: f64,
+    /// Whether the output cost terms ([`OutputTerms::costs`]) apply only at stages outside the
+    /// region (judged at the iterate, like the gains): the energy shaping of the swing-up off
+    /// where the LQR takes over.
+    pub output_costs_outside: bool,
 }
 
 /// The OCP (seed eq. 22 with an optional terminal term):
@@ -471,6 +484,9 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
         self.control_horizon.validate(hp)?;
         if let Some(pf) = &self.prediction_feedback {
             pf.offsets.validate(hp)?;
+            if pf.region.is_nan() || pf.region <= 0.0 {
+                return Err(OcpError::Weight("prediction_feedback region"));
+            }
             if self.moves() != hp {
                 return Err(OcpError::FeedbackLayout {
                     moves: self.moves(),

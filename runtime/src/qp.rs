@@ -299,6 +299,8 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     pub backend: QpBackend,
     /// The prediction gains of pre-stabilised predictions (none: the moves are free).
     gains: Option<Gains<NX, NU>>,
+    /// Output costs only outside the feedback region.
+    output_costs_outside: bool,
 }
 
 /// The sparse QP's arrays as the condensing reads them.
@@ -794,9 +796,25 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             last_condensed: false,
             backend: QpBackend::None,
             gains: gains.filter(|_| feedback),
+            output_costs_outside: ocp
+                .prediction_feedback
+                .as_ref()
+                .is_some_and(|pf| pf.output_costs_outside),
             status: QpStatus::SetupFailed,
             iterations: 0,
         }
+    }
+
+    /// Whether the output cost terms are off at a stage with planned state `x` and reference
+    /// `r` ([`crate::PredictionFeedback::output_costs_outside`]).
+    pub fn output_cost_off(&self, x: &[f64; NX], r: &[f64; NX]) -> bool {
+        self.output_costs_outside && self.gains.as_ref().is_some_and(|g| g.inside(x, r))
+    }
+
+    /// The feedback part of the input at `(x, r)` of pre-stabilised predictions with the
+    /// reference LQR gain (`None` otherwise): see `Gains::policy`.
+    pub fn feedback_policy(&self, x: &[f64; NX], r: &[f64; NX]) -> Option<[f64; NU]> {
+        self.gains.as_ref().and_then(|g| g.policy(x, r))
     }
 
     /// Number of variables and constraints.
@@ -882,8 +900,9 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             }
             for (si, &i) in self.gn_stages.iter().enumerate() {
                 let mv = if i < hp { self.stage_moves[i] } else { hc - 1 };
+                let off = self.output_cost_off(&data.xs[i], &data.reference[i]);
                 for c in &self.output_costs {
-                    if !c.stages.contains(i, hp) {
+                    if !c.stages.contains(i, hp) || off {
                         continue;
                     }
                     let f = i * out.ny + c.output;
@@ -980,7 +999,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         // The condensed Hessian and rows depend on the linearisation only: condense them here
         // (the RTI preparation), leaving the measurement-dependent part to the solve.
         if let Some(g) = &mut self.gains {
-            g.update(data.a, data.b, data.vs);
+            g.update((data.a, data.b), data.xs, data.vs, data.reference);
         }
         if let Some(c) = &mut self.condensing {
             if !self.gn_stages.is_empty() {

@@ -10,7 +10,7 @@ use crate::error::NmpcError;
 use crate::feedback::Gains;
 use crate::lqr;
 use crate::outputs::OutputEval;
-use crate::problem::{OcpDefinition, Softening, TerminalCost};
+use crate::problem::{ControlHorizon, OcpDefinition, Softening, TerminalCost};
 use crate::qp::{OutputData, QpBackend, QpData, QpSettings, QpStatus, SparseQp};
 use alloc::vec;
 use alloc::vec::Vec;
@@ -228,7 +228,7 @@ where
                     ocp.state_weight,
                     ocp.input_rate_weight,
                     ocp.input_bounds,
-                    ocp.prediction_horizon,
+                    (pf.region, ocp.prediction_horizon),
                 ))
             }
             None => None,
@@ -487,8 +487,45 @@ where
             .all(|v| v.is_finite())
     }
 
+    /// Pre-stabilised predictions with the reference LQR gain: puts the iterate's inputs on
+    /// the policy `u(i) = w(c(i)) + policy(x(i), r(i))`, each block's offset `w` read at the
+    /// block's first stage (after a shift, the old plan's, as the moves of `Hc` move blocks
+    /// shift). Without it the stages' inputs would be free between solves.
+    fn project_on_policy(&mut self) {
+        let Some(pf) = &self.ocp.prediction_feedback else {
+            return;
+        };
+        let hp = self.ocp.prediction_horizon;
+        let mut w = [0.0; NU];
+        let mut next_start = 0;
+        for i in 0..hp {
+            let Some(fb) = self.qp.feedback_policy(&self.xs[i], &self.reference[i]) else {
+                return;
+            };
+            if i == next_start {
+                w = core::array::from_fn(|m| self.vs[i][m] - fb[m]);
+                next_start += match &pf.offsets {
+                    ControlHorizon::Moves(m) if i + 1 < *m => 1,
+                    ControlHorizon::Moves(m) => hp + 1 - m,
+                    ControlHorizon::Blocks(b) => {
+                        let mut s = 0;
+                        b.iter()
+                            .find(|&&l| {
+                                s += l;
+                                s > i
+                            })
+                            .copied()
+                            .unwrap_or(hp)
+                    }
+                };
+            }
+            self.vs[i] = core::array::from_fn(|m| w[m] + fb[m]);
+        }
+    }
+
     /// Linearises at the iterate (RK4 with sensitivities on every interval) and writes the QP.
     fn linearise(&mut self) {
+        self.project_on_policy();
         for i in 0..self.ocp.prediction_horizon {
             let u = self.vs[self.ocp.block_of(i)];
             let lin = rk4_with_sensitivities(
@@ -850,6 +887,9 @@ where
         if let Some(out) = &self.outputs {
             for i in 1..=hp {
                 let u = vs[self.ocp.block_of(i)];
+                if self.qp.output_cost_off(&xs[i], &self.reference[i]) {
+                    continue;
+                }
                 for c in &self.ocp.outputs.costs {
                     if c.stages.contains(i, hp) {
                         let r = out.value(&self.model, &xs[i], &u, c.output) - c.reference;

@@ -29,7 +29,12 @@ fn ocp(gain: FeedbackGain, offsets: ControlHorizon) -> OcpDefinition<4, 1> {
         reference: [0.0; 4],
         input_bounds: None,
         terminal_cost: TerminalCost::LqrPlusStage(1.0),
-        prediction_feedback: Some(PredictionFeedback { offsets, gain }),
+        prediction_feedback: Some(PredictionFeedback {
+            offsets,
+            gain,
+            region: f64::INFINITY,
+            output_costs_outside: false,
+        }),
         ..OcpDefinition::furuta_default()
     }
 }
@@ -76,13 +81,18 @@ fn gains(gain: FeedbackGain, hp: usize) -> Vec<DMatrix<f64>> {
     }
 }
 
-/// The plan (inputs of stages `0..hp`) minimising the cost over the offsets, by hand: the
-/// iterate is the rollout of `X_ITER` with zero input, the measurement `X_HAT`.
+/// The plan (inputs of stages `0..hp`) minimising the cost over the offsets, by hand, from the
+/// measurement `X_HAT`. With the upright LQR gain the input is the policy
+/// `u(i) = -K x(i) + w(c(i))` (the reference is 0); with the time-varying gains it is
+/// `ubar(i) - K(i) (x(i) - xbar(i)) + w(c(i))` about the iterate, the rollout of `X_ITER` with
+/// zero input.
 fn dense_plan(gain: FeedbackGain, stage_offset: &[usize], terminal: &[f64]) -> Vec<f64> {
     let hp = stage_offset.len();
     let nw = stage_offset[hp - 1] + 1;
     let (m, n) = rk4_linear_map(&LinearModel::upright(), 0.05, 2);
     let k = gains(gain, hp);
+    // The state the feedback is about: the reference (0) or the iterate.
+    let about_iterate = gain == FeedbackGain::Tvlqr;
     // Affine maps in w: x(i) = xa + xg w, u(i) = ua + ug w (deviation dx = x - xbar evolves
     // by the closed loop; xbar itself by the open loop with zero input).
     let mut xbar = DMatrix::from_column_slice(4, 1, &X_ITER);
@@ -96,7 +106,11 @@ fn dense_plan(gain: FeedbackGain, stage_offset: &[usize], terminal: &[f64]) -> V
     for i in 0..hp {
         let mut e = DMatrix::<f64>::zeros(1, nw);
         e[(0, stage_offset[i])] = 1.0;
-        let ua = -&k[i] * &dxa;
+        let ua = if about_iterate {
+            -&k[i] * &dxa
+        } else {
+            -&k[i] * (&xbar + &dxa)
+        };
         let ug = -&k[i] * &dxg + &e;
         // R on the change from the previous input.
         let (da, dg) = (&ua - &ua_prev, &ug - &ug_prev);
@@ -183,6 +197,8 @@ fn one_offset_per_stage_is_the_plain_controller_with_binding_input_bounds() {
         prediction_feedback: Some(PredictionFeedback {
             offsets: ControlHorizon::Moves(10),
             gain: FeedbackGain::Tvlqr,
+            region: f64::INFINITY,
+            output_costs_outside: false,
         }),
         ..plain_def.clone()
     };
@@ -231,6 +247,8 @@ fn prediction_feedback_needs_one_input_per_stage() {
         prediction_feedback: Some(PredictionFeedback {
             offsets: ControlHorizon::Moves(2),
             gain: FeedbackGain::Tvlqr,
+            region: f64::INFINITY,
+            output_costs_outside: false,
         }),
         ..OcpDefinition::furuta_default()
     };
@@ -242,6 +260,8 @@ fn prediction_feedback_needs_one_input_per_stage() {
         prediction_feedback: Some(PredictionFeedback {
             offsets: ControlHorizon::Blocks(vec![4, 4]),
             gain: FeedbackGain::Lqr,
+            region: f64::INFINITY,
+            output_costs_outside: false,
         }),
         ..OcpDefinition::furuta_default()
     };

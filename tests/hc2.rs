@@ -1,0 +1,115 @@
+//! The seed's Hc = 2 (exactly two free moves per horizon) with pre-stabilised predictions
+//! (`prediction_feedback = "lqr"`) and an energy term outside the LQR region, full-model plant
+//! at 1 ms, as `cargo run --release` runs `scenarios/6.4-hc2-feedback.toml`: from hanging it
+//! swings up, holds, rejects the 6.4 pulse and keeps |u| <= 0.35 at every plant step; and in
+//! all seven seed scenarios it catches and holds from 0.64 rad off the upright. (From hanging
+//! it does not swing up in all seven: docs/hc2.md.) Checked on the plant's logged states.
+
+use furuta::cli::sim_cmd::simulate_scenario;
+use furuta::metrics::upright_error;
+use furuta::scenario::{OutputCostConfig, OutputReference, Scenario};
+use runtime::{ControlHorizon, FeedbackGain, OutputStages};
+use std::path::Path;
+
+fn load(name: &str) -> Scenario {
+    Scenario::load(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("scenarios")
+            .join(name),
+    )
+    .unwrap()
+}
+
+/// Time after which |theta1 - pi| < `band` for the rest of `rows`.
+fn settled_after(rows: &[furuta::log::LogRow], band: f64) -> Option<f64> {
+    let last_out = rows
+        .iter()
+        .rposition(|r| upright_error(r.x[2]).abs() >= band);
+    match last_out {
+        None => Some(rows.first()?.t),
+        Some(i) if i + 1 < rows.len() => Some(rows[i + 1].t),
+        Some(_) => None,
+    }
+}
+
+/// Checks a run: settled within `band` by `by` seconds (before any pulse), every step after
+/// that solved, the pulse (if any) recovered within 2 s, |u| and |theta1_dot| within the
+/// scenario's bounds at every plant step (the input is held over the sample).
+fn check(name: &str, s: &Scenario, band: f64, by: f64) {
+    let run = simulate_scenario(s, false).unwrap();
+    let rows = &run.log.rows;
+    let pulse = s.disturbance.pulse;
+    let before: Vec<_> = rows
+        .iter()
+        .filter(|r| pulse.is_none_or(|p| r.t < p.start))
+        .cloned()
+        .collect();
+    let settle = settled_after(&before, band)
+        .unwrap_or_else(|| panic!("{name}: never settles within {band} rad"));
+    assert!(settle <= by, "{name}: settles at {settle} s");
+    assert!(
+        rows.iter().filter(|r| r.t >= settle).all(|r| r.ok),
+        "{name}: a step fell back after the swing-up"
+    );
+    if let Some(u_max) = s.controller.u_max {
+        assert!(
+            rows.iter().all(|r| r.u[0].abs() <= u_max + 1e-9),
+            "{name}: |u| above {u_max}"
+        );
+    }
+    if let Some(w) = s.state_bound("theta1_dot").map(|b| b.max) {
+        let worst = rows.iter().fold(0.0f64, |m, r| m.max(r.peak_abs[3]));
+        assert!(worst <= w + 1e-6, "{name}: |theta1_dot| reached {worst}");
+    }
+    if let Some(p) = pulse {
+        let after: Vec<_> = rows.iter().filter(|r| r.t >= p.start).cloned().collect();
+        let back = settled_after(&after, 0.05)
+            .unwrap_or_else(|| panic!("{name}: never recovers from the pulse"));
+        assert!(
+            back - p.start <= 2.0,
+            "{name}: recovers {} s after",
+            back - p.start
+        );
+    }
+}
+
+#[test]
+fn hc2_with_prediction_feedback_swings_up_from_hanging_and_rejects_the_pulse() {
+    let s = load("6.4-hc2-feedback.toml");
+    assert_eq!(s.controller.hc, ControlHorizon::Moves(2));
+    assert_eq!(s.controller.prediction_feedback, Some(FeedbackGain::Lqr));
+    // Measured: up (0.1 rad) at 4.70 s, within 0.05 rad from 6.20 s.
+    check("6.4-hc2-feedback", &s, 0.1, 6.0);
+}
+
+#[test]
+fn hc2_with_prediction_feedback_catches_in_all_seven_scenarios() {
+    let reference = load("6.4-hc2-feedback.toml").controller;
+    for name in [
+        "6.1-no-input-bounds.toml",
+        "6.2-input-bounds.toml",
+        "6.3-q2.toml",
+        "6.3-q3.toml",
+        "6.4-disturbance.toml",
+        "6.5-noise.toml",
+        "6.6-output-bounds.toml",
+    ] {
+        let mut s = load(name);
+        s.initial_state = vec![0.0, 0.0, 2.5, 0.0];
+        let c = &mut s.controller;
+        c.hc = ControlHorizon::Moves(2);
+        c.prediction_feedback = Some(FeedbackGain::Lqr);
+        c.prediction_feedback_region = reference.prediction_feedback_region;
+        c.output_costs_outside_region = true;
+        c.output_costs = vec![OutputCostConfig {
+            name: "energy".into(),
+            index: 0,
+            weight: 5e3,
+            reference: OutputReference::Upright,
+            stages: OutputStages::Both,
+        }];
+        assert_eq!(c.output_costs, reference.output_costs);
+        // Measured: within 0.1 rad by 0.55-1.00 s in all seven.
+        check(name, &s, 0.1, 1.5);
+    }
+}
