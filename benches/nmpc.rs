@@ -234,6 +234,35 @@ fn bench_horizon(c: &mut Criterion) {
     g.finish();
 }
 
+/// The RTI step of the seed's Hc = 2 with pre-stabilised predictions (the upright LQR in the
+/// prediction within its region, the two offsets free; `scenarios/6.4-hc2-feedback.toml`
+/// without its energy term) beside the default Hc = Hp = 10 and plain Hc = 2, 2 substeps, along
+/// the default's swing-up.
+fn bench_feedback(c: &mut Criterion) {
+    let states = swing_up_states();
+    let mut g = c.benchmark_group("hp10_substeps2_rti_step");
+    let feedback = OcpDefinition {
+        prediction_feedback: Some(runtime::PredictionFeedback {
+            offsets: 2.into(),
+            gain: runtime::FeedbackGain::Lqr,
+            region: 50.0,
+            output_costs_outside: true,
+        }),
+        ..ocp(2, 10, 10)
+    };
+    for (label, def) in [
+        ("hc10_default", ocp(2, 10, 10)),
+        ("hc2_plain", ocp(2, 10, 2)),
+        ("hc2_feedback_lqr", feedback),
+    ] {
+        let mut r = Replay::new(def, QpForm::Condensed, &states);
+        g.bench_function(label, |b| {
+            b.iter_custom(|iters| timed(&mut r, iters, rti_step))
+        });
+    }
+    g.finish();
+}
+
 /// The default controller in a 20 s closed loop from hanging at rest: median / p99 / worst
 /// of the feedback (measurement to input) and of the whole step (feedback + preparation).
 fn closed_loop_worst_step(_c: &mut Criterion) {
@@ -329,6 +358,6 @@ criterion_group! {
     name = benches;
     // No HTML plots: criterion's plotting backend needs system fonts a fresh machine lacks.
     config = Criterion::default().without_plots();
-    targets = closed_loop_worst_step, bench_controller, bench_interval, bench_parts, bench_soft, bench_horizon
+    targets = closed_loop_worst_step, bench_controller, bench_interval, bench_parts, bench_soft, bench_horizon, bench_feedback
 }
 criterion_main!(benches);
