@@ -402,3 +402,94 @@ fn parameter_overrides_are_applied_and_unknown_names_refused() {
         "not a parameter of the simplified model",
     );
 }
+
+#[test]
+fn prediction_feedback_keys_are_read_and_checked() {
+    // Default: off, and the OCP is the plain one.
+    let s = Scenario::parse(GOOD, "good.toml").unwrap();
+    assert_eq!(s.controller.prediction_feedback, None);
+    assert_eq!(s.controller.prediction_feedback_region, f64::INFINITY);
+    assert!(!s.controller.output_costs_outside_region);
+    let ocp = furuta::scenario_nmpc::ocp_from_config::<4, 1>(&s.controller);
+    assert_eq!(
+        (ocp.control_horizon, ocp.prediction_feedback),
+        (ControlHorizon::Moves(2), None)
+    );
+    // On: the iterate keeps one input per stage, the hc layout becomes the offsets.
+    let text = with(
+        "hc = 2\n",
+        "hc = 2\nprediction_feedback = \"lqr\"\nprediction_feedback_region = 50.0\n\
+         output_costs_outside_region = true\n",
+    );
+    let s = Scenario::parse(&text, "good.toml").unwrap();
+    assert_eq!(
+        s.controller.prediction_feedback,
+        Some(runtime::FeedbackGain::Lqr)
+    );
+    let ocp = furuta::scenario_nmpc::ocp_from_config::<4, 1>(&s.controller);
+    assert_eq!(ocp.control_horizon, ControlHorizon::Moves(10));
+    assert_eq!(
+        ocp.prediction_feedback,
+        Some(runtime::PredictionFeedback {
+            offsets: ControlHorizon::Moves(2),
+            gain: runtime::FeedbackGain::Lqr,
+            region: 50.0,
+            output_costs_outside: true,
+        })
+    );
+    assert_eq!(ocp.validate(), Ok(()));
+    // The seed's settings switch it off.
+    assert_eq!(s.with_seed_settings().controller.prediction_feedback, None);
+    // Mistakes, by key and line.
+    let e = refuse(&with("hc = 2\n", "hc = 2\nprediction_feedback = \"pid\"\n"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.prediction_feedback",
+        8,
+        "expected \"tvlqr\" or \"lqr\"",
+    );
+    let e = refuse(&with(
+        "hc = 2\n",
+        "hc = 2\nprediction_feedback_region = 5.0\n",
+    ));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.prediction_feedback_region",
+        8,
+        "needs `prediction_feedback`",
+    );
+    let e = refuse(&with(
+        "hc = 2\n",
+        "hc = 2\nprediction_feedback = \"lqr\"\nprediction_feedback_region = -1.0\n",
+    ));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.prediction_feedback_region",
+        9,
+        "must be finite and > 0",
+    );
+    let e = refuse(&with(
+        "hc = 2\n",
+        "hc = 2\nprediction_feedback = \"lqr\"\noutput_costs_outside_region = true\n",
+    ));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.output_costs_outside_region",
+        9,
+        "needs `prediction_feedback_region`",
+    );
+    let e = refuse(&with(
+        "hc = 2\n",
+        "hc = 2\nprediction_feedback = \"lqr\"\nprediction_feedback_region = 5.0\n\
+         output_costs_outside_region = 1\n",
+    ));
+    assert_eq!(e.kind, ScenarioErrorKind::WrongType, "{e}");
+    assert_eq!(
+        e.key.as_deref(),
+        Some("controller.output_costs_outside_region")
+    );
+}
