@@ -24,8 +24,8 @@ use runtime::controller::{
 };
 use runtime::error::NmpcError;
 use runtime::problem::{
-    Bounds, OcpDefinition, OutputBound, OutputCost, OutputTerms, Softening, StateBound,
-    TerminalCost,
+    Bounds, ControlHorizon, OcpDefinition, OutputBound, OutputCost, OutputTerms,
+    PredictionFeedback, Softening, StateBound, TerminalCost,
 };
 use runtime::OutputEval;
 
@@ -53,7 +53,12 @@ pub fn ocp_from_config<const NX: usize, const NU: usize>(
         ts: c.ts,
         substeps: c.rk4_substeps.unwrap_or(base.substeps),
         prediction_horizon: c.hp,
-        control_horizon: c.hc.clone(),
+        // Pre-stabilised predictions: one input per stage in the iterate, the hc blocks' offsets
+        // free.
+        control_horizon: match c.prediction_feedback {
+            Some(_) => ControlHorizon::Moves(c.hp),
+            None => c.hc.clone(),
+        },
         state_weight,
         input_rate_weight,
         terminal_cost: match c.terminal_cost {
@@ -94,6 +99,12 @@ pub fn ocp_from_config<const NX: usize, const NU: usize>(
             })
             .collect(),
         outputs: OutputTerms::default(),
+        prediction_feedback: c.prediction_feedback.map(|gain| PredictionFeedback {
+            offsets: c.hc.clone(),
+            gain,
+            region: c.prediction_feedback_region,
+            output_costs_outside: c.output_costs_outside_region,
+        }),
     }
 }
 

@@ -7,9 +7,10 @@
 
 use crate::discretisation::{rk4, rk4_with_sensitivities};
 use crate::error::NmpcError;
+use crate::feedback::Gains;
 use crate::lqr;
 use crate::outputs::OutputEval;
-use crate::problem::{OcpDefinition, Softening, TerminalCost};
+use crate::problem::{ControlHorizon, OcpDefinition, Softening, TerminalCost};
 use crate::qp::{OutputData, QpBackend, QpData, QpSettings, QpStatus, SparseQp};
 use alloc::vec;
 use alloc::vec::Vec;
@@ -194,7 +195,23 @@ where
         };
         let n_out = outputs.map_or(0, |o| o.len() * (ocp.prediction_horizon + 1));
         let terminal = resolve_terminal::<M, NX, NU, ND>(&model, &ocp)?;
-        let qp = SparseQp::new(&ocp, terminal.clone(), &settings.qp);
+        // Pre-stabilised predictions: the reference LQR (the gain, and P(Hp) of the recursion).
+        let gains = match &ocp.prediction_feedback {
+            Some(pf) => {
+                let (p, k) = lqr::state_feedback(&model, &ocp, &[0.0; ND])
+                    .map_err(crate::error::OcpError::from)?;
+                Some(Gains::new(
+                    pf.gain,
+                    (&p, &k),
+                    ocp.state_weight,
+                    ocp.input_rate_weight,
+                    ocp.input_bounds,
+                    (pf.region, ocp.prediction_horizon),
+                ))
+            }
+            None => None,
+        };
+        let qp = SparseQp::new(&ocp, terminal.clone(), &settings.qp, gains);
         let (hp, hc) = (ocp.prediction_horizon, ocp.moves());
         let n_slack = qp.layout.n_slack();
         let n_var = qp.layout.n_var();
@@ -459,8 +476,45 @@ where
             .all(|v| v.is_finite())
     }
 
+    /// Pre-stabilised predictions with the reference LQR gain: puts the iterate's inputs on
+    /// the policy `u(i) = w(c(i)) + policy(x(i), r(i))`, each block's offset `w` read at the
+    /// block's first stage (after a shift, the old plan's, as the moves of `Hc` move blocks
+    /// shift). Without it the stages' inputs would be free between solves.
+    fn project_on_policy(&mut self) {
+        let Some(pf) = &self.ocp.prediction_feedback else {
+            return;
+        };
+        let hp = self.ocp.prediction_horizon;
+        let mut w = [0.0; NU];
+        let mut next_start = 0;
+        for i in 0..hp {
+            let Some(fb) = self.qp.feedback_policy(&self.xs[i], &self.reference[i]) else {
+                return;
+            };
+            if i == next_start {
+                w = core::array::from_fn(|m| self.vs[i][m] - fb[m]);
+                next_start += match &pf.offsets {
+                    ControlHorizon::Moves(m) if i + 1 < *m => 1,
+                    ControlHorizon::Moves(m) => hp + 1 - m,
+                    ControlHorizon::Blocks(b) => {
+                        let mut s = 0;
+                        b.iter()
+                            .find(|&&l| {
+                                s += l;
+                                s > i
+                            })
+                            .copied()
+                            .unwrap_or(hp)
+                    }
+                };
+            }
+            self.vs[i] = core::array::from_fn(|m| w[m] + fb[m]);
+        }
+    }
+
     /// Linearises at the iterate (RK4 with sensitivities on every interval) and writes the QP.
     fn linearise(&mut self) {
+        self.project_on_policy();
         for i in 0..self.ocp.prediction_horizon {
             let u = self.vs[self.ocp.block_of(i)];
             let lin = rk4_with_sensitivities(
@@ -822,6 +876,9 @@ where
         if let Some(out) = &self.outputs {
             for i in 1..=hp {
                 let u = vs[self.ocp.block_of(i)];
+                if self.qp.output_cost_off(&xs[i], &self.reference[i]) {
+                    continue;
+                }
                 for c in &self.ocp.outputs.costs {
                     if c.stages.contains(i, hp) {
                         let r = out.value(&self.model, &xs[i], &u, c.output) - c.reference;
