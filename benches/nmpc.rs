@@ -1,7 +1,8 @@
 //! NMPC benchmarks: one RK4 interval with sensitivities, the linearisation (RTI preparation),
 //! the QP alone, the RTI feedback alone, a whole RTI step, SQP to convergence, for 1 and 4 RK4
 //! substeps, the QP and the RTI step with a soft state bound, and the RTI step against the
-//! horizon (Hp = 10..80, Hc = 2 and Hc = Hp).
+//! horizon (Hp = 10..80, Hc = 2 and Hc = Hp; with Hc = Hp also each QP path forced: the
+//! Riccati method and the condensed active set).
 //!
 //! Data: the states of a default-controller swing-up from hanging at rest (the first 2 s, 40
 //! samples), replayed in turn, so every figure is "during a swing-up", like the acados ones.
@@ -56,11 +57,16 @@ struct Replay {
 
 impl Replay {
     fn new(def: OcpDefinition<4, 1>, form: QpForm, states: &[([f64; 4], f64)]) -> Self {
+        let qp = QpSettings {
+            form,
+            ..QpSettings::default()
+        };
+        Self::with_qp(def, qp, states)
+    }
+
+    fn with_qp(def: OcpDefinition<4, 1>, qp: QpSettings, states: &[([f64; 4], f64)]) -> Self {
         let settings = SqpSettings {
-            qp: QpSettings {
-                form,
-                ..QpSettings::default()
-            },
+            qp,
             ..SqpSettings::default()
         };
         let mut solver = SqpSolver::new(Nominal, def, settings).unwrap();
@@ -219,13 +225,43 @@ fn bench_horizon(c: &mut Criterion) {
     let states = swing_up_states();
     let mut g = c.benchmark_group("rti_step_vs_horizon");
     for hp in [10usize, 20, 40, 80] {
-        for (label, hc, form) in [
-            ("hc2_sparse", 2usize, QpForm::Sparse),
-            ("hc2_condensed", 2, QpForm::Condensed),
-            ("hc=hp_sparse", hp, QpForm::Sparse),
-            ("hc=hp_condensed", hp, QpForm::Condensed),
+        // `..._condensed`: the default settings (the condensed active set below
+        // `QpSettings::RICCATI_MIN_HORIZON`, the Riccati path from it); `hc=hp_riccati` and
+        // `hc=hp_condensed_only` force one path at every horizon.
+        for (label, hc, form, min_hp) in [
+            (
+                "hc2_sparse",
+                2usize,
+                QpForm::Sparse,
+                QpSettings::RICCATI_MIN_HORIZON,
+            ),
+            (
+                "hc2_condensed",
+                2,
+                QpForm::Condensed,
+                QpSettings::RICCATI_MIN_HORIZON,
+            ),
+            (
+                "hc=hp_sparse",
+                hp,
+                QpForm::Sparse,
+                QpSettings::RICCATI_MIN_HORIZON,
+            ),
+            (
+                "hc=hp_condensed",
+                hp,
+                QpForm::Condensed,
+                QpSettings::RICCATI_MIN_HORIZON,
+            ),
+            ("hc=hp_riccati", hp, QpForm::Condensed, 0),
+            ("hc=hp_condensed_only", hp, QpForm::Condensed, usize::MAX),
         ] {
-            let mut r = Replay::new(ocp(1, hp, hc), form, &states);
+            let qp = QpSettings {
+                form,
+                riccati_min_horizon: min_hp,
+                ..QpSettings::default()
+            };
+            let mut r = Replay::with_qp(ocp(1, hp, hc), qp, &states);
             g.bench_function(BenchmarkId::new(label, hp), |b| {
                 b.iter_custom(|iters| timed(&mut r, iters, rti_step))
             });

@@ -5,7 +5,8 @@
 //! `icount_probe dynamics|jacobians|rk4_sensitivities|rti_step|rti_step_soft N` (`rti_step`:
 //! balancing at the upright after a swing-up, the plant's step included; `rti_step_soft`: the
 //! same with the soft bound |theta1_dot| <= 10 rad/s of the soft 6.6 variant, whose slacks the
-//! dual active-set method handles)
+//! dual active-set method handles; `rti_hp{H}_{condensed|riccati}`: `rti_step` with
+//! Hp = Hc = H on the condensed or the Riccati QP path)
 
 use generated::furuta_simplified::Nominal;
 use generated::Model;
@@ -35,8 +36,19 @@ fn main() {
             ..OcpDefinition::theta1_rate_bound_soft()
         }];
     }
-    let mut c =
-        NmpcController::new(Nominal, def, ControllerSettings::furuta()).expect("the OCP is valid");
+    // `rti_hp{H}_{condensed|riccati}`: the RTI step with Hp = Hc = H on one QP path (the
+    // switch between them, `QpSettings::riccati_min_horizon`, was chosen from these counts).
+    let mut settings = ControllerSettings::furuta();
+    let mut what = what;
+    if let Some(rest) = what.strip_prefix("rti_hp") {
+        let (h, path) = rest.split_once('_').unwrap_or((rest, "condensed"));
+        let hp: usize = h.parse().unwrap_or(10);
+        def.prediction_horizon = hp;
+        def.control_horizon = hp.into();
+        settings.sqp.qp.riccati_min_horizon = if path == "riccati" { 0 } else { usize::MAX };
+        what = "rti_step";
+    }
+    let mut c = NmpcController::new(Nominal, def, settings).expect("the OCP is valid");
     let mut x = [0.0; 4];
     let mut states = Vec::new();
     c.warm_up(&x);

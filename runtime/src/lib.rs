@@ -46,7 +46,28 @@
 //! before the measurement, `feedback` after it: one QP, the default), SQP to convergence (KKT
 //! residual tolerance, iteration cap, L1-merit backtracking line search), and advanced-step
 //! RTI (SQP to convergence on the *predicted* state in the preparation, one QP in the
-//! feedback). The [`controller`] adds warm starts by shifting, angle-branch handling, a safe
+//! feedback).
+//!
+//! # Long horizons: the Riccati path
+//!
+//! From `Hp >= 25` ([`QpSettings::riccati_min_horizon`]) the QP is not condensed: a stagewise
+//! method on the sparse QP solves it, the states kept as variables and the Newton systems
+//! solved by a Riccati recursion over the stages (HPIPM's approach), `O(Hp)` per iteration:
+//! a primal active-set method when every inequality is an input bound (warm-started from the
+//! bounds the shifted iterate is on: one Riccati factorisation per RTI step along a swing-up),
+//! else (or should it stall) Mehrotra's predictor-corrector interior-point method with the
+//! inequality rows of each stage (input-rate, hard and soft state and output bounds) in that
+//! stage's Newton block. Every feature of the OCP runs on it (move blocking, terminal cost,
+//! output terms, soft bounds with or without a quadratic slack weight); a QP it cannot solve
+//! goes to Clarabel on the sparse QP (without the `clarabel` feature: its status is the
+//! step's). The threshold is where the two cost the same: instructions per RTI controller
+//! step with `Hp = Hc` on the Furuta swing-up (`examples/icount_probe.rs rti_hp{H}_{path}`)
+//! are 169 k / 221 k (condensed / Riccati) at `Hp = 10`, 376 k / 392 k at 20, 685 k / 572 k
+//! at 30, and 765 k at 40, 1.50 M at 80 on the Riccati path (linear); the condensed path grows
+//! as `Hp^2` to condense and `Hp^3` to factorise, and from `Hp` about 35 its condensed Hessian
+//! (sensitivities of the unstable pendulum over 2 s) is no longer numerically positive
+//! definite, so its active set hands the QP to Clarabel, which fails on most of them
+//! (`examples/horizon_profile.rs`: 171 of 195 RTI steps at `Hp = 40` along a swing-up). The [`controller`] adds warm starts by shifting, angle-branch handling, a safe
 //! fallback input and a per-step report.
 //!
 //! # Defaults and why
@@ -173,6 +194,7 @@ pub mod outputs;
 pub mod problem;
 pub mod qp;
 mod qp_status;
+mod riccati;
 pub mod sqp;
 
 pub use controller::{

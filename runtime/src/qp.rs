@@ -27,6 +27,7 @@ use crate::condensing::{Condensing, SparseView};
 use crate::csc::CscMatrix;
 use crate::problem::{OcpDefinition, OutputCost, Softening};
 pub use crate::qp_status::QpStatus;
+use crate::riccati::Riccati;
 use alloc::vec;
 use alloc::vec::Vec;
 #[cfg(feature = "clarabel")]
@@ -66,6 +67,18 @@ pub struct QpSettings {
     /// iteration cap, and for soft bounds with a zero quadratic weight (the condensed
     /// Hessian is then only semidefinite).
     pub condensed_box: bool,
+    /// The switch between the condensed active set and the stagewise interior-point method
+    /// with a Riccati recursion ([`QpBackend::Riccati`]): with `condensed_box` on, a QP whose
+    /// prediction horizon is at least this long goes to the Riccati method (every OCP feature
+    /// runs on it; a failure is retried by Clarabel on the sparse QP). `usize::MAX` keeps the
+    /// condensed path for every horizon, `0` takes the Riccati method for every horizon. See
+    /// the crate docs for the measurements behind the default.
+    pub riccati_min_horizon: usize,
+}
+
+impl QpSettings {
+    /// Default of [`QpSettings::riccati_min_horizon`].
+    pub const RICCATI_MIN_HORIZON: usize = 25;
 }
 
 impl Default for QpSettings {
@@ -76,6 +89,7 @@ impl Default for QpSettings {
             tolerance: 1e-9,
             refinement_steps: 10,
             condensed_box: true,
+            riccati_min_horizon: QpSettings::RICCATI_MIN_HORIZON,
         }
     }
 }
@@ -91,6 +105,8 @@ pub enum QpBackend {
     ClarabelCondensed,
     /// Clarabel on the sparse QP.
     ClarabelSparse,
+    /// The stagewise interior-point method with a Riccati recursion on the sparse QP.
+    Riccati,
 }
 
 /// What a row of the nonnegative cone bounds; `b` is recomputed from it at every update.
@@ -294,6 +310,13 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     box_rows: Vec<(usize, i8)>,
     /// Whether the last solve's step and multipliers are the condensing's expansion.
     last_condensed: bool,
+    /// The stagewise interior-point method (long horizons, see `riccati_min_horizon`).
+    riccati: Option<Riccati>,
+    /// Whether the last solve's step and multipliers are the Riccati method's.
+    last_riccati: bool,
+    /// Tolerance and iteration cap of the interior-point methods.
+    tolerance: f64,
+    max_iterations: u32,
     /// Which solver gave the last solution.
     pub backend: QpBackend,
 }
@@ -679,23 +702,39 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         let eligible = soft.iter().all(|&(_, l2)| l2 > 0.0);
         let n_in = m_rows - n_eq;
         let n_y = n - layout.v(0);
-        let dense = (qp.condensed_box && eligible).then(|| ActiveSet::new(n_y, n_in));
+        // Long horizons: the stagewise interior-point method on the sparse QP, in place of the
+        // condensing (its fallback is Clarabel on the sparse QP).
+        let riccati = if qp.condensed_box && hp >= qp.riccati_min_horizon {
+            Riccati::new(
+                (NX, NU, hp, hc),
+                &stage_moves,
+                layout.n_soft,
+                (&p.colptr, &p.rowval),
+                (&a.colptr, &a.rowval),
+                m_rows,
+            )
+        } else {
+            None
+        };
+        let dense =
+            (qp.condensed_box && eligible && riccati.is_none()).then(|| ActiveSet::new(n_y, n_in));
         // The box method only when every inequality is an input bound; else the general one.
         let box_rows = if box_rows.len() == rows.len() {
             box_rows
         } else {
             Vec::new()
         };
-        let condensing = (qp.form == QpForm::Condensed || dense.is_some()).then(|| {
-            Condensing::new(
-                (NX, NU, hp),
-                &stage_moves,
-                (&p.colptr, &p.rowval, &p.nzval),
-                (&a.colptr, &a.rowval),
-                n,
-                n_in,
-            )
-        });
+        let condensing = ((qp.form == QpForm::Condensed && riccati.is_none()) || dense.is_some())
+            .then(|| {
+                Condensing::new(
+                    (NX, NU, hp),
+                    &stage_moves,
+                    (&p.colptr, &p.rowval, &p.nzval),
+                    (&a.colptr, &a.rowval),
+                    n,
+                    n_in,
+                )
+            });
         #[cfg(feature = "clarabel")]
         let condensed = match (&condensing, qp.form) {
             (Some(c), QpForm::Condensed) => {
@@ -760,6 +799,10 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             dense,
             box_rows,
             last_condensed: false,
+            riccati,
+            last_riccati: false,
+            tolerance: qp.tolerance,
+            max_iterations: qp.max_iterations,
             backend: QpBackend::None,
             status: QpStatus::SetupFailed,
             iterations: 0,
@@ -971,7 +1014,25 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
     /// Solves the QP (creating Clarabel on the first call, updating it in place after).
     pub fn solve(&mut self) -> QpStatus {
         self.last_condensed = false;
+        self.last_riccati = false;
         self.backend = QpBackend::None;
+        if let Some(r) = &mut self.riccati {
+            let view = sparse_view(&self.p, &self.a, &self.q, &self.b, &self.idx_a, &self.idx_b);
+            let status = r.solve(&view, self.tolerance, self.max_iterations);
+            self.iterations = r.iterations;
+            self.backend = QpBackend::Riccati;
+            if status == QpStatus::Solved {
+                self.last_riccati = true;
+                self.status = status;
+                return status;
+            }
+            // Without Clarabel there is no second method: the SQP sees the failure.
+            #[cfg(not(feature = "clarabel"))]
+            {
+                self.status = status;
+                return status;
+            }
+        }
         if let Some(cond) = &mut self.condensing {
             let view = sparse_view(&self.p, &self.a, &self.q, &self.b, &self.idx_a, &self.idx_b);
             if !cond.lhs_ready {
@@ -1101,6 +1162,9 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// The primal step of the last solve.
     pub fn step(&self) -> &[f64] {
+        if let (true, Some(r)) = (self.last_riccati, &self.riccati) {
+            return &r.step;
+        }
         if let (true, Some(c)) = (self.last_condensed, &self.condensing) {
             return &c.step;
         }
@@ -1117,6 +1181,9 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// The multipliers of the last solve (Clarabel's `z`: `P d + q + A' z = 0`).
     pub fn multipliers(&self) -> &[f64] {
+        if let (true, Some(r)) = (self.last_riccati, &self.riccati) {
+            return &r.mult;
+        }
         if let (true, Some(c)) = (self.last_condensed, &self.condensing) {
             return &c.z;
         }
