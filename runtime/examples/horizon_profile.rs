@@ -48,6 +48,7 @@ fn main() {
         let (mut prep, mut fb, mut n) = (0.0, 0.0, 0usize);
         let (mut active, mut clar_c, mut clar_s, mut ric, mut iters) = (0, 0, 0, 0, 0u64);
         let mut failed = 0;
+        let mut fb_solved = 0.0;
         for _ in 0..reps {
             s.settings.line_search = false;
             s.settings.max_iterations = 200;
@@ -62,9 +63,13 @@ fn main() {
                 prep += t.elapsed().as_secs_f64();
                 let t = Instant::now();
                 let r = s.feedback(&traj[k].0);
-                fb += t.elapsed().as_secs_f64();
+                let e = t.elapsed().as_secs_f64();
+                fb += e;
                 iters += r.qp_iterations as u64;
                 failed += usize::from(!r.status.is_usable());
+                if r.status.is_usable() {
+                    fb_solved += e;
+                }
 
                 match s.qp_backend() {
                     QpBackend::ActiveSet => active += 1,
@@ -77,11 +82,12 @@ fn main() {
             }
         }
         println!(
-            "Hp {hp} ({}): prepare {:.1} us, feedback {:.1} us; backends active-set {active} clarabel-condensed {clar_c} clarabel-sparse {clar_s} riccati {ric}; {:.1} QP iterations; {failed} failed",
+            "Hp {hp} ({}): prepare {:.1} us, feedback {:.1} us; backends active-set {active} clarabel-condensed {clar_c} clarabel-sparse {clar_s} riccati {ric}; {:.1} QP iterations; {failed} failed (feedback of the solved ones {:.1} us)",
             if min_hp == 0 { "riccati" } else { "condensed" },
             1e6 * prep / n as f64,
             1e6 * fb / n as f64,
-            iters as f64 / n as f64
+            iters as f64 / n as f64,
+            1e6 * fb_solved / (n - failed).max(1) as f64
         );
     }
 }

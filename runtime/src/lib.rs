@@ -53,11 +53,11 @@
 //! From `Hp >= 25` ([`QpSettings::riccati_min_horizon`]) the QP is not condensed: a stagewise
 //! method on the sparse QP solves it, the states kept as variables and the Newton systems
 //! solved by a Riccati recursion over the stages (HPIPM's approach), `O(Hp)` per iteration:
-//! a primal active-set method when every inequality is an input bound (warm-started from the
-//! bounds the shifted iterate is on: one Riccati factorisation per RTI step along a swing-up),
-//! else (or should it stall) Mehrotra's predictor-corrector interior-point method with the
-//! inequality rows of each stage (input-rate, hard and soft state and output bounds) in that
-//! stage's Newton block. Every feature of the OCP runs on it (move blocking, terminal cost,
+//! first a primal active-set method on the input bounds with every slack at zero (warm-started
+//! from the bounds the shifted iterate is on: one Riccati factorisation per RTI step along a
+//! swing-up), which is the solution when every other row holds there; else (a violated rate,
+//! state or output row, or a stall) Mehrotra's predictor-corrector interior-point method with
+//! the inequality rows of each stage in that stage's Newton block. Every feature of the OCP runs on it (move blocking, terminal cost,
 //! output terms, soft bounds with or without a quadratic slack weight); a QP it cannot solve
 //! goes to Clarabel on the sparse QP (without the `clarabel` feature: its status is the
 //! step's). The threshold is where the two cost the same: instructions per RTI controller

@@ -1,5 +1,6 @@
-//! A stagewise primal-dual interior-point method for the sparse multiple-shooting QP, one
-//! Riccati recursion per Newton step (HPIPM's approach): `O(Hp)` per iteration where the
+//! Stagewise methods for the sparse multiple-shooting QP, a primal active set and a primal-dual
+//! interior-point method, one Riccati recursion per step (HPIPM's approach): `O(Hp)` per
+//! iteration where the
 //! condensed back ends are `O(Hp^2)` to condense and `O(Hp^3)` to factorise, and no state
 //! elimination, whose Hessian becomes numerically indefinite over long horizons of an unstable
 //! system (the Furuta pendulum at `Hp >= 40`: the condensed active set then hands the QP to
@@ -24,21 +25,28 @@
 //!
 //! # The methods
 //!
-//! When every inequality is an input bound, a primal active-set method (`Riccati::solve_box`):
+//! First a primal active-set method on the input bounds with every slack fixed at zero
+//! (`Riccati::solve_box`), conclusive when every other row (input-rate, state, output bounds)
+//! holds at its solution: their multipliers are then zero, the slack bounds' the penalty's
+//! gradient, and the KKT conditions of the whole QP hold. With such rows it gets a few
+//! iterations only (`BOX_CAP_WITH_OTHER_ROWS`). The method:
 //! each iteration one Riccati factorisation of the LQ problem with the active moves fixed
 //! (their coupling moved into the gradient and the dynamics' affine term), the bound
 //! multipliers from the gradient of the Lagrangian with the costates `P(i+1) xa(i+1) + p(i+1)`;
 //! warm-started from the bounds the shifted iterate is on, and from a feasible point near the
 //! subspace minimiser of that set (its moves clipped to the bounds, the states rolled out with
-//! them). Should it fail (a Cholesky breakdown, the iteration cap) the interior-point method
-//! solves the QP. Otherwise:
+//! them). Should it fail (a Cholesky breakdown, the iteration cap, a violated other row) the
+//! interior-point method solves the QP:
 //!
 //! Mehrotra's predictor-corrector on `min 1/2 z' H z + g' z`, dynamics, `C z + t = b`,
 //! `t >= 0` (`C`, `b` the sparse QP's inequality rows: Clarabel's nonnegative cone), with
 //! multipliers `lambda >= 0`. With `W = diag(lambda / t)` each Newton step is the equality
 //! constrained LQ problem with Hessian `H + C' W C` (stagewise: each row lives in one stage)
-//! and a modified gradient, solved for the new primal point directly (so the dynamics hold at
-//! every iterate and their multipliers are needed only at the end); the predictor and the
+//! and the gradient `r_d + C' ((lambda r_p - r_c) / t)` (`r_d` the dual residual), solved for
+//! the step with homogeneous dynamics (they hold at every iterate from the first LQ solution
+//! on); the costates of the dynamics come from the recursion (`P(i+1) xa(i+1) + p(i+1)`) and
+//! take the same step, so the dual residual needs no backward pass through the unstable
+//! dynamics, which would amplify its rounding over a long horizon. The predictor and the
 //! corrector share one factorisation. The LQ problem is solved by the Riccati recursion on
 //! `xa`: `M = H(i) + F' P(i+1) F`, `K = -M_cc^-1 M_cx`, `P(i) = M_xx + M_xc K`, one Cholesky of
 //! the small `M_cc` per stage. After convergence the step and multipliers are written in the
@@ -52,6 +60,14 @@ use alloc::vec;
 use alloc::vec::Vec;
 
 const NONE: usize = usize::MAX;
+
+/// Iteration cap of the active-set method when the QP has rows it only checks (state,
+/// input-rate and output bounds): a warm-started RTI step needs one or two.
+const BOX_CAP_WITH_OTHER_ROWS: u32 = 6;
+
+/// Iteration cap of the interior-point method (below `QpSettings::max_iterations` when that
+/// is larger).
+const IPM_CAP: u32 = 50;
 
 /// The stage-form QP, its Riccati factorisation and the interior-point iterates (all buffers
 /// allocated once, in [`Riccati::new`]).
@@ -146,6 +162,9 @@ pub(crate) struct Riccati {
     box_hi: Vec<f64>,
     box_active: Vec<i8>,
     box_rows: Vec<(usize, i8)>,
+    /// Per row: 0 a move bound, 1 a slack bound (`box_rows` holds its slack's flat index),
+    /// 2 any other.
+    row_kind: Vec<u8>,
     box_mu: Vec<f64>,
     /// The unmodified `F`, `f` while the active set fixes moves.
     fm0: Vec<f64>,
@@ -334,30 +353,33 @@ impl Riccati {
             stage_rows[fill[s]] = r;
             fill[s] += 1;
         }
-        // The active-set method when every row is a bound on a move (one entry, +-1).
+        // The rows the active-set method handles: bounds on a move (one entry, +-1: kind 0)
+        // and slack bounds `s >= 0` (one entry on a slack: kind 1); any other row (kind 2) it
+        // only checks at its solution.
         let mut box_vars: Vec<usize> = Vec::new();
         let mut box_rows = Vec::new();
+        let mut row_kind = Vec::new();
         for r in 0..n_in {
             let ents = &row_ent[row_ptr[r]..row_ptr[r + 1]];
-            let ok = ents.len() == 1 && {
-                let (flat, _, col) = ents[0];
-                let st = row_stage[r];
-                col >= x_end && col < x_end + hc * nu && flat - zoff[st] >= nxa
-            };
-            if !ok {
-                box_vars.clear();
-                box_rows.clear();
-                break;
+            let (flat, _, col) = ents[0];
+            let local = flat - zoff[row_stage[r]];
+            if ents.len() == 1 && col >= x_end && col < x_end + hc * nu && local >= nxa {
+                let k = match box_vars.iter().position(|&f| f == flat) {
+                    Some(k) => k,
+                    None => {
+                        box_vars.push(flat);
+                        box_vars.len() - 1
+                    }
+                };
+                box_rows.push((k, 0i8));
+                row_kind.push(0u8);
+            } else if ents.len() == 1 && col >= x_end + hc * nu {
+                box_rows.push((flat, 0));
+                row_kind.push(1);
+            } else {
+                box_rows.push((0, 0));
+                row_kind.push(2);
             }
-            let flat = ents[0].0;
-            let k = match box_vars.iter().position(|&f| f == flat) {
-                Some(k) => k,
-                None => {
-                    box_vars.push(flat);
-                    box_vars.len() - 1
-                }
-            };
-            box_rows.push((k, 0i8));
         }
         let nb = box_vars.len();
         let nz_max = (0..=hp).map(nz).max().unwrap_or(nxa);
@@ -435,6 +457,7 @@ impl Riccati {
             },
             box_vars,
             box_rows,
+            row_kind,
         })
     }
 
@@ -757,12 +780,12 @@ impl Riccati {
         {
             return QpStatus::NumericalError;
         }
-        if !self.box_vars.is_empty() {
-            let status = self.solve_box(v, max_iter);
-            if status == QpStatus::Solved || status == QpStatus::Infeasible {
+        if self.n_in > 0 {
+            // The active-set method on the move bounds, the slacks at zero; conclusive when
+            // every other row holds at its solution.
+            if let Some(status) = self.solve_box(v) {
                 return status;
             }
-            // A degenerate active set or the iteration cap: the interior-point method.
             let box_iterations = self.iterations;
             self.load(v);
             let status = self.solve_ipm(v, tol, max_iter);
@@ -773,6 +796,7 @@ impl Riccati {
     }
 
     fn solve_ipm(&mut self, v: &SparseView<'_>, tol: f64, max_iter: u32) -> QpStatus {
+        self.iterations = 0;
         let m = self.n_in;
         // Start: the LQ solution with unit row weights, t from its margins (at least 1),
         // lambda = 1.
@@ -826,7 +850,9 @@ impl Riccati {
             if mu <= tol && rp_norm <= tol * scale && rd <= tol * scale {
                 return self.finish(v);
             }
-            if self.iterations >= max_iter {
+            // Mehrotra's method takes 10 to 25 iterations on these QPs; far past that it is
+            // not converging (an ill-posed linearisation): stop and let the caller decide.
+            if self.iterations >= max_iter.min(IPM_CAP) {
                 return QpStatus::MaxIterations;
             }
             self.iterations += 1;
@@ -969,11 +995,11 @@ impl Riccati {
 }
 
 impl Riccati {
-    /// Fixes the bounded move `k` at its current value in the Newton system (`hw`, `gw`,
+    /// Fixes the stage control at flat index `flat` (a bounded move or a slack) at its value
+    /// in `z` in the Newton system (`hw`, `gw`,
     /// `fm`, `fv`): its coupling moves into the gradient and the dynamics' affine term, its
     /// row and column become the identity's, its gradient minus the value.
-    fn fix_move(&mut self, k: usize) {
-        let flat = self.box_vars[k];
+    fn fix_var(&mut self, flat: usize) {
         let val = self.z[flat];
         let i = match self.zoff.iter().position(|&o| o > flat) {
             Some(p) => p - 1,
@@ -1005,11 +1031,14 @@ impl Riccati {
     /// solution's active bounds); each iteration one Riccati factorisation of the LQ problem
     /// with the active moves fixed. The bound multipliers are the gradient of the Lagrangian
     /// in the fixed moves (with the costates `P(i+1) xa(i+1) + p(i+1)`).
-    fn solve_box(&mut self, v: &SparseView<'_>, max_iter: u32) -> QpStatus {
+    fn solve_box(&mut self, v: &SparseView<'_>) -> Option<QpStatus> {
         let nb = self.box_vars.len();
         self.box_lo.iter_mut().for_each(|t| *t = f64::NEG_INFINITY);
         self.box_hi.iter_mut().for_each(|t| *t = f64::INFINITY);
         for (r, &(k, _)) in self.box_rows.iter().enumerate() {
+            if self.row_kind[r] != 0 {
+                continue;
+            }
             let e = self.row_ptr[r];
             let (val, b) = (self.row_val[e], self.bb[r]);
             if val > 0.0 {
@@ -1025,13 +1054,14 @@ impl Riccati {
                 -1
             };
         }
+        // The slacks at zero (`-ds <= s`: `ds = -s`).
         if self
             .box_lo
             .iter()
             .zip(&self.box_hi)
             .any(|(l, h)| l > h || l.is_nan() || h.is_nan())
         {
-            return QpStatus::Infeasible;
+            return Some(QpStatus::Infeasible);
         }
         self.fm0.copy_from_slice(&self.fm);
         self.fv0.copy_from_slice(&self.fv);
@@ -1039,25 +1069,42 @@ impl Riccati {
         // states by the dynamics (one pass with every bounded move fixed).
         self.z.iter_mut().for_each(|t| *t = 0.0);
         for k in 0..nb {
-            let z0 = 0.0f64.clamp(self.box_lo[k], self.box_hi[k]);
-            self.z[self.box_vars[k]] = z0;
-            self.box_active[k] = if z0 == self.box_hi[k] {
-                1
-            } else if z0 == self.box_lo[k] {
-                -1
+            // A bound the iterate is on to within rounding (an interior-point solution's
+            // active bound) counts as active: fixed at the bound.
+            let (lo, hi) = (self.box_lo[k], self.box_hi[k]);
+            let near = |b: f64| b.abs() <= 1e-9 * (1.0 + b.abs());
+            let (z0, side) = if hi <= 0.0 || near(hi) {
+                (hi, 1)
+            } else if lo >= 0.0 || near(lo) {
+                (lo, -1)
             } else {
-                0
+                (0.0, 0)
             };
+            self.z[self.box_vars[k]] = z0;
+            self.box_active[k] = side;
+        }
+        for r in 0..self.n_in {
+            if self.row_kind[r] == 1 {
+                self.z[self.box_rows[r].0] = -self.bb[r];
+            }
         }
         let scale = 1e-12 * (1.0 + self.g0.iter().fold(0.0f64, |m, t| m.max(t.abs())));
-        let cap = max_iter.max(10 * nb as u32 + 20);
+        // With other rows, which the method only checks at the end, a few iterations: past
+        // them the interior-point method is the cheaper way.
+        let general = self.row_kind.contains(&2);
+        let cap = if general {
+            BOX_CAP_WITH_OTHER_ROWS
+        } else {
+            // A cold start adds each bound once and releases some: 3 per bound is ample.
+            3 * nb as u32 + 20
+        };
         self.iterations = 1;
         // The subspace minimiser of the warm-start active set; where it leaves a bound, the
         // moves are clipped and the states rolled out with them (a feasible start near the
         // previous plan: a rollout with every move at clamp(0) would grow with the unstable
         // dynamics over a long horizon, and the primal iterates would lose their precision).
         if !self.subspace_minimiser(false) {
-            return QpStatus::NumericalError;
+            return None;
         }
         self.z.copy_from_slice(&self.zn);
         let mut clipped = false;
@@ -1077,7 +1124,7 @@ impl Riccati {
         if clipped {
             self.iterations += 1;
             if !self.subspace_minimiser(true) {
-                return QpStatus::NumericalError;
+                return None;
             }
             self.z.copy_from_slice(&self.zn);
             have = false;
@@ -1086,10 +1133,10 @@ impl Riccati {
             if !have {
                 self.iterations += 1;
                 if self.iterations > cap {
-                    return QpStatus::MaxIterations;
+                    return None;
                 }
                 if !self.subspace_minimiser(false) {
-                    return QpStatus::NumericalError;
+                    return None;
                 }
             }
             have = false;
@@ -1121,7 +1168,7 @@ impl Riccati {
                 *z += alpha * (zn - *z);
             }
             if !self.z.iter().all(|t| t.is_finite()) {
-                return QpStatus::NumericalError;
+                return None;
             }
             if let Some((k, side)) = blocking {
                 self.z[self.box_vars[k]] = if side > 0 {
@@ -1137,7 +1184,7 @@ impl Riccati {
             let mut worst = 0.0;
             let mut release = None;
             for k in 0..nb {
-                let mu = self.move_gradient(k);
+                let mu = self.var_gradient(self.box_vars[k]);
                 self.box_mu[k] = mu;
                 // grad + side * lambda = 0: lambda = -side * grad >= 0.
                 let lam = match self.box_active[k] {
@@ -1154,15 +1201,33 @@ impl Riccati {
                 _ => break,
             }
         }
+        // The other rows must hold (their multipliers zero); the slack bounds' multipliers are
+        // the gradient in the slack (the penalty's `rho >= 0`).
         for r in 0..self.n_in {
             let (k, side) = self.box_rows[r];
-            self.lam[r] = if self.box_active[k] == side {
-                (-(side as f64) * self.box_mu[k]).max(0.0)
-            } else {
-                0.0
+            self.lam[r] = match self.row_kind[r] {
+                0 if self.box_active[k] == side => (-(side as f64) * self.box_mu[k]).max(0.0),
+                0 => 0.0,
+                1 => {
+                    let g = self.var_gradient(k);
+                    if g < -scale {
+                        return None;
+                    }
+                    g.max(0.0)
+                }
+                _ => {
+                    let mut s = 0.0;
+                    for e in self.row_ptr[r]..self.row_ptr[r + 1] {
+                        s += self.row_val[e] * self.z[self.row_ent[e].0];
+                    }
+                    if s > self.bb[r] + 1e-10 * (1.0 + self.bb[r].abs()) {
+                        return None;
+                    }
+                    0.0
+                }
             };
         }
-        self.finish(v)
+        Some(self.finish(v))
     }
 
     /// The LQ solution (into `zn`, costates into `dpi`) with the active bounded moves (`all`:
@@ -1174,7 +1239,12 @@ impl Riccati {
         self.fv.copy_from_slice(&self.fv0);
         for k in 0..self.box_vars.len() {
             if all || self.box_active[k] != 0 {
-                self.fix_move(k);
+                self.fix_var(self.box_vars[k]);
+            }
+        }
+        for r in 0..self.n_in {
+            if self.row_kind[r] == 1 {
+                self.fix_var(self.box_rows[r].0);
             }
         }
         if !self.factor() {
@@ -1186,8 +1256,7 @@ impl Riccati {
 
     /// The gradient of the Lagrangian (without the bound) in bounded move `k`:
     /// `(H z + g)_k + (F' pi(i))_k` with the unmodified `H`, `F`.
-    fn move_gradient(&self, k: usize) -> f64 {
-        let flat = self.box_vars[k];
+    fn var_gradient(&self, flat: usize) -> f64 {
         let i = match self.zoff.iter().position(|&o| o > flat) {
             Some(p) => p - 1,
             None => return f64::NAN,

@@ -11,10 +11,9 @@ mod common;
 
 use common::{model, Rng};
 use runtime::qp::QpBackend;
-use runtime::{
-    Bounds, ControlHorizon, OcpDefinition, QpForm, QpSettings, Softening, SqpSettings, SqpSolver,
-    StateBound,
-};
+#[cfg(feature = "clarabel")]
+use runtime::{Bounds, ControlHorizon, Softening, StateBound};
+use runtime::{OcpDefinition, QpForm, QpSettings, SqpSettings, SqpSolver};
 
 type Solver = SqpSolver<common::ControllerModel, 4, 1, 1>;
 
@@ -41,6 +40,7 @@ fn solver(def: &OcpDefinition<4, 1>, riccati: bool) -> Solver {
     SqpSolver::new(model(), def.clone(), settings).unwrap()
 }
 
+#[cfg(feature = "clarabel")]
 fn soft(index: usize, limit: f64, l2: f64) -> StateBound {
     StateBound {
         index,
@@ -54,6 +54,7 @@ fn soft(index: usize, limit: f64, l2: f64) -> StateBound {
 }
 
 /// The OCPs compared, for horizon `hp`: name and definition.
+#[cfg(feature = "clarabel")]
 fn definitions(hp: usize) -> Vec<(&'static str, OcpDefinition<4, 1>)> {
     let base = OcpDefinition {
         prediction_horizon: hp,
