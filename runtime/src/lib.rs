@@ -50,8 +50,10 @@
 //!
 //! # Long horizons: the Riccati path
 //!
-//! From `Hp >= 25` ([`QpSettings::riccati_min_horizon`]) the QP is not condensed: a stagewise
-//! method on the sparse QP solves it, the states kept as variables and the Newton systems
+//! From `Hp >= 25` ([`QpSettings::riccati_min_horizon`]) a QP whose only inequalities are input
+//! bounds is not condensed: a stagewise method on the sparse QP solves it (a QP with other rows
+//! keeps the condensed active set first and has the stagewise method as its fallback, before
+//! Clarabel; [`QpSettings::riccati_all_rows`] puts it first for those too), the states kept as variables and the Newton systems
 //! solved by a Riccati recursion over the stages (HPIPM's approach), `O(Hp)` per iteration:
 //! first a primal active-set method on the input bounds with every slack at zero (warm-started
 //! from the bounds the shifted iterate is on: one Riccati factorisation per RTI step along a
@@ -60,7 +62,10 @@
 //! the inequality rows of each stage in that stage's Newton block. Every feature of the OCP runs on it (move blocking, terminal cost,
 //! output terms, soft bounds with or without a quadratic slack weight); a QP it cannot solve
 //! goes to Clarabel on the sparse QP (without the `clarabel` feature: its status is the
-//! step's). The threshold is where the two cost the same: instructions per RTI controller
+//! step's). Why the condensed active set stays first for QPs with state bounds: the cart-pole
+//! scenario (Hp = 40, soft track bound) gives step times median / p99 / max 145 / 1300 /
+//! 1450 us with it and 60 / 2000-5200 / 3700-9300 us with the interior-point method first
+//! (10 to 25 Riccati passes per QP while the bound is active; load about 6, two cores). The threshold is where the two cost the same: instructions per RTI controller
 //! step with `Hp = Hc` on the Furuta swing-up (`examples/icount_probe.rs rti_hp{H}_{path}`)
 //! are 169 k / 221 k (condensed / Riccati) at `Hp = 10`, 376 k / 392 k at 20, 685 k / 572 k
 //! at 30, and 765 k at 40, 1.50 M at 80 on the Riccati path (linear); the condensed path grows

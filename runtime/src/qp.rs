@@ -67,13 +67,18 @@ pub struct QpSettings {
     /// iteration cap, and for soft bounds with a zero quadratic weight (the condensed
     /// Hessian is then only semidefinite).
     pub condensed_box: bool,
-    /// The switch between the condensed active set and the stagewise interior-point method
-    /// with a Riccati recursion ([`QpBackend::Riccati`]): with `condensed_box` on, a QP whose
-    /// prediction horizon is at least this long goes to the Riccati method (every OCP feature
-    /// runs on it; a failure is retried by Clarabel on the sparse QP). `usize::MAX` keeps the
-    /// condensed path for every horizon, `0` takes the Riccati method for every horizon. See
-    /// the crate docs for the measurements behind the default.
+    /// The switch between the condensed active set and the stagewise methods with a Riccati
+    /// recursion ([`QpBackend::Riccati`]): with `condensed_box` on, a QP whose prediction horizon
+    /// is at least this long has the Riccati methods, first when its only inequalities are
+    /// input bounds (or its soft bounds have no quadratic weight, or `riccati_all_rows`), else
+    /// as the condensed active set's fallback; Clarabel on the sparse QP comes after them.
+    /// `usize::MAX` keeps the condensed path for every horizon, `0` has the Riccati methods at
+    /// every horizon. See the crate docs for the measurements behind the default.
     pub riccati_min_horizon: usize,
+    /// From `riccati_min_horizon` on, the Riccati method is tried first for QPs whose only
+    /// inequalities are input bounds, and after the condensed active set (as its fallback,
+    /// before Clarabel) for the others; with this on it is tried first for every QP.
+    pub riccati_all_rows: bool,
 }
 
 impl QpSettings {
@@ -90,6 +95,7 @@ impl Default for QpSettings {
             refinement_steps: 10,
             condensed_box: true,
             riccati_min_horizon: QpSettings::RICCATI_MIN_HORIZON,
+            riccati_all_rows: false,
         }
     }
 }
@@ -312,6 +318,8 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     last_condensed: bool,
     /// The stagewise interior-point method (long horizons, see `riccati_min_horizon`).
     riccati: Option<Riccati>,
+    /// Whether the Riccati method is tried first (else after the condensed active set).
+    riccati_first: bool,
     /// Whether the last solve's step and multipliers are the Riccati method's.
     last_riccati: bool,
     /// Tolerance and iteration cap of the interior-point methods.
@@ -716,15 +724,25 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         } else {
             None
         };
+        // The Riccati method first when every inequality is an input bound (its active set
+        // then needs one factorisation per warm-started step) or when asked for every QP;
+        // otherwise the condensed active set first and the Riccati method as its fallback (the
+        // interior-point method takes 10 to 25 Riccati passes where the dual active set on a
+        // well-conditioned condensed QP is cheaper: the cart-pole's soft track bound).
+        let all_input_bounds = rows
+            .iter()
+            .all(|r| matches!(r, IneqRow::InputUpper { .. } | IneqRow::InputLower { .. }));
+        let riccati_first =
+            riccati.is_some() && (all_input_bounds || qp.riccati_all_rows || !eligible);
         let dense =
-            (qp.condensed_box && eligible && riccati.is_none()).then(|| ActiveSet::new(n_y, n_in));
+            (qp.condensed_box && eligible && !riccati_first).then(|| ActiveSet::new(n_y, n_in));
         // The box method only when every inequality is an input bound; else the general one.
         let box_rows = if box_rows.len() == rows.len() {
             box_rows
         } else {
             Vec::new()
         };
-        let condensing = ((qp.form == QpForm::Condensed && riccati.is_none()) || dense.is_some())
+        let condensing = ((qp.form == QpForm::Condensed && !riccati_first) || dense.is_some())
             .then(|| {
                 Condensing::new(
                     (NX, NU, hp),
@@ -800,6 +818,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             box_rows,
             last_condensed: false,
             riccati,
+            riccati_first,
             last_riccati: false,
             tolerance: qp.tolerance,
             max_iterations: qp.max_iterations,
@@ -1016,7 +1035,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         self.last_condensed = false;
         self.last_riccati = false;
         self.backend = QpBackend::None;
-        if let Some(r) = &mut self.riccati {
+        if let (true, Some(r)) = (self.riccati_first, &mut self.riccati) {
             let view = sparse_view(&self.p, &self.a, &self.q, &self.b, &self.idx_a, &self.idx_b);
             let status = r.solve(&view, self.tolerance, self.max_iterations);
             self.iterations = r.iterations;
@@ -1058,21 +1077,31 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                         self.status = QpStatus::Infeasible;
                         return self.status;
                     }
-                    // A degenerate active set or an iteration cap: solve this QP with Clarabel.
-                    #[cfg(feature = "clarabel")]
-                    CondensedStatus::MaxIterations | CondensedStatus::NumericalError => {}
-                    // Without Clarabel there is no second method: the SQP sees the failure.
-                    #[cfg(not(feature = "clarabel"))]
-                    CondensedStatus::MaxIterations => {
-                        self.backend = QpBackend::ActiveSet;
-                        self.status = QpStatus::MaxIterations;
-                        return self.status;
-                    }
-                    #[cfg(not(feature = "clarabel"))]
-                    CondensedStatus::NumericalError => {
-                        self.backend = QpBackend::ActiveSet;
-                        self.status = QpStatus::NumericalError;
-                        return self.status;
+                    // A degenerate active set or an iteration cap (at long horizons: a condensed
+                    // Hessian no longer numerically positive definite): the Riccati method when
+                    // the horizon has it, then Clarabel.
+                    CondensedStatus::MaxIterations | CondensedStatus::NumericalError => {
+                        if let Some(r) = &mut self.riccati {
+                            let st = r.solve(&view, self.tolerance, self.max_iterations);
+                            self.iterations += r.iterations;
+                            if st == QpStatus::Solved {
+                                self.last_riccati = true;
+                                self.backend = QpBackend::Riccati;
+                                self.status = st;
+                                return st;
+                            }
+                        }
+                        // Without Clarabel there is no further method: the SQP sees the failure.
+                        #[cfg(not(feature = "clarabel"))]
+                        {
+                            self.backend = QpBackend::ActiveSet;
+                            self.status = if status == CondensedStatus::MaxIterations {
+                                QpStatus::MaxIterations
+                            } else {
+                                QpStatus::NumericalError
+                            };
+                            return self.status;
+                        }
                     }
                 }
             }

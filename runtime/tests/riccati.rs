@@ -22,6 +22,7 @@ fn solver(def: &OcpDefinition<4, 1>, riccati: bool) -> Solver {
     let qp = if riccati {
         QpSettings {
             riccati_min_horizon: 0,
+            riccati_all_rows: true,
             ..QpSettings::default()
         }
     } else {
@@ -318,6 +319,7 @@ fn closed_loop_swing_up_at_hp_40_matches_clarabel() {
         let mut settings = ControllerSettings::furuta();
         if riccati {
             settings.sqp.qp.riccati_min_horizon = 0;
+            settings.sqp.qp.riccati_all_rows = true;
         } else {
             settings.sqp.qp.form = QpForm::Sparse;
             settings.sqp.qp.condensed_box = false;
