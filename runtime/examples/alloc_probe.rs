@@ -3,7 +3,8 @@
 //! `valgrind --tool=dhat target/release/examples/alloc_probe 0` vs `... 200`: the difference in
 //! total blocks, divided by 200, is the allocations per control step. A second argument
 //! `feedback` runs the seed's Hc = 2 with pre-stabilised predictions and the energy term of
-//! `scenarios/6.4-hc2-feedback.toml` instead (from 0.64 rad off the upright).
+//! `scenarios/6.4-hc2-feedback.toml` instead (from 0.64 rad off the upright); a number sets
+//! `Hp = Hc` of the default (e.g. 40: the Riccati QP path, `QpSettings::riccati_min_horizon`).
 use generated::furuta_simplified::Nominal;
 use runtime::{
     rk4, ControlHorizon, ControllerSettings, FeedbackGain, NmpcController, OcpDefinition,
@@ -41,12 +42,15 @@ fn main() {
         .unwrap();
         (c, [0.0, 0.0, 2.5, 0.0])
     } else {
-        let c = NmpcController::new(
-            Nominal,
-            OcpDefinition::furuta_default(),
-            ControllerSettings::furuta(),
-        )
-        .unwrap();
+        let mut def = OcpDefinition::furuta_default();
+        if let Some(hp) = std::env::args()
+            .nth(2)
+            .and_then(|s| s.parse::<usize>().ok())
+        {
+            def.prediction_horizon = hp;
+            def.control_horizon = hp.into();
+        }
+        let c = NmpcController::new(Nominal, def, ControllerSettings::furuta()).unwrap();
         (c, [0.0; 4])
     };
     for _ in 0..40 + n {

@@ -28,6 +28,7 @@ use crate::csc::CscMatrix;
 use crate::feedback::Gains;
 use crate::problem::{OcpDefinition, OutputCost, Softening};
 pub use crate::qp_status::QpStatus;
+use crate::riccati::Riccati;
 use alloc::vec;
 use alloc::vec::Vec;
 #[cfg(feature = "clarabel")]
@@ -67,6 +68,23 @@ pub struct QpSettings {
     /// iteration cap, and for soft bounds with a zero quadratic weight (the condensed
     /// Hessian is then only semidefinite).
     pub condensed_box: bool,
+    /// The switch between the condensed active set and the stagewise methods with a Riccati
+    /// recursion ([`QpBackend::Riccati`]): with `condensed_box` on, a QP whose prediction horizon
+    /// is at least this long has the Riccati methods, first when its only inequalities are
+    /// input bounds (or its soft bounds have no quadratic weight, or `riccati_all_rows`), else
+    /// as the condensed active set's fallback; Clarabel on the sparse QP comes after them.
+    /// `usize::MAX` keeps the condensed path for every horizon, `0` has the Riccati methods at
+    /// every horizon. See the crate docs for the measurements behind the default.
+    pub riccati_min_horizon: usize,
+    /// From `riccati_min_horizon` on, the Riccati method is tried first for QPs whose only
+    /// inequalities are input bounds, and after the condensed active set (as its fallback,
+    /// before Clarabel) for the others; with this on it is tried first for every QP.
+    pub riccati_all_rows: bool,
+}
+
+impl QpSettings {
+    /// Default of [`QpSettings::riccati_min_horizon`].
+    pub const RICCATI_MIN_HORIZON: usize = 25;
 }
 
 impl Default for QpSettings {
@@ -77,6 +95,8 @@ impl Default for QpSettings {
             tolerance: 1e-9,
             refinement_steps: 10,
             condensed_box: true,
+            riccati_min_horizon: QpSettings::RICCATI_MIN_HORIZON,
+            riccati_all_rows: false,
         }
     }
 }
@@ -92,6 +112,8 @@ pub enum QpBackend {
     ClarabelCondensed,
     /// Clarabel on the sparse QP.
     ClarabelSparse,
+    /// The stagewise interior-point method with a Riccati recursion on the sparse QP.
+    Riccati,
 }
 
 /// What a row of the nonnegative cone bounds; `b` is recomputed from it at every update.
@@ -295,6 +317,15 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     box_rows: Vec<(usize, i8)>,
     /// Whether the last solve's step and multipliers are the condensing's expansion.
     last_condensed: bool,
+    /// The stagewise interior-point method (long horizons, see `riccati_min_horizon`).
+    riccati: Option<Riccati>,
+    /// Whether the Riccati method is tried first (else after the condensed active set).
+    riccati_first: bool,
+    /// Whether the last solve's step and multipliers are the Riccati method's.
+    last_riccati: bool,
+    /// Tolerance and iteration cap of the interior-point methods.
+    tolerance: f64,
+    max_iterations: u32,
     /// Which solver gave the last solution.
     pub backend: QpBackend,
     /// The prediction gains of pre-stabilised predictions (none: the moves are free).
@@ -708,7 +739,33 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             }
             _ => n - layout.v(0),
         };
-        let dense = (qp.condensed_box && eligible).then(|| ActiveSet::new(n_y, n_in));
+        // Long horizons: the stagewise interior-point method on the sparse QP, in place of the
+        // condensing (its fallback is Clarabel on the sparse QP); not with pre-stabilised
+        // predictions, which the condensing maps onto the offsets.
+        let riccati = if qp.condensed_box && hp >= qp.riccati_min_horizon && !feedback {
+            Riccati::new(
+                (NX, NU, hp, hc),
+                &stage_moves,
+                layout.n_soft,
+                (&p.colptr, &p.rowval),
+                (&a.colptr, &a.rowval),
+                m_rows,
+            )
+        } else {
+            None
+        };
+        // The Riccati method first when every inequality is an input bound (its active set
+        // then needs one factorisation per warm-started step) or when asked for every QP;
+        // otherwise the condensed active set first and the Riccati method as its fallback (the
+        // interior-point method takes 10 to 25 Riccati passes where the dual active set on a
+        // well-conditioned condensed QP is cheaper: the cart-pole's soft track bound).
+        let all_input_bounds = rows
+            .iter()
+            .all(|r| matches!(r, IneqRow::InputUpper { .. } | IneqRow::InputLower { .. }));
+        let riccati_first =
+            riccati.is_some() && (all_input_bounds || qp.riccati_all_rows || !eligible);
+        let dense =
+            (qp.condensed_box && eligible && !riccati_first).then(|| ActiveSet::new(n_y, n_in));
         // The box method only when every inequality is an input bound on a free move; else the
         // general one.
         let box_rows = if box_rows.len() == rows.len() && !feedback {
@@ -716,16 +773,17 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         } else {
             Vec::new()
         };
-        let condensing = (form == QpForm::Condensed || dense.is_some()).then(|| {
-            Condensing::new(
-                (NX, NU, hp),
-                &stage_moves,
-                (&p.colptr, &p.rowval, &p.nzval),
-                (&a.colptr, &a.rowval),
-                (n, n_in),
-                offsets.as_deref().filter(|_| feedback),
-            )
-        });
+        let condensing =
+            ((form == QpForm::Condensed && !riccati_first) || dense.is_some()).then(|| {
+                Condensing::new(
+                    (NX, NU, hp),
+                    &stage_moves,
+                    (&p.colptr, &p.rowval, &p.nzval),
+                    (&a.colptr, &a.rowval),
+                    (n, n_in),
+                    offsets.as_deref().filter(|_| feedback),
+                )
+            });
         #[cfg(feature = "clarabel")]
         let condensed = match (&condensing, form) {
             (Some(c), QpForm::Condensed) => Some(Condensed::new(
@@ -794,6 +852,11 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             dense,
             box_rows,
             last_condensed: false,
+            riccati,
+            riccati_first,
+            last_riccati: false,
+            tolerance: qp.tolerance,
+            max_iterations: qp.max_iterations,
             backend: QpBackend::None,
             gains: gains.filter(|_| feedback),
             output_costs_outside: ocp
@@ -1026,7 +1089,32 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
     /// Solves the QP (creating Clarabel on the first call, updating it in place after).
     pub fn solve(&mut self) -> QpStatus {
         self.last_condensed = false;
+        self.last_riccati = false;
         self.backend = QpBackend::None;
+        if let (true, Some(r)) = (self.riccati_first, &mut self.riccati) {
+            let view = sparse_view(
+                &self.p,
+                &self.a,
+                &self.q,
+                &self.b,
+                (&self.idx_a, &self.idx_b),
+                &self.gains,
+            );
+            let status = r.solve(&view, self.tolerance, self.max_iterations);
+            self.iterations = r.iterations;
+            self.backend = QpBackend::Riccati;
+            if status == QpStatus::Solved {
+                self.last_riccati = true;
+                self.status = status;
+                return status;
+            }
+            // Without Clarabel there is no second method: the SQP sees the failure.
+            #[cfg(not(feature = "clarabel"))]
+            {
+                self.status = status;
+                return status;
+            }
+        }
         if let Some(cond) = &mut self.condensing {
             let view = sparse_view(
                 &self.p,
@@ -1059,21 +1147,31 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                         self.status = QpStatus::Infeasible;
                         return self.status;
                     }
-                    // A degenerate active set or an iteration cap: solve this QP with Clarabel.
-                    #[cfg(feature = "clarabel")]
-                    CondensedStatus::MaxIterations | CondensedStatus::NumericalError => {}
-                    // Without Clarabel there is no second method: the SQP sees the failure.
-                    #[cfg(not(feature = "clarabel"))]
-                    CondensedStatus::MaxIterations => {
-                        self.backend = QpBackend::ActiveSet;
-                        self.status = QpStatus::MaxIterations;
-                        return self.status;
-                    }
-                    #[cfg(not(feature = "clarabel"))]
-                    CondensedStatus::NumericalError => {
-                        self.backend = QpBackend::ActiveSet;
-                        self.status = QpStatus::NumericalError;
-                        return self.status;
+                    // A degenerate active set or an iteration cap (at long horizons: a condensed
+                    // Hessian no longer numerically positive definite): the Riccati method when
+                    // the horizon has it, then Clarabel.
+                    CondensedStatus::MaxIterations | CondensedStatus::NumericalError => {
+                        if let Some(r) = &mut self.riccati {
+                            let st = r.solve(&view, self.tolerance, self.max_iterations);
+                            self.iterations += r.iterations;
+                            if st == QpStatus::Solved {
+                                self.last_riccati = true;
+                                self.backend = QpBackend::Riccati;
+                                self.status = st;
+                                return st;
+                            }
+                        }
+                        // Without Clarabel there is no further method: the SQP sees the failure.
+                        #[cfg(not(feature = "clarabel"))]
+                        {
+                            self.backend = QpBackend::ActiveSet;
+                            self.status = if status == CondensedStatus::MaxIterations {
+                                QpStatus::MaxIterations
+                            } else {
+                                QpStatus::NumericalError
+                            };
+                            return self.status;
+                        }
                     }
                 }
             }
@@ -1168,6 +1266,9 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// The primal step of the last solve.
     pub fn step(&self) -> &[f64] {
+        if let (true, Some(r)) = (self.last_riccati, &self.riccati) {
+            return &r.step;
+        }
         if let (true, Some(c)) = (self.last_condensed, &self.condensing) {
             return &c.step;
         }
@@ -1184,6 +1285,9 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// The multipliers of the last solve (Clarabel's `z`: `P d + q + A' z = 0`).
     pub fn multipliers(&self) -> &[f64] {
+        if let (true, Some(r)) = (self.last_riccati, &self.riccati) {
+            return &r.mult;
+        }
         if let (true, Some(c)) = (self.last_condensed, &self.condensing) {
             return &c.z;
         }
