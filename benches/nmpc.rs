@@ -1,4 +1,5 @@
-//! NMPC benchmarks: one RK4 interval with sensitivities, the linearisation (RTI preparation),
+//! NMPC benchmarks: one RK4 interval with sensitivities (`[A, B, Bd]`, and `A`, `B` only as
+//! the SQP's linearisation), the linearisation (RTI preparation),
 //! the QP alone, the RTI feedback alone, a whole RTI step, SQP to convergence, for 1 and 4 RK4
 //! substeps, the QP and the RTI step with a soft state bound, and the RTI step against the
 //! horizon (Hp = 10..80, Hc = 2 and Hc = Hp).
@@ -10,8 +11,8 @@
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use generated::furuta_simplified::Nominal;
 use runtime::{
-    rk4, rk4_with_sensitivities, ControllerSettings, NmpcController, OcpDefinition, QpForm,
-    QpSettings, SolveMode, SqpSettings, SqpSolver,
+    rk4, rk4_with_sensitivities, rk4_with_state_input_sensitivities, ControllerSettings,
+    NmpcController, OcpDefinition, QpForm, QpSettings, SolveMode, SqpSettings, SqpSolver,
 };
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -113,13 +114,22 @@ fn timed<F: FnMut(&mut Replay, [f64; 4]) -> Duration>(
 }
 
 fn bench_interval(c: &mut Criterion) {
-    let mut g = c.benchmark_group("rk4_interval_with_sensitivities");
+    // The whole map (`[A, B, Bd]`) and the SQP's linearisation (`A` and `B` only).
+    interval_group(c, "rk4_interval_with_sensitivities", |x, n| {
+        rk4_with_sensitivities(&Nominal, x, black_box(&[0.2]), &[0.0], TS, n)
+    });
+    interval_group(c, "rk4_interval_x_u_sensitivities", |x, n| {
+        rk4_with_state_input_sensitivities(&Nominal, x, black_box(&[0.2]), &[0.0], TS, n)
+    });
+}
+
+/// One RK4 interval with sensitivities, for 1 and 4 substeps.
+fn interval_group<R>(c: &mut Criterion, name: &str, f: impl Fn(&[f64; 4], usize) -> R) {
+    let mut g = c.benchmark_group(name);
     let x = [0.3, 2.0, 1.2, 8.0];
     for substeps in [1usize, 4] {
         g.bench_with_input(BenchmarkId::from_parameter(substeps), &substeps, |b, &n| {
-            b.iter(|| {
-                rk4_with_sensitivities(&Nominal, black_box(&x), black_box(&[0.2]), &[0.0], TS, n)
-            })
+            b.iter(|| f(black_box(&x), n))
         });
     }
     g.finish();

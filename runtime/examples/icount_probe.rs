@@ -2,16 +2,20 @@
 //! hot function on recorded swing-up data, after a setup that does not depend on `n`, so that
 //! the count of `n = 2000` minus that of `n = 1000` is the cost of 1000 calls.
 //!
-//! `icount_probe dynamics|jacobians|rk4_sensitivities[_1|_4]|rti_step|rti_step_soft N`
+//! `icount_probe dynamics|jacobians|rk4_sensitivities[_1|_4]|rk4_x_u_sensitivities_1|_4|rti_step|rti_step_soft N`
 //! (`rk4_sensitivities`: 2 substeps, `_1` and `_4`: 1 and 4 as in the bench
-//! `rk4_interval_with_sensitivities`; `rti_step`: balancing at the upright after a swing-up,
+//! `rk4_interval_with_sensitivities`; `rk4_x_u_sensitivities_1` and `_4`: the SQP's variant
+//! without `Bd`, as in the bench `rk4_interval_x_u_sensitivities`; `rti_step`: balancing at the upright after a swing-up,
 //! the plant's step included; `rti_step_soft`: the same with the soft bound
 //! |theta1_dot| <= 10 rad/s of the soft 6.6 variant, whose slacks the dual active-set method
 //! handles)
 
 use generated::furuta_simplified::Nominal;
 use generated::Model;
-use runtime::{rk4, rk4_with_sensitivities, ControllerSettings, NmpcController, OcpDefinition};
+use runtime::{
+    rk4, rk4_with_sensitivities, rk4_with_state_input_sensitivities, ControllerSettings,
+    NmpcController, OcpDefinition,
+};
 use std::hint::black_box;
 
 fn main() {
@@ -23,7 +27,7 @@ fn main() {
         (Some(w), Some(n)) => (w.as_str(), n),
         _ => {
             eprintln!(
-                "usage: icount_probe dynamics|jacobians|rk4_sensitivities[_1|_4]|rti_step|rti_step_soft N"
+                "usage: icount_probe dynamics|jacobians|rk4_sensitivities[_1|_4]|rk4_x_u_sensitivities_1|_4|rti_step|rti_step_soft N"
             );
             std::process::exit(2);
         }
@@ -63,6 +67,22 @@ fn main() {
                     _ => 2,
                 };
                 black_box(rk4_with_sensitivities(
+                    &Nominal,
+                    black_box(&x),
+                    &[u],
+                    &[0.0],
+                    0.05,
+                    black_box(substeps),
+                ))
+                .a[3][2]
+            }
+            "rk4_x_u_sensitivities_1" | "rk4_x_u_sensitivities_4" => {
+                let substeps = if what == "rk4_x_u_sensitivities_1" {
+                    1
+                } else {
+                    4
+                };
+                black_box(rk4_with_state_input_sensitivities(
                     &Nominal,
                     black_box(&x),
                     &[u],

@@ -11,7 +11,11 @@
 //! The products `J_x S_X` use the model's [`Model::DFDX_CONSTANTS`]: for the generated
 //! mechanical models the position rows of `J_x` are unit vectors and cyclic coordinates give
 //! zero columns, so those rows are additions and the zeros are skipped; the first stage of the
-//! first substep (`S = I`) needs no product at all. The operations that remain run in the
+//! first substep (`S = I`) needs no product at all; a column of `A` whose column of `J_x` is
+//! zero everywhere (a cyclic coordinate, `theta0` of the Furuta models, the cart position)
+//! stays a unit column and is not propagated. [`rk4_with_state_input_sensitivities`] (the
+//! SQP's linearisation) leaves `Bd` out: 4 propagated columns instead of 5 for the shipped
+//! models (`[A, B, Bd]` has 6), two SSE2 pairs. The operations that remain run in the
 //! order of the plain propagation, so the results are the same bit for bit
 //! (`runtime/tests/rk4_reference.rs` keeps the plain version as the reference).
 
@@ -113,27 +117,6 @@ fn substep_columns<const NX: usize, const NU: usize, const ND: usize, const W: u
     }
 }
 
-/// One RK4 substep of the columns of `m` (`B` or `Bd`) one by one, `block` the matching block
-/// of the Jacobian (`J_u` or `J_d`); `first`: the first substep, where `m` is zero.
-#[inline(always)]
-fn substep_single_columns<const NX: usize, const NU: usize, const ND: usize, const N: usize>(
-    jac: &[generated::Jacobians<NX, NU, ND>; 4],
-    constants: &[[Option<f64>; NX]; NX],
-    h: f64,
-    first: bool,
-    m: &mut [[f64; N]; NX],
-    block: impl Fn(&generated::Jacobians<NX, NU, ND>) -> &[[f64; N]; NX],
-) {
-    for c in 0..N {
-        let mut col: [[f64; 1]; NX] = core::array::from_fn(|i| [m[i][c]]);
-        let k1 = first.then(|| core::array::from_fn(|i| [block(&jac[0])[i][c]]));
-        substep_columns(jac, constants, |j, i, _| block(j)[i][c], h, &mut col, k1);
-        for i in 0..NX {
-            m[i][c] = col[i][0];
-        }
-    }
-}
-
 #[inline]
 fn add_scaled<const N: usize>(x: &[f64; N], c: f64, k: &[f64; N]) -> [f64; N] {
     let mut out = *x;
@@ -189,6 +172,220 @@ pub fn rk4_with_sensitivities<M, const NX: usize, const NU: usize, const ND: usi
 where
     M: Model<NX, NU, ND> + ?Sized,
 {
+    let (x_next, a, b, bd) = propagate::<M, NX, NU, ND, true>(model, x, u, d, ts, substeps);
+    Discretised { x_next, a, b, bd }
+}
+
+/// The discrete map over one interval with its state and input sensitivities only (what the
+/// SQP's linearisation needs).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StateInputSensitivities<const NX: usize, const NU: usize> {
+    /// `x+ = Phi(x, u, d)`.
+    pub x_next: [f64; NX],
+    /// `A = dx+/dx`, row-major: `a[i][j] = d x+_i / d x_j`.
+    pub a: [[f64; NX]; NX],
+    /// `B = dx+/du`.
+    pub b: [[f64; NU]; NX],
+}
+
+/// [`rk4_with_sensitivities`] without `Bd = dx+/dd`: `x+`, `A` and `B`, the same bit for bit,
+/// with the disturbance columns not propagated (the SQP's linearisation never reads them).
+///
+/// # Panics
+/// If `substeps == 0` (programmer misuse; [`crate::OcpDefinition::validate`] rejects it).
+pub fn rk4_with_state_input_sensitivities<M, const NX: usize, const NU: usize, const ND: usize>(
+    model: &M,
+    x: &[f64; NX],
+    u: &[f64; NU],
+    d: &[f64; ND],
+    ts: f64,
+    substeps: usize,
+) -> StateInputSensitivities<NX, NU>
+where
+    M: Model<NX, NU, ND> + ?Sized,
+{
+    let (x_next, a, b, _) = propagate::<M, NX, NU, ND, false>(model, x, u, d, ts, substeps);
+    StateInputSensitivities { x_next, a, b }
+}
+
+/// A column of `[A, B, Bd]` that the propagation carries.
+#[derive(Clone, Copy)]
+enum Column {
+    /// Column `j` of `A`.
+    State(usize),
+    /// Column `j` of `B`.
+    Input(usize),
+    /// Column `j` of `Bd`.
+    Disturbance(usize),
+}
+
+/// The columns of `A` that change over an interval, `states[..n]`: column `j` stays the unit
+/// column `e_j` when column `j` of `df/dx` is zero everywhere by the model's
+/// [`Model::DFDX_CONSTANTS`] (no `xdot` depends on `x_j`: a cyclic coordinate), since then
+/// every stage derivative of that column is `J_x e_j = 0`.
+struct StateColumns<const NX: usize> {
+    states: [usize; NX],
+    n: usize,
+}
+
+impl<const NX: usize> StateColumns<NX> {
+    const fn of(constants: &[[Option<f64>; NX]; NX]) -> Self {
+        let mut states = [0; NX];
+        let mut n = 0;
+        let mut j = 0;
+        while j < NX {
+            let mut i = 0;
+            let mut zero = true;
+            while i < NX {
+                zero &= matches!(constants[i][j], Some(c) if c == 0.0);
+                i += 1;
+            }
+            if !zero {
+                states[n] = j;
+                n += 1;
+            }
+            j += 1;
+        }
+        StateColumns { states, n }
+    }
+}
+
+/// The sensitivities being propagated, with what one substep needs of the stages.
+struct Propagation<'a, const NX: usize, const NU: usize, const ND: usize> {
+    jac: &'a [generated::Jacobians<NX, NU, ND>; 4],
+    constants: &'a [[Option<f64>; NX]; NX],
+    h: f64,
+    /// The first substep, where the columns are those of `[I, 0, 0]`.
+    first: bool,
+    a: &'a mut [[f64; NX]; NX],
+    bu: &'a mut [[f64; NU]; NX],
+    bd: &'a mut [[f64; ND]; NX],
+}
+
+impl<const NX: usize, const NU: usize, const ND: usize> Propagation<'_, NX, NU, ND> {
+    /// One RK4 substep of the `W` columns `cols` side by side, read from and written back to
+    /// `a`, `bu`, `bd`. The kinds of `cols` are constants at every call site, so after
+    /// inlining the choices below cost nothing.
+    #[inline(always)]
+    fn substep<const W: usize>(&mut self, cols: [Column; W]) {
+        // The columns' entries of `[0, J_u, J_d]` at a stage.
+        let b = |j: &generated::Jacobians<NX, NU, ND>, i: usize, w: usize| match cols[w] {
+            Column::State(_) => 0.0,
+            Column::Input(c) => j.dfdu[i][c],
+            Column::Disturbance(c) => j.dfdd[i][c],
+        };
+        // (Loops, not `core::array::from_fn` or `bool::then`, whose closures here are not
+        // always inlined.)
+        let mut s = [[0.0; W]; NX];
+        for i in 0..NX {
+            for w in 0..W {
+                s[i][w] = match cols[w] {
+                    Column::State(c) => self.a[i][c],
+                    Column::Input(c) => self.bu[i][c],
+                    Column::Disturbance(c) => self.bd[i][c],
+                };
+            }
+        }
+        // In the first substep the first stage derivative is the column of
+        // `[J_x, J_u, J_d]` itself. Not for a pair of columns of two kinds (at most two an
+        // interval, at the boundaries): with that shortcut on the pair of column 3 of `A` with
+        // `B`, rustc 1.95 at opt-level 3 gave `rk4_with_state_input_sensitivities` on
+        // `furuta_simplified::Params` a column 3 of `A` 2 % off (right at opt-level 2, in
+        // debug, or with `-C llvm-args=-vectorize-slp=false`: a miscompile in LLVM's SLP
+        // vectoriser, it seems; `tests/rk4_sensitivities.rs` catches it).
+        let jac = self.jac;
+        let mixed =
+            W == 2 && core::mem::discriminant(&cols[0]) != core::mem::discriminant(&cols[W - 1]);
+        let k1 = if self.first && !mixed {
+            let mut k1 = [[0.0; W]; NX];
+            for i in 0..NX {
+                for w in 0..W {
+                    k1[i][w] = match cols[w] {
+                        Column::State(c) => jac[0].dfdx[i][c],
+                        _ => b(&jac[0], i, w),
+                    };
+                }
+            }
+            Some(k1)
+        } else {
+            None
+        };
+        substep_columns(jac, self.constants, b, self.h, &mut s, k1);
+        for i in 0..NX {
+            for w in 0..W {
+                match cols[w] {
+                    Column::State(c) => self.a[i][c] = s[i][w],
+                    Column::Input(c) => self.bu[i][c] = s[i][w],
+                    Column::Disturbance(c) => self.bd[i][c] = s[i][w],
+                }
+            }
+        }
+    }
+
+    /// One RK4 substep of every carried column: the changing columns of `A` ([`StateColumns`]),
+    /// then those of `B`, then (`with_bd`) those of `Bd`, two by two in that order (one
+    /// SSE2 register per row), the last alone when their count is odd. Each group's kinds
+    /// are fixed (states with states, inputs with inputs, ..., and the one mixed pair at a
+    /// boundary), so that no kind is chosen at run time.
+    #[inline(always)]
+    fn substep_all(&mut self, columns: &StateColumns<NX>, with_bd: bool) {
+        use Column::{Disturbance, Input, State};
+        let (st, n) = (&columns.states, columns.n);
+        for p in 0..n / 2 {
+            self.substep([State(st[2 * p]), State(st[2 * p + 1])]);
+        }
+        let nd = if with_bd { ND } else { 0 };
+        // `e`: the next input (`e < NU`) or disturbance (`e - NU`) column.
+        let mut e = 0;
+        if n % 2 == 1 {
+            let last = State(st[n - 1]);
+            if NU > 0 {
+                self.substep([last, Input(0)]);
+            } else if nd > 0 {
+                self.substep([last, Disturbance(0)]);
+            } else {
+                self.substep([last]);
+            }
+            e = 1;
+        }
+        while e + 1 < NU {
+            self.substep([Input(e), Input(e + 1)]);
+            e += 2;
+        }
+        if e < NU {
+            if nd > 0 {
+                self.substep([Input(e), Disturbance(0)]);
+                e += 2;
+            } else {
+                self.substep([Input(e)]);
+                e += 1;
+            }
+        }
+        while e + 1 < NU + nd {
+            self.substep([Disturbance(e - NU), Disturbance(e + 1 - NU)]);
+            e += 2;
+        }
+        if e < NU + nd {
+            self.substep([Disturbance(e - NU)]);
+        }
+    }
+}
+
+/// The propagation behind [`rk4_with_sensitivities`] (`WITH_BD`) and
+/// [`rk4_with_state_input_sensitivities`] (`Bd` left zero).
+#[inline(always)]
+#[allow(clippy::type_complexity)]
+fn propagate<M, const NX: usize, const NU: usize, const ND: usize, const WITH_BD: bool>(
+    model: &M,
+    x: &[f64; NX],
+    u: &[f64; NU],
+    d: &[f64; ND],
+    ts: f64,
+    substeps: usize,
+) -> ([f64; NX], [[f64; NX]; NX], [[f64; NU]; NX], [[f64; ND]; NX])
+where
+    M: Model<NX, NU, ND> + ?Sized,
+{
     assert!(
         substeps > 0,
         "rk4_with_sensitivities: substeps must be at least 1"
@@ -196,9 +393,9 @@ where
     let h = ts / substeps as f64;
     let mut x = *x;
     // The sensitivities column by column: the columns of `[A, B, Bd]` are independent once
-    // the stage Jacobians are known, so they go through the four stages in registers, the
-    // columns of `A` two by two (`a[i][2p..2p + 2]`, one SSE2 register per row), those of `B`
-    // and `Bd` together when there is one of each, else one by one.
+    // the stage Jacobians are known, so they go through the four stages in registers
+    // ([`Propagation::substep_all`]).
+    let columns = const { StateColumns::<NX>::of(&M::DFDX_CONSTANTS) };
     let mut a = [[0.0; NX]; NX];
     for (i, row) in a.iter_mut().enumerate() {
         row[i] = 1.0;
@@ -219,55 +416,16 @@ where
         for i in 0..NX {
             x[i] += h / 6.0 * (j1.xdot[i] + 2.0 * j2.xdot[i] + 2.0 * j3.xdot[i] + j4.xdot[i]);
         }
-        let jac = [j1, j2, j3, j4];
-        // In the first substep the columns are those of `[I, 0, 0]`, whose first stage
-        // derivative is the column of `[J_x, J_u, J_d]` itself.
-        let first = step == 0;
-        for p in 0..NX / 2 {
-            let mut cols: [[f64; 2]; NX] = core::array::from_fn(|i| [a[i][2 * p], a[i][2 * p + 1]]);
-            let k1 = first.then(|| {
-                core::array::from_fn(|i| [jac[0].dfdx[i][2 * p], jac[0].dfdx[i][2 * p + 1]])
-            });
-            substep_columns(&jac, constants, |_, _, _| 0.0, h, &mut cols, k1);
-            for i in 0..NX {
-                [a[i][2 * p], a[i][2 * p + 1]] = cols[i];
-            }
+        Propagation {
+            jac: &[j1, j2, j3, j4],
+            constants,
+            h,
+            first: step == 0,
+            a: &mut a,
+            bu: &mut bu,
+            bd: &mut bd,
         }
-        if NX % 2 == 1 {
-            let c = NX - 1;
-            let mut col: [[f64; 1]; NX] = core::array::from_fn(|i| [a[i][c]]);
-            let k1 = first.then(|| core::array::from_fn(|i| [jac[0].dfdx[i][c]]));
-            substep_columns(&jac, constants, |_, _, _| 0.0, h, &mut col, k1);
-            for i in 0..NX {
-                a[i][c] = col[i][0];
-            }
-        }
-        if NU == 1 && ND == 1 {
-            // One input and one disturbance (the Furuta models, the cart-pole): B and Bd side
-            // by side.
-            let mut cols: [[f64; 2]; NX] = core::array::from_fn(|i| [bu[i][0], bd[i][0]]);
-            let k1 =
-                first.then(|| core::array::from_fn(|i| [jac[0].dfdu[i][0], jac[0].dfdd[i][0]]));
-            let b = |j: &generated::Jacobians<NX, NU, ND>, i: usize, w: usize| {
-                if w == 0 {
-                    j.dfdu[i][0]
-                } else {
-                    j.dfdd[i][0]
-                }
-            };
-            substep_columns(&jac, constants, b, h, &mut cols, k1);
-            for i in 0..NX {
-                [bu[i][0], bd[i][0]] = cols[i];
-            }
-        } else {
-            substep_single_columns(&jac, constants, h, first, &mut bu, |j| &j.dfdu);
-            substep_single_columns(&jac, constants, h, first, &mut bd, |j| &j.dfdd);
-        }
+        .substep_all(&columns, WITH_BD);
     }
-    Discretised {
-        x_next: x,
-        a,
-        b: bu,
-        bd,
-    }
+    (x, a, bu, bd)
 }

@@ -179,7 +179,10 @@ pub use controller::{
     Clock, ControllerSettings, FallbackReason, FirstPlanReport, InitialGuess, NmpcController,
     SolveMode, StepOutcome, StepReport,
 };
-pub use discretisation::{rk4, rk4_with_sensitivities, Discretised};
+pub use discretisation::{
+    rk4, rk4_with_sensitivities, rk4_with_state_input_sensitivities, Discretised,
+    StateInputSensitivities,
+};
 pub use error::{LqrError, NmpcError, OcpError};
 pub use outputs::OutputEval;
 pub use problem::{

@@ -5,7 +5,7 @@
 //! linearisation (`Phi(i)`, `A(i)`, `B(i)`), the reference, trial buffers for the line search
 //! and the QP. Everything is allocated in [`SqpSolver::new`]; the per-step calls only overwrite.
 
-use crate::discretisation::{rk4, rk4_with_sensitivities};
+use crate::discretisation::{rk4, rk4_with_state_input_sensitivities};
 use crate::error::NmpcError;
 use crate::lqr;
 use crate::outputs::OutputEval;
@@ -463,7 +463,7 @@ where
     fn linearise(&mut self) {
         for i in 0..self.ocp.prediction_horizon {
             let u = self.vs[self.ocp.block_of(i)];
-            let lin = rk4_with_sensitivities(
+            let lin = rk4_with_state_input_sensitivities(
                 &self.model,
                 &self.xs[i],
                 &u,

@@ -1,13 +1,15 @@
 //! RK4 sensitivities (propagated through the stages with the generated model's exact
 //! Jacobians) against
-//! central finite differences of the RK4 map itself, at random points, for 1 and 4 substeps.
+//! central finite differences of the RK4 map itself, at random points, for 1 and 4 substeps;
+//! the SQP's variant without `Bd` (`rk4_with_state_input_sensitivities`) against the same
+//! differences and equal to the whole map's `x+`, `A`, `B` bit for bit.
 
 #![allow(clippy::needless_range_loop)]
 
 mod common;
 
 use common::{model, Rng};
-use runtime::{rk4, rk4_with_sensitivities};
+use runtime::{rk4, rk4_with_sensitivities, rk4_with_state_input_sensitivities};
 
 fn max_abs(m: &[f64]) -> f64 {
     m.iter().fold(0.0f64, |a, v| a.max(v.abs()))
@@ -102,7 +104,9 @@ fn linear_model_sensitivities_equal_rk4_polynomial() {
 
 /// The relative deviation of `rk4_with_sensitivities`'s `[A, B, Bd]` from central differences
 /// of `rk4` (the plain integrator on `dynamics`, not on the Jacobians) at one point, scaled by
-/// the largest entry of each block.
+/// the largest entry of each block; `rk4_with_state_input_sensitivities` (the columns of `A`
+/// that stay unit columns not propagated, no `Bd`) must give the same `x+`, `A`, `B` bit for
+/// bit, so the deviation is its too.
 fn deviation_from_central_differences<M, const NX: usize, const NU: usize, const ND: usize>(
     m: &M,
     x: &[f64; NX],
@@ -116,6 +120,31 @@ where
 {
     let s = rk4_with_sensitivities(m, x, u, d, ts, substeps);
     let plain = rk4(m, x, u, d, ts, substeps);
+    let sqp = rk4_with_state_input_sensitivities(m, x, u, d, ts, substeps);
+    let bits = |v: &[f64]| v.iter().map(|e| e.to_bits()).collect::<Vec<_>>();
+    assert_eq!(
+        bits(&sqp.x_next),
+        bits(&s.x_next),
+        "x+ of the SQP's variant"
+    );
+    assert_eq!(
+        bits(sqp.a.as_flattened()),
+        bits(s.a.as_flattened()),
+        "A of the SQP's variant"
+    );
+    assert_eq!(
+        bits(sqp.b.as_flattened()),
+        bits(s.b.as_flattened()),
+        "B of the SQP's variant"
+    );
+    // A column of `df/dx` zero by `DFDX_CONSTANTS` keeps its unit column in `A`.
+    for j in 0..NX {
+        if (0..NX).all(|i| M::DFDX_CONSTANTS[i][j] == Some(0.0)) {
+            for i in 0..NX {
+                assert_eq!(s.a[i][j], if i == j { 1.0 } else { 0.0 });
+            }
+        }
+    }
     for i in 0..NX {
         assert!(
             (s.x_next[i] - plain[i]).abs() <= 1e-12 * (1.0 + plain[i].abs()),
@@ -211,6 +240,46 @@ impl generated::Model<3, 2, 2> for Coupled {
     }
 }
 
+/// Three states of which the middle one is cyclic (no `xdot` depends on it: a unit column of
+/// `A`, not propagated), two inputs and one disturbance: the propagated columns pair as
+/// states with states, inputs with inputs, the disturbance alone.
+struct Cyclic;
+
+impl generated::Model<3, 2, 1> for Cyclic {
+    const NAME: &'static str = "cyclic";
+    const STATE_NAMES: [&'static str; 3] = ["a", "b", "c"];
+    const INPUT_NAMES: [&'static str; 2] = ["u0", "u1"];
+    const DISTURBANCE_NAMES: [&'static str; 1] = ["d0"];
+    const ANGLES: [bool; 3] = [false, true, false];
+    const DFDX_CONSTANTS: [[Option<f64>; 3]; 3] = [
+        [None, Some(0.0), Some(1.0)],
+        [None, Some(0.0), None],
+        [None, Some(0.0), None],
+    ];
+    fn dynamics(&self, x: &[f64; 3], u: &[f64; 2], d: &[f64; 1]) -> [f64; 3] {
+        [
+            x[0].sin() + x[2] + u[0],
+            x[0] * x[2] + u[1] * u[0],
+            -x[0].cos() * x[2] + u[1] + d[0] * x[0],
+        ]
+    }
+    fn jacobians(&self, x: &[f64; 3], u: &[f64; 2], d: &[f64; 1]) -> generated::Jacobians<3, 2, 1> {
+        generated::Jacobians {
+            xdot: self.dynamics(x, u, d),
+            dfdx: [
+                [x[0].cos(), 0.0, 1.0],
+                [x[2], 0.0, x[0]],
+                [x[0].sin() * x[2] + d[0], 0.0, -x[0].cos()],
+            ],
+            dfdu: [[1.0, 0.0], [u[1], u[0]], [0.0, 1.0]],
+            dfdd: [[0.0], [0.0], [x[0]]],
+        }
+    }
+    fn energy(&self, _x: &[f64; 3]) -> f64 {
+        0.0
+    }
+}
+
 /// The staged propagation (products one stage late, the first substep from `[I, 0, 0]`,
 /// `B` and `Bd` side by side or column by column) against central differences on every
 /// shipped model, both handles, and a model without mechanical structure, for 1 to 4 substeps.
@@ -285,4 +354,23 @@ fn sensitivities_match_central_differences_on_every_model() {
         }
     }
     eprintln!("coupled: worst relative deviation from central differences {worst:e}");
+    let mut worst = 0.0f64;
+    for substeps in 1..=4 {
+        for _ in 0..20 {
+            let x = [
+                rng.uniform(-1.0, 1.0),
+                rng.uniform(-3.0, 3.0),
+                rng.uniform(-1.0, 1.0),
+            ];
+            let u = [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)];
+            let d = [rng.uniform(-0.5, 0.5)];
+            let dev = deviation_from_central_differences(&Cyclic, &x, &u, &d, 0.05, substeps);
+            assert!(
+                dev < 1e-6,
+                "cyclic, {substeps} substeps: {dev:e} at x = {x:?}"
+            );
+            worst = worst.max(dev);
+        }
+    }
+    eprintln!("cyclic: worst relative deviation from central differences {worst:e}");
 }
