@@ -5,7 +5,7 @@
 //! linearisation (`Phi(i)`, `A(i)`, `B(i)`), the reference, trial buffers for the line search
 //! and the QP. Everything is allocated in [`SqpSolver::new`]; the per-step calls only overwrite.
 
-use crate::discretisation::{rk4, rk4_with_sensitivities};
+use crate::discretisation::{rk4, rk4_with_state_input_sensitivities};
 use crate::error::NmpcError;
 use crate::feedback::Gains;
 use crate::lqr;
@@ -517,7 +517,7 @@ where
         self.project_on_policy();
         for i in 0..self.ocp.prediction_horizon {
             let u = self.vs[self.ocp.block_of(i)];
-            let lin = rk4_with_sensitivities(
+            let lin = rk4_with_state_input_sensitivities(
                 &self.model,
                 &self.xs[i],
                 &u,
