@@ -540,7 +540,7 @@ where
         }
         self.res = res;
         self.jac = jac;
-        solve_spd(&mut a, &mut b, p).then_some(b)
+        runtime::cholesky_solve(&mut a, &mut b, p).then_some(b)
     }
 }
 
@@ -589,42 +589,4 @@ fn is_position<M: Model<NX, NU, ND>, const NX: usize, const NU: usize, const ND:
     i: usize,
 ) -> bool {
     !M::STATE_NAMES[i].ends_with("_dot")
-}
-
-/// Solves `a x = b` in place (`b` becomes `x`) for a symmetric positive definite `a` (n x n,
-/// row-major) by Cholesky; false if it is not positive definite.
-fn solve_spd(a: &mut [f64], b: &mut [f64], n: usize) -> bool {
-    for j in 0..n {
-        let mut d = a[j * n + j];
-        for k in 0..j {
-            d -= a[j * n + k] * a[j * n + k];
-        }
-        if d.is_nan() || d <= 0.0 {
-            return false;
-        }
-        let d = d.sqrt();
-        a[j * n + j] = d;
-        for i in j + 1..n {
-            let mut s = a[i * n + j];
-            for k in 0..j {
-                s -= a[i * n + k] * a[j * n + k];
-            }
-            a[i * n + j] = s / d;
-        }
-    }
-    for i in 0..n {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= a[i * n + k] * b[k];
-        }
-        b[i] = s / a[i * n + i];
-    }
-    for i in (0..n).rev() {
-        let mut s = b[i];
-        for k in i + 1..n {
-            s -= a[k * n + i] * b[k];
-        }
-        b[i] = s / a[i * n + i];
-    }
-    true
 }

@@ -539,8 +539,19 @@ fn rotate(a: &mut [f64], b: &mut [f64], c: f64, s: f64) {
 }
 
 /// Solves `S y = rhs` in place for a symmetric positive definite `S` (row-major `n x n`,
-/// overwritten by its Cholesky factor). Returns false if `S` is not positive definite.
-pub(crate) fn cholesky_solve(s: &mut [f64], rhs: &mut [f64], n: usize) -> bool {
+/// its lower triangle overwritten by its Cholesky factor). Returns false if `S` is not
+/// positive definite.
+pub fn cholesky_solve(s: &mut [f64], rhs: &mut [f64], n: usize) -> bool {
+    if !cholesky_factor(s, n) {
+        return false;
+    }
+    cholesky_substitute(s, rhs, n);
+    true
+}
+
+/// `S = L L'` in place (row-major `n x n`; the lower triangle and the diagonal become `L`, the
+/// upper triangle is neither read nor written). Returns false if `S` is not positive definite.
+pub(crate) fn cholesky_factor(s: &mut [f64], n: usize) -> bool {
     // Row by row: row i of L is zero before the first nonzero of row i of S (no fill-in to
     // the left of it), so a row with its diagonal entry only (a soft bound's slack) is free.
     for i in 0..n {
@@ -563,12 +574,11 @@ pub(crate) fn cholesky_solve(s: &mut [f64], rhs: &mut [f64], n: usize) -> bool {
         }
         rowi[i] = crate::math::sqrt(d);
     }
-    cholesky_substitute(s, rhs, n);
     true
 }
 
 /// `x <- (L L')^{-1} x` in place, for the Cholesky factor `L` (row-major, lower).
-fn cholesky_substitute(l: &[f64], x: &mut [f64], n: usize) {
+pub(crate) fn cholesky_substitute(l: &[f64], x: &mut [f64], n: usize) {
     for i in 0..n {
         let mut t = x[i];
         for k in 0..i {

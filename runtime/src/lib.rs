@@ -203,6 +203,7 @@ mod qp_status;
 mod riccati;
 pub mod sqp;
 
+pub use active_set::cholesky_solve;
 pub use controller::{
     Clock, ControllerSettings, FallbackReason, FirstPlanReport, InitialGuess, NmpcController,
     SolveMode, StepOutcome, StepReport,

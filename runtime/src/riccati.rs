@@ -54,6 +54,7 @@
 //! the same backward recursion as [`crate::condensing::Condensing::expand`], so the SQP sees
 //! no difference from the other back ends.
 
+use crate::active_set::{cholesky_factor, cholesky_substitute};
 use crate::condensing::SparseView;
 use crate::qp_status::QpStatus;
 use alloc::vec;
@@ -169,46 +170,6 @@ pub(crate) struct Riccati {
     /// The unmodified `F`, `f` while the active set fixes moves.
     fm0: Vec<f64>,
     fv0: Vec<f64>,
-}
-
-/// `s = L L'` in place (row-major `n x n`, lower triangle written); false if not positive
-/// definite.
-fn cholesky(s: &mut [f64], n: usize) -> bool {
-    for i in 0..n {
-        for j in 0..=i {
-            let mut t = s[i * n + j];
-            for k in 0..j {
-                t -= s[i * n + k] * s[j * n + k];
-            }
-            if i == j {
-                if t.is_nan() || t <= 0.0 || !t.is_finite() {
-                    return false;
-                }
-                s[i * n + i] = crate::math::sqrt(t);
-            } else {
-                s[i * n + j] = t / s[j * n + j];
-            }
-        }
-    }
-    true
-}
-
-/// `x <- (L L')^-1 x` for the factor of [`cholesky`].
-fn chol_solve(l: &[f64], x: &mut [f64], n: usize) {
-    for i in 0..n {
-        let mut t = x[i];
-        for k in 0..i {
-            t -= l[i * n + k] * x[k];
-        }
-        x[i] = t / l[i * n + i];
-    }
-    for i in (0..n).rev() {
-        let mut t = x[i];
-        for k in i + 1..n {
-            t -= l[k * n + i] * x[k];
-        }
-        x[i] = t / l[i * n + i];
-    }
 }
 
 impl Riccati {
@@ -601,7 +562,7 @@ impl Riccati {
                     l[a * nc + b] = mm[(nxa + a) * n + nxa + b];
                 }
             }
-            if !cholesky(l, nc) {
+            if !cholesky_factor(l, nc) {
                 return false;
             }
             let k = &mut self.km[self.koff[i]..self.koff[i] + nc * nxa];
@@ -610,7 +571,7 @@ impl Riccati {
                 for a in 0..nc {
                     col[a] = -mm[(nxa + a) * n + x];
                 }
-                chol_solve(l, col, nc);
+                cholesky_substitute(l, col, nc);
                 for a in 0..nc {
                     k[a * nxa + x] = col[a];
                 }
@@ -672,7 +633,7 @@ impl Riccati {
             for a in 0..nc {
                 kv[a] = -m[nxa + a];
             }
-            chol_solve(&self.lm[self.loff[i]..self.loff[i] + nc * nc], kv, nc);
+            cholesky_substitute(&self.lm[self.loff[i]..self.loff[i] + nc * nc], kv, nc);
             let k = &self.km[self.koff[i]..self.koff[i] + nc * nxa];
             let pv = &mut self.pv[i * nxa..(i + 1) * nxa];
             for x in 0..nxa {
