@@ -191,6 +191,63 @@ fn the_command_writes_the_table_the_report_and_the_figures() {
     let md = std::fs::read_to_string(dir.join("sweep.md")).unwrap();
     assert!(md.contains("- success: "), "{md}");
     assert!(md.contains("swing-up time"), "{md}");
+    // `--run 2` replays run 2 alone, written as `furuta simulate` writes a run: its first
+    // logged state is the start drawn in sweep.csv, and its swing-up time the same.
+    let one = dir.join("run-2");
+    let o = one.to_string_lossy().to_string();
+    let args = [
+        "sweep",
+        "scenarios/6.2-input-bounds.toml",
+        "--mismatch",
+        "0.2",
+        "--random-starts",
+        "--runs",
+        "4",
+        "--seed",
+        "3",
+        "--duration",
+        "3",
+    ];
+    let replayed = furuta(&[&args[..], &["--run", "2", "--out", &o]].concat());
+    assert!(replayed.status.success(), "{replayed:?}");
+    let row: Vec<&str> = table.lines().nth(3).unwrap().split(',').collect();
+    assert_eq!(row[0], "2");
+    let header: Vec<&str> = table.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let log = std::fs::read_to_string(one.join("6.2-input-bounds-sweep-2.csv")).unwrap();
+    let first: Vec<f64> = log
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .take(5)
+        .map(|v| v.parse().unwrap())
+        .collect();
+    for (k, name) in ["theta0_0", "theta0_dot_0", "theta1_0", "theta1_dot_0"]
+        .iter()
+        .enumerate()
+    {
+        let drawn: f64 = row[col(name)].parse().unwrap();
+        assert!(
+            (first[k + 1] - drawn).abs() < 1e-6,
+            "{name}: {} against {drawn}",
+            first[k + 1]
+        );
+    }
+    let printed = String::from_utf8_lossy(&replayed.stdout);
+    let t_up = row[col("t_up")];
+    let cells: Vec<&str> = printed
+        .lines()
+        .find(|l| l.starts_with("| 6.2-input-bounds-sweep-2 "))
+        .unwrap_or_else(|| panic!("{printed}"))
+        .split('|')
+        .map(str::trim)
+        .collect();
+    assert_eq!(cells[2], t_up, "{printed}");
+    let past = furuta(&[&args[..], &["--run", "4", "--out", &o]].concat());
+    assert_eq!(past.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&past.stderr).contains("--run 4: the sweep has runs 0 to 3"));
+    let _ = std::fs::remove_dir_all(&one);
     // No temporary files left behind.
     assert!(std::fs::read_dir(&dir).unwrap().all(|e| !e
         .unwrap()

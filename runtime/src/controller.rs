@@ -186,8 +186,9 @@ pub enum FallbackReason {
 pub enum StepOutcome {
     /// The input comes from this step's solve.
     Solved,
-    /// The input is the previous plan's next input, clamped to the bounds, because the solve
-    /// failed or was not attempted.
+    /// The input is the previous plan's next input (once the plan is used up, the input
+    /// reference), clamped to the rate and input bounds, because the solve failed or was not
+    /// attempted.
     Fallback(FallbackReason),
 }
 
@@ -645,9 +646,15 @@ where
         sqp: Option<crate::sqp::SqpReport>,
         t0: Stopwatch,
     ) -> StepReport<NU> {
+        // The previous plan's next input while the plan lasts; once it is used up, the input
+        // reference (zero torque for the Furuta models), reached within the rate bounds: the
+        // plan's last input held for good (say a saturated torque) drives the mechanism away
+        // for as long as the failures last (an arm spun to hundreds of rad/s, measured).
         let hp = self.plan.len();
-        let candidate = if self.has_plan {
-            self.plan[(self.plan_age + 1).min(hp - 1)]
+        let candidate = if self.has_plan && self.plan_age + 1 < hp {
+            self.plan[self.plan_age + 1]
+        } else if self.has_plan {
+            self.solver.ocp().input_reference
         } else {
             self.u_prev
         };
@@ -702,7 +709,8 @@ where
     }
 
     /// One control step for the measured state `x_meas`. Never panics; on any failure the
-    /// report says so and the input is the previous plan's next input clamped to the bounds.
+    /// report says so and the input is the previous plan's next input (once the plan is used
+    /// up, the input reference) clamped to the rate and input bounds.
     pub fn step(&mut self, x_meas: &[f64; NX]) -> StepReport<NU> {
         let t0 = Stopwatch::start(self.settings.clock);
         if x_meas.iter().any(|v| !v.is_finite()) {

@@ -91,6 +91,54 @@ fn non_finite_measurement_applies_the_previous_plan() {
     assert!(r.input[0].abs() <= 0.35);
 }
 
+/// Failures that outlast the plan: the plan's inputs while they last, then the input reference
+/// (zero torque) approached within the rate bound, never the plan's last input held for good.
+#[test]
+fn failures_past_the_plan_go_to_the_input_reference_within_the_rate_bound() {
+    for du in [None, Some(0.02)] {
+        let ocp = OcpDefinition {
+            input_rate_bounds: du.map(|d| Bounds::symmetric([d])),
+            ..OcpDefinition::furuta_default()
+        };
+        let hp = ocp.prediction_horizon;
+        let mut c = NmpcController::new(model(), ocp, ControllerSettings::furuta()).unwrap();
+        let plant = common::Simplified::default();
+        let mut x = [0.0; 4];
+        let mut last = 0.0;
+        for _ in 0..6 {
+            let r = c.step(&x);
+            assert_eq!(r.outcome, StepOutcome::Solved);
+            last = r.input[0];
+            x = plant_step(&plant, x, last);
+        }
+        let plan: Vec<f64> = c.planned_inputs().iter().map(|u| u[0]).collect();
+        assert_eq!(plan.len(), hp);
+        let mut reached_reference = false;
+        for k in 0..3 * hp {
+            let r = c.step(&[f64::NAN; 4]);
+            assert_eq!(
+                r.outcome,
+                StepOutcome::Fallback(FallbackReason::NonFiniteMeasurement)
+            );
+            let target = if k + 1 < hp { plan[k + 1] } else { 0.0 };
+            let expected = match du {
+                Some(d) => target.clamp(last - d, last + d),
+                None => target,
+            }
+            .clamp(-0.35, 0.35);
+            assert!(
+                (r.input[0] - expected).abs() < 1e-15,
+                "du {du:?}, failure {k}: {} against {expected}",
+                r.input[0]
+            );
+            last = r.input[0];
+            reached_reference |= k + 1 >= hp && last == 0.0;
+        }
+        assert!(reached_reference, "du {du:?}: the input reached zero");
+        assert_eq!(last, 0.0, "du {du:?}: and stays there");
+    }
+}
+
 fn plant_step(p: &common::Simplified, x: [f64; 4], u: f64) -> [f64; 4] {
     common::plant_step(p, x, u, 0.0, 0.05)
 }

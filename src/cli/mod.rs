@@ -128,6 +128,10 @@ enum Command {
         /// Output directory.
         #[arg(long, default_value = "results/sweep", value_name = "DIR")]
         out: PathBuf,
+        /// Run only run K of the sweep (its drawn plant and start, as in sweep.csv) and write
+        /// its closed loop into DIR as `furuta simulate` does: CSV, plots, the replay page.
+        #[arg(long, value_name = "K")]
+        run: Option<usize>,
     },
     /// Run a scenario's controller and estimator against an outside plant: JSON lines
     /// {"t":number,"y":[4 numbers]} on stdin, one answer per line out:
@@ -184,6 +188,7 @@ pub fn main() -> i32 {
             duration,
             threads,
             out,
+            run,
         }) => sweep_cmd::run(&sweep_cmd::SweepArgs {
             scenario: &scenario,
             out: &out,
@@ -195,6 +200,7 @@ pub fn main() -> i32 {
             start_ranges: &start_range,
             duration,
             threads,
+            only_run: run,
         }),
         Some(Command::Control { scenario }) => {
             let stdin = std::io::stdin();

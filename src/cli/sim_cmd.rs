@@ -88,18 +88,21 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
             return 1;
         }
     };
-    if let Err(e) = crate::report::check_out_dir(out) {
-        eprintln!("{e}");
-        return 1;
-    }
-    warn_about(&scenario);
-    let r = match simulate_scenario(&scenario, true) {
-        Ok(r) => r,
+    match simulate_and_write(&scenario, out) {
+        Ok(()) => 0,
         Err(e) => {
             eprintln!("{e}");
-            return 1;
+            1
         }
-    };
+    }
+}
+
+/// Simulates one scenario and writes its CSV, plots and replay page into `out` (whole or not
+/// at all), then prints its metrics row.
+pub fn simulate_and_write(scenario: &Scenario, out: &Path) -> Result<(), String> {
+    crate::report::check_out_dir(out)?;
+    warn_about(scenario);
+    let r = simulate_scenario(scenario, true)?;
     let written = Staging::begin(out).and_then(|staging| {
         let m = write_run(staging.dir(), &r.scenario, &r.log).map_err(|e| e.to_string())?;
         let replay = crate::replay::ReplayRun {
@@ -126,18 +129,10 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
                 )]),
                 out.join(format!("{}.csv", r.scenario.name)).display()
             );
-            match crate::cli::print_stdout(&text) {
-                Ok(()) => 0,
-                Err(e) => {
-                    eprintln!("furuta simulate: {e} (the results are written)");
-                    1
-                }
-            }
+            crate::cli::print_stdout(&text)
+                .map_err(|e| format!("furuta simulate: {e} (the results are written)"))
         }
-        Err(e) => {
-            eprintln!("{e}");
-            1
-        }
+        Err(e) => Err(e),
     }
 }
 

@@ -30,6 +30,8 @@ pub struct SweepArgs<'a> {
     pub duration: Option<f64>,
     /// Threads (`None`: all cores).
     pub threads: Option<usize>,
+    /// `--run K`: simulate and write only run K.
+    pub only_run: Option<usize>,
 }
 
 /// The settings the arguments describe, checked (a bad range or name is an error).
@@ -85,6 +87,28 @@ pub fn run(a: &SweepArgs<'_>) -> i32 {
 fn inner(a: &SweepArgs<'_>) -> Result<(), String> {
     let base = Scenario::load(a.scenario).map_err(|e| e.to_string())?;
     let s = settings(&base, a).map_err(|e| e.to_string())?;
+    if let Some(k) = a.only_run {
+        if k >= s.runs {
+            return Err(format!(
+                "--run {k}: the sweep has runs 0 to {} (--runs {})",
+                s.runs.saturating_sub(1),
+                s.runs
+            ));
+        }
+        let (scenario, factors) =
+            crate::sweep::run_scenario(&base, &s, k).map_err(|e| e.to_string())?;
+        let factors: Vec<String> = factors
+            .iter()
+            .map(|(n, f)| format!("{n} x {f:.6}"))
+            .collect();
+        eprintln!(
+            "run {k}: start {:?}{}{}",
+            scenario.initial_state,
+            if factors.is_empty() { "" } else { ", plant " },
+            factors.join(", ")
+        );
+        return crate::cli::sim_cmd::simulate_and_write(&scenario, a.out);
+    }
     if a.threads == Some(0) {
         return Err("--threads: must be at least 1".into());
     }
