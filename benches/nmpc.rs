@@ -23,12 +23,12 @@ const TS: f64 = 0.05;
 /// The states and inputs of a default-controller swing-up from rest (plant: the generated
 /// simplified model, 50 RK4 substeps per sample).
 fn swing_up_states() -> Vec<([f64; 4], f64)> {
-    let mut c = NmpcController::new(
-        Nominal,
-        OcpDefinition::furuta_default(),
-        ControllerSettings::furuta(),
-    )
-    .unwrap();
+    swing_up_states_of(OcpDefinition::furuta_default())
+}
+
+/// The states and inputs of a swing-up from rest by the controller of `def` (the first 2 s).
+fn swing_up_states_of(def: OcpDefinition<4, 1>) -> Vec<([f64; 4], f64)> {
+    let mut c = NmpcController::new(Nominal, def, ControllerSettings::furuta()).unwrap();
     let mut x = [0.0; 4];
     let mut out = Vec::new();
     for _ in 0..40 {
@@ -231,10 +231,14 @@ fn bench_soft(c: &mut Criterion) {
     g.finish();
 }
 
+/// Each horizon replays the swing-up of its own Hc = Hp controller (at Hp = 10 the default's):
+/// a plan 4 s long warm-started along another controller's trajectory (the Hp = 10 one, as
+/// until 18 December) is not what that controller meets in closed loop, and from sample 24 of
+/// it the RTI iterate's defects grew to ~1e5 and every QP failed.
 fn bench_horizon(c: &mut Criterion) {
-    let states = swing_up_states();
     let mut g = c.benchmark_group("rti_step_vs_horizon");
     for hp in [10usize, 20, 40, 80] {
+        let states = swing_up_states_of(ocp(1, hp, hp));
         // `..._condensed`: the default settings (the condensed active set below
         // `QpSettings::RICCATI_MIN_HORIZON`, the Riccati path from it); `hc=hp_riccati` and
         // `hc=hp_condensed_only` force one path at every horizon.
@@ -272,6 +276,20 @@ fn bench_horizon(c: &mut Criterion) {
                 ..QpSettings::default()
             };
             let mut r = Replay::with_qp(ocp(1, hp, hc), qp, &states);
+            // Untimed: how many of the replay's RTI steps fail (said beside the figure).
+            let failed = (1..states.len())
+                .filter(|_| {
+                    let x = r.next();
+                    r.solver.prepare();
+                    !r.solver.feedback(&x).status.is_usable()
+                })
+                .count();
+            if failed > 0 {
+                eprintln!(
+                    "rti_step_vs_horizon/{label}/{hp}: {failed} of {} replayed RTI steps failed",
+                    states.len() - 1
+                );
+            }
             g.bench_function(BenchmarkId::new(label, hp), |b| {
                 b.iter_custom(|iters| timed(&mut r, iters, rti_step))
             });
