@@ -195,10 +195,72 @@ pub fn metrics_context(scenario: &Scenario) -> MetricsContext {
         },
         disturbance_start: scenario.disturbance.pulse.map(|p| p.start),
         pendulum,
-        pendulum_reference: scenario.controller.reference[pendulum],
+        pendulum_reference: plant_equilibrium(scenario),
         pendulum_rate: rate_of(info.state_names, pendulum).unwrap_or(pendulum),
         base_reference: scenario.controller.reference[0],
     }
+}
+
+/// The pendulum angle the metrics measure from: the reference, or with a constant disturbance
+/// torque the plant's own equilibrium near it under that torque (a torque on the pendulum
+/// holds it off the upright by `asin(tau2 / (m2 g l2))` for good: no controller can hold it at
+/// the reference, and the NMPC moves its target there too). Found by Newton's method on the
+/// plant's model ([`crate::scenario_nmpc::equilibrium_angle`]), the reference if the plant
+/// cannot be built.
+pub fn plant_equilibrium(scenario: &Scenario) -> f64 {
+    let pendulum = scenario.pendulum;
+    let reference = scenario.controller.reference[pendulum];
+    let constant = scenario.disturbance.constant;
+    if constant == 0.0 {
+        return reference;
+    }
+    struct Job<'a> {
+        scenario: &'a Scenario,
+        constant: f64,
+    }
+    impl PairJob for Job<'_> {
+        type Output = f64;
+        fn run<C, P, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+            self,
+            _controller: C,
+            plant: P,
+        ) -> f64
+        where
+            C: crate::identification::Tunable<NX, NU, ND> + Clone + Send + Sync + 'static,
+            P: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+        {
+            let sc = self.scenario;
+            let info = sc.model_info();
+            let pendulum = sc.pendulum;
+            let rate = rate_of(info.state_names, pendulum).unwrap_or(pendulum);
+            let mut d = [0.0; ND];
+            if let Some(first) = d.first_mut() {
+                *first = self.constant;
+            }
+            crate::scenario_nmpc::equilibrium_angle(
+                &plant,
+                &array::<NX>(&sc.controller.reference),
+                pendulum,
+                rate,
+                &[0.0; NU],
+                &d,
+            )
+        }
+    }
+    scenario
+        .plant_params()
+        .ok()
+        .and_then(|params| {
+            crate::models::run_pair(
+                &scenario.controller.model,
+                &scenario.plant.model,
+                &params,
+                Job { scenario, constant },
+            )
+            .ok()
+        })
+        .filter(|a| a.is_finite())
+        .unwrap_or(reference)
 }
 
 /// The log layout of a scenario: the controller model's names; peaks of the pendulum's rate

@@ -192,8 +192,23 @@ pub fn status_word<const NU: usize>(r: &StepReport<NU>) -> String {
 pub const TARGET_TIME_CONSTANT: f64 = 0.25;
 
 /// Distance \[rad\] of the pendulum from its reference beyond which the disturbance estimate
-/// is taken as zero: see [`DisturbancePath::gate`].
-pub const DISTURBANCE_GATE: f64 = 0.5;
+/// is taken as zero: see [`DisturbancePath::gate`]. 1.5 rad: the bottom half of the swing (the
+/// fastest part, where the estimate is mostly model mismatch) is left out. Measured on 6.4
+/// with `[disturbance] constant` added (`furuta simulate`, settling time) and by
+/// `furuta sweep --mismatch 0.3 --duration 12` (plants that settle): with 0.5 rad (until
+/// 18 December) constant torques of -0.02 and -0.01 N m were never caught (the swing-up planned
+/// without the torque that pushes back fails, over and over); with 1.5 rad every constant from
+/// -0.02 to +0.02 N m (0.74 of the pendulum's largest gravity torque) settles within 3.3 s, and
+/// the sweeps keep their figures (50 plants, seeds 7 and 11: 6.4 49 + 49 against 49 + 47, 6.5
+/// 49 + 49 against 49 + 48, 6.6 24 + 23 against 24 + 22; 6.5, 300 plants, seed 3: 288 against
+/// 290; +-20 %, 100 plants, seeds 7 and 3: 6.4 and 6.5 100, 100, 99, 100 with both). 2 rad
+/// lost 3 of 100 6.5 plants at +-20 %.
+pub const DISTURBANCE_GATE: f64 = 1.5;
+
+/// Distance \[rad\] of the pendulum from its reference beyond which the online identification
+/// keeps the model (`[controller.identify]`): a new model in the middle of the swing-up would
+/// leave the one-QP-per-step plan behind.
+pub const IDENTIFY_GATE: f64 = 0.5;
 
 /// Window \[s\] of the running median on the disturbance estimate, before the first-order
 /// filter: see [`DisturbancePath`].
@@ -228,8 +243,8 @@ impl Default for DisturbancePath {
 }
 
 /// The largest shift of the pendulum's reference the disturbance may cause \[rad\]
-/// (`asin(0.5)`: half the largest gravity torque).
-pub const MAX_TARGET_SHIFT: f64 = core::f64::consts::FRAC_PI_6;
+/// (`asin(0.87)`: 0.87 of the largest gravity torque; the pendulum can be held up to 1).
+pub const MAX_TARGET_SHIFT: f64 = core::f64::consts::FRAC_PI_3;
 
 /// The angle of state `pendulum` near `reference[pendulum]` at which `model` at rest (the
 /// other states at `reference`, velocities zero, input `u`) has zero acceleration in the
@@ -445,7 +460,7 @@ where
         // the middle of the swing-up would leave the one-QP-per-step plan behind.
         let two_pi = 2.0 * core::f64::consts::PI;
         let e = (x[self.pendulum] - self.reference[self.pendulum]).rem_euclid(two_pi);
-        if e.min(two_pi - e) > self.disturbance_path.gate {
+        if e.min(two_pi - e) > IDENTIFY_GATE {
             return;
         }
         if let Some(m) = id.maybe_fit(&self.last_disturbance) {

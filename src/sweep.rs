@@ -314,9 +314,14 @@ fn draw(
     (sc, factors)
 }
 
-/// The largest period-2 (alternating-sign) part of the input over the 2 s before `end` (the
-/// run's end, or its pulse's start), `max |u_k - 2 u_{k-1} + u_{k-2}| / 4`: zero for a smooth
-/// input, the amplitude of a bang-bang oscillation at half the sampling frequency.
+/// The sustained period-2 (alternating-sign) part of the input over the 2 s before `end` (the
+/// run's end, or its pulse's start): `|mean_k (-1)^k d_k|` of the second differences
+/// `d_k = (u_k - 2 u_{k-1} + u_{k-2}) / 4`. Zero for a smooth input (a constant, a ramp), the
+/// amplitude `a` of an oscillation `a (-1)^k` at half the sampling frequency, and small for
+/// the jitter that sensor noise leaves on the input: white jitter of standard deviation `s`
+/// gives about `s / sqrt(40)`, where the largest `|d_k|` (the measure until 18 December) was
+/// about `1.5 s` and called the noise response of 6.5's stabilised runs (0.0010-0.0020 N m)
+/// oscillations.
 pub fn input_alternation(log: &crate::log::ClosedLoopLog, end: f64) -> f64 {
     let tail: Vec<f64> = log
         .rows
@@ -324,9 +329,23 @@ pub fn input_alternation(log: &crate::log::ClosedLoopLog, end: f64) -> f64 {
         .filter(|r| r.t < end && r.t >= end - 2.0)
         .map(|r| r.u[0])
         .collect();
-    tail.windows(3)
-        .map(|w| (w[0] - 2.0 * w[1] + w[2]).abs() / 4.0)
-        .fold(0.0, f64::max)
+    let n = tail.len().saturating_sub(2);
+    if n == 0 {
+        return 0.0;
+    }
+    let sum: f64 = tail
+        .windows(3)
+        .enumerate()
+        .map(|(k, w)| {
+            let d = (w[0] - 2.0 * w[1] + w[2]) / 4.0;
+            if k % 2 == 0 {
+                d
+            } else {
+                -d
+            }
+        })
+        .sum();
+    (sum / n as f64).abs()
 }
 
 /// Alternation of the input (see [`input_alternation`]) above which a run counts as

@@ -432,3 +432,42 @@ fn the_25_ms_variant_swings_up_as_fast_and_peaks_lower() {
     assert!(recovers(&all, pulse.start));
     assert!(max_abs_u(&all) <= 0.35);
 }
+
+/// A constant torque on the pendulum holds it off the upright for good, at
+/// `theta1 = pi - asin(tau2 / (g m2 l2))` (gravity balances it at rest; closed form here, the
+/// full model's parameters): the controller moves its target there and settles on it from
+/// hanging for torques up to 0.74 of the largest gravity torque either way, and the metrics
+/// measure from that equilibrium (the seed's 6.4 with the pulse replaced by the constant).
+#[test]
+fn constant_torques_up_to_0_02_are_caught_from_hanging_and_held_at_their_equilibrium() {
+    let p = generated::furuta_full::Params::NOMINAL;
+    for torque in [-0.02, -0.01, 0.01, 0.02] {
+        let mut s = load("6.4-disturbance");
+        s.disturbance.pulse = None;
+        s.disturbance.constant = torque;
+        s.duration = 8.0;
+        let equilibrium = PI - (torque / (p.g * p.m2 * p.l2)).asin();
+        let by_metrics = furuta::closed_loop::plant_equilibrium(&s);
+        assert!(
+            (by_metrics - equilibrium).abs() < 1e-9,
+            "{torque} N m: {by_metrics} against {equilibrium}"
+        );
+        let run = simulate_scenario(&s, false).unwrap();
+        let off = |r: &LogRow| (r.x[2] - equilibrium).abs();
+        let last_out = run.log.rows.iter().rposition(|r| off(r) >= 0.05);
+        let settle = last_out.map_or(0.0, |i| run.log.rows[(i + 1).min(run.log.rows.len() - 1)].t);
+        eprintln!("constant {torque} N m: equilibrium {equilibrium:.4}, settled {settle:.2} s");
+        assert!(
+            last_out.is_some_and(|i| i + 1 < run.log.rows.len()) && settle <= 4.0,
+            "{torque} N m: settled at {settle} s"
+        );
+        assert!(run.log.rows.iter().all(|r| r.u[0].abs() <= 0.35 + 1e-12));
+        assert!(
+            run.metrics
+                .settling_time
+                .is_some_and(|t| (t - settle).abs() < 0.2),
+            "{torque} N m: the metrics say {:?}",
+            run.metrics.settling_time
+        );
+    }
+}

@@ -79,8 +79,12 @@ fn summary(t: &[f64], theta0: &[f64], theta1: &[f64], u: &[f64], s: &Scenario) -
 
 /// The closed loop of a Furuta scenario (no dead time) from the controller API: the full-model
 /// plant, the EKF on the simplified model with the disturbance path of
-/// `furuta::scenario_nmpc::DisturbancePath` (gate 0.5 rad, 1 s running median, 0.25 s
+/// `furuta::scenario_nmpc::DisturbancePath` (gate 1.5 rad, 1 s running median, 0.25 s
 /// low-pass, into the prediction and the target), the NMPC.
+/// The largest disturbance-to-gravity torque ratio whose equilibrium the target moves to
+/// (`sin(pi / 3)`).
+const RATIO: f64 = 0.866_025_403_784_438_6;
+
 fn by_hand(s: &Scenario) -> Summary {
     let ts = s.controller.ts;
     let x0: [f64; 4] = s.initial_state.clone().try_into().unwrap();
@@ -125,7 +129,7 @@ fn by_hand(s: &Scenario) -> Summary {
         last_applied = d;
         nmpc.solver_mut().set_disturbance(&[d]);
         let mut r = reference;
-        r[2] = reference[2] - (d / (p.g * p.m2 * p.l2)).clamp(-0.5, 0.5).asin();
+        r[2] = reference[2] - (d / (p.g * p.m2 * p.l2)).clamp(-RATIO, RATIO).asin();
         nmpc.solver_mut().set_reference(&[r]).unwrap();
     };
     let _ = nmpc.warm_up(&y);
@@ -143,7 +147,7 @@ fn by_hand(s: &Scenario) -> Summary {
         };
         if ekf.is_some() {
             let err = (x[2] - reference[2]).rem_euclid(2.0 * PI);
-            let d = if err.min(2.0 * PI - err) > 0.5 {
+            let d = if err.min(2.0 * PI - err) > 1.5 {
                 0.0
             } else {
                 d
@@ -286,14 +290,14 @@ fn the_disturbance_equilibrium_by_newton_is_the_furuta_closed_form_and_the_cart_
     for d in [-0.02, -0.005, -1e-4, 0.0, 1e-4, 0.003, 0.02] {
         let newton = equilibrium_angle(&furuta_simplified::Nominal, &r, 2, 3, &[0.0], &[d]);
         // g m2 l2 sin(theta1) = d near upright: theta1 = pi - asin(d / (g m2 l2)), the ratio
-        // kept within +-0.5 (the shift within asin(0.5)).
-        let closed = PI - (d / (p.g * p.m2 * p.l2)).clamp(-0.5, 0.5).asin();
+        // kept within +-sqrt(3)/2 (the shift within asin(sqrt(3)/2) = pi/3).
+        let closed = PI - (d / (p.g * p.m2 * p.l2)).clamp(-RATIO, RATIO).asin();
         assert!(
             (newton - closed).abs() < 1e-12,
             "d = {d}: {newton} vs {closed}"
         );
     }
-    // Beyond half the largest gravity torque the shift stops at asin(0.5).
+    // Beyond sqrt(3)/2 of the largest gravity torque the shift stops there.
     let big = 0.9 * p.g * p.m2 * p.l2;
     let newton = equilibrium_angle(&furuta_simplified::Nominal, &r, 2, 3, &[0.0], &[big]);
     assert!((newton - (PI - MAX_TARGET_SHIFT)).abs() < 1e-12, "{newton}");
