@@ -135,7 +135,7 @@ enum Command {
     },
     /// Run a scenario's controller and estimator against an outside plant: JSON lines
     /// {"t":number,"y":[4 numbers]} on stdin, one answer per line out:
-    /// {"u":number,"status":"...","solve_us":number,"deadline_missed":bool,"estimator":"..."}.
+    /// {"u":number,"status":"...","solve_us":number,"deadline_missed":bool,"xhat":[..],"dhat":[..],"estimator":"..."}.
     Control {
         /// The scenario file.
         scenario: PathBuf,

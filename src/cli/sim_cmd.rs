@@ -386,6 +386,10 @@ where
     let mut applied = AppliedInputs::<NU>::new(scenario.controller.delay, scenario.controller.ts);
     let mut first = true;
     let mut t_prev: Option<f64> = None;
+    // Samples in a row whose `t` did not increase, and whether the clock was just taken as
+    // reset.
+    let (mut backwards, mut clock_reset) = (0usize, false);
+    let ts = scenario.controller.ts;
     // An answer later than the sample time misses the next sample.
     let deadline_us = scenario.controller.ts * 1e6;
     let mut u_prev = [0.0f64; NU];
@@ -407,14 +411,40 @@ where
         let sample = line
             .and_then(|l| parse_sample::<NX>(&l))
             .and_then(|(t, y)| match t_prev {
-                Some(tp) if t <= tp => Err(format!(
-                    "`t` = {t} does not increase (the previous sample's t = {tp}): sample ignored"
-                )),
+                // The plant's clock was reset (or one glitch was far ahead): after
+                // CLOCK_RESET_AFTER samples in a row that do not increase, the new clock is
+                // taken rather than ignoring the plant for good.
+                Some(tp) if t <= tp && backwards + 1 >= CLOCK_RESET_AFTER => {
+                    clock_reset = true;
+                    Ok((t, y))
+                }
+                Some(tp) if t <= tp => {
+                    backwards += 1;
+                    Err(format!(
+                        "`t` = {t:?} does not increase (the previous sample's t = {tp:?}): sample \
+                         ignored ({backwards} in a row; the clock is taken as reset after \
+                         {CLOCK_RESET_AFTER})"
+                    ))
+                }
                 _ => Ok((t, y)),
             });
         let answer = match sample {
             Ok((t, y)) => {
+                backwards = 0;
+                // Samples missed since the last one (the plant held the last input over
+                // them): the estimator predicts over them; after a long gap it restarts.
+                let gap = match t_prev {
+                    Some(tp) if !clock_reset => t - tp,
+                    _ => 0.0,
+                };
+                let missed = (gap / ts).round() - 1.0;
+                let reset_note = clock_reset.then(|| "the clock was reset: ".to_string());
+                clock_reset = false;
                 t_prev = Some(t);
+                if missed > MAX_PREDICTED_GAP {
+                    estimator = None;
+                }
+                let restarted = estimator.is_none();
                 let est = match &mut estimator {
                     Some(e) => e,
                     None => match estimator_from_scenario(scenario, model, y) {
@@ -428,6 +458,22 @@ where
                             return 1;
                         }
                     },
+                };
+                let gap_note = if missed >= 1.0 && !restarted {
+                    for _ in 0..missed as usize {
+                        let _ = applied.advance(est, u_prev);
+                    }
+                    Some(format!(
+                        "{missed} sample(s) missed before this one: predicted over them with \
+                         the last input; "
+                    ))
+                } else if missed > MAX_PREDICTED_GAP && !first {
+                    Some(format!(
+                        "a gap of {gap:?} s since the last sample (more than \
+                         {MAX_PREDICTED_GAP} samples): restarted at the measurement; "
+                    ))
+                } else {
+                    None
                 };
                 // A rejected measurement (an outlier, see runtime::estimator::Gate): the
                 // controller gets the prediction, never the measurement itself.
@@ -471,7 +517,13 @@ where
                     "status": o.status,
                     "solve_us": solve_us,
                     "deadline_missed": solve_us > deadline_us,
-                    "estimator": note,
+                    "xhat": x.to_vec(),
+                    "dhat": d.to_vec(),
+                    "estimator": format!(
+                        "{}{}{note}",
+                        reset_note.unwrap_or_default(),
+                        gap_note.unwrap_or_default()
+                    ),
                 })
             }
             Err(msg) => {
@@ -509,6 +561,14 @@ where
     }
     0
 }
+
+/// `furuta control`: samples in a row whose `t` does not increase after which the plant's
+/// clock is taken as reset (the sample is then used, and the timing starts again from it).
+pub const CLOCK_RESET_AFTER: usize = 3;
+
+/// `furuta control`: the most samples missed in a row (a gap in `t`) that the estimator
+/// predicts over with the last input; after a longer gap it restarts at the measurement.
+pub const MAX_PREDICTED_GAP: f64 = 20.0;
 
 /// An input as JSON: a number for a single input (the seed's pendulum), else an array.
 fn one_or_many(u: &[f64]) -> Value {
