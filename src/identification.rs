@@ -10,7 +10,10 @@
 //! of the samples it has seen, and takes the fitted model when the fit explains the data
 //! clearly better ([`runtime::NmpcController::set_model`]).
 //!
-//! The fit: `theta_j = ln(p_j / p_j,spec)` for the chosen parameters, minimising
+//! The fit: `theta_j = ln(p_j / p_j,spec)` for the chosen parameters (a parameter whose spec
+//! value is zero, such as an unmodelled damping `b1 = 0`, is fitted on an absolute scale
+//! instead: `theta_j = p_j - p_j,spec`, its prior spread given in its own unit,
+//! [`IdentifySettings::spreads`], and kept >= 0), minimising
 //!
 //! ```text
 //! sum_k |W (x_{k+1} - Phi(x_k, u; theta))|^2 / s^2  +  sum_j (theta_j / sigma)^2
@@ -20,7 +23,8 @@
 //! inputs that were applied over it, the dead time included), `W` weighs a position error as
 //! `2 / Ts` times a rate error (a position error over one sample is about `Ts / 2` times the
 //! rate error that caused it), `s` is [`IdentifySettings::residual_scale`] and `sigma` the
-//! prior spread [`IdentifySettings::prior`] (the data sheet is trusted to about that). A few
+//! prior spread [`IdentifySettings::prior`] (the data sheet is trusted to about that; for an
+//! absolute parameter its spread). A few
 //! Gauss-Newton iterations with forward-difference sensitivities in `theta` (the fit is not
 //! the controller's hot path: exact parameter Jacobians are not generated) solve it. With
 //! little excitation (hanging at rest) the prior keeps the parameters where they are.
@@ -92,6 +96,10 @@ pub struct IdentifySettings {
     pub duration: f64,
     /// Prior spread of `ln(p / p_spec)` (0.3: the data sheet within about 30 %).
     pub prior: f64,
+    /// Parameters fitted on an absolute scale, with the prior spread of each in its own unit
+    /// (`p = p_spec + theta`, kept >= 0): needed for a parameter whose spec value is zero
+    /// (`ln` cannot move it), e.g. the motor bearing's damping `b1`.
+    pub spreads: Vec<(String, f64)>,
     /// Residual scale `s` of the weighted one-sample prediction error \[rad/s\].
     pub residual_scale: f64,
     /// Scale `c` of the robust (Cauchy) loss on a sample's weighted prediction error, in units
@@ -122,6 +130,7 @@ impl Default for IdentifySettings {
             every: 0.1,
             duration: f64::INFINITY,
             prior: 0.3,
+            spreads: Vec::new(),
             residual_scale: 0.01,
             robust_scale: 30.0,
             substeps: 4,
@@ -149,7 +158,9 @@ pub struct ParameterFit<M, const NX: usize, const NU: usize, const ND: usize> {
     spec: M,
     indices: Vec<usize>,
     spec_values: Vec<f64>,
-    /// The accepted `ln(p / p_spec)`.
+    /// Per parameter: `None` for a fit of `ln(p / p_spec)`, `Some(spread)` for an absolute one.
+    absolute: Vec<Option<f64>>,
+    /// The accepted `ln(p / p_spec)` (or `p - p_spec`).
     theta: Vec<f64>,
     settings: IdentifySettings,
     ts: f64,
@@ -182,7 +193,8 @@ pub enum IdentifyError {
         /// The model's parameter names.
         known: Vec<String>,
     },
-    /// A parameter whose spec value is not positive (the fit is on its logarithm).
+    /// A parameter whose spec value is not positive (the fit is on its logarithm) and that has
+    /// no absolute spread.
     NotPositive {
         /// The parameter.
         name: String,
@@ -208,8 +220,9 @@ impl std::fmt::Display for IdentifyError {
             ),
             IdentifyError::NotPositive { name, value } => write!(
                 f,
-                "controller.identify.parameters: {name} = {value} in the spec; only positive \
-                 parameters can be identified (the fit is on their logarithm)"
+                "controller.identify.parameters: {name} = {value} in the spec; a parameter that \
+                 is not positive is fitted on an absolute scale: give its prior spread, e.g. \
+                 `spreads = {{ {name} = 0.01 }}`"
             ),
             IdentifyError::Setting { name, why } => {
                 write!(f, "controller.identify.{name}: {why}")
@@ -236,6 +249,21 @@ where
     ) -> Result<Self, IdentifyError> {
         let mut indices = Vec::new();
         let mut spec_values = Vec::new();
+        let mut absolute = Vec::new();
+        for (name, spread) in &settings.spreads {
+            if !settings.parameters.contains(name) {
+                return Err(IdentifyError::Setting {
+                    name: "spreads",
+                    why: "names a parameter that is not in `parameters`",
+                });
+            }
+            if !(spread.is_finite() && *spread > 0.0) {
+                return Err(IdentifyError::Setting {
+                    name: "spreads",
+                    why: "each spread must be finite and > 0",
+                });
+            }
+        }
         for name in &settings.parameters {
             let Some(i) = M::PARAMETER_NAMES.iter().position(|n| n == name) else {
                 return Err(IdentifyError::UnknownParameter {
@@ -244,7 +272,18 @@ where
                 });
             };
             let v = model.parameter(i);
-            if !(v > 0.0 && v.is_finite()) {
+            let spread = settings
+                .spreads
+                .iter()
+                .find(|(n, _)| n == name)
+                .map(|&(_, s)| s);
+            if spread.is_none() && !(v > 0.0 && v.is_finite()) {
+                return Err(IdentifyError::NotPositive {
+                    name: name.clone(),
+                    value: v,
+                });
+            }
+            if !v.is_finite() {
                 return Err(IdentifyError::NotPositive {
                     name: name.clone(),
                     value: v,
@@ -252,6 +291,7 @@ where
             }
             indices.push(i);
             spec_values.push(v);
+            absolute.push(spread);
         }
         let check = |ok: bool, name: &'static str, why: &'static str| {
             if ok {
@@ -320,6 +360,7 @@ where
             spec: model,
             indices,
             spec_values,
+            absolute,
             theta: vec![0.0; p],
             ts,
             delay,
@@ -345,17 +386,34 @@ where
 
     /// The accepted parameter values, in [`IdentifySettings::parameters`] order.
     pub fn values(&self) -> Vec<f64> {
-        self.theta
-            .iter()
-            .zip(&self.spec_values)
-            .map(|(t, v)| v * t.exp())
+        (0..self.theta.len())
+            .map(|j| self.value(j, self.theta[j]))
             .collect()
+    }
+
+    /// Parameter `j`'s value at `t`.
+    fn value(&self, j: usize, t: f64) -> f64 {
+        let v = self.spec_values[j];
+        match self.absolute[j] {
+            None => v * t.exp(),
+            Some(_) => (v + t).max(0.0),
+        }
+    }
+
+    /// Parameter `j`'s prior spread (and the unit of its change thresholds).
+    fn spread(&self, j: usize) -> f64 {
+        self.absolute[j].unwrap_or(self.settings.prior)
+    }
+
+    /// Parameter `j`'s change that counts as a move ([`IdentifySettings::min_change`]).
+    fn change_unit(&self, j: usize) -> f64 {
+        self.absolute[j].unwrap_or(1.0)
     }
 
     fn model_at(&self, theta: &[f64]) -> M {
         let mut m = self.spec;
-        for ((&i, &v), &t) in self.indices.iter().zip(&self.spec_values).zip(theta) {
-            m = m.with_parameter(i, v * t.exp());
+        for (j, (&i, &t)) in self.indices.iter().zip(theta).enumerate() {
+            m = m.with_parameter(i, self.value(j, t));
         }
         m
     }
@@ -427,10 +485,9 @@ where
         let dof = (self.window.len() * NX).saturating_sub(theta.len()).max(1) as f64;
         let variance = (cost / dof).max(f64::MIN_POSITIVE);
         let significant = (cost_now - cost) / variance > self.settings.significance;
-        let moved = theta
-            .iter()
-            .zip(&current)
-            .any(|(t, t0)| (t - t0).abs() > self.settings.min_change);
+        let moved = (0..theta.len()).any(|j| {
+            (theta[j] - current[j]).abs() > self.settings.min_change * self.change_unit(j)
+        });
         if significant && moved {
             self.theta = theta;
             self.updates += 1;
@@ -483,11 +540,8 @@ where
             let n2 = r.iter().map(|v| v * v).sum::<f64>();
             c += c2 * (n2 / c2).ln_1p();
         }
-        let sigma = self.settings.prior;
-        c + theta
-            .iter()
-            .zip(&self.theta)
-            .map(|(t, t0)| ((t - t0) / sigma).powi(2))
+        c + (0..theta.len())
+            .map(|j| ((theta[j] - self.theta[j]) / self.spread(j)).powi(2))
             .sum::<f64>()
     }
 
@@ -507,9 +561,9 @@ where
             let n2 = rk.iter().map(|v| v * v).sum::<f64>();
             weights.push(1.0 / (1.0 + n2 / c2));
         }
-        let h = 1e-6;
         let mut r = [0.0; NX];
         for j in 0..p {
+            let h = 1e-6 * self.change_unit(j);
             let mut t = theta.to_vec();
             t[j] += h;
             let mj = self.model_at(&t);
@@ -521,7 +575,6 @@ where
             }
         }
         // (J'J + I / sigma^2) step = -(J'r + theta / sigma^2)
-        let inv_var = 1.0 / (self.settings.prior * self.settings.prior);
         let mut a = vec![0.0; p * p];
         let mut b = vec![0.0; p];
         for row in 0..rows {
@@ -535,6 +588,7 @@ where
             }
         }
         for i in 0..p {
+            let inv_var = 1.0 / (self.spread(i) * self.spread(i));
             a[i * p + i] += inv_var;
             b[i] -= (theta[i] - self.theta[i]) * inv_var;
         }

@@ -1267,6 +1267,47 @@ fn parse_identify(
     if let Some(v) = t.positive("prior")? {
         s.prior = v;
     }
+    if let Some(mut sp) = t.table("spreads")? {
+        let keys: Vec<(String, Range<usize>)> = sp
+            .table
+            .iter()
+            .map(|(k, _)| (k.get_ref().to_string(), k.span()))
+            .collect();
+        for (name, key_span) in keys {
+            sp.check(s.parameters.contains(&name), &name, &key_span, || {
+                format!(
+                    "{name:?} is not one of `parameters` ({})",
+                    s.parameters.join(", ")
+                )
+            })?;
+            let Some((v, span)) = sp.f64(&name)? else {
+                continue;
+            };
+            sp.check(v.is_finite() && v > 0.0, &name, &span, || {
+                format!("the prior spread must be finite and > 0, found {v}")
+            })?;
+            s.spreads.push((name, v));
+        }
+        sp.finish()?;
+    }
+    // A parameter that is zero in the spec is fitted on an absolute scale only with a spread.
+    for name in &s.parameters {
+        if let Some(i) = info.parameter_names.iter().position(|n| n == name) {
+            let v = info.nominal_parameters[i];
+            t.check(
+                v > 0.0 || s.spreads.iter().any(|(n, _)| n == name),
+                "parameters",
+                &span,
+                || {
+                    format!(
+                        "{name} = {v} in the {model_name} spec: a parameter that is not positive \
+                         is fitted on an absolute scale; give its prior spread in \
+                         `spreads = {{ {name} = ... }}`"
+                    )
+                },
+            )?;
+        }
+    }
     if let Some(v) = t.positive("residual_scale")? {
         s.residual_scale = v;
     }

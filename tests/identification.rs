@@ -94,15 +94,90 @@ fn the_fit_recovers_the_parameters_of_a_plant_of_the_models_structure() {
     }
 }
 
+/// The four inertial parameters and the motor bearing's damping `b1`, which is zero in the
+/// spec and so fitted on an absolute scale (prior spread 0.01 N m s/rad).
+fn settings_with_b1() -> IdentifySettings {
+    IdentifySettings {
+        parameters: ["J1", "L1", "l2", "J2", "b1"].map(String::from).to_vec(),
+        spreads: vec![("b1".into(), 0.01)],
+        ..IdentifySettings::default()
+    }
+}
+
+#[test]
+fn the_fit_recovers_an_arm_damping_that_the_spec_leaves_out() {
+    for (b1, j1) in [(0.006, 1.0), (0.002, 1.2)] {
+        let mut plant = fs::Params::NOMINAL;
+        plant.b1 = b1;
+        plant.J1 *= j1;
+        let s = IdentifySettings {
+            substeps: 50,
+            iterations: 10,
+            stop_after: 0,
+            min_change: 0.0,
+            ..settings_with_b1()
+        };
+        let mut fit = ParameterFit::new(fs::Params::NOMINAL, s, TS, 0.0).unwrap();
+        record(&mut fit, &plant, 60, 0.0);
+        assert!(fit.updates >= 1);
+        let v = fit.values();
+        assert!((v[4] - b1).abs() < 1e-3 * b1, "b1 {} against {b1}", v[4]);
+        assert!(
+            (v[0] / (fs::Params::NOMINAL.J1 * j1) - 1.0).abs() < 1e-3,
+            "J1 {} against {}",
+            v[0],
+            fs::Params::NOMINAL.J1 * j1
+        );
+    }
+}
+
 #[test]
 fn noise_alone_never_changes_the_model() {
     // The plant is the model itself; the measurements carry 2 mrad (and mrad/s) of noise.
-    let mut fit = ParameterFit::new(fs::Params::NOMINAL, settings(), TS, 0.0).unwrap();
-    record(&mut fit, &fs::Params::NOMINAL, 200, 2e-3);
-    assert!(fit.fits >= 3, "fits {}", fit.fits);
-    assert_eq!(fit.updates, 0);
-    assert!(fit.converged());
-    assert_eq!(fit.model(), fs::Params::NOMINAL);
+    for s in [settings(), settings_with_b1()] {
+        let mut fit = ParameterFit::new(fs::Params::NOMINAL, s, TS, 0.0).unwrap();
+        record(&mut fit, &fs::Params::NOMINAL, 200, 2e-3);
+        assert!(fit.fits >= 3, "fits {}", fit.fits);
+        assert_eq!(fit.updates, 0);
+        assert!(fit.converged());
+        assert_eq!(fit.model(), fs::Params::NOMINAL);
+    }
+}
+
+/// A rig whose motor bearing has a damping the spec leaves out (`b1` = 0.01 N m s/rad, 0.15
+/// N m at 15 rad/s): without `b1` in the fit the EKF takes it for a pendulum torque and the
+/// loops with the estimator never settle; with it every one settles.
+#[test]
+fn an_unmodelled_arm_damping_is_identified_and_the_loop_settles() {
+    for name in ["6.3-q3", "6.4-disturbance", "6.5-noise"] {
+        let mut with = load(name);
+        with.duration = 8.0;
+        with.disturbance.pulse = None;
+        with.plant.params.push(furuta::scenario::ParamOverride {
+            name: "b1".into(),
+            value: 0.01,
+            line: 0,
+        });
+        let run = furuta::cli::sim_cmd::simulate_scenario(&with, false).unwrap();
+        let settle = run.metrics.settling_time;
+        eprintln!("{name}, b1 = 0.01: settled {settle:?}");
+        assert!(
+            settle.is_some_and(|t| t <= 5.0),
+            "{name}: settled {settle:?}"
+        );
+        if with.estimator.enabled {
+            let mut without = with.clone();
+            let id = without.controller.identify.as_mut().unwrap();
+            id.parameters.retain(|p| p != "b1");
+            id.spreads.clear();
+            let run = furuta::cli::sim_cmd::simulate_scenario(&without, false).unwrap();
+            assert!(
+                run.metrics.settling_time.is_none(),
+                "{name} without b1: settled {:?}",
+                run.metrics.settling_time
+            );
+        }
+    }
 }
 
 #[test]
@@ -122,6 +197,19 @@ fn bad_settings_are_refused_by_name() {
     })
     .unwrap();
     assert!(matches!(zero, IdentifyError::NotPositive { .. }), "{zero}");
+    assert!(zero.to_string().contains("spreads"), "{zero}");
+    // A spread for a parameter that is not fitted, and a spread that is not positive.
+    for spreads in [
+        vec![("b2".to_string(), 0.01)],
+        vec![("b1".to_string(), 0.0)],
+    ] {
+        let e = mk(IdentifySettings {
+            spreads,
+            ..settings_with_b1()
+        })
+        .unwrap();
+        assert!(e.to_string().contains("spreads"), "{e}");
+    }
     let window = mk(IdentifySettings {
         window: 0.01,
         ..settings()
@@ -137,10 +225,12 @@ fn scenario_keys_are_checked_with_file_line_and_key() {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/6.3-q3.toml"),
     )
     .unwrap();
-    let bad = base.replace(
-        "parameters = [\"J1\", \"L1\", \"l2\", \"J2\"]",
-        "parameters = [\"J1\", \"Lx\"]",
-    );
+    // The shipped file's parameters (b1 with its spread), replaced below by bad ones.
+    const PARAMETERS: &str = "parameters = [\"J1\", \"L1\", \"l2\", \"J2\", \"b1\"]";
+    const SPREADS: &str = "spreads = { b1 = 0.01 }\n";
+    assert!(base.contains(PARAMETERS) && base.contains(SPREADS));
+    let base = base.replace(SPREADS, "");
+    let bad = base.replace(PARAMETERS, "parameters = [\"J1\", \"Lx\"]");
     assert_ne!(bad, base);
     let e = Scenario::parse(&bad, "bad.toml").unwrap_err().to_string();
     assert!(
@@ -149,18 +239,29 @@ fn scenario_keys_are_checked_with_file_line_and_key() {
     );
     let line = bad.lines().position(|l| l.contains("\"Lx\"")).unwrap() + 1;
     assert!(e.contains(&format!(":{line}:")), "{e}");
-    let bad = base.replace(
-        "parameters = [\"J1\", \"L1\", \"l2\", \"J2\"]",
-        "parameters = [\"J1\"]\nevery = 0.01",
-    );
+    let bad = base.replace(PARAMETERS, "parameters = [\"J1\"]\nevery = 0.01");
     let e = Scenario::parse(&bad, "bad.toml").unwrap_err().to_string();
     assert!(e.contains("every"), "{e}");
-    let bad = base.replace(
-        "parameters = [\"J1\", \"L1\", \"l2\", \"J2\"]",
-        "parameters = [\"J1\"]\nwindw = 1.0",
-    );
+    let bad = base.replace(PARAMETERS, "parameters = [\"J1\"]\nwindw = 1.0");
     let e = Scenario::parse(&bad, "bad.toml").unwrap_err().to_string();
     assert!(e.contains("windw"), "{e}");
+    // b1 without its spread, a spread for a parameter not fitted, and a spread <= 0.
+    for (text, says) in [
+        ("parameters = [\"J1\", \"b1\"]", "spreads = { b1 = ... }"),
+        (
+            "parameters = [\"J1\", \"b1\"]\nspreads = { b1 = 0.01, J2 = 0.1 }",
+            "\"J2\" is not one of `parameters`",
+        ),
+        (
+            "parameters = [\"J1\", \"b1\"]\nspreads = { b1 = -0.01 }",
+            "must be finite and > 0",
+        ),
+    ] {
+        let bad = base.replace(PARAMETERS, text);
+        assert_ne!(bad, base);
+        let e = Scenario::parse(&bad, "bad.toml").unwrap_err().to_string();
+        assert!(e.contains("bad.toml:") && e.contains(says), "{e}");
+    }
 }
 
 #[test]
@@ -246,8 +347,11 @@ fn the_plants_the_nominal_model_loses_are_caught_and_identified() {
             (spec / plant - 1.0).abs() > 0.1,
             "plant {i}: spec {spec} plant {plant}"
         );
+        // Within 7 %: the fit's model is the simplified one, the plant the full model, and
+        // b1 (fitted too) takes up part of that difference (plant 19: 6.0 %; under 5 % with
+        // the four inertial parameters alone).
         assert!(
-            (identified / plant - 1.0).abs() < 0.05,
+            (identified / plant - 1.0).abs() < 0.07,
             "plant {i}: identified {identified}, plant {plant}"
         );
     }
