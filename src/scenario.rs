@@ -64,6 +64,9 @@
 //! [controller.output_bounds]  # optional: min <= y <= max on model outputs, by name, at 1..=Hp
 //! tip_height = { min = -0.1, kind = "soft", penalty = 1000.0 }  # min and/or max (min <= max);
 //!                           # kind hard | soft (default hard), penalty as for state bounds
+//! # output_bound_points = 10  # ([controller], optional, 1..=100, default 1) points per sample
+//!                           # interval at which the output bounds hold: 1 the samples only,
+//!                           # P > 1 also at t + k ts / P, k = 1..P-1 (runtime::OutputBound)
 //!
 //! [metrics]                 # optional
 //! pendulum = "theta1"       # the angle coordinate the swing-up metrics watch (default: the
@@ -300,6 +303,9 @@ pub struct ControllerConfig {
     pub reference: Vec<f64>,
     /// RK4 substeps per prediction interval (`None`: the controller's default).
     pub rk4_substeps: Option<usize>,
+    /// Points per interval at which the output bounds are imposed (`output_bound_points`,
+    /// default 1: the samples only; see [`runtime::OcpDefinition::output_bound_points`]).
+    pub output_bound_points: usize,
     /// RTI or SQP to convergence (`None`: the controller's default).
     pub mode: Option<IterationMode>,
     /// Online identification of the controller model's parameters (`[controller.identify]`).
@@ -836,6 +842,15 @@ impl Scenario {
                 Some(n)
             }
         };
+        let output_bound_points = match c.usize("output_bound_points")? {
+            None => 1,
+            Some((n, span)) => {
+                c.check((1..=100).contains(&n), "output_bound_points", &span, || {
+                    format!("must be in 1..=100, found {n}")
+                })?;
+                n
+            }
+        };
         let identify = match c.table("identify")? {
             None => None,
             Some(mut t) => {
@@ -911,6 +926,7 @@ impl Scenario {
             output_bounds,
             reference,
             rk4_substeps,
+            output_bound_points,
             mode,
             identify,
             prediction_feedback,

@@ -99,6 +99,7 @@ pub fn ocp_from_config<const NX: usize, const NU: usize>(
             })
             .collect(),
         outputs: OutputTerms::default(),
+        output_bound_points: c.output_bound_points,
         prediction_feedback: c.prediction_feedback.map(|gain| PredictionFeedback {
             offsets: c.hc.clone(),
             gain,

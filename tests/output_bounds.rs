@@ -11,7 +11,20 @@ use runtime::{
 /// optional bound `|motor_power| <= p`; returns the peak |tau1 theta0_dot| over the plant's
 /// 1 ms steps and the final pendulum error from upright.
 fn run(bound: Option<(f64, Softening)>, seconds: f64) -> (f64, f64, f64) {
-    let mut ocp = OcpDefinition::furuta_default();
+    run_with_points(bound, 1, seconds)
+}
+
+/// [`run`] with the bound imposed at `points` points per interval
+/// ([`OcpDefinition::output_bound_points`]).
+fn run_with_points(
+    bound: Option<(f64, Softening)>,
+    points: usize,
+    seconds: f64,
+) -> (f64, f64, f64) {
+    let mut ocp = OcpDefinition {
+        output_bound_points: points,
+        ..OcpDefinition::furuta_default()
+    };
     let model = furuta_simplified::Nominal;
     let k = <furuta_simplified::Nominal as Outputs<4, 1, { furuta_simplified::NY }>>::output_index(
         "motor_power",
@@ -78,5 +91,45 @@ fn motor_power_bound_holds_at_the_samples() {
         );
         assert!(at <= p * (1.0 + 1e-6), "{at} above the bound {p}");
         assert!(e < 1e-3, "no swing-up with the bound {p}: final error {e}");
+    }
+}
+
+/// With the bound imposed at 25 points per interval (every 2 ms,
+/// `OcpDefinition::output_bound_points`), hard or soft, it holds at the plant's 1 ms steps
+/// within 5 % where the same bound at the samples only is exceeded 2.4 times or more there, and
+/// the swing-up still succeeds. The 5 %: the plant is the full model, the prediction the
+/// simplified one (with 50 points, every 1 ms, the excess measured is 1.5 %, that mismatch),
+/// and between the 2 ms points the power moves on.
+#[test]
+fn motor_power_bound_holds_at_the_plant_steps_with_interior_points() {
+    let (_, free_at_samples, _) = run(None, 8.0);
+    let soft = Softening::Soft {
+        linear_weight: 1.0e3,
+        quadratic_weight: 1.0,
+    };
+    for frac in [0.8, 0.6] {
+        let p = frac * free_at_samples;
+        let (sample_only, _, _) = run(Some((p, Softening::Hard)), 8.0);
+        assert!(
+            sample_only >= 2.35 * p,
+            "bound {p} at the samples only: 1 ms peak {sample_only}"
+        );
+        for softening in [Softening::Hard, soft] {
+            let (peak, at, e) = run_with_points(Some((p, softening)), 25, 8.0);
+            eprintln!(
+                "{softening:?} bound {p:.4} W at 25 points: 1 ms peak {peak:.4} W ({:.3} of the \
+                 bound; {:.2} at the samples only), at the samples {at:.4} W, final error {e:.2e}",
+                peak / p,
+                sample_only / p
+            );
+            assert!(
+                peak <= 1.05 * p,
+                "{softening:?}: 1 ms peak {peak} above 1.05 x {p}"
+            );
+            assert!(
+                e < 1e-3,
+                "{softening:?}: no swing-up with the bound {p}: error {e}"
+            );
+        }
     }
 }

@@ -172,7 +172,8 @@ pub fn rk4_with_sensitivities<M, const NX: usize, const NU: usize, const ND: usi
 where
     M: Model<NX, NU, ND> + ?Sized,
 {
-    let (x_next, a, b, bd) = propagate::<M, NX, NU, ND, true>(model, x, u, d, ts, substeps);
+    let (x_next, a, b, bd) =
+        propagate::<M, NX, NU, ND, true>(model, x, u, d, ts, substeps, 1, &mut |_, _, _, _| {});
     Discretised { x_next, a, b, bd }
 }
 
@@ -204,7 +205,59 @@ pub fn rk4_with_state_input_sensitivities<M, const NX: usize, const NU: usize, c
 where
     M: Model<NX, NU, ND> + ?Sized,
 {
-    let (x_next, a, b, _) = propagate::<M, NX, NU, ND, false>(model, x, u, d, ts, substeps);
+    let (x_next, a, b, _) =
+        propagate::<M, NX, NU, ND, false>(model, x, u, d, ts, substeps, 1, &mut |_, _, _, _| {});
+    StateInputSensitivities { x_next, a, b }
+}
+
+/// [`rk4_with_state_input_sensitivities`] (the same `x+`, `A`, `B`, bit for bit), also handing
+/// `at_point(k, p)` the state at the interval's interior points `t + k ts / points`
+/// (`k = 1..points`, in order) with its sensitivities `p.a = d x(t_k) / d x`,
+/// `p.b = d x(t_k) / d u` (`p.x_next` is the point's state). `points = 1`: no interior points.
+///
+/// A point on the substep grid (`k substeps` a multiple of `points`) is the state after that
+/// many substeps. A point inside substep `s` (of length `h = ts / substeps`), at fraction
+/// `theta` of it, is one RK4 step of length `theta h` from the state at the start of substep
+/// `s` (its first stage is the substep's own). Its sensitivities are propagated through that
+/// step exactly, as the substeps' are: the points and their Jacobians are exact derivatives of
+/// this discrete map, never finite differences. The output bounds at interior points
+/// ([`crate::OcpDefinition::output_bound_points`]) are built on it.
+///
+/// # Panics
+/// If `substeps == 0` or `points == 0` (programmer misuse; [`crate::OcpDefinition::validate`]
+/// rejects both).
+#[allow(clippy::too_many_arguments)]
+pub fn rk4_with_state_input_sensitivities_at_points<
+    M,
+    const NX: usize,
+    const NU: usize,
+    const ND: usize,
+>(
+    model: &M,
+    x: &[f64; NX],
+    u: &[f64; NU],
+    d: &[f64; ND],
+    ts: f64,
+    substeps: usize,
+    points: usize,
+    mut at_point: impl FnMut(usize, &StateInputSensitivities<NX, NU>),
+) -> StateInputSensitivities<NX, NU>
+where
+    M: Model<NX, NU, ND> + ?Sized,
+{
+    assert!(points > 0, "rk4 at points: points must be at least 1");
+    let mut report = |k: usize, x: &[f64; NX], a: &[[f64; NX]; NX], b: &[[f64; NU]; NX]| {
+        at_point(
+            k,
+            &StateInputSensitivities {
+                x_next: *x,
+                a: *a,
+                b: *b,
+            },
+        )
+    };
+    let (x_next, a, b, _) =
+        propagate::<M, NX, NU, ND, false>(model, x, u, d, ts, substeps, points, &mut report);
     StateInputSensitivities { x_next, a, b }
 }
 
@@ -371,10 +424,16 @@ impl<const NX: usize, const NU: usize, const ND: usize> Propagation<'_, NX, NU, 
     }
 }
 
-/// The propagation behind [`rk4_with_sensitivities`] (`WITH_BD`) and
-/// [`rk4_with_state_input_sensitivities`] (`Bd` left zero).
+/// The state and its sensitivities `(x, A, B)` at an interior point `k`.
+type PointFn<'a, const NX: usize, const NU: usize> =
+    dyn FnMut(usize, &[f64; NX], &[[f64; NX]; NX], &[[f64; NU]; NX]) + 'a;
+
+/// The propagation behind [`rk4_with_sensitivities`] (`WITH_BD`),
+/// [`rk4_with_state_input_sensitivities`] (`Bd` left zero) and
+/// [`rk4_with_state_input_sensitivities_at_points`] (`points > 1`: `at_point` at each interior
+/// point, see there).
 #[inline(always)]
-#[allow(clippy::type_complexity)]
+#[allow(clippy::type_complexity, clippy::too_many_arguments)]
 fn propagate<M, const NX: usize, const NU: usize, const ND: usize, const WITH_BD: bool>(
     model: &M,
     x: &[f64; NX],
@@ -382,6 +441,8 @@ fn propagate<M, const NX: usize, const NU: usize, const ND: usize, const WITH_BD
     d: &[f64; ND],
     ts: f64,
     substeps: usize,
+    points: usize,
+    at_point: &mut PointFn<'_, NX, NU>,
 ) -> ([f64; NX], [[f64; NX]; NX], [[f64; NU]; NX], [[f64; ND]; NX])
 where
     M: Model<NX, NU, ND> + ?Sized,
@@ -403,6 +464,8 @@ where
     let mut bu = [[0.0; NU]; NX];
     let mut bd = [[0.0; ND]; NX];
     let constants = &M::DFDX_CONSTANTS;
+    // The next interior point: at `k ts / points`, i.e. `k substeps / points` substeps in.
+    let mut k = 1;
     for step in 0..substeps {
         // The state through the stages (the stage points do not depend on the sensitivities).
         let j1 = model.jacobians(&x, u, d);
@@ -413,6 +476,30 @@ where
         let j2 = model.jacobians(&add_scaled(&x, 0.5 * h, &j1.xdot), u, d);
         let j3 = model.jacobians(&add_scaled(&x, 0.5 * h, &j2.xdot), u, d);
         let j4 = model.jacobians(&add_scaled(&x, h, &j3.xdot), u, d);
+        // Interior points inside this substep: one RK4 step of `theta h` from its start.
+        while k < points && k * substeps < (step + 1) * points {
+            let hp = h * (k * substeps - step * points) as f64 / points as f64;
+            let p2 = model.jacobians(&add_scaled(&x, 0.5 * hp, &j1.xdot), u, d);
+            let p3 = model.jacobians(&add_scaled(&x, 0.5 * hp, &p2.xdot), u, d);
+            let p4 = model.jacobians(&add_scaled(&x, hp, &p3.xdot), u, d);
+            let mut xp = x;
+            for i in 0..NX {
+                xp[i] += hp / 6.0 * (j1.xdot[i] + 2.0 * p2.xdot[i] + 2.0 * p3.xdot[i] + p4.xdot[i]);
+            }
+            let (mut ap, mut bup, mut bdp) = (a, bu, bd);
+            Propagation {
+                jac: &[j1, p2, p3, p4],
+                constants,
+                h: hp,
+                first: step == 0,
+                a: &mut ap,
+                bu: &mut bup,
+                bd: &mut bdp,
+            }
+            .substep_all(&columns, false);
+            at_point(k, &xp, &ap, &bup);
+            k += 1;
+        }
         for i in 0..NX {
             x[i] += h / 6.0 * (j1.xdot[i] + 2.0 * j2.xdot[i] + 2.0 * j3.xdot[i] + j4.xdot[i]);
         }
@@ -426,6 +513,11 @@ where
             bd: &mut bd,
         }
         .substep_all(&columns, WITH_BD);
+        // An interior point on the substep grid.
+        if k < points && k * substeps == (step + 1) * points {
+            at_point(k, &x, &a, &bu);
+            k += 1;
+        }
     }
     (x, a, bu, bd)
 }

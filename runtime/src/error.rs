@@ -13,6 +13,9 @@ pub enum OcpError {
     /// At least one RK4 substep.
     #[error("RK4 substeps must be at least 1")]
     Substeps,
+    /// At least one point per interval for the output bounds.
+    #[error("output_bound_points must be at least 1")]
+    OutputBoundPoints,
     /// `1 <= Hc <= Hp`.
     #[error("horizons must satisfy 1 <= Hc <= Hp, found Hp = {hp}, Hc = {hc}")]
     Horizons {

@@ -209,8 +209,8 @@ pub use controller::{
     SolveMode, StepOutcome, StepReport,
 };
 pub use discretisation::{
-    rk4, rk4_with_sensitivities, rk4_with_state_input_sensitivities, Discretised,
-    StateInputSensitivities,
+    rk4, rk4_with_sensitivities, rk4_with_state_input_sensitivities,
+    rk4_with_state_input_sensitivities_at_points, Discretised, StateInputSensitivities,
 };
 pub use error::{LqrError, NmpcError, OcpError};
 pub use outputs::OutputEval;

@@ -111,6 +111,17 @@ pub struct OutputCost {
 /// alone is fixed at stage 0 by the measurement, so a hard bound on it must hold at the
 /// measurement (else the QP is infeasible and the controller falls back): bound such outputs
 /// softly when the start may violate them.
+///
+/// These are the samples only: between them the input is held while the state moves, so an
+/// output such as the motor's power can leave its bound there. With
+/// [`OcpDefinition::output_bound_points`] `= P > 1` every bound is also imposed at the
+/// `P - 1` interior points `t_i + k Ts / P` of each interval `i = 0..Hp` (the state there from
+/// the interval's RK4 chain, [`crate::rk4_with_state_input_sensitivities_at_points`]), linearised
+/// with the exact Jacobian `[dy/dx S_x, dy/dx S_u + dy/du]` on `(x(i), u(i))`, `S` the point's
+/// sensitivity to the interval's start state and held input: hard bounds on every interval,
+/// soft ones sharing the slack of stage `i` (interval 0: stage 1's), so that one slack per
+/// stage and bound covers the node and the interval after it, with the same exact L1 penalty,
+/// and the QP has no more variables than with `P = 1`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OutputBound {
     /// Index into the model's outputs.
@@ -335,6 +346,12 @@ pub struct OcpDefinition<const NX: usize, const NU: usize> {
     pub state_bounds: Vec<StateBound>,
     /// Nonlinear least-squares costs and bounds on the model's outputs (none by default).
     pub outputs: OutputTerms,
+    /// Points per sampling interval at which each output bound is imposed, `>= 1`: `1` (the
+    /// default) at the shooting nodes only; `P > 1` also at the `P - 1` interior points
+    /// `t_i + k Ts / P` of every interval (see [`OutputBound`]), `P - 1` more QP rows per
+    /// interval and bound side. `P` a divisor of [`Self::substeps`] puts the points on the RK4
+    /// substep grid; other points cost one more RK4 step with sensitivities each.
+    pub output_bound_points: usize,
     /// Pre-stabilised predictions with a few free offsets (none by default: the moves of
     /// [`Self::control_horizon`] are the QP's free variables).
     pub prediction_feedback: Option<PredictionFeedback>,
@@ -385,6 +402,7 @@ impl OcpDefinition<4, 1> {
             input_rate_bounds: None,
             state_bounds: Vec::new(),
             outputs: OutputTerms::default(),
+            output_bound_points: 1,
             prediction_feedback: None,
         }
     }
@@ -473,6 +491,9 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
         }
         if self.substeps == 0 {
             return Err(OcpError::Substeps);
+        }
+        if self.output_bound_points == 0 {
+            return Err(OcpError::OutputBoundPoints);
         }
         let hp = self.prediction_horizon;
         if hp == 0 {

@@ -142,13 +142,18 @@ enum IneqRow {
         slack: Option<usize>,
     },
     /// `J dx(i) (- ds) <= hi - y_k(i) (+ s)` for output `k` (`J = [dy/dx, dy/du]` on `x(i)`
-    /// and the move of stage `i`; its entries from `out_idx[row * (NX + NU)..]`).
+    /// and the move of stage `i`; its entries from `out_idx[row * (NX + NU)..]`). `point`: 0 at
+    /// the node, `p >= 1` at interval `i`'s interior point `p` (`y` and `J` there, on the same
+    /// variables); on interval 0 the point's `J_x dx(0)` is not in `A` but moved into `b` by
+    /// [`SparseQp::set_initial_state`] (`dx(0)` is fixed), so that the row holds the move and
+    /// stage 1's slack only, variables one Riccati stage holds together.
     OutputUpper {
         i: usize,
         k: usize,
         hi: f64,
         slack: Option<usize>,
         row: usize,
+        point: usize,
     },
     /// `-J dx(i) (- ds) <= y_k(i) - lo (+ s)`.
     OutputLower {
@@ -157,6 +162,7 @@ enum IneqRow {
         lo: f64,
         slack: Option<usize>,
         row: usize,
+        point: usize,
     },
     /// `-ds <= s`.
     SlackNonnegative { slack: usize },
@@ -257,6 +263,28 @@ pub(crate) struct OutputData<'a, const NX: usize, const NU: usize> {
     pub y: &'a [f64],
     pub dydx: &'a [[f64; NX]],
     pub dydu: &'a [[f64; NU]],
+    /// Interior points per interval (`output_bound_points - 1`), and the outputs there with
+    /// their Jacobians on `(x(i), u(i))`, flat `(i * interior + p - 1) * ny + k` for interval
+    /// `i = 0..Hp` and point `p = 1..=interior` (empty when `interior = 0`).
+    pub interior: usize,
+    pub point_y: &'a [f64],
+    pub point_dydx: &'a [[f64; NX]],
+    pub point_dydu: &'a [[f64; NU]],
+}
+
+impl<const NX: usize, const NU: usize> OutputData<'_, NX, NU> {
+    /// Output `k` and its Jacobians at stage `i` (`point = 0`) or at interval `i`'s interior
+    /// point `point`.
+    #[inline]
+    fn at(&self, i: usize, point: usize, k: usize) -> (f64, &[f64; NX], &[f64; NU]) {
+        if point == 0 {
+            let f = i * self.ny + k;
+            (self.y[f], &self.dydx[f], &self.dydu[f])
+        } else {
+            let f = (i * self.interior + point - 1) * self.ny + k;
+            (self.point_y[f], &self.point_dydx[f], &self.point_dydu[f])
+        }
+    }
 }
 
 /// The sparse QP with its Clarabel solver.
@@ -293,6 +321,12 @@ pub(crate) struct SparseQp<const NX: usize, const NU: usize> {
     out_idx: Vec<usize>,
     /// Scratch `[dy/dx, dy/du]` of one output.
     jz: Vec<f64>,
+    /// The interior-point rows on interval 0 (indices among the inequality rows), with, per
+    /// such row, its coefficients on `dx(0)` and its `b` at `dx(0) = 0` (written by
+    /// [`Self::linearise`], used by [`Self::set_initial_state`]).
+    x0_rows: Vec<usize>,
+    x0_coef: Vec<[f64; NX]>,
+    x0_base: Vec<f64>,
     #[cfg(feature = "clarabel")]
     settings: DefaultSettings<f64>,
     #[cfg(feature = "clarabel")]
@@ -563,6 +597,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     hi: ob.upper,
                     slack: None,
                     row,
+                    point: 0,
                 });
             }
             if ob.lower.is_finite() {
@@ -573,6 +608,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     lo: ob.lower,
                     slack: None,
                     row,
+                    point: 0,
                 });
             }
         }
@@ -625,6 +661,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                         hi: ob.upper,
                         slack,
                         row: n_out_rows,
+                        point: 0,
                     });
                     n_out_rows += 1;
                 }
@@ -635,6 +672,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                         lo: ob.lower,
                         slack,
                         row: n_out_rows,
+                        point: 0,
                     });
                     n_out_rows += 1;
                 }
@@ -643,6 +681,64 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 }
             }
         }
+        // Output bounds at the interior points of every interval `i = 0..Hp`, after every other
+        // row (so that with one point per interval the rows are the same): hard ones as they
+        // are, soft ones with the slack of stage `max(i, 1)`, the stage whose node shares the
+        // interval's start state and move (see `OutputBound`).
+        let mut n_out_rows = rows
+            .iter()
+            .filter(|r| matches!(r, IneqRow::OutputUpper { .. } | IneqRow::OutputLower { .. }))
+            .count();
+        let n_soft_states = ocp
+            .state_bounds
+            .iter()
+            .filter(|sb| sb.softening != Softening::Hard)
+            .count();
+        for i in 0..hp {
+            for point in 1..ocp.output_bound_points {
+                let mut soft_idx = n_soft_states;
+                for ob in &ocp.outputs.bounds {
+                    let slack = match ob.softening {
+                        Softening::Hard => None,
+                        Softening::Soft { .. } => {
+                            soft_idx += 1;
+                            Some(layout.slack_index(i.max(1), soft_idx - 1))
+                        }
+                    };
+                    if ob.upper.is_finite() {
+                        rows.push(IneqRow::OutputUpper {
+                            i,
+                            k: ob.output,
+                            hi: ob.upper,
+                            slack,
+                            row: n_out_rows,
+                            point,
+                        });
+                        n_out_rows += 1;
+                    }
+                    if ob.lower.is_finite() {
+                        rows.push(IneqRow::OutputLower {
+                            i,
+                            k: ob.output,
+                            lo: ob.lower,
+                            slack,
+                            row: n_out_rows,
+                            point,
+                        });
+                        n_out_rows += 1;
+                    }
+                }
+            }
+        }
+        let x0_rows: Vec<usize> = rows
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| {
+                matches!(r, IneqRow::OutputUpper { i: 0, point, .. }
+                    | IneqRow::OutputLower { i: 0, point, .. } if *point > 0)
+            })
+            .map(|(r, _)| r)
+            .collect();
         for (r, row) in rows.iter().enumerate() {
             let r = n_eq + r;
             match *row {
@@ -675,9 +771,23 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                         at.push((r, layout.s(s), Value::Const(-1.0)));
                     }
                 }
-                IneqRow::OutputUpper { i, slack, row, .. }
-                | IneqRow::OutputLower { i, slack, row, .. } => {
-                    for c in 0..nz {
+                IneqRow::OutputUpper {
+                    i,
+                    slack,
+                    row,
+                    point,
+                    ..
+                }
+                | IneqRow::OutputLower {
+                    i,
+                    slack,
+                    row,
+                    point,
+                    ..
+                } => {
+                    // On interval 0 the interior points' dx(0) part goes to b.
+                    let first = if i == 0 && point > 0 { NX } else { 0 };
+                    for c in first..nz {
                         at.push((r, zg(i, c), Value::Out(row * nz + c)));
                     }
                     if let Some(s) = slack {
@@ -838,6 +948,9 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             gn_idx,
             out_idx,
             jz: vec![0.0; nz],
+            x0_coef: vec![[0.0; NX]; x0_rows.len()],
+            x0_base: vec![0.0; x0_rows.len()],
+            x0_rows,
             #[cfg(feature = "clarabel")]
             settings,
             #[cfg(feature = "clarabel")]
@@ -995,7 +1108,8 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             }
         }
         // b: inequalities.
-        for (r, row) in self.rows.iter().enumerate() {
+        for r in 0..self.rows.len() {
+            let row = self.rows[r];
             let prev_of = |j: usize, m: usize| {
                 if j == 0 {
                     data.u_prev[m]
@@ -1003,7 +1117,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     data.vs[j - 1][m]
                 }
             };
-            self.b[self.n_eq + r] = match *row {
+            self.b[self.n_eq + r] = match row {
                 IneqRow::InputUpper { j, m, hi } => hi - data.vs[j][m],
                 IneqRow::InputLower { j, m, lo } => data.vs[j][m] - lo,
                 IneqRow::RateUpper { j, m, hi } => hi - (data.vs[j][m] - prev_of(j, m)),
@@ -1020,18 +1134,16 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     hi,
                     slack,
                     row,
+                    point,
                 } => match &data.outputs {
                     Some(out) => {
-                        let f = i * out.ny + k;
-                        for c in 0..nz {
-                            let j = if c < NX {
-                                out.dydx[f][c]
-                            } else {
-                                out.dydu[f][c - NX]
-                            };
-                            self.a.nzval[self.out_idx[row * nz + c]] = j;
+                        let (y, dydx, dydu) = out.at(i, point, k);
+                        let x0 = self.write_output_row(r, (i, point, row), (dydx, dydu), 1.0);
+                        let b = hi - y + slack.map_or(0.0, |s| data.slacks[s]);
+                        if let Some(t) = x0 {
+                            self.x0_base[t] = b;
                         }
-                        hi - out.y[f] + slack.map_or(0.0, |s| data.slacks[s])
+                        b
                     }
                     None => f64::NAN,
                 },
@@ -1041,18 +1153,16 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                     lo,
                     slack,
                     row,
+                    point,
                 } => match &data.outputs {
                     Some(out) => {
-                        let f = i * out.ny + k;
-                        for c in 0..nz {
-                            let j = if c < NX {
-                                out.dydx[f][c]
-                            } else {
-                                out.dydu[f][c - NX]
-                            };
-                            self.a.nzval[self.out_idx[row * nz + c]] = -j;
+                        let (y, dydx, dydu) = out.at(i, point, k);
+                        let x0 = self.write_output_row(r, (i, point, row), (dydx, dydu), -1.0);
+                        let b = y - lo + slack.map_or(0.0, |s| data.slacks[s]);
+                        if let Some(t) = x0 {
+                            self.x0_base[t] = b;
                         }
-                        out.y[f] - lo + slack.map_or(0.0, |s| data.slacks[s])
+                        b
                     }
                     None => f64::NAN,
                 },
@@ -1079,10 +1189,44 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         }
     }
 
-    /// Sets the initial-condition rows: `dx(0) = x_hat - x(0)`.
+    /// Writes output row `r`'s (among the inequalities; `(stage, point, output row)`)
+    /// Jacobian `sign [dy/dx, dy/du]` into `A`; for an interior point of interval 0, whose
+    /// `dx(0)` part is not in `A`, into `x0_coef` instead, returning its index there.
+    fn write_output_row(
+        &mut self,
+        r: usize,
+        (i, point, row): (usize, usize, usize),
+        (dydx, dydu): (&[f64; NX], &[f64; NU]),
+        sign: f64,
+    ) -> Option<usize> {
+        let nz = NX + NU;
+        for m in 0..NU {
+            self.a.nzval[self.out_idx[row * nz + NX + m]] = sign * dydu[m];
+        }
+        if i == 0 && point > 0 {
+            let t = self.x0_rows.binary_search(&r).ok()?;
+            self.x0_coef[t] = core::array::from_fn(|c| sign * dydx[c]);
+            Some(t)
+        } else {
+            for c in 0..NX {
+                self.a.nzval[self.out_idx[row * nz + c]] = sign * dydx[c];
+            }
+            None
+        }
+    }
+
+    /// Sets the initial-condition rows: `dx(0) = x_hat - x(0)`, and the `b` of the rows whose
+    /// `dx(0)` part was moved there (the output bounds at interval 0's interior points).
     pub fn set_initial_state(&mut self, x_hat: &[f64; NX], x0: &[f64; NX]) {
         for k in 0..NX {
             self.b[k] = x_hat[k] - x0[k];
+        }
+        for (t, &r) in self.x0_rows.iter().enumerate() {
+            let mut b = self.x0_base[t];
+            for k in 0..NX {
+                b -= self.x0_coef[t][k] * (x_hat[k] - x0[k]);
+            }
+            self.b[self.n_eq + r] = b;
         }
     }
 

@@ -5,12 +5,15 @@
 //! linearisation (`Phi(i)`, `A(i)`, `B(i)`), the reference, trial buffers for the line search
 //! and the QP. Everything is allocated in [`SqpSolver::new`]; the per-step calls only overwrite.
 
-use crate::discretisation::{rk4, rk4_with_state_input_sensitivities};
+use crate::discretisation::{
+    rk4, rk4_with_state_input_sensitivities, rk4_with_state_input_sensitivities_at_points,
+    StateInputSensitivities,
+};
 use crate::error::NmpcError;
 use crate::feedback::Gains;
 use crate::lqr;
 use crate::outputs::OutputEval;
-use crate::problem::{ControlHorizon, OcpDefinition, Softening, TerminalCost};
+use crate::problem::{ControlHorizon, OcpDefinition, OutputBound, Softening, TerminalCost};
 use crate::qp::{OutputData, QpBackend, QpData, QpSettings, QpStatus, SparseQp};
 use alloc::vec;
 use alloc::vec::Vec;
@@ -125,6 +128,17 @@ pub struct SqpSolver<M, const NX: usize, const NU: usize, const ND: usize> {
     out_y: Vec<f64>,
     out_dydx: Vec<[f64; NX]>,
     out_dydu: Vec<[f64; NU]>,
+    /// Interior points per interval at which the output bounds are imposed
+    /// (`output_bound_points - 1`, 0 without output bounds), and the outputs there with their
+    /// Jacobians on `(x(i), u(i))`, flat `(i * interior + p - 1) * ny + k`.
+    interior: usize,
+    point_y: Vec<f64>,
+    point_dydx: Vec<[f64; NX]>,
+    point_dydu: Vec<[f64; NU]>,
+    /// Scratch: all outputs and their Jacobians on the point's state at one interior point.
+    scratch_y: Vec<f64>,
+    scratch_dydx: Vec<[f64; NX]>,
+    scratch_dydu: Vec<[f64; NU]>,
 }
 
 impl<M, const NX: usize, const NU: usize, const ND: usize> SqpSolver<M, NX, NU, ND>
@@ -194,6 +208,14 @@ where
             Some(out)
         };
         let n_out = outputs.map_or(0, |o| o.len() * (ocp.prediction_horizon + 1));
+        let interior = if outputs.is_some() && !ocp.outputs.bounds.is_empty() {
+            ocp.output_bound_points - 1
+        } else {
+            0
+        };
+        let ny = outputs.map_or(0, |o| o.len());
+        let n_point = ny * interior * ocp.prediction_horizon;
+        let n_scratch = if interior > 0 { ny } else { 0 };
         let terminal = resolve_terminal::<M, NX, NU, ND>(&model, &ocp)?;
         // Pre-stabilised predictions: the reference LQR (the gain, and P(Hp) of the recursion).
         let gains = match &ocp.prediction_feedback {
@@ -239,6 +261,13 @@ where
             out_y: vec![0.0; n_out],
             out_dydx: vec![[0.0; NX]; n_out],
             out_dydu: vec![[0.0; NU]; n_out],
+            interior,
+            point_y: vec![0.0; n_point],
+            point_dydx: vec![[0.0; NX]; n_point],
+            point_dydu: vec![[0.0; NU]; n_point],
+            scratch_y: vec![0.0; n_scratch],
+            scratch_dydx: vec![[0.0; NX]; n_scratch],
+            scratch_dydu: vec![[0.0; NU]; n_scratch],
             ocp,
         })
     }
@@ -399,12 +428,62 @@ where
             for ob in &self.ocp.outputs.bounds {
                 if let Softening::Soft { .. } = ob.softening {
                     let y = out.value(&self.model, &self.xs[i], &u, ob.output);
-                    let s = (y - ob.upper).max(ob.lower - y).max(0.0);
+                    let mut s = (y - ob.upper).max(ob.lower - y).max(0.0);
+                    // The slack of stage i also covers interval i's interior points (stage 1's
+                    // interval 0's as well).
+                    let intervals = if i == 1 { 0..2 } else { i..i + 1 };
+                    for iv in intervals.filter(|&iv| iv < self.ocp.prediction_horizon) {
+                        let u = self.vs[self.ocp.block_of(iv)];
+                        self.for_interior_points(&self.xs[iv], &u, |_, pt| {
+                            let y = out.value(&self.model, &pt.x_next, &u, ob.output);
+                            s = s.max(y - ob.upper).max(ob.lower - y);
+                        });
+                    }
                     self.slacks[(i - 1) * n_soft + bi] = if s.is_finite() { s } else { 0.0 };
                     bi += 1;
                 }
             }
         }
+    }
+
+    /// Calls `f(p, point)` at each interior point `p = 1..=interior` of the interval from `x`
+    /// with input `u` where the output bounds are imposed (none with one point per interval).
+    fn for_interior_points(
+        &self,
+        x: &[f64; NX],
+        u: &[f64; NU],
+        f: impl FnMut(usize, &StateInputSensitivities<NX, NU>),
+    ) {
+        if self.interior > 0 {
+            rk4_with_state_input_sensitivities_at_points(
+                &self.model,
+                x,
+                u,
+                &self.disturbance,
+                self.ocp.ts,
+                self.ocp.substeps,
+                self.interior + 1,
+                f,
+            );
+        }
+    }
+
+    /// The slack of output bound `ob` (`b` among the bounds) at stage `i`, 0 for a hard one.
+    fn output_slack(&self, b: usize, ob: &OutputBound, i: usize, slacks: &[f64]) -> f64 {
+        if ob.softening == Softening::Hard {
+            return 0.0;
+        }
+        let soft_states = self
+            .ocp
+            .state_bounds
+            .iter()
+            .filter(|sb| sb.softening != Softening::Hard)
+            .count();
+        let soft_before = self.ocp.outputs.bounds[..b]
+            .iter()
+            .filter(|o| o.softening != Softening::Hard)
+            .count();
+        slacks[(i - 1) * self.qp.layout.n_soft + soft_states + soft_before]
     }
 
     /// Sets the iterate from a trajectory: `states[i]` for stages `0..=Hp` and `input(i)` for the
@@ -515,16 +594,56 @@ where
     /// Linearises at the iterate (RK4 with sensitivities on every interval) and writes the QP.
     fn linearise(&mut self) {
         self.project_on_policy();
+        let interior = self.interior;
         for i in 0..self.ocp.prediction_horizon {
             let u = self.vs[self.ocp.block_of(i)];
-            let lin = rk4_with_state_input_sensitivities(
-                &self.model,
-                &self.xs[i],
-                &u,
-                &self.disturbance,
-                self.ocp.ts,
-                self.ocp.substeps,
-            );
+            let lin = match self.outputs {
+                Some(out) if interior > 0 => {
+                    // The outputs at the interval's interior points, their Jacobians on
+                    // (x(i), u(i)) by the chain rule through the point's sensitivities.
+                    let (model, ny) = (&self.model, out.len());
+                    let (sy, sdx, sdu) = (
+                        &mut self.scratch_y,
+                        &mut self.scratch_dydx,
+                        &mut self.scratch_dydu,
+                    );
+                    let (py, pdx, pdu) = (
+                        &mut self.point_y,
+                        &mut self.point_dydx,
+                        &mut self.point_dydu,
+                    );
+                    rk4_with_state_input_sensitivities_at_points(
+                        model,
+                        &self.xs[i],
+                        &u,
+                        &self.disturbance,
+                        self.ocp.ts,
+                        self.ocp.substeps,
+                        interior + 1,
+                        |p, pt| {
+                            out.jacobians(model, &pt.x_next, &u, sy, sdx, sdu);
+                            let f = (i * interior + p - 1) * ny;
+                            for k in 0..ny {
+                                py[f + k] = sy[k];
+                                pdx[f + k] = core::array::from_fn(|c| {
+                                    (0..NX).map(|l| sdx[k][l] * pt.a[l][c]).sum()
+                                });
+                                pdu[f + k] = core::array::from_fn(|m| {
+                                    sdu[k][m] + (0..NX).map(|l| sdx[k][l] * pt.b[l][m]).sum::<f64>()
+                                });
+                            }
+                        },
+                    )
+                }
+                _ => rk4_with_state_input_sensitivities(
+                    &self.model,
+                    &self.xs[i],
+                    &u,
+                    &self.disturbance,
+                    self.ocp.ts,
+                    self.ocp.substeps,
+                ),
+            };
             self.phi[i] = lin.x_next;
             self.a[i] = lin.a;
             self.b[i] = lin.b;
@@ -559,6 +678,10 @@ where
                 y: &self.out_y,
                 dydx: &self.out_dydx,
                 dydu: &self.out_dydu,
+                interior,
+                point_y: &self.point_y,
+                point_dydx: &self.point_dydx,
+                point_dydu: &self.point_dydu,
             }),
         });
     }
@@ -822,6 +945,20 @@ where
                     let y = out.value(&self.model, &xs[i], &u, ob.output);
                     v += (y - ob.upper - s).max(0.0) + (ob.lower - y - s).max(0.0);
                 }
+            }
+        }
+        // The output bounds at the intervals' interior points, soft ones with the slack of
+        // stage max(i, 1).
+        if let (Some(out), true) = (&self.outputs, self.interior > 0) {
+            for i in 0..xs.len() - 1 {
+                let u = vs[self.ocp.block_of(i)];
+                self.for_interior_points(&xs[i], &u, |_, pt| {
+                    for (b, ob) in self.ocp.outputs.bounds.iter().enumerate() {
+                        let s = self.output_slack(b, ob, i.max(1), slacks);
+                        let y = out.value(&self.model, &pt.x_next, &u, ob.output);
+                        v += (y - ob.upper - s).max(0.0) + (ob.lower - y - s).max(0.0);
+                    }
+                });
             }
         }
         v

@@ -73,6 +73,8 @@ fn ocp() -> OcpDefinition<NX, NU> {
         }],
         // No cost terms or bounds on the model's outputs (energy, ...): see OutputTerms.
         outputs: OutputTerms::default(),
+        // Output bounds (none here) at the samples only.
+        output_bound_points: 1,
         // The free moves are the control horizon's (no pre-stabilised predictions).
         prediction_feedback: None,
     }
