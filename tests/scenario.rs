@@ -493,3 +493,48 @@ fn prediction_feedback_keys_are_read_and_checked() {
         Some("controller.output_costs_outside_region")
     );
 }
+
+/// `output_bound_points` (points per interval at which the output bounds hold): read into the
+/// OCP, default 1, and every bad value refused with file, key and line.
+#[test]
+fn output_bound_points_are_read_and_bad_values_refused() {
+    let s = Scenario::parse(GOOD, "scenarios/good.toml").unwrap();
+    assert_eq!(s.controller.output_bound_points, 1);
+    let s = Scenario::parse(
+        &with("hc = 2", "hc = 2\noutput_bound_points = 25"),
+        "scenarios/good.toml",
+    )
+    .unwrap();
+    assert_eq!(s.controller.output_bound_points, 25);
+    let ocp = furuta::scenario_nmpc::ocp_from_config::<4, 1>(&s.controller);
+    assert_eq!(ocp.output_bound_points, 25);
+    for (value, says) in [
+        ("0", "must be in 1..=100, found 0"),
+        ("101", "must be in 1..=100, found 101"),
+    ] {
+        let e = refuse(&with(
+            "hc = 2",
+            &format!("hc = 2\noutput_bound_points = {value}"),
+        ));
+        assert_names(
+            &e,
+            ScenarioErrorKind::Invalid,
+            "controller.output_bound_points",
+            8,
+            says,
+        );
+    }
+    for value in ["-3", "2.5", "\"many\""] {
+        let e = refuse(&with(
+            "hc = 2",
+            &format!("hc = 2\noutput_bound_points = {value}"),
+        ));
+        assert_eq!(
+            e.key.as_deref(),
+            Some("controller.output_bound_points"),
+            "{e}"
+        );
+        assert_eq!(e.line, Some(8), "{e}");
+        assert!(e.to_string().starts_with("scenarios/bad.toml:8:"), "{e}");
+    }
+}

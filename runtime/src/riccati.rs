@@ -406,12 +406,13 @@ impl Riccati {
             box_hi: vec![0.0; nb],
             box_active: vec![0; nb],
             box_mu: vec![0.0; nb],
-            fm0: if nb > 0 {
+            // `solve_box` runs for any inequality row (also with no move bounds).
+            fm0: if n_in > 0 {
                 vec![0.0; foff[hp]]
             } else {
                 Vec::new()
             },
-            fv0: if nb > 0 {
+            fv0: if n_in > 0 {
                 vec![0.0; hp * nxa]
             } else {
                 Vec::new()
