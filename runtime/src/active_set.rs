@@ -12,6 +12,45 @@ use crate::condensing::Condensing;
 use alloc::vec;
 use alloc::vec::Vec;
 
+const NONE: usize = usize::MAX;
+
+/// `a . b` over the shorter length, in four interleaved sums (independent additions where
+/// one running sum waits on each previous one).
+#[inline]
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ra.iter().zip(rb) {
+        tail += x * y;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// A row's nonzero columns `lo..hi` and its largest entry (NaN if an entry is not finite).
+fn row_span(row: &[f64]) -> (usize, usize, f64) {
+    let Some(lo) = row.iter().position(|&t| t != 0.0) else {
+        return (0, 0, 0.0);
+    };
+    let hi = row.iter().rposition(|&t| t != 0.0).map_or(lo, |k| k + 1);
+    let mut big = 0.0f64;
+    for &t in &row[lo..hi] {
+        if !t.is_finite() {
+            return (lo, hi, f64::NAN);
+        }
+        big = big.max(t.abs());
+    }
+    (lo, hi, big)
+}
+
 /// Workspace of the condensed active-set methods (all buffers allocated once).
 #[derive(Clone, Debug)]
 pub(crate) struct ActiveSet {
@@ -46,6 +85,25 @@ pub(crate) struct ActiveSet {
     work_h: Vec<f64>,
     work_z: Vec<f64>,
     work_r: Vec<f64>,
+    /// Dimension of the dual method's current QP (`n`, or the reduced QP's).
+    nd: usize,
+    /// The dual method's rows' spans and whether each is active.
+    span_d: Vec<(usize, usize, f64)>,
+    in_act: Vec<bool>,
+    /// The reduced QP of [`Self::reduced`]: per variable its fixing bound row (or `NONE`),
+    /// `H_FF`, `g_F`, the rows over the free variables (stride `n_free`), their `c0`, and
+    /// their rows in the whole QP.
+    fixed_row: Vec<usize>,
+    hred: Vec<f64>,
+    gred: Vec<f64>,
+    cred: Vec<f64>,
+    c0red: Vec<f64>,
+    rmap: Vec<usize>,
+    /// Per row of the whole QP, whether the iterate is on it; per row of the reduced QP, the
+    /// same (the dual method's warm start); `x0` of the warm start.
+    at_bound: Vec<bool>,
+    guess: Vec<bool>,
+    trial_d: Vec<f64>,
     /// Inequality multipliers in the sparse QP's convention (one per inequality row).
     pub z_in: Vec<f64>,
     /// Active-set iterations of the last solve.
@@ -86,6 +144,18 @@ impl ActiveSet {
             work_h: vec![0.0; n],
             work_z: vec![0.0; n],
             work_r: vec![0.0; n + 1],
+            nd: n,
+            span_d: vec![(0, 0, 0.0); n_in],
+            in_act: vec![false; n_in],
+            fixed_row: vec![NONE; n],
+            hred: vec![0.0; n * n],
+            gred: vec![0.0; n],
+            cred: vec![0.0; n_in * n],
+            c0red: vec![0.0; n_in],
+            rmap: Vec::with_capacity(n_in),
+            at_bound: vec![false; n_in],
+            guess: vec![false; n_in],
+            trial_d: vec![0.0; n],
             z_in: vec![0.0; n_in],
             iterations: 0,
         }
@@ -94,16 +164,24 @@ impl ActiveSet {
     /// Solves the condensed QP of `cond` (its `h`, `g`, `ain_s`, `b_c`). `rows`: per inequality
     /// row, (condensed variable, +1 upper / -1 lower) when every inequality is an input bound
     /// (the box method), else empty (the general method).
+    ///
+    /// `b_in`: the sparse QP's inequality right-hand sides (`b` past the equality rows): a
+    /// row with `b = 0`, which the iterate is on (after a full RTI step and the shift, the
+    /// previous solution's active rows), starts the general method's active set.
     pub fn solve<const NX: usize, const NU: usize>(
         &mut self,
         cond: &Condensing<NX, NU>,
         rows: &[(usize, i8)],
+        b_in: &[f64],
     ) -> CondensedStatus {
         if cond.h.iter().chain(&cond.g).any(|t| !t.is_finite()) {
             return CondensedStatus::NumericalError;
         }
         self.z_in.iter_mut().for_each(|t| *t = 0.0);
         if rows.is_empty() {
+            for (g, &b) in self.at_bound.iter_mut().zip(b_in) {
+                *g = b.abs() <= 1e-9;
+            }
             return self.general(cond);
         }
         // Box bounds on y from the inequality rows (b = hi - v for upper, v - lo for lower).
@@ -159,39 +237,236 @@ impl ActiveSet {
     /// stable form of their paper: `J = L^-T Q` and the upper triangular `R` of
     /// `L^-1 N = Q [R; 0]` (`H = L L'`, `N` the active normals) are updated by Givens rotations
     /// when a constraint is added or dropped, `O(n^2)` per change instead of a refactorisation.
+    ///
+    /// First on the reduced QP with every decoupled bounded variable (a soft bound's slack
+    /// with its `s >= 0`) fixed at its bound ([`Self::reduced`]): conclusive when the fixed
+    /// bounds' multipliers come out nonnegative (every soft bound's multiplier below its
+    /// penalty's gradient, the exact penalty's usual case), else the whole QP.
     fn general<const NX: usize, const NU: usize>(
         &mut self,
         cond: &Condensing<NX, NU>,
     ) -> CondensedStatus {
         let n = self.n;
         let m_ineq = self.c0.len();
-        // C = -(A_in S), c0 = -b_c.
-        for (c, a) in self.c.iter_mut().zip(&cond.ain_s) {
-            *c = -a;
+        // C = -(A_in S), c0 = -b_c: read from the condensing by the reduced QP, copied for
+        // the whole QP's method.
+        for (r, sp) in self.span.iter_mut().enumerate() {
+            *sp = row_span(&cond.ain_s[r * n..(r + 1) * n]);
+        }
+        if self.span.iter().any(|sp| sp.2.is_nan()) || cond.b_c.iter().any(|t| !t.is_finite()) {
+            return CondensedStatus::NumericalError;
         }
         for (c0, b) in self.c0.iter_mut().zip(&cond.b_c) {
             *c0 = -b;
         }
-        if self.c.iter().chain(&self.c0).any(|t| !t.is_finite()) {
-            return CondensedStatus::NumericalError;
+        self.iterations = 0;
+        if let Some(status) = self.reduced(&cond.h, &cond.g, &cond.ain_s) {
+            return status;
         }
-        for (r, sp) in self.span.iter_mut().enumerate() {
-            let row = &self.c[r * n..(r + 1) * n];
-            let lo = row.iter().position(|&t| t != 0.0).unwrap_or(0);
-            let hi = row.iter().rposition(|&t| t != 0.0).map_or(lo, |k| k + 1);
-            *sp = (lo, hi, row.iter().fold(0.0f64, |m, v| m.max(v.abs())));
+        // (The whole QP's iterations count on from the reduced QP's.)
+        for (c, a) in self.c.iter_mut().zip(&cond.ain_s) {
+            *c = -a;
+        }
+        let (c, c0) = (core::mem::take(&mut self.c), core::mem::take(&mut self.c0));
+        let status = self.dual(n, (&c, &c0), (&cond.h, &cond.g), true, false);
+        (self.c, self.c0) = (c, c0);
+        if status == CondensedStatus::Solved {
+            for (z, &u) in self.z_in.iter_mut().zip(&self.u[..m_ineq]) {
+                *z = u.max(0.0);
+            }
+        }
+        status
+    }
+
+    /// The QP with the variables that `H` does not couple to any other and that have a lower
+    /// bound row of their own (a soft bound's slack, `s >= 0`) fixed at that bound where the
+    /// iterate is on it (the slack zero), solved by [`Self::dual`] over the other variables
+    /// (the moves: half the variables of a QP with one soft bound per stage, and none of the
+    /// slack bounds to add). Its solution solves the whole QP when every fixed bound's
+    /// multiplier, from its variable's row of stationarity, is nonnegative; the variables of
+    /// negative ones are freed (their bounds rows of the reduced QP) and the reduced QP solved
+    /// again, until none is negative. `Some(Solved)` with `x`, `z_in` written then; `None` when
+    /// the QP has no such variable, every one has been freed, or a reduced QP fails (the
+    /// whole QP next).
+    fn reduced(&mut self, h: &[f64], g: &[f64], a: &[f64]) -> Option<CondensedStatus> {
+        let n = self.n;
+        let m_ineq = self.c0.len();
+        // The fixed variables: `fixed_row[k]` the bound row, `trial[k]` the value.
+        self.fixed_row.iter_mut().for_each(|t| *t = NONE);
+        let mut n_fixed = 0;
+        for r in 0..m_ineq {
+            let (lo, hi, _) = self.span[r];
+            if hi != lo + 1 || self.fixed_row[lo] != NONE {
+                continue;
+            }
+            let (k, ck) = (lo, -a[r * n + lo]);
+            let decoupled = h[k * n..(k + 1) * n]
+                .iter()
+                .enumerate()
+                .all(|(m, &t)| m == k || t == 0.0);
+            // The bound at the iterate (`c0 = 0`: the slack at zero, where an RTI step
+            // leaves most of them); a slack the iterate has positive stays free.
+            if ck > 0.0 && decoupled && h[k * n + k] > 0.0 && self.c0[r] == 0.0 {
+                self.fixed_row[k] = r;
+                self.trial[k] = 0.0;
+                n_fixed += 1;
+            }
+        }
+        while n_fixed > 0 {
+            if !self.reduced_solve(h, g, a) {
+                return None;
+            }
+            // Free the variables of negative multipliers.
+            let mut freed = 0;
+            for k in 0..n {
+                let r = self.fixed_row[k];
+                if r != NONE && self.z_in[r] < 0.0 {
+                    self.fixed_row[k] = NONE;
+                    freed += 1;
+                }
+            }
+            if freed == 0 {
+                self.x.copy_from_slice(&self.trial);
+                return Some(CondensedStatus::Solved);
+            }
+            n_fixed -= freed;
+        }
+        None
+    }
+
+    /// One reduced QP of [`Self::reduced`] with the variables of `fixed_row` fixed at
+    /// `trial`: the full solution into `trial`, the multipliers into `z_in` (a fixed bound's
+    /// negative, the others clipped at zero). False if the dual method fails.
+    fn reduced_solve(&mut self, h: &[f64], g: &[f64], a: &[f64]) -> bool {
+        let n = self.n;
+        let m_ineq = self.c0.len();
+        self.free.clear();
+        self.free
+            .extend((0..n).filter(|&k| self.fixed_row[k] == NONE));
+        let nf = self.free.len();
+        // H_FF and g_F (no coupling to the fixed variables), the rows over F with the fixed
+        // variables' terms moved into c0; a row left without free variables is checked here.
+        for (a, &i) in self.free.iter().enumerate() {
+            for (b, &j) in self.free.iter().enumerate() {
+                self.hred[a * nf + b] = h[i * n + j];
+            }
+            self.gred[a] = g[i];
+        }
+        self.rmap.clear();
+        for r in 0..m_ineq {
+            let (lo, hi, _) = self.span[r];
+            if hi == lo + 1 && self.fixed_row[lo] == r {
+                continue;
+            }
+            let row = &a[r * n..(r + 1) * n];
+            let mut c0 = self.c0[r];
+            for (k, &t) in row.iter().enumerate().take(hi).skip(lo) {
+                if t != 0.0 && self.fixed_row[k] != NONE {
+                    c0 += t * self.trial[k];
+                }
+            }
+            let rr = self.rmap.len();
+            let dst = &mut self.cred[rr * nf..(rr + 1) * nf];
+            for (d, &k) in dst.iter_mut().zip(&self.free) {
+                *d = -row[k];
+            }
+            if dst.iter().all(|&t| t == 0.0) {
+                if c0 > 1e-10 * (1.0 + c0.abs()) {
+                    return false;
+                }
+                continue;
+            }
+            self.c0red[rr] = c0;
+            self.guess[rr] = self.at_bound[r];
+            self.rmap.push(r);
+        }
+        let mr = self.rmap.len();
+        let (hr, gr) = (
+            core::mem::take(&mut self.hred),
+            core::mem::take(&mut self.gred),
+        );
+        let (cr, c0r) = (
+            core::mem::take(&mut self.cred),
+            core::mem::take(&mut self.c0red),
+        );
+        let status = self.dual(
+            nf,
+            (&cr[..mr * nf], &c0r[..mr]),
+            (&hr[..nf * nf], &gr[..nf]),
+            false,
+            true,
+        );
+        (self.hred, self.gred, self.cred, self.c0red) = (hr, gr, cr, c0r);
+        if status != CondensedStatus::Solved {
+            return false;
+        }
+        // The full y and multipliers; each fixed bound's from its variable's stationarity
+        // `H_kk y_k + g_k = sum_r C_rk u_r`.
+        for (a, &i) in self.free.iter().enumerate() {
+            self.trial[i] = self.x[a];
+        }
+        self.z_in.iter_mut().for_each(|t| *t = 0.0);
+        for (rr, &r) in self.rmap.iter().enumerate() {
+            self.z_in[r] = self.u[rr].max(0.0);
+        }
+        self.grad.copy_from_slice(g);
+        for k in 0..n {
+            if self.fixed_row[k] != NONE {
+                self.grad[k] += h[k * n + k] * self.trial[k];
+            }
+        }
+        for &r in &self.rmap {
+            let z = self.z_in[r];
+            if z != 0.0 {
+                let (lo, hi, _) = self.span[r];
+                for k in lo..hi {
+                    self.grad[k] += a[r * n + k] * z;
+                }
+            }
+        }
+        for k in 0..n {
+            let r = self.fixed_row[k];
+            if r == NONE {
+                continue;
+            }
+            let mu = -self.grad[k] / a[r * n + k];
+            let scale = 1e-9 * (1.0 + g[k].abs() + (h[k * n + k] * self.trial[k]).abs());
+            self.z_in[r] = if mu < -scale { mu } else { mu.max(0.0) };
+        }
+        true
+    }
+
+    /// The dual method on `min 1/2 y' h y + g' y`, `c y >= c0` over `nd` variables (`h`, `c`
+    /// row-major with stride `nd`): the solution in `x[..nd]`, the multipliers in `u[..rows]`.
+    /// `slack_start`: add the bounds on variables `h` does not couple, violated at the
+    /// unconstrained minimiser, up front. `warm`: start from the rows of `guess` instead
+    /// ([`Self::warm_start`]).
+    fn dual(
+        &mut self,
+        nd: usize,
+        (c, c0): (&[f64], &[f64]),
+        (h, g): (&[f64], &[f64]),
+        slack_start: bool,
+        warm: bool,
+    ) -> CondensedStatus {
+        let n = nd;
+        self.nd = nd;
+        let m_ineq = c0.len();
+        for (r, sp) in self.span_d.iter_mut().take(m_ineq).enumerate() {
+            *sp = row_span(&c[r * n..(r + 1) * n]);
         }
         // Cholesky of H; unconstrained minimiser; J = L^-T (upper triangular, row-major).
-        self.hchol.copy_from_slice(&cond.h);
-        for (t, g) in self.x.iter_mut().zip(&cond.g) {
+        let hchol = &mut self.hchol[..n * n];
+        hchol.copy_from_slice(h);
+        for (t, g) in self.x.iter_mut().zip(g) {
             *t = -g;
         }
-        if !cholesky_solve(&mut self.hchol, &mut self.x, n) {
+        if !cholesky_solve(hchol, &mut self.x[..n], n) {
             return CondensedStatus::NumericalError;
         }
         // J = L^-T, column-major: column i of J is row i of L^-1, and
         // row i of L^-1 = (e_i - sum_{m<i} L[i][m] row m of L^-1) / L[i][i].
-        let (linv, l) = (&mut self.work_y, &self.hchol);
+        let (linv, l) = (&mut self.work_y[..n * n], &self.hchol[..n * n]);
         linv.iter_mut().for_each(|t| *t = 0.0);
         for i in 0..n {
             let (done, rest) = linv.split_at_mut(i * n);
@@ -208,42 +483,40 @@ impl ActiveSet {
             let inv = 1.0 / l[i * n + i];
             row[..=i].iter_mut().for_each(|t| *t *= inv);
         }
-        self.u.iter_mut().for_each(|t| *t = 0.0);
+        self.u[..m_ineq].iter_mut().for_each(|t| *t = 0.0);
         self.act.clear();
-        let max_iter = 10 * (n + m_ineq) + 20;
-        self.iterations = 0;
-        let slack =
-            |c: &[f64], c0: &[f64], x: &[f64], r: usize, (lo, hi, _): (usize, usize, f64)| {
-                let dot: f64 = c[r * n + lo..r * n + hi]
-                    .iter()
-                    .zip(&x[lo..hi])
-                    .map(|(a, b)| a * b)
-                    .sum();
-                dot - c0[r]
-            };
+        let max_iter = self.iterations as usize + 10 * (n + m_ineq) + 20;
+        let slack = |x: &[f64], r: usize, (lo, hi, _): (usize, usize, f64)| {
+            dot(&c[r * n + lo..r * n + hi], &x[lo..hi]) - c0[r]
+        };
+        if warm {
+            let (c, c0) = (c, c0);
+            self.warm_start((c, c0), m_ineq);
+        }
         // Warm start: a bound on a variable that H does not couple to any other (a soft
         // bound's slack, `s >= 0`), violated at the unconstrained minimiser, is what the method
         // would add first without moving any other variable or multiplier: add every such
         // bound up front (the variable at its bound, its multiplier from its own row of
         // stationarity, J and R updated as for any addition), skipping the per-iteration
         // search and dual steps. One bound per variable; any further one is left to the loop.
-        self.active.iter_mut().for_each(|t| *t = 0);
+        self.active[..n].iter_mut().for_each(|t| *t = 0);
+        self.in_act[..m_ineq].iter_mut().for_each(|t| *t = false);
         for r in 0..m_ineq {
-            let (lo, hi, _) = self.span[r];
-            if hi != lo + 1 || self.active[lo] != 0 {
+            let (lo, hi, _) = self.span_d[r];
+            if !slack_start || hi != lo + 1 || self.active[lo] != 0 {
                 continue;
             }
             let k = lo;
-            let hrow = &cond.h[k * n..(k + 1) * n];
+            let hrow = &h[k * n..(k + 1) * n];
             let decoupled = hrow.iter().enumerate().all(|(m, &t)| m == k || t == 0.0);
-            let ck = self.c[r * n + k];
-            if !decoupled || slack(&self.c, &self.c0, &self.x, r, self.span[r]) >= 0.0 {
+            let ck = c[r * n + k];
+            if !decoupled || slack(&self.x, r, self.span_d[r]) >= 0.0 {
                 continue;
             }
             self.active[k] = 1;
-            self.x[k] = self.c0[r] / ck;
-            self.u[r] = ((hrow[k] * self.x[k] + cond.g[k]) / ck).max(0.0);
-            for (jj, d) in self.work_h.iter_mut().enumerate() {
+            self.x[k] = c0[r] / ck;
+            self.u[r] = ((hrow[k] * self.x[k] + g[k]) / ck).max(0.0);
+            for (jj, d) in self.work_h[..n].iter_mut().enumerate() {
                 *d = ck * self.work_y[jj * n + k];
             }
             self.add_active(r);
@@ -253,21 +526,18 @@ impl ActiveSet {
             let mut p = None;
             let mut worst = 0.0;
             for r in 0..m_ineq {
-                let sp = self.span[r];
-                let s = slack(&self.c, &self.c0, &self.x, r, sp);
+                let sp = self.span_d[r];
+                let s = slack(&self.x, r, sp);
                 let norm = sp.2;
-                if s < -1e-10 * (1.0 + norm + self.c0[r].abs())
+                if s < -1e-10 * (1.0 + norm + c0[r].abs())
                     && s / (1.0 + norm) < worst
-                    && !self.act.contains(&r)
+                    && !self.in_act[r]
                 {
                     worst = s / (1.0 + norm);
                     p = Some(r);
                 }
             }
             let Some(p) = p else {
-                for (z, &u) in self.z_in.iter_mut().zip(&self.u) {
-                    *z = u.max(0.0);
-                }
                 return CondensedStatus::Solved;
             };
             let mut up = 0.0;
@@ -281,14 +551,13 @@ impl ActiveSet {
                     return CondensedStatus::NumericalError;
                 }
                 // d = J' n_p (over n_p's nonzeros); z = J2 d2; r = R^-1 d1.
-                let (j, d) = (&self.work_y, &mut self.work_h);
-                let (lo, hi, _) = self.span[p];
-                let cp = &self.c[p * n + lo..p * n + hi];
+                let (j, d) = (&self.work_y[..n * n], &mut self.work_h[..n]);
+                let (lo, hi, _) = self.span_d[p];
+                let cp = &c[p * n + lo..p * n + hi];
                 for (jj, dt) in d.iter_mut().enumerate() {
-                    let col = &j[jj * n + lo..jj * n + hi];
-                    *dt = col.iter().zip(cp).map(|(a, b)| a * b).sum();
+                    *dt = dot(&j[jj * n + lo..jj * n + hi], cp);
                 }
-                let z = &mut self.work_z;
+                let z = &mut self.work_z[..n];
                 z.iter_mut().for_each(|t| *t = 0.0);
                 for jj in q..n {
                     let dj = d[jj];
@@ -296,14 +565,17 @@ impl ActiveSet {
                         *zt += dj * jt;
                     }
                 }
-                let r = &mut self.work_r;
+                // r = R^-1 d1 by columns (R upper triangular, row-major with stride n): no
+                // chain of dependent subtractions per entry.
+                let r = &mut self.work_r[..q];
                 let rm = &self.work_s;
+                r.copy_from_slice(&d[..q]);
                 for a in (0..q).rev() {
-                    let mut t = d[a];
-                    for b in a + 1..q {
-                        t -= rm[a * n + b] * r[b];
+                    let ra = r[a] / rm[a * n + a];
+                    r[a] = ra;
+                    for b in 0..a {
+                        r[b] -= rm[b * n + a] * ra;
                     }
-                    r[a] = t / rm[a * n + a];
                 }
                 let d_norm2: f64 = d.iter().map(|t| t * t).sum();
                 let z_cp: f64 = d[q..].iter().map(|t| t * t).sum();
@@ -332,7 +604,7 @@ impl ActiveSet {
                     self.drop_active(a);
                     continue;
                 }
-                let t1 = -slack(&self.c, &self.c0, &self.x, p, self.span[p]) / z_cp;
+                let t1 = -slack(&self.x, p, self.span_d[p]) / z_cp;
                 let t = t1.min(t2).max(0.0);
                 for k in 0..n {
                     self.x[k] += t * self.work_z[k];
@@ -354,11 +626,91 @@ impl ActiveSet {
         }
     }
 
+    /// Starts the dual method from the rows of `guess` (`x` the unconstrained minimiser, no
+    /// row active): adds each whose normal is independent of those added before (`J`, `R`
+    /// updated as for any addition, no step), then solves for the minimiser on the active
+    /// rows as equalities, `x = x0 + J1 w`, `w = R^-T (c0_A - N' x0)`, and their multipliers
+    /// `u = R^-1 w`, dropping the most negative one until none is: the pair is then one the
+    /// method could have reached (the minimiser subject to those rows, with nonnegative
+    /// multipliers), and it goes on from there.
+    fn warm_start(&mut self, (c, c0): (&[f64], &[f64]), m_ineq: usize) {
+        let n = self.nd;
+        for p in 0..m_ineq {
+            if !self.guess[p] || self.act.len() >= n {
+                continue;
+            }
+            let q = self.act.len();
+            let (lo, hi, _) = self.span_d[p];
+            let cp = &c[p * n + lo..p * n + hi];
+            let (j, d) = (&self.work_y[..n * n], &mut self.work_h[..n]);
+            for (jj, dt) in d.iter_mut().enumerate() {
+                *dt = dot(&j[jj * n + lo..jj * n + hi], cp);
+            }
+            let d_norm2: f64 = d.iter().map(|t| t * t).sum();
+            let z_cp: f64 = d[q..].iter().map(|t| t * t).sum();
+            if z_cp <= 1e-10 * d_norm2.max(f64::MIN_POSITIVE) {
+                continue;
+            }
+            self.add_active(p);
+        }
+        // x0, kept in trial_d.
+        self.trial_d[..n].copy_from_slice(&self.x[..n]);
+        loop {
+            let q = self.act.len();
+            if q == 0 {
+                return;
+            }
+            // R' w = c0_A - N' x0 (R' lower triangular), then u = R^-1 w.
+            let rm = &self.work_s;
+            let w = &mut self.work_z[..q];
+            for a in 0..q {
+                let p = self.act[a];
+                let (lo, hi, _) = self.span_d[p];
+                let mut t = c0[p] - dot(&c[p * n + lo..p * n + hi], &self.trial_d[lo..hi]);
+                for b in 0..a {
+                    t -= rm[b * n + a] * w[b];
+                }
+                w[a] = t / rm[a * n + a];
+            }
+            let u = &mut self.work_r[..q];
+            u.copy_from_slice(w);
+            for a in (0..q).rev() {
+                let ua = u[a] / rm[a * n + a];
+                u[a] = ua;
+                for b in 0..a {
+                    u[b] -= rm[b * n + a] * ua;
+                }
+            }
+            let mut worst = 0.0;
+            let mut drop = None;
+            for (a, &ua) in u.iter().enumerate() {
+                if ua < worst {
+                    worst = ua;
+                    drop = Some(a);
+                }
+            }
+            if let Some(a) = drop {
+                self.drop_active(a);
+                continue;
+            }
+            // x = x0 + J1 w (J column-major: column a of J is work_y[a n..]).
+            self.x[..n].copy_from_slice(&self.trial_d[..n]);
+            for a in 0..q {
+                let wa = self.work_z[a];
+                for (x, jv) in self.x[..n].iter_mut().zip(&self.work_y[a * n..(a + 1) * n]) {
+                    *x += wa * jv;
+                }
+                self.u[self.act[a]] = self.work_r[a];
+            }
+            return;
+        }
+    }
+
     /// Adds constraint `p` (whose `d = J' n_p` is in `work_h`): rotates `d`'s components
     /// `q+1..n` into component `q` (the same rotations on `J`'s columns) and appends `d[..=q]`
     /// as `R`'s new column.
     fn add_active(&mut self, p: usize) {
-        let (n, q) = (self.n, self.act.len());
+        let (n, q) = (self.nd, self.act.len());
         let (j, d, rm) = (&mut self.work_y, &mut self.work_h, &mut self.work_s);
         // One nonzero beyond q (a bound on a variable H does not couple): a swap of two of
         // J's columns past the active ones (any orthogonal change of those keeps J = L^-T Q)
@@ -387,14 +739,16 @@ impl ActiveSet {
             rm[a * n + q] = d[a];
         }
         self.act.push(p);
+        self.in_act[p] = true;
     }
 
     /// Drops the `a`-th active constraint (multiplier set to 0): removes `R`'s column `a` and
     /// restores its triangular form by rotations of rows `a..q` (the same on `J`'s columns).
     fn drop_active(&mut self, a: usize) {
-        let (n, q) = (self.n, self.act.len());
+        let (n, q) = (self.nd, self.act.len());
         let jdx = self.act.remove(a);
         self.u[jdx] = 0.0;
+        self.in_act[jdx] = false;
         let (j, rm) = (&mut self.work_y, &mut self.work_s);
         for col in a..q - 1 {
             for row in 0..=col + 1 {
@@ -520,11 +874,7 @@ impl ActiveSet {
     fn gradient(&mut self, h: &[f64], g: &[f64]) {
         let n = self.n;
         for i in 0..n {
-            let mut s = g[i];
-            for j in 0..n {
-                s += h[i * n + j] * self.x[j];
-            }
-            self.grad[i] = s;
+            self.grad[i] = g[i] + dot(&h[i * n..(i + 1) * n], &self.x);
         }
     }
 }
@@ -560,15 +910,10 @@ pub(crate) fn cholesky_factor(s: &mut [f64], n: usize) -> bool {
         let fi = rowi[..i].iter().position(|&t| t != 0.0).unwrap_or(i);
         for j in fi..i {
             let rowj = &done[j * n..j * n + j + 1];
-            let t = rowi[j]
-                - rowi[fi..j]
-                    .iter()
-                    .zip(&rowj[fi..j])
-                    .map(|(a, b)| a * b)
-                    .sum::<f64>();
+            let t = rowi[j] - dot(&rowi[fi..j], &rowj[fi..j]);
             rowi[j] = t / rowj[j];
         }
-        let d = rowi[i] - rowi[fi..i].iter().map(|t| t * t).sum::<f64>();
+        let d = rowi[i] - dot(&rowi[fi..i], &rowi[fi..i]);
         if d.is_nan() || d <= 0.0 || !d.is_finite() {
             return false;
         }
@@ -580,17 +925,15 @@ pub(crate) fn cholesky_factor(s: &mut [f64], n: usize) -> bool {
 /// `x <- (L L')^{-1} x` in place, for the Cholesky factor `L` (row-major, lower).
 pub(crate) fn cholesky_substitute(l: &[f64], x: &mut [f64], n: usize) {
     for i in 0..n {
-        let mut t = x[i];
-        for k in 0..i {
-            t -= l[i * n + k] * x[k];
-        }
+        let t = x[i] - dot(&l[i * n..i * n + i], &x[..i]);
         x[i] = t / l[i * n + i];
     }
+    // L' x = y by columns of L' (rows of L): each solved entry updates the ones before it.
     for i in (0..n).rev() {
-        let mut t = x[i];
-        for k in i + 1..n {
-            t -= l[k * n + i] * x[k];
+        let xi = x[i] / l[i * n + i];
+        x[i] = xi;
+        for (t, &lv) in x[..i].iter_mut().zip(&l[i * n..i * n + i]) {
+            *t -= lv * xi;
         }
-        x[i] = t / l[i * n + i];
     }
 }

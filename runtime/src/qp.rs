@@ -1129,7 +1129,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             }
             cond.rhs(&view);
             if let Some(dense) = &mut self.dense {
-                let status = dense.solve(cond, &self.box_rows);
+                let status = dense.solve(cond, &self.box_rows, &self.b[self.n_eq..]);
                 self.iterations = dense.iterations;
                 match status {
                     CondensedStatus::Solved => {
