@@ -51,6 +51,37 @@ fn row_span(row: &[f64]) -> (usize, usize, f64) {
     (lo, hi, big)
 }
 
+/// The nonzero columns of `row` within `lo..hi` (all of its nonzeros are there) and its
+/// largest entry (NaN if an entry is not finite).
+fn span_within(row: &[f64], lo: usize, hi: usize) -> (usize, usize, f64) {
+    let part = &row[lo..hi];
+    let Some(a) = part.iter().position(|&t| t != 0.0) else {
+        return (0, 0, 0.0);
+    };
+    let b = part.iter().rposition(|&t| t != 0.0).map_or(a, |k| k + 1);
+    let mut big = 0.0f64;
+    for &t in &part[a..b] {
+        if !t.is_finite() {
+            return (lo + a, lo + b, f64::NAN);
+        }
+        big = big.max(t.abs());
+    }
+    (lo + a, lo + b, big)
+}
+
+/// `sqrt(x^2 + y^2)` for a Givens rotation: one division and one square root, without the
+/// overflow of the squares.
+#[inline]
+fn givens_norm(x: f64, y: f64) -> f64 {
+    let (a, b) = (x.abs(), y.abs());
+    let (big, small) = if a >= b { (a, b) } else { (b, a) };
+    if big == 0.0 {
+        return 0.0;
+    }
+    let r = small / big;
+    big * crate::math::sqrt(1.0 + r * r)
+}
+
 /// Workspace of the condensed active-set methods (all buffers allocated once).
 #[derive(Clone, Debug)]
 pub(crate) struct ActiveSet {
@@ -99,6 +130,12 @@ pub(crate) struct ActiveSet {
     cred: Vec<f64>,
     c0red: Vec<f64>,
     rmap: Vec<usize>,
+    /// Per variable, the number of free ones before it; the reduced rows' spans.
+    fpos: Vec<usize>,
+    span_red: Vec<(usize, usize, f64)>,
+    /// Scratch of the Householder reflection; per variable, whether `H` couples it to none.
+    work_hh: Vec<f64>,
+    decoupled: Vec<bool>,
     /// Per row of the whole QP, whether the iterate is on it; per row of the reduced QP, the
     /// same (the dual method's warm start); `x0` of the warm start.
     at_bound: Vec<bool>,
@@ -153,6 +190,10 @@ impl ActiveSet {
             cred: vec![0.0; n_in * n],
             c0red: vec![0.0; n_in],
             rmap: Vec::with_capacity(n_in),
+            fpos: vec![0; n + 1],
+            span_red: vec![(0, 0, 0.0); n_in],
+            work_hh: vec![0.0; n],
+            decoupled: vec![false; n],
             at_bound: vec![false; n_in],
             guess: vec![false; n_in],
             trial_d: vec![0.0; n],
@@ -250,14 +291,27 @@ impl ActiveSet {
         let m_ineq = self.c0.len();
         // C = -(A_in S), c0 = -b_c: read from the condensing by the reduced QP, copied for
         // the whole QP's method.
-        for (r, sp) in self.span.iter_mut().enumerate() {
-            *sp = row_span(&cond.ain_s[r * n..(r + 1) * n]);
+        match &cond.row_spans {
+            Some(spans) => {
+                for (r, (sp, &(lo, hi))) in self.span.iter_mut().zip(spans).enumerate() {
+                    *sp = span_within(&cond.ain_s[r * n..(r + 1) * n], lo, hi);
+                }
+            }
+            None => {
+                for (r, sp) in self.span.iter_mut().enumerate() {
+                    *sp = row_span(&cond.ain_s[r * n..(r + 1) * n]);
+                }
+            }
         }
         if self.span.iter().any(|sp| sp.2.is_nan()) || cond.b_c.iter().any(|t| !t.is_finite()) {
             return CondensedStatus::NumericalError;
         }
         for (c0, b) in self.c0.iter_mut().zip(&cond.b_c) {
             *c0 = -b;
+        }
+        for (k, dk) in self.decoupled.iter_mut().enumerate() {
+            let row = &cond.h[k * n..(k + 1) * n];
+            *dk = row[..k].iter().chain(&row[k + 1..]).all(|&t| t == 0.0);
         }
         self.iterations = 0;
         if let Some(status) = self.reduced(&cond.h, &cond.g, &cond.ain_s) {
@@ -300,10 +354,7 @@ impl ActiveSet {
                 continue;
             }
             let (k, ck) = (lo, -a[r * n + lo]);
-            let decoupled = h[k * n..(k + 1) * n]
-                .iter()
-                .enumerate()
-                .all(|(m, &t)| m == k || t == 0.0);
+            let decoupled = self.decoupled[k];
             // The bound at the iterate (`c0 = 0`: the slack at zero, where an RTI step
             // leaves most of them); a slack the iterate has positive stays free.
             if ck > 0.0 && decoupled && h[k * n + k] > 0.0 && self.c0[r] == 0.0 {
@@ -352,6 +403,15 @@ impl ActiveSet {
             }
             self.gred[a] = g[i];
         }
+        // fpos[k]: the number of free variables before k.
+        let mut count = 0;
+        for k in 0..n {
+            self.fpos[k] = count;
+            if self.fixed_row[k] == NONE {
+                count += 1;
+            }
+        }
+        self.fpos[n] = count;
         self.rmap.clear();
         for r in 0..m_ineq {
             let (lo, hi, _) = self.span[r];
@@ -360,22 +420,27 @@ impl ActiveSet {
             }
             let row = &a[r * n..(r + 1) * n];
             let mut c0 = self.c0[r];
+            let rr = self.rmap.len();
+            let (flo, fhi) = (self.fpos[lo], self.fpos[hi]);
+            let dst = &mut self.cred[rr * nf..(rr + 1) * nf];
+            let mut big = 0.0f64;
             for (k, &t) in row.iter().enumerate().take(hi).skip(lo) {
-                if t != 0.0 && self.fixed_row[k] != NONE {
-                    c0 += t * self.trial[k];
+                if self.fixed_row[k] != NONE {
+                    if t != 0.0 {
+                        c0 += t * self.trial[k];
+                    }
+                } else {
+                    dst[self.fpos[k]] = -t;
+                    big = big.max(t.abs());
                 }
             }
-            let rr = self.rmap.len();
-            let dst = &mut self.cred[rr * nf..(rr + 1) * nf];
-            for (d, &k) in dst.iter_mut().zip(&self.free) {
-                *d = -row[k];
-            }
-            if dst.iter().all(|&t| t == 0.0) {
+            if big == 0.0 {
                 if c0 > 1e-10 * (1.0 + c0.abs()) {
                     return false;
                 }
                 continue;
             }
+            self.span_red[rr] = (flo, fhi, big);
             self.c0red[rr] = c0;
             self.guess[rr] = self.at_bound[r];
             self.rmap.push(r);
@@ -452,8 +517,13 @@ impl ActiveSet {
         let n = nd;
         self.nd = nd;
         let m_ineq = c0.len();
-        for (r, sp) in self.span_d.iter_mut().take(m_ineq).enumerate() {
-            *sp = row_span(&c[r * n..(r + 1) * n]);
+        if warm {
+            // The reduced QP's spans, written with its rows.
+            self.span_d[..m_ineq].copy_from_slice(&self.span_red[..m_ineq]);
+        } else {
+            for (r, sp) in self.span_d.iter_mut().take(m_ineq).enumerate() {
+                *sp = self.span[r];
+            }
         }
         // Cholesky of H; unconstrained minimiser; J = L^-T (upper triangular, row-major).
         let hchol = &mut self.hchol[..n * n];
@@ -706,9 +776,9 @@ impl ActiveSet {
         }
     }
 
-    /// Adds constraint `p` (whose `d = J' n_p` is in `work_h`): rotates `d`'s components
-    /// `q+1..n` into component `q` (the same rotations on `J`'s columns) and appends `d[..=q]`
-    /// as `R`'s new column.
+    /// Adds constraint `p` (whose `d = J' n_p` is in `work_h`): reflects `d`'s components
+    /// `q..n` onto component `q` (the same orthogonal change of `J`'s columns `q..n`, which keeps
+    /// `J = L^-T Q`) and appends `d[..=q]` as `R`'s new column.
     fn add_active(&mut self, p: usize) {
         let (n, q) = (self.nd, self.act.len());
         let (j, d, rm) = (&mut self.work_y, &mut self.work_h, &mut self.work_s);
@@ -723,17 +793,38 @@ impl ActiveSet {
                 d.swap(q, m);
             }
         }
-        for k in (q + 1..n).rev() {
-            let (a, b) = (d[k - 1], d[k]);
-            if b == 0.0 {
-                continue;
+        // Then one Householder reflection of d's components q..n onto component q, the same
+        // on J's columns q..n: J2 <- J2 (I - beta v v') (no chain of dependent rotations).
+        let tail = &mut d[q..n];
+        if tail.len() > 1 && tail[1..].iter().any(|&t| t != 0.0) {
+            let norm = crate::math::sqrt(dot(tail, tail));
+            let alpha = if tail[0] > 0.0 { -norm } else { norm };
+            tail[0] -= alpha;
+            let vv = dot(tail, tail);
+            if vv > 0.0 {
+                let beta = 2.0 / vv;
+                let w = &mut self.work_hh[..n];
+                w.iter_mut().for_each(|t| *t = 0.0);
+                for (a, &va) in tail.iter().enumerate() {
+                    if va != 0.0 {
+                        let col = &j[(q + a) * n..(q + a + 1) * n];
+                        for (t, cv) in w.iter_mut().zip(col) {
+                            *t += va * cv;
+                        }
+                    }
+                }
+                for (a, &va) in tail.iter().enumerate() {
+                    if va != 0.0 {
+                        let f = beta * va;
+                        let col = &mut j[(q + a) * n..(q + a + 1) * n];
+                        for (cv, t) in col.iter_mut().zip(w.iter()) {
+                            *cv -= f * t;
+                        }
+                    }
+                }
             }
-            let h = crate::math::hypot(a, b);
-            let (c, s) = (a / h, b / h);
-            d[k - 1] = h;
-            d[k] = 0.0;
-            let (left, right) = j.split_at_mut(k * n);
-            rotate(&mut left[(k - 1) * n..], &mut right[..n], c, s);
+            tail[0] = alpha;
+            tail[1..].iter_mut().for_each(|t| *t = 0.0);
         }
         for a in 0..=q {
             rm[a * n + q] = d[a];
@@ -760,7 +851,7 @@ impl ActiveSet {
             if y == 0.0 {
                 continue;
             }
-            let h = crate::math::hypot(x, y);
+            let h = givens_norm(x, y);
             let (c, s) = (x / h, y / h);
             for col in k..q - 1 {
                 let (ra, rb) = (rm[k * n + col], rm[(k + 1) * n + col]);

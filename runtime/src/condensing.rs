@@ -111,6 +111,9 @@ pub(crate) struct Condensing<const NX: usize, const NU: usize> {
     in_states: Vec<(usize, usize, usize)>,
     /// The same on condensed variables: (row, condensed variable, `nzval` index).
     in_ys: Vec<(usize, usize, usize)>,
+    /// Per inequality row, the columns `lo..hi` of `A_in S` that can be nonzero (none with
+    /// pre-stabilised predictions, whose rows are dense).
+    pub row_spans: Option<Vec<(usize, usize)>>,
     /// Whether `H` and `A_in S` are those of the current linearisation.
     pub lhs_ready: bool,
     /// The sparse step `d` of the last [`Self::expand`].
@@ -187,7 +190,27 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
                 }
             }
         }
+        // Each row's possibly nonzero columns of `A_in S` (without pre-stabilised predictions):
+        // a state entry's `G` columns, a condensed variable's own.
+        let row_spans = feedback.is_none().then(|| {
+            let mut spans = vec![(usize::MAX, 0usize); n_in];
+            let nx_stage = |x: usize| x / nx;
+            for &(r, x, _) in &in_states {
+                let nc = ncol[nx_stage(x)];
+                if nc > 0 {
+                    spans[r] = (spans[r].0.min(0), spans[r].1.max(nc));
+                }
+            }
+            for &(r, y, _) in &in_ys {
+                spans[r] = (spans[r].0.min(y), spans[r].1.max(y + 1));
+            }
+            spans
+                .into_iter()
+                .map(|(lo, hi)| if lo > hi { (0, 0) } else { (lo, hi) })
+                .collect()
+        });
         let mut cond = Condensing {
+            row_spans,
             in_states,
             in_ys,
             q_blocks,

@@ -17,17 +17,3 @@ macro_rules! unary {
 }
 
 unary!(sqrt, floor, ceil, round);
-
-/// `sqrt(x^2 + y^2)` without undue overflow.
-#[cfg(feature = "std")]
-#[inline]
-pub(crate) fn hypot(x: f64, y: f64) -> f64 {
-    x.hypot(y)
-}
-
-/// `sqrt(x^2 + y^2)` without undue overflow.
-#[cfg(not(feature = "std"))]
-#[inline]
-pub(crate) fn hypot(x: f64, y: f64) -> f64 {
-    libm::hypot(x, y)
-}
