@@ -339,7 +339,7 @@ impl ActiveSet {
     /// slack bounds to add). Its solution solves the whole QP when every fixed bound's
     /// multiplier, from its variable's row of stationarity, is nonnegative; the variables of
     /// negative ones are freed (their bounds rows of the reduced QP) and the reduced QP solved
-    /// again, until none is negative. `Some(Solved)` with `x`, `z_in` written then; `None` when
+    /// again from the last one's active rows, until none is negative. `Some(Solved)` with `x`, `z_in` written then; `None` when
     /// the QP has no such variable, every one has been freed, or a reduced QP fails (the
     /// whole QP next).
     fn reduced(&mut self, h: &[f64], g: &[f64], a: &[f64]) -> Option<CondensedStatus> {
@@ -381,6 +381,12 @@ impl ActiveSet {
                 return Some(CondensedStatus::Solved);
             }
             n_fixed -= freed;
+            // The next reduced QP starts from this one's active rows (it differs by the freed
+            // variables only).
+            self.at_bound.iter_mut().for_each(|t| *t = false);
+            for &rr in &self.act {
+                self.at_bound[self.rmap[rr]] = true;
+            }
         }
         None
     }
