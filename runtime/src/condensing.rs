@@ -198,7 +198,7 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             for &(r, x, _) in &in_states {
                 let nc = ncol[nx_stage(x)];
                 if nc > 0 {
-                    spans[r] = (spans[r].0.min(0), spans[r].1.max(nc));
+                    spans[r] = (0, spans[r].1.max(nc));
                 }
             }
             for &(r, y, _) in &in_ys {
