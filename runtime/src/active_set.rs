@@ -971,7 +971,11 @@ impl ActiveSet {
     fn gradient(&mut self, h: &[f64], g: &[f64]) {
         let n = self.n;
         for i in 0..n {
-            self.grad[i] = g[i] + dot(&h[i * n..(i + 1) * n], &self.x);
+            let mut s = g[i];
+            for j in 0..n {
+                s += h[i * n + j] * self.x[j];
+            }
+            self.grad[i] = s;
         }
     }
 }
@@ -1007,10 +1011,15 @@ pub(crate) fn cholesky_factor(s: &mut [f64], n: usize) -> bool {
         let fi = rowi[..i].iter().position(|&t| t != 0.0).unwrap_or(i);
         for j in fi..i {
             let rowj = &done[j * n..j * n + j + 1];
-            let t = rowi[j] - dot(&rowi[fi..j], &rowj[fi..j]);
+            let t = rowi[j]
+                - rowi[fi..j]
+                    .iter()
+                    .zip(&rowj[fi..j])
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>();
             rowi[j] = t / rowj[j];
         }
-        let d = rowi[i] - dot(&rowi[fi..i], &rowi[fi..i]);
+        let d = rowi[i] - rowi[fi..i].iter().map(|t| t * t).sum::<f64>();
         if d.is_nan() || d <= 0.0 || !d.is_finite() {
             return false;
         }
@@ -1022,15 +1031,17 @@ pub(crate) fn cholesky_factor(s: &mut [f64], n: usize) -> bool {
 /// `x <- (L L')^{-1} x` in place, for the Cholesky factor `L` (row-major, lower).
 pub(crate) fn cholesky_substitute(l: &[f64], x: &mut [f64], n: usize) {
     for i in 0..n {
-        let t = x[i] - dot(&l[i * n..i * n + i], &x[..i]);
+        let mut t = x[i];
+        for k in 0..i {
+            t -= l[i * n + k] * x[k];
+        }
         x[i] = t / l[i * n + i];
     }
-    // L' x = y by columns of L' (rows of L): each solved entry updates the ones before it.
     for i in (0..n).rev() {
-        let xi = x[i] / l[i * n + i];
-        x[i] = xi;
-        for (t, &lv) in x[..i].iter_mut().zip(&l[i * n..i * n + i]) {
-            *t -= lv * xi;
+        let mut t = x[i];
+        for k in i + 1..n {
+            t -= l[k * n + i] * x[k];
         }
+        x[i] = t / l[i * n + i];
     }
 }
