@@ -116,6 +116,41 @@ pub enum QpBackend {
     Riccati,
 }
 
+/// The rows of output bound `ob` at stage (or interval) `i` and interior point `point`
+/// (0: the node): its upper row, then its lower row, each where it is finite, numbered on from
+/// `n_out_rows`.
+fn push_output_rows(
+    rows: &mut Vec<IneqRow>,
+    i: usize,
+    ob: &crate::problem::OutputBound,
+    slack: Option<usize>,
+    n_out_rows: &mut usize,
+    point: usize,
+) {
+    if ob.upper.is_finite() {
+        rows.push(IneqRow::OutputUpper {
+            i,
+            k: ob.output,
+            hi: ob.upper,
+            slack,
+            row: *n_out_rows,
+            point,
+        });
+        *n_out_rows += 1;
+    }
+    if ob.lower.is_finite() {
+        rows.push(IneqRow::OutputLower {
+            i,
+            k: ob.output,
+            lo: ob.lower,
+            slack,
+            row: *n_out_rows,
+            point,
+        });
+        *n_out_rows += 1;
+    }
+}
+
 /// What a row of the nonnegative cone bounds; `b` is recomputed from it at every update.
 #[derive(Clone, Copy, Debug)]
 enum IneqRow {
@@ -654,28 +689,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                         Some(layout.slack_index(i, soft_idx - 1))
                     }
                 };
-                if ob.upper.is_finite() {
-                    rows.push(IneqRow::OutputUpper {
-                        i,
-                        k: ob.output,
-                        hi: ob.upper,
-                        slack,
-                        row: n_out_rows,
-                        point: 0,
-                    });
-                    n_out_rows += 1;
-                }
-                if ob.lower.is_finite() {
-                    rows.push(IneqRow::OutputLower {
-                        i,
-                        k: ob.output,
-                        lo: ob.lower,
-                        slack,
-                        row: n_out_rows,
-                        point: 0,
-                    });
-                    n_out_rows += 1;
-                }
+                push_output_rows(&mut rows, i, ob, slack, &mut n_out_rows, 0);
                 if let Some(s) = slack {
                     rows.push(IneqRow::SlackNonnegative { slack: s });
                 }
@@ -705,28 +719,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                             Some(layout.slack_index(i.max(1), soft_idx - 1))
                         }
                     };
-                    if ob.upper.is_finite() {
-                        rows.push(IneqRow::OutputUpper {
-                            i,
-                            k: ob.output,
-                            hi: ob.upper,
-                            slack,
-                            row: n_out_rows,
-                            point,
-                        });
-                        n_out_rows += 1;
-                    }
-                    if ob.lower.is_finite() {
-                        rows.push(IneqRow::OutputLower {
-                            i,
-                            k: ob.output,
-                            lo: ob.lower,
-                            slack,
-                            row: n_out_rows,
-                            point,
-                        });
-                        n_out_rows += 1;
-                    }
+                    push_output_rows(&mut rows, i, ob, slack, &mut n_out_rows, point);
                 }
             }
         }
