@@ -171,17 +171,7 @@ fn ocp(bound: Option<(f64, Softening)>, points: usize) -> OcpDefinition<4, 1> {
 }
 
 fn plan(def: OcpDefinition<4, 1>, qp: QpSettings) -> Vec<f64> {
-    let m = LinearModel::upright();
-    let settings = SqpSettings {
-        qp,
-        ..SqpSettings::default()
-    };
-    let mut s = SqpSolver::with_outputs(m, def, settings, OutputEval::new(&m)).unwrap();
-    s.set_previous_input(&[U_PREV]);
-    s.initialise(&X0, &[0.0]);
-    let r = s.solve(&X0);
-    assert_eq!(r.status, SqpStatus::Converged, "{r:?}");
-    s.moves().iter().map(|v| v[0]).collect()
+    common::converged_moves::<1>(def, qp, &X0, U_PREV)
 }
 
 /// The linear map from `(x(i), u(i))` to the state at interior point `k` of an interval, by

@@ -15,8 +15,8 @@ use generated::{OutputJacobians, Outputs};
 use nalgebra::DMatrix;
 use runtime::{
     ControlHorizon, NmpcError, OcpDefinition, OcpError, OutputBound, OutputCost, OutputEval,
-    OutputStages, OutputTerms, QpSettings, Softening, SqpSettings, SqpSolver, SqpStatus,
-    StateBound, TerminalCost,
+    OutputStages, OutputTerms, QpSettings, Softening, SqpSettings, SqpSolver, StateBound,
+    TerminalCost,
 };
 
 const X0: [f64; 4] = [0.3, -0.5, 0.2, 1.0];
@@ -56,17 +56,7 @@ fn base(hp: usize, hc: ControlHorizon) -> OcpDefinition<4, 1> {
 }
 
 fn solve(def: OcpDefinition<4, 1>, qp: QpSettings) -> Vec<f64> {
-    let m = LinearModel::upright();
-    let settings = SqpSettings {
-        qp,
-        ..SqpSettings::default()
-    };
-    let mut s = SqpSolver::with_outputs(m, def, settings, OutputEval::new(&m)).unwrap();
-    s.set_previous_input(&[U_PREV]);
-    s.initialise(&X0, &[0.0]);
-    let r = s.solve(&X0);
-    assert_eq!(r.status, SqpStatus::Converged, "{r:?}");
-    s.moves().iter().map(|v| v[0]).collect()
+    common::converged_moves::<3>(def, qp, &X0, U_PREV)
 }
 
 /// The QP back ends: the active set on the condensed QP, and with the `clarabel` feature

@@ -120,3 +120,28 @@ pub fn rk4_linear_map(
     }
     (m, n)
 }
+
+/// The moves of the SQP solved to convergence on the linear model with its outputs, from `x0`
+/// with the previous input `u_prev` (the output-term tests' plans).
+pub fn converged_moves<const NY: usize>(
+    def: runtime::OcpDefinition<4, 1>,
+    qp: runtime::QpSettings,
+    x0: &[f64; 4],
+    u_prev: f64,
+) -> Vec<f64>
+where
+    LinearModel: generated::Outputs<4, 1, NY>,
+{
+    let m = LinearModel::upright();
+    let settings = runtime::SqpSettings {
+        qp,
+        ..runtime::SqpSettings::default()
+    };
+    let mut s =
+        runtime::SqpSolver::with_outputs(m, def, settings, runtime::OutputEval::new(&m)).unwrap();
+    s.set_previous_input(&[u_prev]);
+    s.initialise(x0, &[0.0]);
+    let r = s.solve(x0);
+    assert_eq!(r.status, runtime::SqpStatus::Converged, "{r:?}");
+    s.moves().iter().map(|v| v[0]).collect()
+}
