@@ -152,7 +152,7 @@ fn the_command_writes_the_table_the_report_and_the_figures() {
         std::env::temp_dir().join(format!("furuta-sweep-cmd-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let d = dir.to_string_lossy().to_string();
-    let out = furuta(&[
+    let args = [
         "sweep",
         "scenarios/6.2-input-bounds.toml",
         "--mismatch",
@@ -164,11 +164,8 @@ fn the_command_writes_the_table_the_report_and_the_figures() {
         "3",
         "--duration",
         "3",
-        "--threads",
-        "2",
-        "--out",
-        &d,
-    ]);
+    ];
+    let out = furuta(&[&args[..], &["--threads", "2", "--out", &d]].concat());
     assert!(out.status.success(), "{out:?}");
     for f in [
         "sweep.csv",
@@ -195,19 +192,6 @@ fn the_command_writes_the_table_the_report_and_the_figures() {
     // logged state is the start drawn in sweep.csv, and its swing-up time the same.
     let one = dir.join("run-2");
     let o = one.to_string_lossy().to_string();
-    let args = [
-        "sweep",
-        "scenarios/6.2-input-bounds.toml",
-        "--mismatch",
-        "0.2",
-        "--random-starts",
-        "--runs",
-        "4",
-        "--seed",
-        "3",
-        "--duration",
-        "3",
-    ];
     let replayed = furuta(&[&args[..], &["--run", "2", "--out", &o]].concat());
     assert!(replayed.status.success(), "{replayed:?}");
     let row: Vec<&str> = table.lines().nth(3).unwrap().split(',').collect();
