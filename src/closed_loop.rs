@@ -215,7 +215,9 @@ pub fn plant_equilibrium(scenario: &Scenario) -> f64 {
         return reference;
     }
     struct Job<'a> {
-        scenario: &'a Scenario,
+        reference: &'a [f64],
+        pendulum: usize,
+        rate: usize,
         constant: f64,
     }
     impl PairJob for Job<'_> {
@@ -229,19 +231,15 @@ pub fn plant_equilibrium(scenario: &Scenario) -> f64 {
             C: crate::identification::Tunable<NX, NU, ND> + Clone + Send + Sync + 'static,
             P: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
         {
-            let sc = self.scenario;
-            let info = sc.model_info();
-            let pendulum = sc.pendulum;
-            let rate = rate_of(info.state_names, pendulum).unwrap_or(pendulum);
             let mut d = [0.0; ND];
             if let Some(first) = d.first_mut() {
                 *first = self.constant;
             }
             crate::scenario_nmpc::equilibrium_angle(
                 &plant,
-                &array::<NX>(&sc.controller.reference),
-                pendulum,
-                rate,
+                &array::<NX>(self.reference),
+                self.pendulum,
+                self.rate,
                 &[0.0; NU],
                 &d,
             )
@@ -255,7 +253,12 @@ pub fn plant_equilibrium(scenario: &Scenario) -> f64 {
                 &scenario.controller.model,
                 &scenario.plant.model,
                 &params,
-                Job { scenario, constant },
+                Job {
+                    reference: &scenario.controller.reference,
+                    pendulum,
+                    rate: rate_of(scenario.model_info().state_names, pendulum).unwrap_or(pendulum),
+                    constant,
+                },
             )
             .ok()
         })

@@ -277,13 +277,8 @@ where
                 .iter()
                 .find(|(n, _)| n == name)
                 .map(|&(_, s)| s);
-            if spread.is_none() && !(v > 0.0 && v.is_finite()) {
-                return Err(IdentifyError::NotPositive {
-                    name: name.clone(),
-                    value: v,
-                });
-            }
-            if !v.is_finite() {
+            // A logarithm needs a positive value; an absolute scale a finite one.
+            if !v.is_finite() || (spread.is_none() && v <= 0.0) {
                 return Err(IdentifyError::NotPositive {
                     name: name.clone(),
                     value: v,

@@ -103,7 +103,7 @@ pub fn simulate_and_write(scenario: &Scenario, out: &Path) -> Result<(), String>
     crate::report::check_out_dir(out)?;
     warn_about(scenario);
     let r = simulate_scenario(scenario, true)?;
-    let written = Staging::begin(out).and_then(|staging| {
+    let m = Staging::begin(out).and_then(|staging| {
         let m = write_run(staging.dir(), &r.scenario, &r.log).map_err(|e| e.to_string())?;
         let replay = crate::replay::ReplayRun {
             scenario: &r.scenario,
@@ -117,23 +117,14 @@ pub fn simulate_and_write(scenario: &Scenario, out: &Path) -> Result<(), String>
         }
         staging.commit()?;
         Ok(m)
-    });
-    match written {
-        Ok(m) => {
-            let text = format!(
-                "{}\nwrote {}\n",
-                crate::metrics::markdown_table(&[(
-                    r.scenario.name.clone(),
-                    limits(&r.scenario),
-                    m
-                )]),
-                out.join(format!("{}.csv", r.scenario.name)).display()
-            );
-            crate::cli::print_stdout(&text)
-                .map_err(|e| format!("furuta simulate: {e} (the results are written)"))
-        }
-        Err(e) => Err(e),
-    }
+    })?;
+    let text = format!(
+        "{}\nwrote {}\n",
+        crate::metrics::markdown_table(&[(r.scenario.name.clone(), limits(&r.scenario), m)]),
+        out.join(format!("{}.csv", r.scenario.name)).display()
+    );
+    crate::cli::print_stdout(&text)
+        .map_err(|e| format!("furuta simulate: {e} (the results are written)"))
 }
 
 /// The scenario files of a directory, sorted by name.
@@ -438,13 +429,13 @@ where
                     _ => 0.0,
                 };
                 let missed = (gap / ts).round() - 1.0;
+                let long_gap = missed > MAX_PREDICTED_GAP;
                 let reset_note = clock_reset.then(|| "the clock was reset: ".to_string());
                 clock_reset = false;
                 t_prev = Some(t);
-                if missed > MAX_PREDICTED_GAP {
+                if long_gap {
                     estimator = None;
                 }
-                let restarted = estimator.is_none();
                 let est = match &mut estimator {
                     Some(e) => e,
                     None => match estimator_from_scenario(scenario, model, y) {
@@ -459,18 +450,18 @@ where
                         }
                     },
                 };
-                let gap_note = if missed >= 1.0 && !restarted {
+                let gap_note = if long_gap {
+                    Some(format!(
+                        "a gap of {gap:?} s since the last sample (more than \
+                         {MAX_PREDICTED_GAP} samples): restarted at the measurement; "
+                    ))
+                } else if missed >= 1.0 {
                     for _ in 0..missed as usize {
                         let _ = applied.advance(est, u_prev);
                     }
                     Some(format!(
                         "{missed} sample(s) missed before this one: predicted over them with \
                          the last input; "
-                    ))
-                } else if missed > MAX_PREDICTED_GAP && !first {
-                    Some(format!(
-                        "a gap of {gap:?} s since the last sample (more than \
-                         {MAX_PREDICTED_GAP} samples): restarted at the measurement; "
                     ))
                 } else {
                     None
