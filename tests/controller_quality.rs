@@ -6,6 +6,9 @@
 //! Every figure is computed here from the plant's logged states (the true state at each
 //! controller sample), not from the metrics module.
 
+mod support;
+use support::{settled_after, within_for_good};
+
 use furuta::cli::sim_cmd::simulate_scenario;
 use furuta::log::LogRow;
 use furuta::metrics::upright_error;
@@ -14,28 +17,11 @@ use std::f64::consts::PI;
 use std::path::Path;
 
 fn load(name: &str) -> Scenario {
-    Scenario::load(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("scenarios")
-            .join(format!("{name}.toml")),
-    )
-    .unwrap()
+    support::load_scenario(&format!("{name}.toml"))
 }
 
 fn rows(s: &Scenario) -> Vec<LogRow> {
     simulate_scenario(s, false).unwrap().log.rows
-}
-
-/// The first sample time from which |theta1 - pi| < band at every later sample of `rows`.
-fn enters_for_good(rows: &[LogRow], band: f64) -> Option<f64> {
-    let last_out = rows
-        .iter()
-        .rposition(|r| upright_error(r.x[2]).abs() >= band);
-    match last_out {
-        None => rows.first().map(|r| r.t),
-        Some(i) if i + 1 < rows.len() => Some(rows[i + 1].t),
-        Some(_) => None,
-    }
 }
 
 fn before(rows: &[LogRow], t: f64) -> Vec<LogRow> {
@@ -70,8 +56,8 @@ fn swing_up_and_settling_match_the_reference_and_guard_against_regressions() {
         let s = load(name);
         let all = rows(&s);
         let window = before(&all, s.disturbance.pulse.map_or(f64::INFINITY, |p| p.start));
-        let up = enters_for_good(&window, 0.1).unwrap_or(f64::INFINITY);
-        let set = enters_for_good(&window, 0.05).unwrap_or(f64::INFINITY);
+        let up = settled_after(&window, 0.1).unwrap_or(f64::INFINITY);
+        let set = settled_after(&window, 0.05).unwrap_or(f64::INFINITY);
         eprintln!(
             "{name}: t_up {up:.2} s, settle {set:.2} s, max |u| {:.3}",
             max_abs_u(&all)
@@ -87,8 +73,8 @@ fn swing_up_and_settling_match_the_reference_and_guard_against_regressions() {
     }
     // The goal for 6.3-q3, exactly.
     let all = rows(&load("6.3-q3"));
-    assert!(enters_for_good(&all, 0.1).unwrap() <= 0.50 + 1e-9);
-    assert!(enters_for_good(&all, 0.05).unwrap() <= 0.95 + 1e-9);
+    assert!(settled_after(&all, 0.1).unwrap() <= 0.50 + 1e-9);
+    assert!(settled_after(&all, 0.05).unwrap() <= 0.95 + 1e-9);
     assert!(max_abs_u(&all) <= 0.35);
 }
 
@@ -96,7 +82,7 @@ fn swing_up_and_settling_match_the_reference_and_guard_against_regressions() {
 /// and stays there.
 fn recovers(rows: &[LogRow], start: f64) -> bool {
     let after: Vec<LogRow> = rows.iter().filter(|r| r.t >= start).cloned().collect();
-    enters_for_good(&after, 0.05).is_some_and(|t| t - start <= 2.0)
+    settled_after(&after, 0.05).is_some_and(|t| t - start <= 2.0)
 }
 
 #[test]
@@ -149,7 +135,7 @@ fn a_pendulum_held_near_upright_at_start_up_is_caught() {
             worst < 0.6,
             "start e = {e}, theta1_dot = {w}: |e| reached {worst}"
         );
-        assert!(enters_for_good(&all, 0.05).is_some_and(|t| t < 2.0));
+        assert!(settled_after(&all, 0.05).is_some_and(|t| t < 2.0));
     }
 }
 
@@ -164,8 +150,8 @@ fn dead_time_in_plant_and_controller_is_compensated() {
             s.disturbance.pulse = None;
             s.duration = 8.0;
             let all = rows(&s);
-            let up = enters_for_good(&all, 0.1).unwrap_or(f64::INFINITY);
-            let set = enters_for_good(&all, 0.05).unwrap_or(f64::INFINITY);
+            let up = settled_after(&all, 0.1).unwrap_or(f64::INFINITY);
+            let set = settled_after(&all, 0.05).unwrap_or(f64::INFINITY);
             eprintln!("{name}, delay {delay}: t_up {up:.2} s, settle {set:.2} s");
             assert!(up <= 3.0 && set <= 3.0, "{name} with {delay} s dead time");
             // The measurement really is late: the logged measurement at t_k is the state of an
@@ -179,7 +165,7 @@ fn dead_time_in_plant_and_controller_is_compensated() {
         s.disturbance.pulse = None;
         s.duration = 8.0;
         let all = rows(&s);
-        let up = enters_for_good(&all, 0.1);
+        let up = settled_after(&all, 0.1);
         eprintln!("{name}, 0.02 s dead time not compensated: t_up {up:?}");
         assert!(up.is_none_or(|t| t > 0.6));
     }
@@ -424,7 +410,7 @@ fn the_25_ms_variant_swings_up_as_fast_and_peaks_lower() {
     let pulse = s.disturbance.pulse.unwrap();
     let all = rows(&s);
     let window = before(&all, pulse.start);
-    let up = enters_for_good(&window, 0.1).unwrap();
+    let up = settled_after(&window, 0.1).unwrap();
     let peak = peak_after(&all, pulse.start);
     eprintln!("6.4 at 25 ms: t_up {up:.3} s, pulse peak {peak:.4} rad");
     assert!(up <= 0.5 + 1e-9);
@@ -453,14 +439,11 @@ fn constant_torques_up_to_0_02_are_caught_from_hanging_and_held_at_their_equilib
             "{torque} N m: {by_metrics} against {equilibrium}"
         );
         let run = simulate_scenario(&s, false).unwrap();
-        let off = |r: &LogRow| (r.x[2] - equilibrium).abs();
-        let last_out = run.log.rows.iter().rposition(|r| off(r) >= 0.05);
-        let settle = last_out.map_or(0.0, |i| run.log.rows[(i + 1).min(run.log.rows.len() - 1)].t);
+        let near = |r: &LogRow| (r.x[2] - equilibrium).abs() < 0.05;
+        assert!(!near(&run.log.rows[0]), "starts hanging");
+        let settle = within_for_good(&run.log.rows, near).unwrap_or(f64::INFINITY);
         eprintln!("constant {torque} N m: equilibrium {equilibrium:.4}, settled {settle:.2} s");
-        assert!(
-            last_out.is_some_and(|i| i + 1 < run.log.rows.len()) && settle <= 4.0,
-            "{torque} N m: settled at {settle} s"
-        );
+        assert!(settle <= 4.0, "{torque} N m: settled at {settle} s");
         assert!(run.log.rows.iter().all(|r| r.u[0].abs() <= 0.35 + 1e-12));
         assert!(
             run.metrics

@@ -5,32 +5,12 @@
 //! all seven seed scenarios it catches and holds from 0.64 rad off the upright. (From hanging
 //! it does not swing up in all seven: docs/hc2.md.) Checked on the plant's logged states.
 
+mod support;
+use support::{load_scenario as load, settled_after};
+
 use furuta::cli::sim_cmd::simulate_scenario;
-use furuta::metrics::upright_error;
 use furuta::scenario::{OutputCostConfig, OutputReference, Scenario};
 use runtime::{ControlHorizon, FeedbackGain, OutputStages};
-use std::path::Path;
-
-fn load(name: &str) -> Scenario {
-    Scenario::load(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("scenarios")
-            .join(name),
-    )
-    .unwrap()
-}
-
-/// Time after which |theta1 - pi| < `band` for the rest of `rows`.
-fn settled_after(rows: &[furuta::log::LogRow], band: f64) -> Option<f64> {
-    let last_out = rows
-        .iter()
-        .rposition(|r| upright_error(r.x[2]).abs() >= band);
-    match last_out {
-        None => Some(rows.first()?.t),
-        Some(i) if i + 1 < rows.len() => Some(rows[i + 1].t),
-        Some(_) => None,
-    }
-}
 
 /// Checks a run: settled within `band` by `by` seconds (before any pulse), every step after
 /// that solved, the pulse (if any) recovered within 2 s, |u| and |theta1_dot| within the

@@ -4,31 +4,11 @@
 //! constant disturbance torque leaves no offset in theta0. Checked against the numbers,
 //! computed from the plant's logged states here (not from the metrics module alone).
 
+mod support;
+use support::{load_scenario as load, settled_after};
+
 use furuta::cli::sim_cmd::simulate_scenario;
 use furuta::metrics::upright_error;
-use furuta::scenario::Scenario;
-use std::path::Path;
-
-fn load(name: &str) -> Scenario {
-    Scenario::load(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("scenarios")
-            .join(name),
-    )
-    .unwrap()
-}
-
-/// Time after which |theta1 - pi| < `band` for the rest of the rows from `rows`.
-fn settled_after(rows: &[furuta::log::LogRow], band: f64) -> Option<f64> {
-    let last_out = rows
-        .iter()
-        .rposition(|r| upright_error(r.x[2]).abs() >= band);
-    match last_out {
-        None => Some(rows.first()?.t),
-        Some(i) if i + 1 < rows.len() => Some(rows[i + 1].t),
-        Some(_) => None,
-    }
-}
 
 #[test]
 fn every_seed_scenario_swings_up_holds_and_respects_its_bounds() {

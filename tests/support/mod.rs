@@ -52,3 +52,28 @@ pub fn libm_rlib() -> PathBuf {
         })
         .expect("libm rlib in target/*/deps")
 }
+
+/// A shipped scenario file (`scenarios/NAME`, the extension included), loaded.
+pub fn load_scenario(name: &str) -> furuta::scenario::Scenario {
+    furuta::scenario::Scenario::load(scenario(name)).unwrap()
+}
+
+/// The first time from which `inside` holds at every later row of `rows` (the first row's
+/// time if it always does), `None` if it does not hold at the last row.
+pub fn within_for_good(
+    rows: &[furuta::log::LogRow],
+    inside: impl Fn(&furuta::log::LogRow) -> bool,
+) -> Option<f64> {
+    match rows.iter().rposition(|r| !inside(r)) {
+        None => Some(rows.first()?.t),
+        Some(i) if i + 1 < rows.len() => Some(rows[i + 1].t),
+        Some(_) => None,
+    }
+}
+
+/// Time after which |theta1 - pi| < `band` for the rest of `rows`.
+pub fn settled_after(rows: &[furuta::log::LogRow], band: f64) -> Option<f64> {
+    within_for_good(rows, |r| {
+        furuta::metrics::upright_error(r.x[2]).abs() < band
+    })
+}
