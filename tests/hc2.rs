@@ -42,14 +42,7 @@ fn check(name: &str, s: &Scenario, band: f64, by: f64) {
         assert!(worst <= w + 1e-6, "{name}: |theta1_dot| reached {worst}");
     }
     if let Some(p) = pulse {
-        let after: Vec<_> = rows.iter().filter(|r| r.t >= p.start).cloned().collect();
-        let back = settled_after(&after, 0.05)
-            .unwrap_or_else(|| panic!("{name}: never recovers from the pulse"));
-        assert!(
-            back - p.start <= 2.0,
-            "{name}: recovers {} s after",
-            back - p.start
-        );
+        support::assert_recovers(rows, p.start, 2.0, name);
     }
 }
 

@@ -60,14 +60,7 @@ fn every_seed_scenario_swings_up_holds_and_respects_its_bounds() {
             assert!(rms < 0.02, "{name}: RMS {rms} after settling");
         }
         if let Some(p) = pulse {
-            let after: Vec<_> = rows.iter().filter(|r| r.t >= p.start).cloned().collect();
-            let back = settled_after(&after, 0.05)
-                .unwrap_or_else(|| panic!("{name}: never recovers from the pulse"));
-            assert!(
-                back - p.start <= 2.0,
-                "{name}: recovers {} s after the pulse",
-                back - p.start
-            );
+            support::assert_recovers(&rows, p.start, 2.0, name);
         }
     }
 }

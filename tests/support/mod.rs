@@ -77,3 +77,16 @@ pub fn settled_after(rows: &[furuta::log::LogRow], band: f64) -> Option<f64> {
         furuta::metrics::upright_error(r.x[2]).abs() < band
     })
 }
+
+/// Asserts that the pendulum is back within 0.05 rad of upright for good within `within`
+/// seconds of a pulse that starts at `start` (`name` in the messages).
+pub fn assert_recovers(rows: &[furuta::log::LogRow], start: f64, within: f64, name: &str) {
+    let after: Vec<_> = rows.iter().filter(|r| r.t >= start).cloned().collect();
+    let back = settled_after(&after, 0.05)
+        .unwrap_or_else(|| panic!("{name}: never recovers from the pulse"));
+    assert!(
+        back - start <= within,
+        "{name}: recovers {} s after the pulse",
+        back - start
+    );
+}
