@@ -60,7 +60,7 @@ fn every_seed_scenario_swings_up_holds_and_respects_its_bounds() {
             assert!(rms < 0.02, "{name}: RMS {rms} after settling");
         }
         if let Some(p) = pulse {
-            support::assert_recovers(&rows, p.start, 2.0, name);
+            support::assert_recovers(rows, p.start, 2.0, name);
         }
     }
 }
