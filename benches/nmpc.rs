@@ -70,7 +70,8 @@ impl Replay {
             qp,
             ..SqpSettings::default()
         };
-        let mut solver = SqpSolver::new(Nominal, def, settings).unwrap();
+        let outputs = runtime::OutputEval::new(&Nominal);
+        let mut solver = SqpSolver::with_outputs(Nominal, def, settings, outputs).unwrap();
         first_plan(&mut solver, &states[0].0);
         Replay {
             solver,
@@ -299,9 +300,10 @@ fn bench_horizon(c: &mut Criterion) {
 }
 
 /// The RTI step of the seed's Hc = 2 with pre-stabilised predictions (the upright LQR in the
-/// prediction within its region, the two offsets free; `scenarios/6.4-hc2-feedback.toml`
-/// without its energy term) beside the default Hc = Hp = 10 and plain Hc = 2, 2 substeps, along
-/// the default's swing-up.
+/// prediction within its region, the two offsets free; `scenarios/variants/6.4-hc2-feedback.toml`
+/// without its energy term), and with the energy pump outside the region (the seven
+/// `scenarios/6.x-*-hc2.toml`), beside the default Hc = Hp = 10 and plain Hc = 2, 2 substeps,
+/// along the default's swing-up.
 fn bench_feedback(c: &mut Criterion) {
     let states = swing_up_states();
     let mut g = c.benchmark_group("hp10_substeps2_rti_step");
@@ -311,13 +313,38 @@ fn bench_feedback(c: &mut Criterion) {
             gain: runtime::FeedbackGain::Lqr,
             region: 50.0,
             output_costs_outside: true,
+            pump: None,
         }),
         ..ocp(2, 10, 10)
+    };
+    // The seven `scenarios/6.x-*-hc2.toml`: the same with the energy pump outside the region.
+    let name = |n: &str| {
+        use generated::Outputs;
+        Nominal::output_index(n).unwrap()
+    };
+    let p = generated::furuta_simplified::Params::default();
+    let pump = OcpDefinition {
+        prediction_feedback: feedback.prediction_feedback.clone().map(|pf| {
+            runtime::PredictionFeedback {
+                output_costs_outside: false,
+                pump: Some(runtime::EnergyPump {
+                    energy: name("pendulum_energy"),
+                    phase: name("pump_phase"),
+                    target: 2.0 * p.m2 * p.g * p.l2,
+                    gain: 0.5,
+                    limit: 0.2,
+                    input: 0,
+                }),
+                ..pf
+            }
+        }),
+        ..feedback.clone()
     };
     for (label, def) in [
         ("hc10_default", ocp(2, 10, 10)),
         ("hc2_plain", ocp(2, 10, 2)),
         ("hc2_feedback_lqr", feedback),
+        ("hc2_pump", pump),
     ] {
         let mut r = Replay::new(def, QpForm::Condensed, &states);
         g.bench_function(label, |b| {

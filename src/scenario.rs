@@ -50,6 +50,16 @@
 //! output_costs_outside_region = true  # optional: the output cost terms only at stages outside
 //!                           # that region (energy shaping off near the upright); default false
 //!
+//! [controller.prediction_feedback_pump]  # optional, needs prediction_feedback = "lqr" and a
+//!                           # region: outside the region the prediction's first input is the
+//!                           # energy pump limit tanh(gain (target - E) s / limit) in place of 0
+//!                           # (runtime::EnergyPump; docs/hc2.md)
+//! energy = "pendulum_energy"  # the output E to pump (a model output's name)
+//! phase = "pump_phase"      # the output s: an input of its sign raises E
+//! target = "upright"        # a number, or "upright": E at the controller's reference
+//! gain = 0.5                # >= 0
+//! limit = 0.2               # > 0: the pump's largest input, below u_max
+//!
 //! [controller.state_bounds]  # optional: |x_i| <= max on any state, by name
 //! s = { max = 0.45, limit = 0.5, kind = "soft", penalty = 1000.0 }  # limit (>= max, default
 //!                           # max): the physical bound checked in the plant; kind hard | soft
@@ -317,6 +327,29 @@ pub struct ControllerConfig {
     pub prediction_feedback_region: f64,
     /// [`runtime::PredictionFeedback::output_costs_outside`].
     pub output_costs_outside_region: bool,
+    /// The energy pump outside the feedback region (`[controller.prediction_feedback_pump]`,
+    /// [`runtime::EnergyPump`]).
+    pub prediction_feedback_pump: Option<PumpConfig>,
+}
+
+/// An energy-pumping prediction policy outside the feedback region
+/// (`[controller.prediction_feedback_pump]`, [`runtime::EnergyPump`]), on the first input.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PumpConfig {
+    /// The energy output's name and index.
+    pub energy: String,
+    /// Index of [`Self::energy`] in the model's outputs.
+    pub energy_index: usize,
+    /// The phase output's name.
+    pub phase: String,
+    /// Index of [`Self::phase`] in the model's outputs.
+    pub phase_index: usize,
+    /// The energy to pump to.
+    pub target: OutputReference,
+    /// [`runtime::EnergyPump::gain`].
+    pub gain: f64,
+    /// [`runtime::EnergyPump::limit`].
+    pub limit: f64,
 }
 
 /// One parameter override of the plant model, kept with its place for later checks.
@@ -718,20 +751,7 @@ impl Scenario {
                 &w_span,
                 || format!("must be finite and >= 0, found {weight}"),
             )?;
-            let reference = match t.get("reference") {
-                None => return Err(t.missing("reference")),
-                Some(v) => match v.get_ref() {
-                    DeValue::String(text) if text.as_ref() == "upright" => OutputReference::Upright,
-                    DeValue::Float(_) | DeValue::Integer(_) => {
-                        let r = t.number("reference", v)?;
-                        t.check(r.is_finite(), "reference", &v.span(), || {
-                            "must be finite".into()
-                        })?;
-                        OutputReference::Value(r)
-                    }
-                    _ => return Err(t.wrong_type("reference", v, "a number or \"upright\"")),
-                },
-            };
+            let reference = t.required_output_reference("reference")?;
             let (stages_text, stages_span) = t.required_string("stages")?;
             let stages = match stages_text.as_str() {
                 "stage" => runtime::OutputStages::Stage,
@@ -907,6 +927,46 @@ impl Scenario {
                 v
             }
         };
+        let prediction_feedback_pump = match c.table("prediction_feedback_pump")? {
+            None => None,
+            Some(mut t) => {
+                let (energy, e_span) = t.required_string("energy")?;
+                let energy_index = output_index(&t, "energy", &energy, &e_span)?;
+                let (phase, p_span) = t.required_string("phase")?;
+                let phase_index = output_index(&t, "phase", &phase, &p_span)?;
+                let target = t.required_output_reference("target")?;
+                let (gain, g_span) = t.required_f64("gain")?;
+                t.check(gain >= 0.0 && gain.is_finite(), "gain", &g_span, || {
+                    format!("must be finite and >= 0, found {gain}")
+                })?;
+                let (limit, l_span) = t.required_f64("limit")?;
+                t.check(limit > 0.0 && limit.is_finite(), "limit", &l_span, || {
+                    format!("must be finite and > 0, found {limit}")
+                })?;
+                t.check(
+                    prediction_feedback == Some(runtime::FeedbackGain::Lqr)
+                        && prediction_feedback_region.is_finite(),
+                    "gain",
+                    &g_span,
+                    || {
+                        "the pump acts outside the feedback region: needs \
+                         `prediction_feedback = \"lqr\"` and `prediction_feedback_region` in \
+                         [controller]"
+                            .into()
+                    },
+                )?;
+                t.finish()?;
+                Some(PumpConfig {
+                    energy,
+                    energy_index,
+                    phase,
+                    phase_index,
+                    target,
+                    gain,
+                    limit,
+                })
+            }
+        };
         c.finish()?;
         let controller = ControllerConfig {
             model: model_name.clone(),
@@ -932,6 +992,7 @@ impl Scenario {
             prediction_feedback,
             prediction_feedback_region,
             output_costs_outside_region,
+            prediction_feedback_pump,
         };
 
         // [plant]
@@ -1154,6 +1215,7 @@ impl Scenario {
         s.controller.output_costs.clear();
         s.controller.output_bounds.clear();
         s.controller.prediction_feedback = None;
+        s.controller.prediction_feedback_pump = None;
         s.name = format!("{}-seed", self.name);
         s
     }
@@ -1829,6 +1891,22 @@ impl<'s, 'i> Table<'s, 'i> {
                 span,
                 format!("expected \"hard\" or \"soft\", found \"{other}\""),
             )),
+        }
+    }
+
+    /// A required finite number, or `"upright"`: the output's value at the reference.
+    fn required_output_reference(&mut self, key: &str) -> Result<OutputReference, ScenarioError> {
+        let Some(v) = self.get(key) else {
+            return Err(self.missing(key));
+        };
+        match v.get_ref() {
+            DeValue::String(text) if text.as_ref() == "upright" => Ok(OutputReference::Upright),
+            DeValue::Float(_) | DeValue::Integer(_) => {
+                let r = self.number(key, v)?;
+                self.check(r.is_finite(), key, &v.span(), || "must be finite".into())?;
+                Ok(OutputReference::Value(r))
+            }
+            _ => Err(self.wrong_type(key, v, "a number or \"upright\"")),
         }
     }
 

@@ -24,7 +24,7 @@ use runtime::controller::{
 };
 use runtime::error::NmpcError;
 use runtime::problem::{
-    Bounds, ControlHorizon, OcpDefinition, OutputBound, OutputCost, OutputTerms,
+    Bounds, ControlHorizon, EnergyPump, OcpDefinition, OutputBound, OutputCost, OutputTerms,
     PredictionFeedback, Softening, StateBound, TerminalCost,
 };
 use runtime::OutputEval;
@@ -105,6 +105,18 @@ pub fn ocp_from_config<const NX: usize, const NU: usize>(
             gain,
             region: c.prediction_feedback_region,
             output_costs_outside: c.output_costs_outside_region,
+            pump: c.prediction_feedback_pump.as_ref().map(|p| EnergyPump {
+                energy: p.energy_index,
+                phase: p.phase_index,
+                // An "upright" target is resolved with the model (`output_terms_from_config`).
+                target: match p.target {
+                    OutputReference::Value(v) => v,
+                    OutputReference::Upright => f64::NAN,
+                },
+                gain: p.gain,
+                limit: p.limit,
+                input: 0,
+            }),
         }),
     }
 }
@@ -404,6 +416,16 @@ where
         let settings_delay = settings.delay;
         let mut ocp = ocp_from_config::<NX, NU>(c);
         ocp.outputs = output_terms_from_config(c, &model, &outputs, &ocp.reference);
+        if let (Some(pump), Some(cp)) = (
+            ocp.prediction_feedback
+                .as_mut()
+                .and_then(|pf| pf.pump.as_mut()),
+            &c.prediction_feedback_pump,
+        ) {
+            if cp.target == OutputReference::Upright {
+                pump.target = outputs.value(&model, &ocp.reference, &[0.0; NU], pump.energy);
+            }
+        }
         let reference = ocp.reference;
         let inner = NmpcController::with_outputs(model, ocp, settings, outputs)?;
         let pendulum = scenario.pendulum;

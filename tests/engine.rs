@@ -391,7 +391,7 @@ fn codegen_output_compiles_with_plain_rustc_std_and_no_std() {
     let mut lines = text.lines();
     assert_eq!(
         lines.next(),
-        Some("energy,tip_x,tip_y,tip_height,motor_power")
+        Some("energy,tip_x,tip_y,tip_height,motor_power,pendulum_energy,pump_phase")
     );
     let v: Vec<f64> = lines.map(|l| l.parse().unwrap()).collect();
     let (x, u): ([f64; 4], [f64; 1]) = ([0.3, -1.2, 2.0, 0.7], [0.1]);
@@ -403,6 +403,9 @@ fn codegen_output_compiles_with_plain_rustc_std_and_no_std() {
         big_l1 * s0 + big_l2 * c0 * s1,
         -big_l2 * c1,
         u[0] * x[1],
+        // The pendulum's own energy: the total with the arm at rest.
+        furuta_full::energy(&[x[0], 0.0, x[2], x[3]]),
+        -x[3] * c1,
     ];
     let j = furuta_full::outputs_jacobians(&x, &u);
     let mut want: Vec<f64> = want_y.to_vec();

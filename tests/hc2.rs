@@ -1,16 +1,66 @@
-//! The seed's Hc = 2 (exactly two free moves per horizon) with pre-stabilised predictions
-//! (`prediction_feedback = "lqr"`) and an energy term outside the LQR region, full-model plant
-//! at 1 ms, as `cargo run --release` runs `scenarios/6.4-hc2-feedback.toml`: from hanging it
-//! swings up, holds, rejects the 6.4 pulse and keeps |u| <= 0.35 at every plant step; and in
-//! all seven seed scenarios it catches and holds from 0.64 rad off the upright. (From hanging
-//! it does not swing up in all seven: docs/hc2.md.) Checked on the plant's logged states.
+//! The seed's Hc = 2 (exactly two free moves per horizon), full-model plant at 1 ms, as
+//! `cargo run --release` runs it. The seven `scenarios/6.x-*-hc2.toml`: pre-stabilised
+//! predictions (`prediction_feedback = "lqr"`) with the Astrom-Furuta energy pump outside the
+//! LQR region (`[controller.prediction_feedback_pump]`): from hanging each swings up and holds,
+//! rejects its pulse (6.4-6.6), keeps |u| <= 0.35 and (6.6) |theta1_dot| <= 14.5 at every plant
+//! step. The earlier attempt, `scenarios/variants/6.4-hc2-feedback.toml` (an energy cost term in
+//! place of the pump, 5 of 7 from hanging: docs/hc2.md), swings up in 6.4, rejects the pulse,
+//! and catches and holds from 0.64 rad off the upright in all seven. Checked on the plant's
+//! logged states.
 
 mod support;
 use support::{load_scenario as load, settled_after};
 
 use furuta::cli::sim_cmd::simulate_scenario;
+use furuta::scenario::PumpConfig;
 use furuta::scenario::{OutputCostConfig, OutputReference, Scenario};
 use runtime::{ControlHorizon, FeedbackGain, OutputStages};
+
+/// The seven seed scenarios with the seed's Hc = 2.
+const HC2: [&str; 7] = [
+    "6.1-no-input-bounds-hc2.toml",
+    "6.2-input-bounds-hc2.toml",
+    "6.3-q2-hc2.toml",
+    "6.3-q3-hc2.toml",
+    "6.4-disturbance-hc2.toml",
+    "6.5-noise-hc2.toml",
+    "6.6-output-bounds-hc2.toml",
+];
+
+#[test]
+fn hc2_with_the_energy_pump_swings_up_from_hanging_in_all_seven_scenarios() {
+    for name in HC2 {
+        let s = load(name);
+        // Exactly two free moves, the seed's Hp, Q, R and bounds as in the Hc = Hp file.
+        let base = load(&name.replace("-hc2", ""));
+        let c = &s.controller;
+        assert_eq!(c.hc, ControlHorizon::Moves(2), "{name}");
+        assert_eq!(c.prediction_feedback, Some(FeedbackGain::Lqr), "{name}");
+        assert!(matches!(
+            c.prediction_feedback_pump,
+            Some(PumpConfig { ref energy, ref phase, .. })
+                if energy == "pendulum_energy" && phase == "pump_phase"
+        ));
+        assert_eq!(
+            (c.hp, &c.q, c.r, c.u_max, &c.state_bounds),
+            (
+                base.controller.hp,
+                &base.controller.q,
+                base.controller.r,
+                base.controller.u_max,
+                &base.controller.state_bounds
+            ),
+            "{name}"
+        );
+        assert_eq!(
+            s.initial_state,
+            vec![0.0; 4],
+            "{name}: from hanging at rest"
+        );
+        // Measured: up (0.1 rad) between 1.35 and 7.35 s.
+        check(name, &s, 0.1, 10.0);
+    }
+}
 
 /// Checks a run: settled within `band` by `by` seconds (before any pulse), every step after
 /// that solved, the pulse (if any) recovered within 2 s, |u| and |theta1_dot| within the
@@ -48,7 +98,7 @@ fn check(name: &str, s: &Scenario, band: f64, by: f64) {
 
 #[test]
 fn hc2_with_prediction_feedback_swings_up_from_hanging_and_rejects_the_pulse() {
-    let s = load("6.4-hc2-feedback.toml");
+    let s = load("variants/6.4-hc2-feedback.toml");
     assert_eq!(s.controller.hc, ControlHorizon::Moves(2));
     assert_eq!(s.controller.prediction_feedback, Some(FeedbackGain::Lqr));
     // Measured: up (0.1 rad) at 4.70 s, within 0.05 rad from 6.20 s.
@@ -57,7 +107,7 @@ fn hc2_with_prediction_feedback_swings_up_from_hanging_and_rejects_the_pulse() {
 
 #[test]
 fn hc2_with_prediction_feedback_catches_in_all_seven_scenarios() {
-    let reference = load("6.4-hc2-feedback.toml").controller;
+    let reference = load("variants/6.4-hc2-feedback.toml").controller;
     for name in [
         "6.1-no-input-bounds.toml",
         "6.2-input-bounds.toml",

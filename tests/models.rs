@@ -505,16 +505,27 @@ impl Arms {
         t + (height + self.l2) * (self.m2 * self.g)
     }
 
-    /// The spec's outputs in order: energy, tip x, y, height, motor power.
-    fn outputs(&self, z: [D; 5]) -> [D; 5] {
+    /// The spec's outputs in order: energy, tip x, y, height, motor power, the pendulum's own
+    /// energy (the total energy with the arm at rest: T and V of the pendulum about its pivot)
+    /// and the pump phase `-theta1_dot cos(theta1)`.
+    fn outputs(&self, z: [D; 5]) -> [D; NO] {
         let tip = self.point_on_arm2(z[0], z[2], self.big_l2);
-        [self.energy(z), tip[0], tip[1], tip[2], z[4] * z[1]]
+        let arm_at_rest = [z[0], z[0] * 0.0, z[2], z[3], z[4]];
+        [
+            self.energy(z),
+            tip[0],
+            tip[1],
+            tip[2],
+            z[4] * z[1],
+            self.energy(arm_at_rest),
+            -(z[3] * z[2].cos()),
+        ]
     }
 }
 
 /// The cart-pole's outputs written from its kinematics: the pole's centre of mass at
 /// `(s + l sin(phi), -l cos(phi))`.
-fn cartpole_outputs(p: &cartpole::Params, z: [D; 5]) -> [D; 5] {
+fn cartpole_outputs(p: &cartpole::Params, z: [D; 5]) -> [D; NO] {
     let [s, sd, phi, phid, force] = z;
     let (sp, cp) = (phi.sin(), phi.cos());
     let (x, h) = (s + sp * p.l, -(cp * p.l));
@@ -523,18 +534,29 @@ fn cartpole_outputs(p: &cartpole::Params, z: [D; 5]) -> [D; 5] {
         + (vx * vx + vy * vy) * (0.5 * p.mp)
         + phid * phid * (0.5 * p.Jp)
         + (h + p.l) * (p.mp * p.g);
-    [energy, x, h, force * sd, zero_pad(s)]
+    [
+        energy,
+        x,
+        h,
+        force * sd,
+        zero_pad(s),
+        zero_pad(s),
+        zero_pad(s),
+    ]
 }
 
-/// Pads a 4-output model to the 5 slots of the closed-form signature.
+/// Number of output slots of the closed forms (the Furuta specs' seven).
+const NO: usize = 7;
+
+/// Pads a 4-output model to the `NO` slots of the closed-form signature.
 fn zero_pad(any: D) -> D {
     any * 0.0
 }
 
 /// Values and Jacobian (rows: outputs, columns: `x` then `u`) of a closed form.
-fn closed_form(f: impl Fn([D; 5]) -> [D; 5], z: [f64; 5]) -> ([f64; 5], [[f64; 5]; 5]) {
+fn closed_form(f: impl Fn([D; 5]) -> [D; NO], z: [f64; 5]) -> ([f64; NO], [[f64; 5]; NO]) {
     let (v, j) = num_dual::jacobian(
-        |x: nalgebra::SVector<D, 5>| nalgebra::SVector::<D, 5>::from(f(x.into())),
+        |x: nalgebra::SVector<D, 5>| nalgebra::SVector::<D, NO>::from(f(x.into())),
         &nalgebra::SVector::<f64, 5>::from(z),
     );
     (
@@ -580,7 +602,7 @@ fn richardson_columns<const N: usize>(
 fn check_outputs<const NY: usize, M: Outputs<4, 1, NY>>(
     name: &str,
     model: &M,
-    closed: impl Fn([D; 5]) -> [D; 5],
+    closed: impl Fn([D; 5]) -> [D; NO],
     rng: &mut Rng,
     state: impl Fn(&mut Rng) -> [f64; 4],
     points: usize,
@@ -634,7 +656,15 @@ fn check_outputs<const NY: usize, M: Outputs<4, 1, NY>>(
 fn outputs_match_the_kinematics_and_central_differences() {
     assert_eq!(
         furuta_full::OUTPUT_NAMES,
-        ["energy", "tip_x", "tip_y", "tip_height", "motor_power"]
+        [
+            "energy",
+            "tip_x",
+            "tip_y",
+            "tip_height",
+            "motor_power",
+            "pendulum_energy",
+            "pump_phase"
+        ]
     );
     assert_eq!(furuta_simplified::OUTPUT_NAMES, furuta_full::OUTPUT_NAMES);
     assert_eq!(
@@ -751,7 +781,8 @@ fn energy_output_is_the_energy_and_the_tip_moves_as_eq_8_says() {
         let (_, jac) = closed_form(
             |z| {
                 let p = arms.point_on_arm2(z[0], z[2], arms.l2);
-                [p[0], p[1], p[2], z[0] * 0.0, z[0] * 0.0]
+                let o = z[0] * 0.0;
+                [p[0], p[1], p[2], o, o, o, o]
             },
             z,
         );

@@ -435,6 +435,7 @@ fn prediction_feedback_keys_are_read_and_checked() {
             gain: runtime::FeedbackGain::Lqr,
             region: 50.0,
             output_costs_outside: true,
+            pump: None,
         })
     );
     assert_eq!(ocp.validate(), Ok(()));
@@ -491,6 +492,92 @@ fn prediction_feedback_keys_are_read_and_checked() {
     assert_eq!(
         e.key.as_deref(),
         Some("controller.output_costs_outside_region")
+    );
+}
+
+/// `[controller.prediction_feedback_pump]`: read into the OCP's `EnergyPump` (output names to
+/// indices, a numeric target as given), and every mistake refused with file, key and line.
+#[test]
+fn the_energy_pump_table_is_read_and_checked() {
+    let feedback = "hc = 2\nprediction_feedback = \"lqr\"\nprediction_feedback_region = 50.0\n";
+    let pump = |body: &str| {
+        with("hc = 2\n", feedback).replace(
+            "\n[plant]",
+            &format!("\n[controller.prediction_feedback_pump]\n{body}\n[plant]"),
+        )
+    };
+    let good = "energy = \"pendulum_energy\"\nphase = \"pump_phase\"\ntarget = 0.048\n\
+                gain = 0.5\nlimit = 0.2\n";
+    let s = Scenario::parse(&pump(good), "good.toml").unwrap();
+    let ocp = furuta::scenario_nmpc::ocp_from_config::<4, 1>(&s.controller);
+    let names = furuta::generated::furuta_simplified::OUTPUT_NAMES;
+    let index = |n: &str| names.iter().position(|m| *m == n).unwrap();
+    assert_eq!(
+        ocp.prediction_feedback.and_then(|pf| pf.pump),
+        Some(runtime::EnergyPump {
+            energy: index("pendulum_energy"),
+            phase: index("pump_phase"),
+            target: 0.048,
+            gain: 0.5,
+            limit: 0.2,
+            input: 0,
+        })
+    );
+    // The seed's settings switch it off with the feedback.
+    assert_eq!(
+        s.with_seed_settings().controller.prediction_feedback_pump,
+        None
+    );
+    // Table at line 15, its keys at 16-20.
+    for (from, to, key, line, says) in [
+        (
+            "\"pump_phase\"",
+            "\"phase\"",
+            "phase",
+            17,
+            "is not an output of the furuta_simplified",
+        ),
+        (
+            "target = 0.048",
+            "target = \"top\"",
+            "target",
+            18,
+            "a number or \"upright\"",
+        ),
+        (
+            "gain = 0.5",
+            "gain = -0.5",
+            "gain",
+            19,
+            "must be finite and >= 0",
+        ),
+        (
+            "limit = 0.2",
+            "limit = 0.0",
+            "limit",
+            20,
+            "must be finite and > 0",
+        ),
+    ] {
+        let e = refuse(&pump(&good.replace(from, to)));
+        let kind = if key == "target" {
+            ScenarioErrorKind::WrongType
+        } else {
+            ScenarioErrorKind::Invalid
+        };
+        let key = format!("controller.prediction_feedback_pump.{key}");
+        assert_names(&e, kind, &key, line, says);
+    }
+    let e = refuse(&pump(&good.replace("gain = 0.5\n", "")));
+    assert_eq!(e.kind, ScenarioErrorKind::Missing, "{e}");
+    // Only outside a region of the upright LQR gain.
+    let e = refuse(&pump(good).replace("prediction_feedback_region = 50.0\n", ""));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.prediction_feedback_pump.gain",
+        18,
+        "needs `prediction_feedback = \"lqr\"` and `prediction_feedback_region`",
     );
 }
 

@@ -3,7 +3,7 @@
 //! `valgrind --tool=dhat target/release/examples/alloc_probe 0` vs `... 200`: the difference in
 //! total blocks, divided by 200, is the allocations per control step. A second argument
 //! `feedback` runs the seed's Hc = 2 with pre-stabilised predictions and the energy term of
-//! `scenarios/6.4-hc2-feedback.toml` instead (from 0.64 rad off the upright); a number sets
+//! `scenarios/variants/6.4-hc2-feedback.toml` instead (from 0.64 rad off the upright); a number sets
 //! `Hp = Hc` of the default (e.g. 40: the Riccati QP path, `QpSettings::riccati_min_horizon`).
 use generated::furuta_simplified::Nominal;
 use runtime::{
@@ -21,6 +21,7 @@ fn main() {
                 gain: FeedbackGain::Lqr,
                 region: 50.0,
                 output_costs_outside: true,
+                pump: None,
             }),
             outputs: OutputTerms {
                 costs: vec![OutputCost {

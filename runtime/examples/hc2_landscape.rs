@@ -2,7 +2,7 @@
 //! |u| <= 0.35, LQR-plus-stage terminal cost, the design model): the cost of every plan of two
 //! moves on a 0.01 N m grid (single shooting: the rollout of the two moves), its minimum,
 //! against the converged SQP of the same OCP and of Hc = Hp = 10 (the default); then the same
-//! with the energy term of `scenarios/6.4-hc2-feedback.toml` (5e3 (E - E_up)^2 at every stage).
+//! with the energy term of `scenarios/variants/6.4-hc2-feedback.toml` (5e3 (E - E_up)^2 at every stage).
 //! docs/hc2.md quotes its output.
 //!
 //! `cargo run -p runtime --release --example hc2_landscape`

@@ -46,6 +46,9 @@ pub enum OcpError {
     /// A weight matrix is not finite, symmetric and (semi)definite on its diagonal.
     #[error("{0} must be finite and symmetric with a nonnegative (R: positive) diagonal")]
     Weight(&'static str),
+    /// The energy pump of pre-stabilised predictions is ill-posed ([`crate::EnergyPump`]).
+    #[error("energy pump: {0}")]
+    EnergyPump(&'static str),
     /// The terminal matrix has the wrong size.
     #[error("terminal cost matrix must have (NX+NU)^2 = {expected} entries, found {found}")]
     TerminalSize {

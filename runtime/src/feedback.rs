@@ -4,9 +4,11 @@
 //! and the planned inputs, without allocation: the reference LQR gain at every stage
 //! ([`FeedbackGain::Lqr`]) or the backward Riccati recursion along the linearisation
 //! ([`FeedbackGain::Tvlqr`]). Inputs on a bound get a zero gain (clamped), and so do stages
-//! outside the feedback region ([`crate::PredictionFeedback::region`]).
+//! outside the feedback region ([`crate::PredictionFeedback::region`]), unless an energy pump
+//! ([`crate::EnergyPump`]) is the policy there: its gain is then the pump's gradient.
 
-use crate::problem::{Bounds, FeedbackGain};
+use crate::outputs::OutputData;
+use crate::problem::{Bounds, EnergyPump, FeedbackGain};
 use alloc::vec;
 use alloc::vec::Vec;
 
@@ -28,6 +30,8 @@ pub(crate) struct Gains<const NX: usize, const NU: usize> {
     bounds: Option<Bounds<NU>>,
     /// The largest cost-to-go `(x - r)' P (x - r)` fed back.
     region: f64,
+    /// The policy outside the region (zero without).
+    pump: Option<EnergyPump>,
     /// `K(i)[m][l]`, flat `(i NU + m) NX + l`.
     pub k: Vec<f64>,
 }
@@ -93,6 +97,7 @@ impl<const NX: usize, const NU: usize> Gains<NX, NU> {
         r: [[f64; NU]; NU],
         bounds: Option<Bounds<NU>>,
         (region, hp): (f64, usize),
+        pump: Option<EnergyPump>,
     ) -> Self {
         let (p, k) = lqr;
         Gains {
@@ -103,27 +108,35 @@ impl<const NX: usize, const NU: usize> Gains<NX, NU> {
             r,
             bounds,
             region,
+            pump,
             k: vec![0.0; hp * NU * NX],
         }
     }
 
     /// With the reference LQR gain ([`FeedbackGain::Lqr`]), the feedback part of the input at
-    /// state `x` with reference `r`: `-K (x - r)` inside the region, 0 outside. The iterate's
-    /// inputs are kept on `u(i) = w(c(i)) + policy(x(i), r(i))`, so that the OCP has only the
-    /// offsets `w` as its free inputs. `None` for the time-varying gain (its nominal is the
-    /// iterate itself).
-    pub fn policy(&self, x: &[f64; NX], r: &[f64; NX]) -> Option<[f64; NU]> {
+    /// state `x` with reference `r`: `-K (x - r)` inside the region, outside it the energy
+    /// pump's input at `pumped` (its energy and phase at `x`) or 0. The iterate's inputs are
+    /// kept on `u(i) = w(c(i)) + policy(x(i), r(i))`, so that the OCP has only the offsets `w`
+    /// as its free inputs. `None` for the time-varying gain (its nominal is the iterate itself).
+    pub fn policy(
+        &self,
+        x: &[f64; NX],
+        r: &[f64; NX],
+        pumped: Option<(f64, f64)>,
+    ) -> Option<[f64; NU]> {
         if self.kind != FeedbackGain::Lqr {
             return None;
         }
-        let inside = self.inside(x, r);
-        Some(core::array::from_fn(|m| {
-            if inside {
+        if self.inside(x, r) {
+            return Some(core::array::from_fn(|m| {
                 (0..NX).map(|l| self.k_ref[m][l] * (x[l] - r[l])).sum()
-            } else {
-                0.0
-            }
-        }))
+            }));
+        }
+        let mut u = [0.0; NU];
+        if let (Some(p), Some((e, s))) = (&self.pump, pumped) {
+            u[p.input] = p.policy((e, &[0.0; NX]), (s, &[0.0; NX])).0;
+        }
+        Some(u)
     }
 
     /// Whether the planned state `x` is inside the feedback region around `r`.
@@ -143,12 +156,15 @@ impl<const NX: usize, const NU: usize> Gains<NX, NU> {
     /// `K(i)` for stages `0..Hp` at the linearisation `a`, `b` with the planned states `x` and
     /// inputs `u` (one per stage) and the reference `r`. A non-finite or indefinite Riccati
     /// step leaves that stage's gain zero.
+    /// `outputs`: the model's outputs and their Jacobians along the iterate, for the energy
+    /// pump's gain (the gradient of its policy).
     pub fn update(
         &mut self,
         (a, b): Linearisation<'_, NX, NU>,
         x: &[[f64; NX]],
         u: &[[f64; NU]],
         r: &[[f64; NX]],
+        outputs: Option<&OutputData<'_, NX, NU>>,
     ) {
         let hp = a.len();
         match self.kind {
@@ -156,11 +172,20 @@ impl<const NX: usize, const NU: usize> Gains<NX, NU> {
                 // No clamping: the gain is part of the policy the iterate follows
                 // ([`Self::policy`]).
                 for i in 0..hp {
-                    let on = self.inside(&x[i], &r[i]);
-                    for m in 0..NU {
-                        for l in 0..NX {
-                            self.k[(i * NU + m) * NX + l] = if on { self.k_ref[m][l] } else { 0.0 };
+                    let inside = self.inside(&x[i], &r[i]);
+                    let k = &mut self.k[i * NU * NX..(i + 1) * NU * NX];
+                    if inside {
+                        for m in 0..NU {
+                            k[m * NX..(m + 1) * NX].copy_from_slice(&self.k_ref[m]);
                         }
+                        continue;
+                    }
+                    k.fill(0.0);
+                    if let (Some(p), Some(out)) = (&self.pump, outputs) {
+                        let (e, de, _) = out.at(i, 0, p.energy);
+                        let (s, ds, _) = out.at(i, 0, p.phase);
+                        let (_, grad) = p.policy((e, de), (s, ds));
+                        k[p.input * NX..(p.input + 1) * NX].copy_from_slice(&grad);
                     }
                 }
             }

@@ -215,8 +215,8 @@ pub use discretisation::{
 pub use error::{LqrError, NmpcError, OcpError};
 pub use outputs::OutputEval;
 pub use problem::{
-    Bounds, ControlHorizon, FeedbackGain, OcpDefinition, OutputBound, OutputCost, OutputStages,
-    OutputTerms, PredictionFeedback, Softening, StateBound, TerminalCost,
+    Bounds, ControlHorizon, EnergyPump, FeedbackGain, OcpDefinition, OutputBound, OutputCost,
+    OutputStages, OutputTerms, PredictionFeedback, Softening, StateBound, TerminalCost,
 };
 pub use qp::{QpForm, QpSettings, QpStatus};
 pub use sqp::{SqpReport, SqpSettings, SqpSolver, SqpStatus};

@@ -16,4 +16,4 @@ macro_rules! unary {
     )*};
 }
 
-unary!(sqrt, floor, ceil, round);
+unary!(sqrt, floor, ceil, round, tanh);

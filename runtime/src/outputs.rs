@@ -121,3 +121,33 @@ impl<M, const NX: usize, const NU: usize> OutputEval<M, NX, NU> {
         (self.jacobians)(model, x, u, y, dydx, dydu)
     }
 }
+
+/// The model's outputs along the iterate (stages `0..=Hp`).
+pub(crate) struct OutputData<'a, const NX: usize, const NU: usize> {
+    pub ny: usize,
+    pub y: &'a [f64],
+    pub dydx: &'a [[f64; NX]],
+    pub dydu: &'a [[f64; NU]],
+    /// Interior points per interval (`output_bound_points - 1`), and the outputs there with
+    /// their Jacobians on `(x(i), u(i))`, flat `(i * interior + p - 1) * ny + k` for interval
+    /// `i = 0..Hp` and point `p = 1..=interior` (empty when `interior = 0`).
+    pub interior: usize,
+    pub point_y: &'a [f64],
+    pub point_dydx: &'a [[f64; NX]],
+    pub point_dydu: &'a [[f64; NU]],
+}
+
+impl<const NX: usize, const NU: usize> OutputData<'_, NX, NU> {
+    /// Output `k` and its Jacobians at stage `i` (`point = 0`) or at interval `i`'s interior
+    /// point `point`.
+    #[inline]
+    pub(crate) fn at(&self, i: usize, point: usize, k: usize) -> (f64, &[f64; NX], &[f64; NU]) {
+        if point == 0 {
+            let f = i * self.ny + k;
+            (self.y[f], &self.dydx[f], &self.dydu[f])
+        } else {
+            let f = (i * self.interior + point - 1) * self.ny + k;
+            (self.point_y[f], &self.point_dydx[f], &self.point_dydu[f])
+        }
+    }
+}

@@ -310,6 +310,52 @@ pub struct PredictionFeedback {
     /// region (judged at the iterate, like the gains): the energy shaping of the swing-up off
     /// where the LQR takes over.
     pub output_costs_outside: bool,
+    /// With [`FeedbackGain::Lqr`]: the policy at stages outside the region, instead of zero
+    /// (`None`: zero, plain held moves there).
+    pub pump: Option<EnergyPump>,
+}
+
+/// An energy-pumping policy for the stages outside the feedback region of
+/// [`FeedbackGain::Lqr`] (Astrom and Furuta, Automatica 36(2), 2000): with `E(x)` and `s(x)`
+/// two outputs of the model ([`crate::OutputEval`]),
+/// `u[input](x) = limit tanh(gain (target - E(x)) s(x) / limit)` and the other inputs zero, its
+/// gain `K(i) = d u / d x` exact from the output Jacobians. `E` is the energy to bring to
+/// `target`, `s` the phase: an input with the sign of `s` raises `E` (for the Furuta pendulum
+/// `pendulum_energy` and `pump_phase = -theta1_dot cos(theta1)`). The outputs are evaluated
+/// at `u = 0` and must not depend on `u`. The prediction then swings up under the pump and the
+/// free offsets correct it; near the reference the LQR takes over.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EnergyPump {
+    /// Output index of the energy `E`.
+    pub energy: usize,
+    /// Output index of the phase `s`.
+    pub phase: usize,
+    /// The energy to pump to.
+    pub target: f64,
+    /// `gain >= 0`: input per unit of energy error times phase, at small errors.
+    pub gain: f64,
+    /// `limit > 0`: the policy's largest input (a smooth saturation, below the input bound so
+    /// that the offsets keep room).
+    pub limit: f64,
+    /// The input that pumps.
+    pub input: usize,
+}
+
+impl EnergyPump {
+    /// The policy's input and its gradient on the state from `E`, `s` and their gradients.
+    pub fn policy<const NX: usize>(
+        &self,
+        (e, de): (f64, &[f64; NX]),
+        (s, ds): (f64, &[f64; NX]),
+    ) -> (f64, [f64; NX]) {
+        let err = self.target - e;
+        let t = crate::math::tanh(self.gain * err * s / self.limit);
+        let slope = self.gain * (1.0 - t * t);
+        (
+            self.limit * t,
+            core::array::from_fn(|l| slope * (err * ds[l] - s * de[l])),
+        )
+    }
 }
 
 /// The OCP (seed eq. 22 with an optional terminal term):
@@ -507,6 +553,23 @@ impl<const NX: usize, const NU: usize> OcpDefinition<NX, NU> {
             pf.offsets.validate(hp)?;
             if pf.region.is_nan() || pf.region <= 0.0 {
                 return Err(OcpError::Weight("prediction_feedback region"));
+            }
+            if let Some(p) = &pf.pump {
+                if !(p.gain >= 0.0 && p.gain.is_finite()) {
+                    return Err(OcpError::EnergyPump("gain must be finite and >= 0"));
+                }
+                if !(p.limit > 0.0 && p.limit.is_finite()) {
+                    return Err(OcpError::EnergyPump("limit must be finite and > 0"));
+                }
+                if !p.target.is_finite() {
+                    return Err(OcpError::EnergyPump("target must be finite"));
+                }
+                if p.input >= NU {
+                    return Err(OcpError::EnergyPump("input index out of range"));
+                }
+                if pf.gain != FeedbackGain::Lqr {
+                    return Err(OcpError::EnergyPump("needs the \"lqr\" prediction gain"));
+                }
             }
             if self.moves() != hp {
                 return Err(OcpError::FeedbackLayout {

@@ -26,6 +26,7 @@ use crate::condensing::{Condensing, SparseView};
 #[cfg(not(feature = "clarabel"))]
 use crate::csc::CscMatrix;
 use crate::feedback::Gains;
+use crate::outputs::OutputData;
 use crate::problem::{OcpDefinition, OutputCost, Softening};
 pub use crate::qp_status::QpStatus;
 use crate::riccati::Riccati;
@@ -290,36 +291,6 @@ pub(crate) struct QpData<'a, const NX: usize, const NU: usize> {
     /// The outputs and their Jacobians at stages `0..=Hp` (flat `i * ny + k`), when the OCP
     /// has output terms.
     pub outputs: Option<OutputData<'a, NX, NU>>,
-}
-
-/// The model's outputs along the iterate (stages `0..=Hp`).
-pub(crate) struct OutputData<'a, const NX: usize, const NU: usize> {
-    pub ny: usize,
-    pub y: &'a [f64],
-    pub dydx: &'a [[f64; NX]],
-    pub dydu: &'a [[f64; NU]],
-    /// Interior points per interval (`output_bound_points - 1`), and the outputs there with
-    /// their Jacobians on `(x(i), u(i))`, flat `(i * interior + p - 1) * ny + k` for interval
-    /// `i = 0..Hp` and point `p = 1..=interior` (empty when `interior = 0`).
-    pub interior: usize,
-    pub point_y: &'a [f64],
-    pub point_dydx: &'a [[f64; NX]],
-    pub point_dydu: &'a [[f64; NU]],
-}
-
-impl<const NX: usize, const NU: usize> OutputData<'_, NX, NU> {
-    /// Output `k` and its Jacobians at stage `i` (`point = 0`) or at interval `i`'s interior
-    /// point `point`.
-    #[inline]
-    fn at(&self, i: usize, point: usize, k: usize) -> (f64, &[f64; NX], &[f64; NU]) {
-        if point == 0 {
-            let f = i * self.ny + k;
-            (self.y[f], &self.dydx[f], &self.dydu[f])
-        } else {
-            let f = (i * self.interior + point - 1) * self.ny + k;
-            (self.point_y[f], &self.point_dydx[f], &self.point_dydu[f])
-        }
-    }
 }
 
 /// The sparse QP with its Clarabel solver.
@@ -982,8 +953,14 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
 
     /// The feedback part of the input at `(x, r)` of pre-stabilised predictions with the
     /// reference LQR gain (`None` otherwise): see `Gains::policy`.
-    pub fn feedback_policy(&self, x: &[f64; NX], r: &[f64; NX]) -> Option<[f64; NU]> {
-        self.gains.as_ref().and_then(|g| g.policy(x, r))
+    /// `pumped`: the energy pump's energy and phase at `x` ([`crate::EnergyPump`]).
+    pub fn feedback_policy(
+        &self,
+        x: &[f64; NX],
+        r: &[f64; NX],
+        pumped: Option<(f64, f64)>,
+    ) -> Option<[f64; NU]> {
+        self.gains.as_ref().and_then(|g| g.policy(x, r, pumped))
     }
 
     /// Number of variables and constraints.
@@ -1165,7 +1142,13 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         // The condensed Hessian and rows depend on the linearisation only: condense them here
         // (the RTI preparation), leaving the measurement-dependent part to the solve.
         if let Some(g) = &mut self.gains {
-            g.update((data.a, data.b), data.xs, data.vs, data.reference);
+            g.update(
+                (data.a, data.b),
+                data.xs,
+                data.vs,
+                data.reference,
+                data.outputs.as_ref(),
+            );
         }
         if let Some(c) = &mut self.condensing {
             if !self.gn_stages.is_empty() {

@@ -12,9 +12,9 @@ use crate::discretisation::{
 use crate::error::NmpcError;
 use crate::feedback::Gains;
 use crate::lqr;
-use crate::outputs::OutputEval;
+use crate::outputs::{OutputData, OutputEval};
 use crate::problem::{ControlHorizon, OcpDefinition, OutputBound, Softening, TerminalCost};
-use crate::qp::{OutputData, QpBackend, QpData, QpSettings, QpStatus, SparseQp};
+use crate::qp::{QpBackend, QpData, QpSettings, QpStatus, SparseQp};
 use alloc::vec;
 use alloc::vec::Vec;
 use generated::Model;
@@ -194,13 +194,18 @@ where
                 ));
             }
         }
-        let outputs = if ocp.outputs.is_empty() {
+        let pump = ocp.prediction_feedback.as_ref().and_then(|pf| pf.pump);
+        let outputs = if ocp.outputs.is_empty() && pump.is_none() {
             None
         } else {
             let out = outputs.ok_or(crate::error::OcpError::OutputsUnavailable)?;
             let ny = out.len();
             let terms = ocp.outputs.costs.iter().map(|c| c.output);
-            for index in terms.chain(ocp.outputs.bounds.iter().map(|b| b.output)) {
+            let pumped = pump.iter().flat_map(|p| [p.energy, p.phase]);
+            for index in terms
+                .chain(ocp.outputs.bounds.iter().map(|b| b.output))
+                .chain(pumped)
+            {
                 if index >= ny {
                     return Err(crate::error::OcpError::OutputIndex { index, ny }.into());
                 }
@@ -229,6 +234,7 @@ where
                     ocp.input_rate_weight,
                     ocp.input_bounds,
                     (pf.region, ocp.prediction_horizon),
+                    pf.pump,
                 ))
             }
             None => None,
@@ -567,7 +573,18 @@ where
         let mut w = [0.0; NU];
         let mut next_start = 0;
         for i in 0..hp {
-            let Some(fb) = self.qp.feedback_policy(&self.xs[i], &self.reference[i]) else {
+            // The pump's energy and phase at the planned state (outputs of the state alone).
+            let pumped = match (pf.pump, self.outputs) {
+                (Some(p), Some(out)) => {
+                    let value = |k| out.value(&self.model, &self.xs[i], &[0.0; NU], k);
+                    Some((value(p.energy), value(p.phase)))
+                }
+                _ => None,
+            };
+            let Some(fb) = self
+                .qp
+                .feedback_policy(&self.xs[i], &self.reference[i], pumped)
+            else {
                 return;
             };
             if i == next_start {

@@ -34,6 +34,7 @@ fn ocp(gain: FeedbackGain, offsets: ControlHorizon) -> OcpDefinition<4, 1> {
             gain,
             region: f64::INFINITY,
             output_costs_outside: false,
+            pump: None,
         }),
         ..OcpDefinition::furuta_default()
     }
@@ -199,6 +200,7 @@ fn one_offset_per_stage_is_the_plain_controller_with_binding_input_bounds() {
             gain: FeedbackGain::Tvlqr,
             region: f64::INFINITY,
             output_costs_outside: false,
+            pump: None,
         }),
         ..plain_def.clone()
     };
@@ -249,6 +251,7 @@ fn prediction_feedback_needs_one_input_per_stage() {
             gain: FeedbackGain::Tvlqr,
             region: f64::INFINITY,
             output_costs_outside: false,
+            pump: None,
         }),
         ..OcpDefinition::furuta_default()
     };
@@ -262,6 +265,7 @@ fn prediction_feedback_needs_one_input_per_stage() {
             gain: FeedbackGain::Lqr,
             region: f64::INFINITY,
             output_costs_outside: false,
+            pump: None,
         }),
         ..OcpDefinition::furuta_default()
     };
