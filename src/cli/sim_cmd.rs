@@ -225,7 +225,12 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
     let out = staging.dir();
     let pair: Vec<(&str, &Scenario, &ClosedLoopLog)> = runs
         .iter()
-        .filter(|r| r.scenario.name.starts_with("6.3-") && !r.scenario.name.ends_with("-seed"))
+        .filter(|r| {
+            // Q2 against Q3 with our default controller (not the seed's settings, not Hc = 2).
+            r.scenario.name.starts_with("6.3-")
+                && !r.scenario.name.ends_with("-seed")
+                && r.scenario.controller.prediction_feedback.is_none()
+        })
         .map(|r| (r.scenario.name.as_str(), &r.scenario, &r.log))
         .collect();
     if pair.len() >= 2 {
@@ -233,10 +238,11 @@ fn run_all_inner(scenarios: &Path, out: &Path, pulse_search: bool) -> Result<(),
     }
     let mut extra = String::new();
     if pulse_search {
-        if let Some(base) = loaded
-            .iter()
-            .find(|s| s.disturbance.pulse.is_some() && s.noise.is_none())
-        {
+        if let Some(base) = loaded.iter().find(|s| {
+            s.disturbance.pulse.is_some()
+                && s.noise.is_none()
+                && s.controller.prediction_feedback.is_none()
+        }) {
             eprintln!("searching the largest rejected pulse on {} ...", base.name);
             if let Some((lo, hi)) = largest_rejected_pulse(base) {
                 let p = base.disturbance.pulse.map(|p| p.duration).unwrap_or(0.0);
