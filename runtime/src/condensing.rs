@@ -94,8 +94,9 @@ pub(crate) struct Condensing<const NX: usize, const NU: usize> {
     coupled: Vec<(usize, usize, f64)>,
     /// `P`'s block of the condensed variables (the constant part of `H`), row-major.
     h_const: Vec<f64>,
-    /// `Q(i) G(i)` of one stage, row-major `NX x n_y`.
-    qg: Vec<f64>,
+    /// The columns of `G(i)` and of `Q(i) G(i)` of one stage (`n_y` each).
+    gcol: Vec<[f64; NX]>,
+    qgcol: Vec<[f64; NX]>,
     /// Work vector of `n_var`.
     w: Vec<f64>,
     /// `H = S' P S`, dense symmetric, row-major `n_y x n_y`.
@@ -217,7 +218,8 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             cross,
             coupled,
             h_const,
-            qg: vec![0.0; nx * n_y],
+            gcol: vec![[0.0; NX]; n_y],
+            qgcol: vec![[0.0; NX]; n_y],
             nx,
             nu,
             hp,
@@ -303,55 +305,62 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             return;
         }
         // G(i+1) = A(i) G(i) + B(i) E(b(i)) over the nonzero columns (G(0) = 0 stays zero),
-        // row by row of G(i+1) as axpys of G(i)'s rows.
+        // column by column (a fixed-size NX x NX product per column, held in registers).
         for i in 0..hp {
             let (nc, nc1) = (self.ncol[i], self.ncol[i + 1]);
             let bj = self.stage_moves[i];
+            let ai = &self.a_dyn[i * nx * nx..(i + 1) * nx * nx];
+            let a: [[f64; NX]; NX] =
+                core::array::from_fn(|k| core::array::from_fn(|l| ai[k * NX + l]));
             let (done, next) = self.gm.split_at_mut((i + 1) * nx * n_y);
             let gi = &done[i * nx * n_y..];
-            for k in 0..nx {
-                let row = &mut next[k * n_y..k * n_y + nc1];
-                row.iter_mut().for_each(|t| *t = 0.0);
-                let arow = &self.a_dyn[(i * nx + k) * nx..(i * nx + k + 1) * nx];
-                for (l, &a) in arow.iter().enumerate() {
-                    for (t, g) in row[..nc].iter_mut().zip(&gi[l * n_y..l * n_y + nc]) {
-                        *t += a * g;
+            for c in 0..nc {
+                let g: [f64; NX] = core::array::from_fn(|l| gi[l * n_y + c]);
+                for k in 0..NX {
+                    let mut t = 0.0;
+                    for l in 0..NX {
+                        t += a[k][l] * g[l];
                     }
+                    next[k * n_y + c] = t;
                 }
+            }
+            for k in 0..NX {
+                next[k * n_y + nc..k * n_y + nc1].fill(0.0);
                 for m in 0..nu {
-                    row[bj * nu + m] += self.b_dyn[(i * nx + k) * nu + m];
+                    next[k * n_y + bj * nu + m] += self.b_dyn[(i * nx + k) * nu + m];
                 }
             }
         }
         // H = P_yy + sum_i G(i)' Q(i) G(i) + the state-move and cross-stage terms of P: the
-        // upper triangle, then mirrored.
+        // upper triangle, then mirrored. Per stage the columns of G(i) and Q(i) G(i) as
+        // NX-arrays, so that each entry of H is one NX-term dot product.
         self.h.copy_from_slice(&self.h_const);
         for i in 1..=hp {
             let nc = self.ncol[i];
-            let q = &self.q_blocks[i * nx * nx..(i + 1) * nx * nx];
+            let qi = &self.q_blocks[i * nx * nx..(i + 1) * nx * nx];
+            let q: [[f64; NX]; NX] =
+                core::array::from_fn(|k| core::array::from_fn(|l| qi[k * NX + l]));
             let gi = &self.gm[i * nx * n_y..(i + 1) * nx * n_y];
-            for k in 0..nx {
-                let qrow = &q[k * nx..(k + 1) * nx];
-                let out = &mut self.qg[k * n_y..k * n_y + nc];
-                out.iter_mut().for_each(|t| *t = 0.0);
-                for (l, &qv) in qrow.iter().enumerate() {
-                    if qv != 0.0 {
-                        for (t, gv) in out.iter_mut().zip(&gi[l * n_y..l * n_y + nc]) {
-                            *t += qv * gv;
-                        }
+            for c in 0..nc {
+                let g: [f64; NX] = core::array::from_fn(|l| gi[l * n_y + c]);
+                self.gcol[c] = g;
+                self.qgcol[c] = core::array::from_fn(|k| {
+                    let mut t = 0.0;
+                    for l in 0..NX {
+                        t += q[k][l] * g[l];
                     }
-                }
+                    t
+                });
             }
-            for k in 0..nx {
-                let (grow, qgrow) = (&gi[k * n_y..k * n_y + nc], &self.qg[k * n_y..k * n_y + nc]);
-                for r in 0..nc {
-                    let gr = grow[r];
-                    if gr != 0.0 {
-                        let hrow = &mut self.h[r * n_y + r..r * n_y + nc];
-                        for (t, qv) in hrow.iter_mut().zip(&qgrow[r..]) {
-                            *t += gr * qv;
-                        }
+            for r in 0..nc {
+                let gr = &self.gcol[r];
+                let hrow = &mut self.h[r * n_y + r..r * n_y + nc];
+                for (t, qg) in hrow.iter_mut().zip(&self.qgcol[r..nc]) {
+                    let mut d = 0.0;
+                    for k in 0..NX {
+                        d += gr[k] * qg[k];
                     }
+                    *t += d;
                 }
             }
         }
