@@ -54,7 +54,7 @@
 //! the same backward recursion as [`crate::condensing::Condensing::expand`], so the SQP sees
 //! no difference from the other back ends.
 
-use crate::active_set::{cholesky_factor, cholesky_substitute};
+use crate::active_set::cholesky_factor;
 use crate::condensing::SparseView;
 use crate::qp_status::QpStatus;
 use alloc::vec;
@@ -170,6 +170,12 @@ pub(crate) struct Riccati {
     /// The unmodified `F`, `f` while the active set fixes moves.
     fm0: Vec<f64>,
     fv0: Vec<f64>,
+    /// Per flat `z` index: whether the factorised `hw`, `fm` have it fixed (valid while
+    /// `box_factored`), and the fixed set wanted (scratch of `subspace_minimiser`).
+    fixed: Vec<bool>,
+    want: Vec<bool>,
+    /// Whether `hw`, `fm` and the factorisation are the active-set method's with `fixed`.
+    box_factored: bool,
 }
 
 impl Riccati {
@@ -417,6 +423,9 @@ impl Riccati {
             } else {
                 Vec::new()
             },
+            fixed: vec![false; if n_in > 0 { n_z } else { 0 }],
+            want: vec![false; if n_in > 0 { n_z } else { 0 }],
+            box_factored: false,
             box_vars,
             box_rows,
             row_kind,
@@ -523,159 +532,118 @@ impl Riccati {
 
     /// The Riccati factorisation of the LQ problem with the stage Hessians `hw`.
     fn factor(&mut self) -> bool {
+        self.factor_from(self.hp)
+    }
+
+    /// The Riccati factorisation of stages `top` down to 0 (the stages after `top` kept from
+    /// the last factorisation: the backward recursion of stage `i` reads stages `i..=Hp` only).
+    fn factor_from(&mut self, top: usize) -> bool {
         let (nxa, hp) = (self.nxa, self.hp);
-        for i in (0..=hp).rev() {
+        for i in (0..=top.min(hp)).rev() {
             let (n, nc) = (self.nz(i), self.nc[i]);
-            let mm = &mut self.mm[..n * n];
-            mm.copy_from_slice(&self.hw[self.hoff[i]..self.hoff[i] + n * n]);
-            if i < hp {
-                // PF = P(i+1) F(i), M += F' PF.
-                let p = &self.pm[(i + 1) * nxa * nxa..(i + 2) * nxa * nxa];
-                let f = &self.fm[self.foff[i]..self.foff[i] + nxa * n];
-                let pf = &mut self.pf[..nxa * n];
-                pf.iter_mut().for_each(|t| *t = 0.0);
-                for r in 0..nxa {
-                    for k in 0..nxa {
-                        let prk = p[r * nxa + k];
-                        if prk != 0.0 {
-                            for (t, fv) in pf[r * n..(r + 1) * n].iter_mut().zip(&f[k * n..]) {
-                                *t += prk * fv;
-                            }
-                        }
-                    }
-                }
-                for k in 0..nxa {
-                    let frow = &f[k * n..(k + 1) * n];
-                    let pfrow = &pf[k * n..(k + 1) * n];
-                    for (a, &fa) in frow.iter().enumerate() {
-                        if fa != 0.0 {
-                            for (t, pb) in mm[a * n..(a + 1) * n].iter_mut().zip(pfrow) {
-                                *t += fa * pb;
-                            }
-                        }
-                    }
-                }
-            }
-            // chol(M_cc); K = -M_cc^-1 M_cx (column by column of M_cx); P(i) = M_xx + M_xc K.
-            let l = &mut self.lm[self.loff[i]..self.loff[i] + nc * nc];
-            for a in 0..nc {
-                for b in 0..nc {
-                    l[a * nc + b] = mm[(nxa + a) * n + nxa + b];
-                }
-            }
-            if !cholesky_factor(l, nc) {
+            let (done, rest) = self.pm.split_at_mut((i + 1) * nxa * nxa);
+            let p_out = &mut done[i * nxa * nxa..];
+            let p_next = if i < hp {
+                Some(&rest[..nxa * nxa])
+            } else {
+                None
+            };
+            let stage = StageFactor {
+                h: &self.hw[self.hoff[i]..self.hoff[i] + n * n],
+                f: if i < hp {
+                    &self.fm[self.foff[i]..self.foff[i] + nxa * n]
+                } else {
+                    &[]
+                },
+                p_next,
+                mm: &mut self.mm[..n * n],
+                pf: &mut self.pf[..nxa * n],
+                l: &mut self.lm[self.loff[i]..self.loff[i] + nc * nc],
+                k: &mut self.km[self.koff[i]..self.koff[i] + nc * nxa],
+                col: &mut self.wv[..nc],
+                p_out,
+            };
+            let ok = match (nxa, n) {
+                (5, 5) => stage.run_fixed::<5, 5>(),
+                (5, 6) => stage.run_fixed::<5, 6>(),
+                (5, 7) => stage.run_fixed::<5, 7>(),
+                (7, 7) => stage.run_fixed::<7, 7>(),
+                (7, 8) => stage.run_fixed::<7, 8>(),
+                _ => stage.run(nxa, n),
+            };
+            if !ok {
                 return false;
-            }
-            let k = &mut self.km[self.koff[i]..self.koff[i] + nc * nxa];
-            let col = &mut self.wv[..nc];
-            for x in 0..nxa {
-                for a in 0..nc {
-                    col[a] = -mm[(nxa + a) * n + x];
-                }
-                cholesky_substitute(l, col, nc);
-                for a in 0..nc {
-                    k[a * nxa + x] = col[a];
-                }
-            }
-            let p = &mut self.pm[i * nxa * nxa..(i + 1) * nxa * nxa];
-            for r in 0..nxa {
-                for c in 0..nxa {
-                    let mut s = mm[r * n + c];
-                    for a in 0..nc {
-                        s += mm[r * n + nxa + a] * k[a * nxa + c];
-                    }
-                    p[r * nxa + c] = s;
-                }
-            }
-            // Symmetrise (rounding).
-            for r in 0..nxa {
-                for c in r + 1..nxa {
-                    let s = 0.5 * (p[r * nxa + c] + p[c * nxa + r]);
-                    p[r * nxa + c] = s;
-                    p[c * nxa + r] = s;
-                }
             }
         }
         true
     }
 
     /// The LQ solution for the gradients `gw` with the last factorisation, into `zn` (after the
-    /// first solve the dynamics are homogeneous, `zn` the step).
+    /// first solve the dynamics are homogeneous, `zn` the step); the costates into `dpi`.
     fn solve_lq(&mut self) {
         let (nxa, hp) = (self.nxa, self.hp);
         for i in (0..=hp).rev() {
-            let (n, nc) = (self.nz(i), self.nc[i]);
-            let m = &mut self.mv[..n];
-            m.copy_from_slice(&self.gw[self.zoff[i]..self.zoff[i] + n]);
-            if i < hp {
-                // m += F' (P(i+1) f(i) + p(i+1)).
-                let p = &self.pm[(i + 1) * nxa * nxa..(i + 2) * nxa * nxa];
-                let fvec = &self.fv[i * nxa..(i + 1) * nxa];
-                let w = &mut self.wv[..nxa];
-                for r in 0..nxa {
-                    let mut s = self.pv[(i + 1) * nxa + r];
-                    for c in 0..nxa {
-                        s += p[r * nxa + c] * fvec[c];
-                    }
-                    w[r] = s;
-                }
-                let f = &self.fm[self.foff[i]..self.foff[i] + nxa * n];
-                for k in 0..nxa {
-                    let wk = w[k];
-                    if wk != 0.0 {
-                        for (t, fv) in m.iter_mut().zip(&f[k * n..(k + 1) * n]) {
-                            *t += fv * wk;
-                        }
-                    }
-                }
-            }
-            // k(i) = -M_cc^-1 m_c; p(i) = m_x + K' m_c.
-            let kv = &mut self.kv[self.zoff[i]..self.zoff[i] + nc];
-            for a in 0..nc {
-                kv[a] = -m[nxa + a];
-            }
-            cholesky_substitute(&self.lm[self.loff[i]..self.loff[i] + nc * nc], kv, nc);
-            let k = &self.km[self.koff[i]..self.koff[i] + nc * nxa];
-            let pv = &mut self.pv[i * nxa..(i + 1) * nxa];
-            for x in 0..nxa {
-                let mut s = m[x];
-                for a in 0..nc {
-                    s += k[a * nxa + x] * m[nxa + a];
-                }
-                pv[x] = s;
+            let (n, nc, z0) = (self.nz(i), self.nc[i], self.zoff[i]);
+            let (pv_done, pv_rest) = self.pv.split_at_mut((i + 1) * nxa);
+            let next = if i < hp {
+                Some(StageNext {
+                    p: &self.pm[(i + 1) * nxa * nxa..(i + 2) * nxa * nxa],
+                    pv: &pv_rest[..nxa],
+                    f: &self.fm[self.foff[i]..self.foff[i] + nxa * n],
+                    fv: &self.fv[i * nxa..(i + 1) * nxa],
+                })
+            } else {
+                None
+            };
+            let stage = StageBackward {
+                g: &self.gw[z0..z0 + n],
+                next,
+                l: &self.lm[self.loff[i]..self.loff[i] + nc * nc],
+                k: &self.km[self.koff[i]..self.koff[i] + nc * nxa],
+                m: &mut self.mv[..n],
+                w: &mut self.wv[..nxa],
+                kv: &mut self.kv[z0..z0 + nc],
+                pv: &mut pv_done[i * nxa..],
+            };
+            match (nxa, n) {
+                (5, 5) => stage.run_fixed::<5, 5>(),
+                (5, 6) => stage.run_fixed::<5, 6>(),
+                (5, 7) => stage.run_fixed::<5, 7>(),
+                (7, 7) => stage.run_fixed::<7, 7>(),
+                (7, 8) => stage.run_fixed::<7, 8>(),
+                _ => stage.run(nxa, n),
             }
         }
         // Forward: xa(0) fixed, c(i) = K xa(i) + k(i), xa(i+1) = F z(i) + f(i).
         self.zn[..nxa].copy_from_slice(&self.x0);
         for i in 0..=hp {
-            let (n, nc, z0) = (self.nz(i), self.nc[i], self.zoff[i]);
-            let k = &self.km[self.koff[i]..self.koff[i] + nc * nxa];
-            for a in 0..nc {
-                let mut s = self.kv[z0 + a];
-                for x in 0..nxa {
-                    s += k[a * nxa + x] * self.zn[z0 + x];
-                }
-                self.zn[z0 + nxa + a] = s;
-            }
-            if i < hp {
-                let f = &self.fm[self.foff[i]..self.foff[i] + nxa * n];
-                let z1 = self.zoff[i + 1];
-                for r in 0..nxa {
-                    let mut s = self.fv[i * nxa + r];
-                    for c in 0..n {
-                        s += f[r * n + c] * self.zn[z0 + c];
-                    }
-                    self.zn[z1 + r] = s;
-                }
-                // The costate of the dynamics of stage i: P(i+1) xa(i+1) + p(i+1).
-                let p = &self.pm[(i + 1) * nxa * nxa..(i + 2) * nxa * nxa];
-                for r in 0..nxa {
-                    let mut s = self.pv[(i + 1) * nxa + r];
-                    for c in 0..nxa {
-                        s += p[r * nxa + c] * self.zn[z1 + c];
-                    }
-                    self.dpi[i * nxa + r] = s;
-                }
+            let (n, nc, z0, z1) = (self.nz(i), self.nc[i], self.zoff[i], self.zoff[i + 1]);
+            let (zi, znext) = self.zn.split_at_mut(z1);
+            let next = if i < hp {
+                Some(StageForwardNext {
+                    p: &self.pm[(i + 1) * nxa * nxa..(i + 2) * nxa * nxa],
+                    pv: &self.pv[(i + 1) * nxa..(i + 2) * nxa],
+                    f: &self.fm[self.foff[i]..self.foff[i] + nxa * n],
+                    fv: &self.fv[i * nxa..(i + 1) * nxa],
+                    xa: &mut znext[..nxa],
+                    costate: &mut self.dpi[i * nxa..(i + 1) * nxa],
+                })
+            } else {
+                None
+            };
+            let stage = StageForward {
+                k: &self.km[self.koff[i]..self.koff[i] + nc * nxa],
+                kv: &self.kv[z0..z0 + nc],
+                z: &mut zi[z0..],
+                next,
+            };
+            match (nxa, n) {
+                (5, 5) => stage.run_fixed::<5, 5>(),
+                (5, 6) => stage.run_fixed::<5, 6>(),
+                (5, 7) => stage.run_fixed::<5, 7>(),
+                (7, 7) => stage.run_fixed::<7, 7>(),
+                (7, 8) => stage.run_fixed::<7, 8>(),
+                _ => stage.run(nxa, n),
             }
         }
     }
@@ -729,17 +697,19 @@ impl Riccati {
     pub fn solve(&mut self, v: &SparseView<'_>, tol: f64, max_iter: u32) -> QpStatus {
         self.load(v);
         self.iterations = 0;
-        if self
-            .h0
-            .iter()
-            .chain(&self.g0)
-            .chain(&self.fm)
-            .chain(&self.fv)
-            .chain(&self.x0)
-            .chain(&self.row_val)
-            .chain(&self.bb)
-            .any(|t| !t.is_finite())
-        {
+        // Slice by slice, without short-circuit (the chained iterator was a per-element
+        // branch; this loop vectorises).
+        let finite = |s: &[f64]| s.iter().fold(true, |ok, t| ok & t.is_finite());
+        let data = [
+            &self.h0,
+            &self.g0,
+            &self.fm,
+            &self.fv,
+            &self.x0,
+            &self.row_val,
+            &self.bb,
+        ];
+        if !data.iter().all(|s| finite(s)) {
             return QpStatus::NumericalError;
         }
         if self.n_in > 0 {
@@ -865,6 +835,262 @@ impl Riccati {
     }
 }
 
+/// The data of stage `i + 1` that the backward vector pass of stage `i < Hp` reads.
+struct StageNext<'a> {
+    p: &'a [f64],
+    pv: &'a [f64],
+    f: &'a [f64],
+    fv: &'a [f64],
+}
+
+/// One stage of the backward vector pass: `m = g + F' (P(i+1) f(i) + p(i+1))`,
+/// `k(i) = -M_cc^-1 m_c`, `p(i) = m_x + K' m_c` (as [`StageFactor`]: one body, specialised for
+/// the common sizes).
+struct StageBackward<'a> {
+    g: &'a [f64],
+    next: Option<StageNext<'a>>,
+    l: &'a [f64],
+    k: &'a [f64],
+    m: &'a mut [f64],
+    w: &'a mut [f64],
+    kv: &'a mut [f64],
+    pv: &'a mut [f64],
+}
+
+impl StageBackward<'_> {
+    fn run_fixed<const NXA: usize, const N: usize>(self) {
+        self.body(NXA, N);
+    }
+
+    fn run(self, nxa: usize, n: usize) {
+        self.body(nxa, n);
+    }
+
+    #[inline(always)]
+    fn body(self, nxa: usize, n: usize) {
+        let nc = n - nxa;
+        let m = &mut self.m[..n];
+        m.copy_from_slice(&self.g[..n]);
+        if let Some(next) = self.next {
+            // m += F' (P(i+1) f(i) + p(i+1)).
+            let (p, pv, fvec) = (&next.p[..nxa * nxa], &next.pv[..nxa], &next.fv[..nxa]);
+            let w = &mut self.w[..nxa];
+            for r in 0..nxa {
+                let mut s = pv[r];
+                for c in 0..nxa {
+                    s += p[r * nxa + c] * fvec[c];
+                }
+                w[r] = s;
+            }
+            let f = &next.f[..nxa * n];
+            for k in 0..nxa {
+                let wk = w[k];
+                let fk = &f[k * n..(k + 1) * n];
+                for c in 0..n {
+                    m[c] += fk[c] * wk;
+                }
+            }
+        }
+        let kv = &mut self.kv[..nc];
+        for a in 0..nc {
+            kv[a] = -m[nxa + a];
+        }
+        chol_substitute(&self.l[..nc * nc], kv, nc);
+        let k = &self.k[..nc * nxa];
+        let pv = &mut self.pv[..nxa];
+        for x in 0..nxa {
+            let mut s = m[x];
+            for a in 0..nc {
+                s += k[a * nxa + x] * m[nxa + a];
+            }
+            pv[x] = s;
+        }
+    }
+}
+
+/// What the forward pass of stage `i < Hp` reads and writes of stage `i + 1`.
+struct StageForwardNext<'a> {
+    p: &'a [f64],
+    pv: &'a [f64],
+    f: &'a [f64],
+    fv: &'a [f64],
+    xa: &'a mut [f64],
+    costate: &'a mut [f64],
+}
+
+/// One stage of the forward pass: `c(i) = K xa(i) + k(i)`, `xa(i+1) = F z(i) + f(i)` and the
+/// costate `P(i+1) xa(i+1) + p(i+1)` (one body, specialised for the common sizes).
+struct StageForward<'a> {
+    k: &'a [f64],
+    kv: &'a [f64],
+    z: &'a mut [f64],
+    next: Option<StageForwardNext<'a>>,
+}
+
+impl StageForward<'_> {
+    fn run_fixed<const NXA: usize, const N: usize>(self) {
+        self.body(NXA, N);
+    }
+
+    fn run(self, nxa: usize, n: usize) {
+        self.body(nxa, n);
+    }
+
+    #[inline(always)]
+    fn body(self, nxa: usize, n: usize) {
+        let nc = n - nxa;
+        let z = &mut self.z[..n];
+        let (k, kv) = (&self.k[..nc * nxa], &self.kv[..nc]);
+        for a in 0..nc {
+            let mut s = kv[a];
+            for x in 0..nxa {
+                s += k[a * nxa + x] * z[x];
+            }
+            z[nxa + a] = s;
+        }
+        if let Some(next) = self.next {
+            let (f, fvec) = (&next.f[..nxa * n], &next.fv[..nxa]);
+            let xa = &mut next.xa[..nxa];
+            for r in 0..nxa {
+                let mut s = fvec[r];
+                for c in 0..n {
+                    s += f[r * n + c] * z[c];
+                }
+                xa[r] = s;
+            }
+            let (p, pv) = (&next.p[..nxa * nxa], &next.pv[..nxa]);
+            let costate = &mut next.costate[..nxa];
+            for r in 0..nxa {
+                let mut s = pv[r];
+                for c in 0..nxa {
+                    s += p[r * nxa + c] * xa[c];
+                }
+                costate[r] = s;
+            }
+        }
+    }
+}
+
+/// [`crate::active_set::cholesky_substitute`] inlined (the kernels above call it with constant sizes).
+#[inline(always)]
+fn chol_substitute(l: &[f64], x: &mut [f64], n: usize) {
+    for i in 0..n {
+        let mut t = x[i];
+        for k in 0..i {
+            t -= l[i * n + k] * x[k];
+        }
+        x[i] = t / l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut t = x[i];
+        for k in i + 1..n {
+            t -= l[k * n + i] * x[k];
+        }
+        x[i] = t / l[i * n + i];
+    }
+}
+
+/// One stage of the Riccati factorisation: `M = H + F' P(i+1) F`, `chol(M_cc)`,
+/// `K = -M_cc^-1 M_cx`, `P(i) = M_xx + M_xc K` (symmetrised). The body is written once and
+/// inlined into [`StageFactor::run_fixed`] for the common sizes, where the constant dimensions
+/// remove the bounds checks and let the loops unroll (the same arithmetic in the same order).
+struct StageFactor<'a> {
+    h: &'a [f64],
+    f: &'a [f64],
+    p_next: Option<&'a [f64]>,
+    mm: &'a mut [f64],
+    pf: &'a mut [f64],
+    l: &'a mut [f64],
+    k: &'a mut [f64],
+    col: &'a mut [f64],
+    p_out: &'a mut [f64],
+}
+
+impl StageFactor<'_> {
+    fn run_fixed<const NXA: usize, const N: usize>(self) -> bool {
+        self.body(NXA, N)
+    }
+
+    fn run(self, nxa: usize, n: usize) -> bool {
+        self.body(nxa, n)
+    }
+
+    #[inline(always)]
+    fn body(self, nxa: usize, n: usize) -> bool {
+        let nc = n - nxa;
+        let mm = &mut self.mm[..n * n];
+        mm.copy_from_slice(&self.h[..n * n]);
+        if let Some(p) = self.p_next {
+            // PF = P(i+1) F(i), M += F' PF (dense: the structural zeros of F add zeros).
+            let p = &p[..nxa * nxa];
+            let f = &self.f[..nxa * n];
+            let pf = &mut self.pf[..nxa * n];
+            pf.iter_mut().for_each(|t| *t = 0.0);
+            for r in 0..nxa {
+                let pfr = &mut pf[r * n..(r + 1) * n];
+                for k in 0..nxa {
+                    let prk = p[r * nxa + k];
+                    let fk = &f[k * n..(k + 1) * n];
+                    for c in 0..n {
+                        pfr[c] += prk * fk[c];
+                    }
+                }
+            }
+            for k in 0..nxa {
+                let frow = &f[k * n..(k + 1) * n];
+                let pfrow = &pf[k * n..(k + 1) * n];
+                for a in 0..n {
+                    let fa = frow[a];
+                    let mrow = &mut mm[a * n..(a + 1) * n];
+                    for b in 0..n {
+                        mrow[b] += fa * pfrow[b];
+                    }
+                }
+            }
+        }
+        // chol(M_cc); K = -M_cc^-1 M_cx (column by column of M_cx); P(i) = M_xx + M_xc K.
+        let l = &mut self.l[..nc * nc];
+        for a in 0..nc {
+            for b in 0..nc {
+                l[a * nc + b] = mm[(nxa + a) * n + nxa + b];
+            }
+        }
+        if !cholesky_factor(l, nc) {
+            return false;
+        }
+        let k = &mut self.k[..nc * nxa];
+        let col = &mut self.col[..nc];
+        for x in 0..nxa {
+            for a in 0..nc {
+                col[a] = -mm[(nxa + a) * n + x];
+            }
+            chol_substitute(l, col, nc);
+            for a in 0..nc {
+                k[a * nxa + x] = col[a];
+            }
+        }
+        let p = &mut self.p_out[..nxa * nxa];
+        for r in 0..nxa {
+            for c in 0..nxa {
+                let mut s = mm[r * n + c];
+                for a in 0..nc {
+                    s += mm[r * n + nxa + a] * k[a * nxa + c];
+                }
+                p[r * nxa + c] = s;
+            }
+        }
+        // Symmetrise (rounding).
+        for r in 0..nxa {
+            for c in r + 1..nxa {
+                let s = 0.5 * (p[r * nxa + c] + p[c * nxa + r]);
+                p[r * nxa + c] = s;
+                p[c * nxa + r] = s;
+            }
+        }
+        true
+    }
+}
+
 impl Riccati {
     /// From the LQ solution `zn = dz`: `dt = -r_p - C dz`, `dl = (-r_c - lambda dt) / t`
     /// (for the predictor, `r_c = t lambda`: `dl = -lambda - W dt`); returns the largest step
@@ -957,36 +1183,6 @@ impl Riccati {
 }
 
 impl Riccati {
-    /// Fixes the stage control at flat index `flat` (a bounded move or a slack) at its value
-    /// in `z` in the Newton system (`hw`, `gw`,
-    /// `fm`, `fv`): its coupling moves into the gradient and the dynamics' affine term, its
-    /// row and column become the identity's, its gradient minus the value.
-    fn fix_var(&mut self, flat: usize) {
-        let val = self.z[flat];
-        let i = match self.zoff.iter().position(|&o| o > flat) {
-            Some(p) => p - 1,
-            None => return,
-        };
-        let (n, z0, h0, nxa) = (self.nz(i), self.zoff[i], self.hoff[i], self.nxa);
-        let a = flat - z0;
-        for b in 0..n {
-            if b != a {
-                self.gw[z0 + b] += self.hw[h0 + b * n + a] * val;
-                self.hw[h0 + b * n + a] = 0.0;
-                self.hw[h0 + a * n + b] = 0.0;
-            }
-        }
-        self.hw[h0 + a * n + a] = 1.0;
-        self.gw[flat] = -val;
-        if i < self.hp {
-            let f0 = self.foff[i];
-            for r in 0..nxa {
-                self.fv[i * nxa + r] += self.fm[f0 + r * n + a] * val;
-                self.fm[f0 + r * n + a] = 0.0;
-            }
-        }
-    }
-
     /// The primal active-set method when every inequality is an input bound: from the
     /// feasible point `clamp(0)` (the iterate's moves, unchanged where feasible), warm-started
     /// with the bounds that point is on (after a full RTI step and a shift, the previous
@@ -1027,6 +1223,8 @@ impl Riccati {
         }
         self.fm0.copy_from_slice(&self.fm);
         self.fv0.copy_from_slice(&self.fv);
+        // `hw`, `fm` and the factorisation are another solve's (or the interior point's).
+        self.box_factored = false;
         // The feasible start: every other variable zero, the bounded moves clamped, and the
         // states by the dynamics (one pass with every bounded move fixed).
         self.z.iter_mut().for_each(|t| *t = 0.0);
@@ -1193,24 +1391,94 @@ impl Riccati {
     }
 
     /// The LQ solution (into `zn`, costates into `dpi`) with the active bounded moves (`all`:
-    /// every bounded move) fixed at their values in `z`.
+    /// every bounded move) and every slack fixed at their values in `z`. A fixed control's
+    /// coupling moves into the gradient and the dynamics' affine term, its row and column of
+    /// `H` become the identity's, its column of `F` zero, its gradient minus the value.
+    ///
+    /// The factorisation depends on which controls are fixed, not on their values: after the
+    /// first call of a [`Riccati::solve_box`] only the stages at and before the last stage
+    /// whose fixed set changed are refactorised (the backward recursion of stage `i` reads
+    /// stages `i..=Hp` only), the gradients and affine terms are rebuilt in full.
     fn subspace_minimiser(&mut self, all: bool) -> bool {
-        self.hw.copy_from_slice(&self.h0);
-        self.gw.copy_from_slice(&self.g0);
-        self.fm.copy_from_slice(&self.fm0);
-        self.fv.copy_from_slice(&self.fv0);
+        let (nxa, hp) = (self.nxa, self.hp);
+        self.want.iter_mut().for_each(|t| *t = false);
         for k in 0..self.box_vars.len() {
             if all || self.box_active[k] != 0 {
-                self.fix_var(self.box_vars[k]);
+                self.want[self.box_vars[k]] = true;
             }
         }
         for r in 0..self.n_in {
             if self.row_kind[r] == 1 {
-                self.fix_var(self.box_rows[r].0);
+                self.want[self.box_rows[r].0] = true;
             }
         }
-        if !self.factor() {
-            return false;
+        // The last stage whose fixed set differs from the factorised one (all of them without
+        // a factorisation of this solve).
+        let top = if self.box_factored {
+            (0..=hp).rev().find(|&i| {
+                let (z0, z1) = (self.zoff[i], self.zoff[i + 1]);
+                self.want[z0..z1] != self.fixed[z0..z1]
+            })
+        } else {
+            Some(hp)
+        };
+        if let Some(top) = top {
+            for i in 0..=top {
+                let (n, z0, h0) = (self.nz(i), self.zoff[i], self.hoff[i]);
+                let hw = &mut self.hw[h0..h0 + n * n];
+                hw.copy_from_slice(&self.h0[h0..h0 + n * n]);
+                for a in 0..n {
+                    if self.want[z0 + a] {
+                        for b in 0..n {
+                            hw[b * n + a] = 0.0;
+                            hw[a * n + b] = 0.0;
+                        }
+                        hw[a * n + a] = 1.0;
+                    }
+                }
+                if i < hp {
+                    let f0 = self.foff[i];
+                    let fm = &mut self.fm[f0..f0 + nxa * n];
+                    fm.copy_from_slice(&self.fm0[f0..f0 + nxa * n]);
+                    for a in 0..n {
+                        if self.want[z0 + a] {
+                            for r in 0..nxa {
+                                fm[r * n + a] = 0.0;
+                            }
+                        }
+                    }
+                }
+            }
+            core::mem::swap(&mut self.fixed, &mut self.want);
+            self.box_factored = self.factor_from(top);
+            if !self.box_factored {
+                return false;
+            }
+        }
+        // The gradients and affine terms with the fixed values (the couplings from the
+        // unmodified `H`, `F`).
+        self.gw.copy_from_slice(&self.g0);
+        self.fv.copy_from_slice(&self.fv0);
+        for i in 0..=hp {
+            let (n, z0, h0) = (self.nz(i), self.zoff[i], self.hoff[i]);
+            for a in 0..n {
+                if !self.fixed[z0 + a] {
+                    continue;
+                }
+                let val = self.z[z0 + a];
+                for b in 0..n {
+                    if !self.fixed[z0 + b] {
+                        self.gw[z0 + b] += self.h0[h0 + b * n + a] * val;
+                    }
+                }
+                self.gw[z0 + a] = -val;
+                if i < hp {
+                    let f0 = self.foff[i];
+                    for r in 0..nxa {
+                        self.fv[i * nxa + r] += self.fm0[f0 + r * n + a] * val;
+                    }
+                }
+            }
         }
         self.solve_lq();
         true
