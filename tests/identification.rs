@@ -162,9 +162,9 @@ fn an_unmodelled_arm_damping_is_identified_and_the_loop_settles() {
         let settle = run.metrics.settling_time;
         eprintln!("{name}, b1 = 0.01: settled {settle:?}");
         // Settled for good with at least 1 s of the 8 s run to spare. With the sensor noise
-        // (6.5) the swing-up against the unmodelled damping is erratic: settled at 3.35-6.50 s over noise
-        // seeds 1-6 (measured 2026-12-24; 1.1 s without noise); without b1 in the fit it never
-        // settles (below).
+        // (6.5) the swing-up against the unmodelled damping is erratic: settled at 3.35-6.50 s
+        // over noise seeds 1-6 (measured 2026-12-24; 1.1 s without noise); without b1 in the
+        // fit it never settles (below).
         assert!(
             settle.is_some_and(|t| t <= 7.0),
             "{name}: settled {settle:?}"
