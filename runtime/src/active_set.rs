@@ -1028,7 +1028,9 @@ pub(crate) fn cholesky_factor(s: &mut [f64], n: usize) -> bool {
     true
 }
 
-/// `x <- (L L')^{-1} x` in place, for the Cholesky factor `L` (row-major, lower).
+/// `x <- (L L')^{-1} x` in place, for the Cholesky factor `L` (row-major, lower). Always
+/// inlined: the Riccati stage kernels call it with constant sizes.
+#[inline(always)]
 pub(crate) fn cholesky_substitute(l: &[f64], x: &mut [f64], n: usize) {
     for i in 0..n {
         let mut t = x[i];

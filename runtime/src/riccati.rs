@@ -54,7 +54,7 @@
 //! the same backward recursion as [`crate::condensing::Condensing::expand`], so the SQP sees
 //! no difference from the other back ends.
 
-use crate::active_set::cholesky_factor;
+use crate::active_set::{cholesky_factor, cholesky_substitute};
 use crate::condensing::SparseView;
 use crate::qp_status::QpStatus;
 use alloc::vec;
@@ -563,14 +563,7 @@ impl Riccati {
                 col: &mut self.wv[..nc],
                 p_out,
             };
-            let ok = match (nxa, n) {
-                (5, 5) => stage.run_fixed::<5, 5>(),
-                (5, 6) => stage.run_fixed::<5, 6>(),
-                (5, 7) => stage.run_fixed::<5, 7>(),
-                (7, 7) => stage.run_fixed::<7, 7>(),
-                (7, 8) => stage.run_fixed::<7, 8>(),
-                _ => stage.run(nxa, n),
-            };
+            let ok = run_stage(stage, nxa, n);
             if !ok {
                 return false;
             }
@@ -605,14 +598,7 @@ impl Riccati {
                 kv: &mut self.kv[z0..z0 + nc],
                 pv: &mut pv_done[i * nxa..],
             };
-            match (nxa, n) {
-                (5, 5) => stage.run_fixed::<5, 5>(),
-                (5, 6) => stage.run_fixed::<5, 6>(),
-                (5, 7) => stage.run_fixed::<5, 7>(),
-                (7, 7) => stage.run_fixed::<7, 7>(),
-                (7, 8) => stage.run_fixed::<7, 8>(),
-                _ => stage.run(nxa, n),
-            }
+            run_stage(stage, nxa, n);
         }
         // Forward: xa(0) fixed, c(i) = K xa(i) + k(i), xa(i+1) = F z(i) + f(i).
         self.zn[..nxa].copy_from_slice(&self.x0);
@@ -637,14 +623,7 @@ impl Riccati {
                 z: &mut zi[z0..],
                 next,
             };
-            match (nxa, n) {
-                (5, 5) => stage.run_fixed::<5, 5>(),
-                (5, 6) => stage.run_fixed::<5, 6>(),
-                (5, 7) => stage.run_fixed::<5, 7>(),
-                (7, 7) => stage.run_fixed::<7, 7>(),
-                (7, 8) => stage.run_fixed::<7, 8>(),
-                _ => stage.run(nxa, n),
-            }
+            run_stage(stage, nxa, n);
         }
     }
 
@@ -835,6 +814,28 @@ impl Riccati {
     }
 }
 
+/// A per-stage kernel of the Riccati recursion, written once for run-time sizes
+/// (`nxa` states and `n` variables of the stage).
+trait StageKernel {
+    type Out;
+    /// The kernel (`#[inline(always)]` in each implementation, so that [`run_stage`]'s arms
+    /// get it with constant sizes).
+    fn body(self, nxa: usize, n: usize) -> Self::Out;
+}
+
+/// Runs `stage` with its sizes as constants for the common ones (those of the Furuta
+/// pendulum's and the cart-pole's OCPs), else as they are.
+fn run_stage<S: StageKernel>(stage: S, nxa: usize, n: usize) -> S::Out {
+    match (nxa, n) {
+        (5, 5) => stage.body(5, 5),
+        (5, 6) => stage.body(5, 6),
+        (5, 7) => stage.body(5, 7),
+        (7, 7) => stage.body(7, 7),
+        (7, 8) => stage.body(7, 8),
+        _ => stage.body(nxa, n),
+    }
+}
+
 /// The data of stage `i + 1` that the backward vector pass of stage `i < Hp` reads.
 struct StageNext<'a> {
     p: &'a [f64],
@@ -857,14 +858,8 @@ struct StageBackward<'a> {
     pv: &'a mut [f64],
 }
 
-impl StageBackward<'_> {
-    fn run_fixed<const NXA: usize, const N: usize>(self) {
-        self.body(NXA, N);
-    }
-
-    fn run(self, nxa: usize, n: usize) {
-        self.body(nxa, n);
-    }
+impl StageKernel for StageBackward<'_> {
+    type Out = ();
 
     #[inline(always)]
     fn body(self, nxa: usize, n: usize) {
@@ -895,7 +890,7 @@ impl StageBackward<'_> {
         for a in 0..nc {
             kv[a] = -m[nxa + a];
         }
-        chol_substitute(&self.l[..nc * nc], kv, nc);
+        cholesky_substitute(&self.l[..nc * nc], kv, nc);
         let k = &self.k[..nc * nxa];
         let pv = &mut self.pv[..nxa];
         for x in 0..nxa {
@@ -927,14 +922,8 @@ struct StageForward<'a> {
     next: Option<StageForwardNext<'a>>,
 }
 
-impl StageForward<'_> {
-    fn run_fixed<const NXA: usize, const N: usize>(self) {
-        self.body(NXA, N);
-    }
-
-    fn run(self, nxa: usize, n: usize) {
-        self.body(nxa, n);
-    }
+impl StageKernel for StageForward<'_> {
+    type Out = ();
 
     #[inline(always)]
     fn body(self, nxa: usize, n: usize) {
@@ -971,29 +960,10 @@ impl StageForward<'_> {
     }
 }
 
-/// [`crate::active_set::cholesky_substitute`] inlined (the kernels above call it with constant sizes).
-#[inline(always)]
-fn chol_substitute(l: &[f64], x: &mut [f64], n: usize) {
-    for i in 0..n {
-        let mut t = x[i];
-        for k in 0..i {
-            t -= l[i * n + k] * x[k];
-        }
-        x[i] = t / l[i * n + i];
-    }
-    for i in (0..n).rev() {
-        let mut t = x[i];
-        for k in i + 1..n {
-            t -= l[k * n + i] * x[k];
-        }
-        x[i] = t / l[i * n + i];
-    }
-}
-
 /// One stage of the Riccati factorisation: `M = H + F' P(i+1) F`, `chol(M_cc)`,
 /// `K = -M_cc^-1 M_cx`, `P(i) = M_xx + M_xc K` (symmetrised). The body is written once and
-/// inlined into [`StageFactor::run_fixed`] for the common sizes, where the constant dimensions
-/// remove the bounds checks and let the loops unroll (the same arithmetic in the same order).
+/// inlined by [`run_stage`] for the common sizes, where the constant dimensions remove the
+/// bounds checks and let the loops unroll (the same arithmetic in the same order).
 struct StageFactor<'a> {
     h: &'a [f64],
     f: &'a [f64],
@@ -1006,14 +976,8 @@ struct StageFactor<'a> {
     p_out: &'a mut [f64],
 }
 
-impl StageFactor<'_> {
-    fn run_fixed<const NXA: usize, const N: usize>(self) -> bool {
-        self.body(NXA, N)
-    }
-
-    fn run(self, nxa: usize, n: usize) -> bool {
-        self.body(nxa, n)
-    }
+impl StageKernel for StageFactor<'_> {
+    type Out = bool;
 
     #[inline(always)]
     fn body(self, nxa: usize, n: usize) -> bool {
@@ -1064,7 +1028,7 @@ impl StageFactor<'_> {
             for a in 0..nc {
                 col[a] = -mm[(nxa + a) * n + x];
             }
-            chol_substitute(l, col, nc);
+            cholesky_substitute(l, col, nc);
             for a in 0..nc {
                 k[a * nxa + x] = col[a];
             }
