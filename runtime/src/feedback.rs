@@ -134,7 +134,7 @@ impl<const NX: usize, const NU: usize> Gains<NX, NU> {
         }
         let mut u = [0.0; NU];
         if let (Some(p), Some((e, s))) = (&self.pump, pumped) {
-            u[p.input] = p.policy((e, &[0.0; NX]), (s, &[0.0; NX])).0;
+            u[p.input] = p.input(e, s);
         }
         Some(u)
     }

@@ -342,6 +342,11 @@ pub struct EnergyPump {
 }
 
 impl EnergyPump {
+    /// The policy's input from `E` and `s`.
+    pub fn input(&self, e: f64, s: f64) -> f64 {
+        self.limit * crate::math::tanh(self.gain * (self.target - e) * s / self.limit)
+    }
+
     /// The policy's input and its gradient on the state from `E`, `s` and their gradients.
     pub fn policy<const NX: usize>(
         &self,

@@ -85,6 +85,9 @@ fn the_pump_is_the_astrom_furuta_law_and_its_gain_its_gradient() {
                 rng.uniform(-20.0, 20.0),
             ];
             let (u, grad) = pumped(&p, &x);
+            // The input alone (what the iterate's projection uses) is the same number.
+            let y = Nominal.outputs(&x, &[0.0]);
+            assert_eq!(p.input(y[ENERGY], y[PHASE]), u);
             let want = closed_form(&p, &x);
             assert!(
                 (u - want).abs() <= 1e-14 * (1.0 + want.abs()),
