@@ -6,7 +6,9 @@
 //!
 //! 1. `y_k = plant.measure()` (true state + noise);
 //! 2. `(x_hat, d_hat) = estimator.update(y_k)` (or `y_k` and 0 with the estimator off);
-//! 3. `u_k = controller.step(t_k, x_hat, d_hat)` (timed: `solve_us`);
+//! 3. `u_k = controller.step(t_k, x_hat, d_hat)` (timed: `solve_us`), then
+//!    `controller.after_step()`, the work the input does not wait for (the online
+//!    identification's fit; timed apart: `after_step_us`);
 //! 4. `estimator.predict(u_k)`, then `plant.advance(u_k, Ts)` (ZOH, fine RK4), recording the
 //!    largest |x_i| of every state over the interval at the plant's integration steps.
 //!
@@ -65,7 +67,13 @@ pub trait Controller {
     /// it toward that model). Ignored by default.
     fn observe(&mut self, _y: &[f64]) {}
 
-    /// After a [`Self::step`] that changed the controller's model (online identification),
+    /// Work after [`Self::step`] that the sample's input does not wait for (the online
+    /// identification's fit: a model it adopts takes effect from the next step). The closed
+    /// loop calls it once the input is known and times it apart from the step. Nothing by
+    /// default.
+    fn after_step(&mut self) {}
+
+    /// After a [`Self::after_step`] that changed the controller's model (online identification),
     /// the model's parameter values, in its `PARAMETER_NAMES` order, once; the closed loop
     /// hands them to the estimator, so that both predict with the same model.
     fn model_update(&mut self) -> Option<Vec<f64>> {
@@ -387,6 +395,9 @@ where
         controller.observe(&y);
         let out = controller.step(t, &estimate.x, &estimate.d);
         let solve_us = start.elapsed().as_secs_f64() * 1e6;
+        let after = Instant::now();
+        controller.after_step();
+        let after_step_us = after.elapsed().as_secs_f64() * 1e6;
         if let Some(values) = controller.model_update() {
             if values.len() == C::PARAMETER_NAMES.len() {
                 let m =
@@ -429,6 +440,7 @@ where
             ok,
             iterations: out.iterations,
             solve_us,
+            after_step_us,
             peak_abs: peak.to_vec(),
         });
         u_prev = u;

@@ -28,8 +28,12 @@ pub struct LogRow {
     pub ok: bool,
     /// Solver iterations (SQP and QP as the controller counts them).
     pub iterations: u32,
-    /// Wall time of the controller's step \[us\].
+    /// Wall time of the controller's step \[us\]: from the estimate to the input, the
+    /// preparation of the next step included.
     pub solve_us: f64,
+    /// Wall time of the controller's work after the input (the online identification's fit),
+    /// which the input does not wait for \[us\]; 0 when there is none.
+    pub after_step_us: f64,
     /// Per state, the largest `|x_i|` of the plant over `[t, t + Ts]` at its integration steps
     /// (the plant can exceed a bound between samples where the controller does not look).
     pub peak_abs: Vec<f64>,
@@ -83,7 +87,7 @@ impl LogLayout {
 
     /// The CSV header of [`ClosedLoopLog::to_csv`]: `t`, the states, the inputs, the
     /// disturbances, `y_<state>`, `xhat_<state>`, `<disturbance>_hat`, `status`, `iterations`,
-    /// `solve_us`, `peak_abs_<state>` for the [`LogLayout::peak_columns`].
+    /// `solve_us`, `after_step_us`, `peak_abs_<state>` for the [`LogLayout::peak_columns`].
     pub fn csv_header(&self) -> String {
         let mut h: Vec<String> = vec!["t".into()];
         h.extend(self.state_names.iter().cloned());
@@ -92,7 +96,7 @@ impl LogLayout {
         h.extend(self.state_names.iter().map(|n| format!("y_{n}")));
         h.extend(self.state_names.iter().map(|n| format!("xhat_{n}")));
         h.extend(self.disturbance_names.iter().map(|n| format!("{n}_hat")));
-        h.extend(["status", "iterations", "solve_us"].map(String::from));
+        h.extend(["status", "iterations", "solve_us", "after_step_us"].map(String::from));
         h.extend(
             self.peak_columns
                 .iter()
@@ -133,6 +137,7 @@ impl ClosedLoopLog {
             fields.push(r.status.replace([',', '\n', '\r'], "_"));
             fields.push(r.iterations.to_string());
             fields.push(format!("{:.1}", r.solve_us));
+            fields.push(format!("{:.1}", r.after_step_us));
             fields.extend(
                 self.layout
                     .peak_columns
@@ -259,6 +264,7 @@ mod tests {
             ok: false,
             iterations: 3,
             solve_us: 41.25,
+            after_step_us: 312.5,
             peak_abs: vec![0.1, 0.2, 3.0, 0.5],
         }
     }
@@ -279,7 +285,7 @@ mod tests {
             "t,theta0,theta0_dot,theta1,theta1_dot,u,tau2,\
              y_theta0,y_theta0_dot,y_theta1,y_theta1_dot,\
              xhat_theta0,xhat_theta0_dot,xhat_theta1,xhat_theta1_dot,tau2_hat,\
-             status,iterations,solve_us,peak_abs_theta1_dot"
+             status,iterations,solve_us,after_step_us,peak_abs_theta1_dot"
         );
         let header: Vec<&str> = lines[0].split(',').collect();
         let fields: Vec<&str> = lines[2].split(',').collect();
@@ -290,7 +296,8 @@ mod tests {
         assert_eq!(fields[16], "max_iter_ fallback");
         assert_eq!(fields[17], "3");
         assert_eq!(fields[18], "41.2");
-        assert_eq!(fields[19], "0.5");
+        assert_eq!(fields[19], "312.5");
+        assert_eq!(fields[20], "0.5");
     }
 
     #[test]

@@ -127,6 +127,9 @@ pub struct Metrics {
     pub solve_us_max: f64,
     /// 99th percentile of the solve times (nearest rank) \[us\].
     pub solve_us_p99: f64,
+    /// Max time of the controller's work after the input (the online identification's fit;
+    /// 0 without) \[us\].
+    pub after_step_us_max: f64,
     /// Steps whose status was not ok.
     pub failed_steps: usize,
 }
@@ -310,6 +313,7 @@ pub fn compute(log: &ClosedLoopLog, ctx: &MetricsContext) -> Metrics {
         solve_us_median: median(&solve),
         solve_us_max: solve.iter().copied().fold(0.0, f64::max),
         solve_us_p99: percentile(&solve, 0.99),
+        after_step_us_max: rows.iter().map(|r| r.after_step_us).fold(0.0, f64::max),
         failed_steps: rows.iter().filter(|r| !r.ok).count(),
     }
 }
@@ -338,12 +342,13 @@ pub fn markdown_table(runs: &[(String, Limits, Metrics)]) -> String {
         "| scenario | swing-up [s] | settling [s] | overshoot [rad] | pulse peak [rad] \
 | recovery [s] | max abs u | max abs du | max abs pendulum rate [rad/s] \
 | u violations | du violations | state-bound violations | input energy [u^2 s] \
-| steady base error | RMS after settling [rad] | solve median / p99 / max [us] | failed steps |\n",
+| steady base error | RMS after settling [rad] | solve median / p99 / max [us] \
+| after-step max [us] | failed steps |\n",
     );
-    out.push_str(&format!("|{}\n", "---|".repeat(17)));
+    out.push_str(&format!("|{}\n", "---|".repeat(18)));
     for (name, b, m) in runs {
         out.push_str(&format!(
-            "| {name} | {} | {} | {} | {} | {} | {:.3} | {:.4} | {:.2} | {} | {} | {} | {:.4} | {:.4} | {} | {:.0} / {:.0} / {:.0} | {} |\n",
+            "| {name} | {} | {} | {} | {} | {} | {:.3} | {:.4} | {:.2} | {} | {} | {} | {:.4} | {:.4} | {} | {:.0} / {:.0} / {:.0} | {:.0} | {} |\n",
             opt(m.swing_up_time, 2),
             opt(m.settling_time, 2),
             m.overshoot.map_or("-".to_string(), |v| format!("{v:.3}")),
@@ -361,6 +366,7 @@ pub fn markdown_table(runs: &[(String, Limits, Metrics)]) -> String {
             m.solve_us_median,
             m.solve_us_p99,
             m.solve_us_max,
+            m.after_step_us_max,
             m.failed_steps,
         ));
     }
@@ -387,7 +393,7 @@ scenario has no such bound;\n\
 - input energy: sum u^2 Ts; steady base error: mean of the first state minus its reference (theta0; the cart's position) over the last 2 s;\n\
 - RMS after settling: RMS of e from the settling time (else the swing-up time) to the end, \
 without the pulse's response (start to recovery);\n\
-- solve: the controller's wall time per step (median, 99th percentile, max); failed steps: steps whose status was not ok.\n",
+- solve: the controller's wall time per step, from the estimate to the input with the next step's preparation (median, 99th percentile, max); after-step: the largest wall time of the work after the input that the input does not wait for (the online identification's fit, every 0.1 s near the upright until three fits in a row keep the model; 0 without); failed steps: steps whose status was not ok.\n",
     );
     out
 }

@@ -326,6 +326,9 @@ pub struct ScenarioNmpc<M, const NX: usize, const NU: usize, const ND: usize> {
     measurement: Option<[f64; NX]>,
     /// Whether the last step changed the model ([`Controller::model_update`]).
     model_changed: bool,
+    /// The measurement of the last step, when its fit is still to be tried
+    /// ([`Controller::after_step`]).
+    fit_pending: Option<[f64; NX]>,
 }
 
 /// Builds the NMPC of `scenario` on its controller model, chosen by name, as a boxed
@@ -450,6 +453,7 @@ where
             delay_samples: dead_time_split(settings_delay, c.ts).0,
             measurement: None,
             model_changed: false,
+            fit_pending: None,
         })
     }
 
@@ -467,9 +471,9 @@ where
             .unwrap_or_default()
     }
 
-    /// Records the last interval and, when a fit is due and takes, hands the model to the
-    /// NMPC.
-    fn adapt(&mut self, x: &[f64; NX]) {
+    /// Records the last interval (before the step: the inputs sent so far are the ones the
+    /// plant ran on).
+    fn record(&mut self, x: &[f64; NX]) {
         let Some(id) = self.identify.as_mut() else {
             return;
         };
@@ -479,6 +483,18 @@ where
             let n = self.delay_samples;
             id.record(&prev, &self.sent[n + 1], &self.sent[n], x);
         }
+        self.fit_pending = Some(*x);
+    }
+
+    /// When a fit is due and takes, hands the model to the NMPC (for its next step: this runs
+    /// after the input is out, [`Controller::after_step`]).
+    fn adapt(&mut self) {
+        let Some(x) = self.fit_pending.take() else {
+            return;
+        };
+        let Some(id) = self.identify.as_mut() else {
+            return;
+        };
         // The model is changed only near the reference (the catch and after): a new model in
         // the middle of the swing-up would leave the one-QP-per-step plan behind.
         let two_pi = 2.0 * core::f64::consts::PI;
@@ -579,7 +595,7 @@ where
             self.apply_disturbance();
         }
         let measured = self.measurement.take().unwrap_or(x);
-        self.adapt(&measured);
+        self.record(&measured);
         let report = self.inner.step(&x);
         self.last_report = Some(report);
         if self.identify.is_some() {
@@ -593,6 +609,10 @@ where
             ok: report.outcome == StepOutcome::Solved,
             iterations: report.sqp_iterations as u32,
         }
+    }
+
+    fn after_step(&mut self) {
+        self.adapt();
     }
 
     fn model_update(&mut self) -> Option<Vec<f64>> {

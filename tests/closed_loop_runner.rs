@@ -179,3 +179,71 @@ fn a_non_finite_input_is_never_applied() {
     assert_eq!(later.status, "broken_nonfinite_input_held");
     assert!(log.rows.iter().all(|r| r.x.iter().all(|v| v.is_finite())));
 }
+
+/// Records the order of the runner's calls; `after_step` spins for a known time.
+struct Ordered {
+    calls: Vec<&'static str>,
+    spin: std::time::Duration,
+    update_at: usize,
+}
+impl Controller for Ordered {
+    fn step(&mut self, _t: f64, _x: &[f64], _d: &[f64]) -> ControlOutput {
+        self.calls.push("step");
+        ControlOutput {
+            u: vec![0.0],
+            status: "ordered".into(),
+            ok: true,
+            iterations: 1,
+        }
+    }
+    fn after_step(&mut self) {
+        self.calls.push("after_step");
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < self.spin {
+            std::hint::spin_loop();
+        }
+    }
+    fn model_update(&mut self) -> Option<Vec<f64>> {
+        self.calls.push("model_update");
+        let steps = self.calls.iter().filter(|c| **c == "step").count();
+        // A model change once (the parameters' own values: the run stays the nominal one).
+        (steps == self.update_at).then(|| furuta_simplified::Params::default().to_array().to_vec())
+    }
+}
+
+#[test]
+fn the_work_after_the_input_runs_after_each_step_and_is_timed_apart() {
+    let s = scenario("", "simplified");
+    let spin = std::time::Duration::from_micros(300);
+    let mut c = Ordered {
+        calls: Vec::new(),
+        spin,
+        update_at: 5,
+    };
+    let log = run(&s, &mut c, |_, _| {}).unwrap();
+    // Per sample: the step, then the work after it, then the model hand-over (which the
+    // estimator takes before its time update).
+    assert_eq!(c.calls.len(), 3 * log.rows.len());
+    for (k, w) in c.calls.chunks(3).enumerate() {
+        assert_eq!(w, ["step", "after_step", "model_update"], "sample {k}");
+    }
+    for r in &log.rows {
+        // The spin is in after_step_us (at least its length), not in solve_us's share.
+        assert!(r.after_step_us >= 300.0, "{}", r.after_step_us);
+    }
+    let csv = log.to_csv();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "after_step_us").unwrap();
+    let v: f64 = csv
+        .lines()
+        .nth(3)
+        .unwrap()
+        .split(',')
+        .nth(col)
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(v >= 300.0, "{v}");
+    let m = compute(&log, &furuta::closed_loop::metrics_context(&s));
+    assert!(m.after_step_us_max >= 300.0);
+}

@@ -20,6 +20,7 @@ fn row(t: f64, theta0: f64, theta1: f64, theta1_dot: f64, u: f64, solve_us: f64)
         ok: true,
         iterations: 1,
         solve_us,
+        after_step_us: 0.0,
         peak_abs: x.iter().map(|v| v.abs()).collect(),
     }
 }

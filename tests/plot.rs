@@ -38,6 +38,7 @@ fn log(q: f64) -> ClosedLoopLog {
                 ok: true,
                 iterations: 1,
                 solve_us: 30.0,
+                after_step_us: 0.0,
                 peak_abs: vec![0.0, 0.0, 0.0, x[3].abs()],
             }
         })
@@ -276,6 +277,7 @@ fn a_known_data_point_is_read_back_from_the_svg_through_its_axes() {
                 ok: true,
                 iterations: 1,
                 solve_us: 30.0,
+                after_step_us: 0.0,
                 peak_abs: vec![0.0, 0.0, 0.0, 0.0],
             }
         })
@@ -395,6 +397,7 @@ fn no_axis_label_reads_minus_zero() {
                 ok: true,
                 iterations: 1,
                 solve_us: 30.0,
+                after_step_us: 0.0,
                 peak_abs: vec![0.0, 0.0, 0.0, x[3].abs()],
             }
         })

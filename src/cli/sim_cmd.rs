@@ -497,12 +497,6 @@ where
                 }
                 controller.observe(&y);
                 let o = controller.step(t, &x, &d);
-                if let Some(values) = controller.model_update() {
-                    // The EKF predicts with the identified model too (as in the simulator).
-                    if let Some(m) = crate::identification::with_parameters(model, &values) {
-                        est.set_model(m);
-                    }
-                }
                 let u: [f64; NU] = o.input().unwrap_or(u_prev);
                 // With a dead time the estimate describes t - delay: the update spans the
                 // inputs applied then (crate::closed_loop::AppliedInputs).
@@ -554,6 +548,17 @@ where
                 "furuta control: cannot write the answer to line {lineno} to standard output: {e}"
             );
             return 1;
+        }
+        // The work the answer does not wait for (the online identification's fit); a model
+        // it adopts serves the next sample, the EKF's included (as in the simulator).
+        controller.after_step();
+        if let Some(values) = controller.model_update() {
+            if let (Some(est), Some(m)) = (
+                estimator.as_mut(),
+                crate::identification::with_parameters(model, &values),
+            ) {
+                est.set_model(m);
+            }
         }
     }
     0
