@@ -439,7 +439,11 @@ fn constant_torques_up_to_0_02_are_caught_from_hanging_and_held_at_their_equilib
             "{torque} N m: {by_metrics} against {equilibrium}"
         );
         let run = simulate_scenario(&s, false).unwrap();
-        let near = |r: &LogRow| (r.x[2] - equilibrium).abs() < 0.05;
+        // On either branch: up over the left or the right is the same equilibrium.
+        let near = |r: &LogRow| {
+            let e = (r.x[2] - equilibrium).rem_euclid(2.0 * PI);
+            e.min(2.0 * PI - e) < 0.05
+        };
         assert!(!near(&run.log.rows[0]), "starts hanging");
         let settle = within_for_good(&run.log.rows, near).unwrap_or(f64::INFINITY);
         eprintln!("constant {torque} N m: equilibrium {equilibrium:.4}, settled {settle:.2} s");
