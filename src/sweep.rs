@@ -910,8 +910,9 @@ time), `sweep-failures.png` (the runs against the two most influential variables
 }
 
 /// The sweep `furuta run-all` includes: 100 runs of 6.2 (the first scenario whose name starts
-/// with `6.2-` and runs the default controller, not the Hc = 2 one) with every plant parameter scaled by U(0.8, 1.2), seed 1, written into
-/// `OUT/sweep-NAME/`; returns its section of `summary.md` (empty without a 6.2 scenario).
+/// with `6.2-` and runs the default controller, not the Hc = 2 one) with every plant parameter
+/// scaled by U(0.8, 1.2), seed 1, written into `OUT/sweep-NAME/`; returns its section of
+/// `summary.md` (empty without a 6.2 scenario).
 pub fn run_all_section(scenarios: &[Scenario], out: &Path) -> Result<String, SweepError> {
     let Some(base) = scenarios
         .iter()

@@ -823,6 +823,20 @@ trait StageKernel {
     fn body(self, nxa: usize, n: usize) -> Self::Out;
 }
 
+/// `y = b + A x` for `A` row-major `y.len() x x.len()`, each row summed in column order (the
+/// stage kernels' matrix-vector products; inlined into them with constant sizes).
+#[inline(always)]
+fn affine(y: &mut [f64], a: &[f64], b: &[f64], x: &[f64]) {
+    let n = x.len();
+    for (r, yr) in y.iter_mut().enumerate() {
+        let mut s = b[r];
+        for c in 0..n {
+            s += a[r * n + c] * x[c];
+        }
+        *yr = s;
+    }
+}
+
 /// Runs `stage` with its sizes as constants for the common ones (those of the Furuta
 /// pendulum's and the cart-pole's OCPs), else as they are.
 fn run_stage<S: StageKernel>(stage: S, nxa: usize, n: usize) -> S::Out {
@@ -870,13 +884,7 @@ impl StageKernel for StageBackward<'_> {
             // m += F' (P(i+1) f(i) + p(i+1)).
             let (p, pv, fvec) = (&next.p[..nxa * nxa], &next.pv[..nxa], &next.fv[..nxa]);
             let w = &mut self.w[..nxa];
-            for r in 0..nxa {
-                let mut s = pv[r];
-                for c in 0..nxa {
-                    s += p[r * nxa + c] * fvec[c];
-                }
-                w[r] = s;
-            }
+            affine(w, p, pv, fvec);
             let f = &next.f[..nxa * n];
             for k in 0..nxa {
                 let wk = w[k];
@@ -929,33 +937,13 @@ impl StageKernel for StageForward<'_> {
     fn body(self, nxa: usize, n: usize) {
         let nc = n - nxa;
         let z = &mut self.z[..n];
-        let (k, kv) = (&self.k[..nc * nxa], &self.kv[..nc]);
-        for a in 0..nc {
-            let mut s = kv[a];
-            for x in 0..nxa {
-                s += k[a * nxa + x] * z[x];
-            }
-            z[nxa + a] = s;
-        }
+        let (zx, zc) = z.split_at_mut(nxa);
+        affine(zc, &self.k[..nc * nxa], &self.kv[..nc], zx);
         if let Some(next) = self.next {
-            let (f, fvec) = (&next.f[..nxa * n], &next.fv[..nxa]);
             let xa = &mut next.xa[..nxa];
-            for r in 0..nxa {
-                let mut s = fvec[r];
-                for c in 0..n {
-                    s += f[r * n + c] * z[c];
-                }
-                xa[r] = s;
-            }
-            let (p, pv) = (&next.p[..nxa * nxa], &next.pv[..nxa]);
+            affine(xa, &next.f[..nxa * n], &next.fv[..nxa], z);
             let costate = &mut next.costate[..nxa];
-            for r in 0..nxa {
-                let mut s = pv[r];
-                for c in 0..nxa {
-                    s += p[r * nxa + c] * xa[c];
-                }
-                costate[r] = s;
-            }
+            affine(costate, &next.p[..nxa * nxa], &next.pv[..nxa], xa);
         }
     }
 }
