@@ -3,10 +3,12 @@
 //! iterations, failures, and the mean time of the preparation (linearisation and condensing)
 //! and of the feedback (the QP):
 //! `cargo run -p runtime --release --example horizon_profile [reps]`.
+#[path = "common/swing_up.rs"]
+mod swing_up;
 use generated::furuta_simplified::Nominal;
 use runtime::qp::QpBackend;
 use runtime::{
-    rk4, ControllerSettings, NmpcController, OcpDefinition, QpSettings, SqpSettings, SqpSolver,
+    ControllerSettings, NmpcController, OcpDefinition, QpSettings, SqpSettings, SqpSolver,
 };
 use std::time::Instant;
 
@@ -17,13 +19,7 @@ fn main() {
         ControllerSettings::furuta(),
     )
     .unwrap();
-    let mut x = [0.0; 4];
-    let mut traj = Vec::new();
-    for _ in 0..40 {
-        let r = c.step(&x);
-        traj.push((x, r.input[0]));
-        x = rk4(&Nominal, &x, &r.input, &[0.0], 0.05, 50);
-    }
+    let (traj, _) = swing_up::record(&mut c, 40);
     let reps: usize = std::env::args().nth(1).map_or(5, |s| s.parse().unwrap());
     // An optional second argument: a fixed number of moves Hc instead of Hc = Hp.
     let fixed_hc: Option<usize> = std::env::args().nth(2).map(|s| s.parse().unwrap());
@@ -50,11 +46,7 @@ fn main() {
         let mut failed = 0;
         let mut fb_solved = 0.0;
         for _ in 0..reps {
-            s.settings.line_search = false;
-            s.settings.max_iterations = 200;
-            s.initialise(&traj[0].0, &[0.0]);
-            let _ = s.solve(&traj[0].0);
-            s.settings = settings;
+            swing_up::converge_at(&mut s, &traj[0].0);
             for k in 1..traj.len() {
                 s.set_previous_input(&[traj[k - 1].1]);
                 s.shift();

@@ -1,9 +1,10 @@
 //! Times the QP alone (sparse and condensed) along a default-controller swing-up, with the
 //! interior-point iteration counts: `cargo run -p runtime --release --example qp_profile`.
+#[path = "common/swing_up.rs"]
+mod swing_up;
 use generated::furuta_simplified::Nominal;
 use runtime::{
-    rk4, ControllerSettings, NmpcController, OcpDefinition, QpForm, QpSettings, SqpSettings,
-    SqpSolver,
+    ControllerSettings, NmpcController, OcpDefinition, QpForm, QpSettings, SqpSettings, SqpSolver,
 };
 use std::time::Instant;
 
@@ -14,13 +15,7 @@ fn main() {
         ControllerSettings::furuta(),
     )
     .unwrap();
-    let mut x = [0.0; 4];
-    let mut traj = Vec::new();
-    for _ in 0..40 {
-        let r = c.step(&x);
-        traj.push((x, r.input[0]));
-        x = rk4(&Nominal, &x, &r.input, &[0.0], 0.05, 50);
-    }
+    let (traj, _) = swing_up::record(&mut c, 40);
     let reps: usize = std::env::args().nth(1).map_or(20, |s| s.parse().unwrap());
     for (form, refinement_steps, tolerance) in [
         (QpForm::Sparse, 10, 1e-9),

@@ -3,9 +3,11 @@
 //! the Hp = Hc = H controller, each RTI step (shift, prepare, feedback) from the recorded state:
 //! `replay_profile H passes [verbose]`. Under callgrind, (count of 2 P passes - count of P) / P
 //! is the cost of one pass of 39 RTI steps (the setup cancels).
+#[path = "common/swing_up.rs"]
+mod swing_up;
 use generated::furuta_simplified::Nominal;
 use runtime::{
-    rk4, ControllerSettings, NmpcController, OcpDefinition, QpSettings, SqpSettings, SqpSolver,
+    ControllerSettings, NmpcController, OcpDefinition, QpSettings, SqpSettings, SqpSolver,
 };
 use std::hint::black_box;
 use std::time::Instant;
@@ -22,13 +24,7 @@ fn main() {
         ..OcpDefinition::furuta_default()
     };
     let mut c = NmpcController::new(Nominal, def.clone(), ControllerSettings::furuta()).unwrap();
-    let mut x = [0.0; 4];
-    let mut states = Vec::new();
-    for _ in 0..40 {
-        let r = c.step(&x);
-        states.push((x, r.input[0]));
-        x = rk4(&Nominal, &x, &r.input, &[0.0], 0.05, 50);
-    }
+    let (states, _) = swing_up::record(&mut c, 40);
     let settings = SqpSettings {
         qp: QpSettings::default(),
         ..SqpSettings::default()
@@ -37,12 +33,7 @@ fn main() {
     let (mut iters, mut failed, mut total) = (0u64, 0usize, 0.0);
     for _ in 0..passes {
         s.set_previous_input(&[0.0]);
-        let saved = s.settings;
-        s.settings.line_search = false;
-        s.settings.max_iterations = 200;
-        s.initialise(&states[0].0, &[0.0]);
-        let _ = s.solve(&states[0].0);
-        s.settings = saved;
+        swing_up::converge_at(&mut s, &states[0].0);
         for k in 1..states.len() {
             s.set_previous_input(&[states[k - 1].1]);
             s.shift();
