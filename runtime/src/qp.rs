@@ -1191,6 +1191,45 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         }
     }
 
+    /// Adds `shift` to the defect of interval `i` (`Phi(x(i), u(i)) - x(i+1)`, the right-hand
+    /// side of its continuity rows), e.g. a disturbance change to first order.
+    pub fn move_defect(&mut self, i: usize, shift: &[f64; NX]) {
+        for k in 0..NX {
+            self.b[NX + i * NX + k] += shift[k];
+        }
+    }
+
+    /// Moves the gradient for stage `i`'s state reference moved by `delta`: the state cost
+    /// `(x - r)' Q (x - r)` (and at `Hp` the terminal cost on `[x - r; u - u_ref]`) is quadratic
+    /// in `r`, so this is the gradient [`Self::linearise`] writes for the new reference.
+    pub fn move_state_reference(&mut self, i: usize, delta: &[f64; NX]) {
+        let l = self.layout;
+        let hp = l.hp;
+        if i == 0 || i > hp {
+            return;
+        }
+        if i == hp {
+            if let Some(t) = &self.terminal {
+                let nz = NX + NU;
+                for r in 0..nz {
+                    let g: f64 = (0..NX).map(|c| t[r * nz + c] * delta[c]).sum();
+                    let col = if r < NX {
+                        l.x(hp) + r
+                    } else {
+                        l.v(l.hc - 1) + r - NX
+                    };
+                    self.q[col] -= 2.0 * g;
+                }
+                return;
+            }
+        }
+        let off = l.x(i);
+        for r in 0..NX {
+            let g: f64 = (0..NX).map(|c| self.q_weight[r][c] * delta[c]).sum();
+            self.q[off + r] -= 2.0 * g;
+        }
+    }
+
     /// Sets the initial-condition rows: `dx(0) = x_hat - x(0)`, and the `b` of the rows whose
     /// `dx(0)` part was moved there (the output bounds at interval 0's interior points).
     pub fn set_initial_state(&mut self, x_hat: &[f64; NX], x0: &[f64; NX]) {

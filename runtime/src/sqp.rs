@@ -6,8 +6,8 @@
 //! and the QP. Everything is allocated in [`SqpSolver::new`]; the per-step calls only overwrite.
 
 use crate::discretisation::{
-    rk4, rk4_with_state_input_sensitivities, rk4_with_state_input_sensitivities_at_points,
-    StateInputSensitivities,
+    rk4, rk4_with_sensitivities, rk4_with_state_input_sensitivities,
+    rk4_with_state_input_sensitivities_at_points, StateInputSensitivities,
 };
 use crate::error::NmpcError;
 use crate::feedback::Gains;
@@ -112,6 +112,10 @@ pub struct SqpSolver<M, const NX: usize, const NU: usize, const ND: usize> {
     phi: Vec<[f64; NX]>,
     a: Vec<[[f64; NX]; NX]>,
     b: Vec<[[f64; NU]; NX]>,
+    /// `Bd(i) = dx+/dd` of each interval at the last linearisation, computed once a
+    /// disturbance has been set ([`Self::set_disturbance`]).
+    bd: Vec<[[f64; ND]; NX]>,
+    track_disturbance: bool,
     reference: Vec<[f64; NX]>,
     u_prev: [f64; NU],
     disturbance: [f64; ND],
@@ -253,6 +257,8 @@ where
             phi: vec![[0.0; NX]; hp],
             a: vec![[[0.0; NX]; NX]; hp],
             b: vec![[[0.0; NU]; NX]; hp],
+            bd: vec![[[0.0; ND]; NX]; hp],
+            track_disturbance: false,
             reference: vec![ocp.reference; hp + 1],
             u_prev: [0.0; NU],
             disturbance: [0.0; ND],
@@ -346,27 +352,51 @@ where
     }
 
     /// Sets a reference trajectory `r(0..=Hp)`, or a constant one when `r` has length 1.
+    ///
+    /// A prepared QP stays prepared: the state reference enters the QP only through the
+    /// gradient of the quadratic state cost, `-2 Q (r_new - r_old)` per stage (and the
+    /// terminal cost's share), which is added to it, exactly. Where the reference also enters
+    /// elsewhere (pre-stabilised predictions, whose policy reads it; output cost terms, which
+    /// are gated by the distance to it), the next feedback linearises again instead.
     pub fn set_reference(&mut self, r: &[[f64; NX]]) -> Result<(), NmpcError> {
         let n = self.reference.len();
-        match r.len() {
-            1 => self.reference.iter_mut().for_each(|x| *x = r[0]),
-            len if len == n => self.reference.copy_from_slice(r),
-            len => {
-                return Err(NmpcError::Dimension {
-                    what: "reference",
-                    expected: n,
-                    found: len,
-                })
-            }
+        if r.len() != 1 && r.len() != n {
+            return Err(NmpcError::Dimension {
+                what: "reference",
+                expected: n,
+                found: r.len(),
+            });
         }
-        self.prepared = false;
+        for i in 0..n {
+            let new = r[if r.len() == 1 { 0 } else { i }];
+            let delta: [f64; NX] = core::array::from_fn(|k| new[k] - self.reference[i][k]);
+            self.reference[i] = new;
+            self.move_reference_gradient(i, &delta);
+        }
         Ok(())
     }
 
-    /// Adds `delta` to state component `k` of the reference (angle branch changes).
+    /// Adds `delta` to state component `k` of the reference (angle branch changes); a prepared
+    /// QP stays prepared as with [`Self::set_reference`].
     pub fn shift_reference_component(&mut self, k: usize, delta: f64) {
-        self.reference.iter_mut().for_each(|r| r[k] += delta);
-        self.prepared = false;
+        let d: [f64; NX] = core::array::from_fn(|c| if c == k { delta } else { 0.0 });
+        for i in 0..self.reference.len() {
+            self.reference[i][k] += delta;
+            self.move_reference_gradient(i, &d);
+        }
+    }
+
+    /// After stage `i`'s reference moved by `delta`: the prepared QP's gradient follows it, or
+    /// the QP is marked for a new linearisation where the reference enters elsewhere too.
+    fn move_reference_gradient(&mut self, i: usize, delta: &[f64; NX]) {
+        if !self.prepared || delta.iter().all(|&v| v == 0.0) {
+            return;
+        }
+        if self.ocp.prediction_feedback.is_some() || !self.ocp.outputs.costs.is_empty() {
+            self.prepared = false;
+            return;
+        }
+        self.qp.move_state_reference(i, delta);
     }
 
     /// Adds `delta` to state component `k` of the whole predicted trajectory.
@@ -382,9 +412,35 @@ where
     }
 
     /// The (estimated) disturbance used in the prediction, constant over the horizon.
+    ///
+    /// A prepared QP stays prepared: its defects move to first order,
+    /// `Phi(x(i), u(i), d) - x(i+1) ~ Phi(x(i), u(i), d_old) - x(i+1) + Bd(i) (d - d_old)`, with
+    /// the `Bd(i)` of the linearisation, and `A(i)`, `B(i)` stay those at `d_old`; the next
+    /// preparation linearises at `d`. A real-time iteration's one Gauss-Newton step is off the
+    /// converged plan by O(|d - d_old|) either way (`runtime/tests/prepared_updates.rs`: from a
+    /// converged plan, the moved QP's step is no further from SQP to convergence at `d` than
+    /// the step of a QP linearised again at `d`, and 6-16x nearer in the first move than
+    /// ignoring the change). A filtered disturbance estimate that changes every sample thus no
+    /// longer makes every feedback linearise again. `Bd` is computed from the first call on
+    /// (before it the linearisation leaves it out, and the first call marks the QP for a new
+    /// linearisation); with output bounds at interior points (whose values move with `d` too)
+    /// every call does.
     pub fn set_disturbance(&mut self, d: &[f64; ND]) {
+        let delta: [f64; ND] = core::array::from_fn(|j| d[j] - self.disturbance[j]);
         self.disturbance = *d;
-        self.prepared = false;
+        if delta.iter().all(|&v| v == 0.0) {
+            return;
+        }
+        if self.prepared && self.track_disturbance && self.interior == 0 {
+            for (i, bd) in self.bd.iter().enumerate() {
+                let shift: [f64; NX] =
+                    core::array::from_fn(|k| (0..ND).map(|j| bd[k][j] * delta[j]).sum());
+                self.qp.move_defect(i, &shift);
+            }
+        } else {
+            self.prepared = false;
+        }
+        self.track_disturbance = true;
     }
 
     /// The disturbance used in the prediction.
@@ -651,6 +707,23 @@ where
                             }
                         },
                     )
+                }
+                _ if self.track_disturbance => {
+                    // The same x+, A and B bit for bit, with Bd for `set_disturbance`.
+                    let lin = rk4_with_sensitivities(
+                        &self.model,
+                        &self.xs[i],
+                        &u,
+                        &self.disturbance,
+                        self.ocp.ts,
+                        self.ocp.substeps,
+                    );
+                    self.bd[i] = lin.bd;
+                    StateInputSensitivities {
+                        x_next: lin.x_next,
+                        a: lin.a,
+                        b: lin.b,
+                    }
                 }
                 _ => rk4_with_state_input_sensitivities(
                     &self.model,
