@@ -331,6 +331,69 @@ pub struct ScenarioNmpc<M, const NX: usize, const NU: usize, const ND: usize> {
     fit_pending: Option<[f64; NX]>,
 }
 
+/// How fast the controller model's fastest unstable mode at the reference grows over one
+/// sample: the spectral radius `rho` of the discretised `A` (RK4 over `Ts` with the scenario's
+/// substeps, at the reference state with zero input and disturbance), as the rate
+/// `lambda = ln(rho) / Ts` [1/s] and the growth `rho^Hp` over the prediction horizon. `None`
+/// when the model is unknown or the linearisation is not finite.
+pub fn reference_instability(scenario: &Scenario) -> Option<(f64, f64)> {
+    const SQUARINGS: i32 = 30;
+    struct Job<'a>(&'a Scenario);
+    impl crate::models::ModelJob for Job<'_> {
+        type Output = Option<(f64, f64)>;
+        fn run<C, const NX: usize, const NU: usize, const ND: usize, const NZ: usize>(
+            self,
+            model: C,
+            _outputs: OutputEval<C, NX, NU>,
+        ) -> Self::Output
+        where
+            C: Model<NX, NU, ND> + Clone + Send + Sync + 'static,
+        {
+            let ocp = ocp_from_config::<NX, NU>(&self.0.controller);
+            if ocp.substeps == 0 || ocp.ts.is_nan() || ocp.ts <= 0.0 {
+                return None;
+            }
+            let a = runtime::rk4_with_sensitivities(
+                &model,
+                &ocp.reference,
+                &[0.0; NU],
+                &[0.0; ND],
+                ocp.ts,
+                ocp.substeps,
+            )
+            .a;
+            // rho = lim ||A^k||^(1/k): A squared 30 times (k = 2^30, so that the constant
+            // of ||A^k|| ~ c rho^k, the unstable mode's projector, and the polynomial factor of
+            // a Jordan block, such as a cyclic coordinate's, weigh nothing), rescaled at each
+            // squaring so that nothing overflows, the scales summed as logarithms.
+            let norm = |m: &[[f64; NX]; NX]| m.iter().flatten().fold(0.0f64, |s, v| s.max(v.abs()));
+            let (mut m, mut log_scale) = (a, 0.0);
+            for _ in 0..SQUARINGS {
+                let n = norm(&m);
+                if !(n > 0.0 && n.is_finite()) {
+                    return None;
+                }
+                m.iter_mut().flatten().for_each(|v| *v /= n);
+                log_scale = 2.0 * (log_scale + n.ln());
+                let p = m;
+                m = core::array::from_fn(|i| {
+                    core::array::from_fn(|j| (0..NX).map(|k| p[i][k] * p[k][j]).sum())
+                });
+            }
+            let n = norm(&m);
+            if !(n > 0.0 && n.is_finite()) {
+                return None;
+            }
+            let log_rho = (log_scale + n.ln()) / f64::powi(2.0, SQUARINGS);
+            Some((
+                log_rho / ocp.ts,
+                (log_rho * ocp.prediction_horizon as f64).exp(),
+            ))
+        }
+    }
+    crate::models::run_model(&scenario.controller.model, Job(scenario)).ok()?
+}
+
 /// Builds the NMPC of `scenario` on its controller model, chosen by name, as a boxed
 /// [`Controller`] (with `settings`, or the scenario's when `None`).
 pub fn controller_for(

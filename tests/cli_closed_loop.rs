@@ -216,3 +216,41 @@ fn control_answers_every_line_and_survives_bad_ones() {
         assert!(!status.contains("bad_input"), "line {}: {status}", i + 1);
     }
 }
+
+#[test]
+fn a_sample_time_long_against_the_upright_mode_is_warned_about_and_a_usual_one_is_not() {
+    let dir = temp_dir("slow-ts");
+    let text = |ts: f64| {
+        format!(
+            "duration = 0.5\n[controller]\nts = {ts}\nhp = 10\nhc = 10\n\
+             terminal_cost = \"lqr-plus-stage\"\ndu_reading = \"weight\"\nr = 0.01\n\
+             q = [4.0, 0.9, 9.0, 1.0]\nu_max = 0.35\n[plant]\nmodel = \"full\"\ndt = 0.001\n"
+        )
+    };
+    let fast = dir.join("fast.toml");
+    std::fs::write(&fast, text(0.05)).unwrap();
+    let slow = dir.join("slow.toml");
+    std::fs::write(&slow, text(0.2)).unwrap();
+    let run = |path: &Path| {
+        let out = furuta()
+            .args(["simulate", path.to_str().unwrap(), "--out"])
+            .arg(dir.join("out"))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stderr).unwrap()
+    };
+    let err = run(&slow);
+    assert!(
+        err.contains("slow.toml: warning: key `controller.ts`:")
+            && err.contains("grows by 6.8x per sample")
+            && err.contains("ts = 0.2 s"),
+        "{err}"
+    );
+    let err = run(&fast);
+    assert!(!err.contains("warning"), "{err}");
+}

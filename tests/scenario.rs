@@ -6,6 +6,8 @@ use furuta::scenario::{
 };
 use runtime::ControlHorizon;
 
+mod common;
+
 const DIR: &str = "scenarios";
 
 fn load(name: &str) -> Scenario {
@@ -623,5 +625,36 @@ fn output_bound_points_are_read_and_bad_values_refused() {
         );
         assert_eq!(e.line, Some(8), "{e}");
         assert!(e.to_string().starts_with("scenarios/bad.toml:8:"), "{e}");
+    }
+}
+
+#[test]
+fn the_upright_modes_rate_is_the_linearised_pendulums_closed_form() {
+    // Upright, at rest: with theta1 = pi + e, M(pi) [theta0_ddot; e_ddot] = [0; G e - b2 e_dot]
+    // (G = g m2 l2), so e_ddot = (M^-1)_11 (G e - b2 e_dot), (M^-1)_11 = J0 / (J0 J2 - K^2);
+    // the unstable root of lambda^2 + a b2 lambda - a G = 0 (the arm's modes are at 0).
+    let p = common::Simplified::default();
+    let j0 = p.j1 + p.m1 * p.l1 * p.l1 + p.m2 * p.big_l1 * p.big_l1;
+    let j2 = p.j2 + p.m2 * p.l2 * p.l2;
+    let k = p.m2 * p.big_l1 * p.l2;
+    let a = j0 / (j0 * j2 - k * k);
+    let g = p.g * p.m2 * p.l2;
+    let lambda = 0.5 * (-a * p.b2 + ((a * p.b2).powi(2) + 4.0 * a * g).sqrt());
+    for (ts, substeps, hp) in [(0.05, 2, 10), (0.2, 8, 10), (0.02, 1, 25)] {
+        let mut s = load("6.2-input-bounds");
+        s.controller.ts = ts;
+        s.controller.rk4_substeps = Some(substeps);
+        s.controller.hp = hp;
+        let (rate, growth) = furuta::scenario_nmpc::reference_instability(&s).unwrap();
+        // RK4's growth factor differs from exp(lambda h) by (lambda h)^5 / 120 per substep.
+        assert!(
+            (rate - lambda).abs() < 1e-4 * lambda,
+            "ts {ts}: rate {rate} against the closed form {lambda}"
+        );
+        let expected = (lambda * ts * hp as f64).exp();
+        assert!(
+            (growth / expected - 1.0).abs() < 1e-3,
+            "{growth} {expected}"
+        );
     }
 }

@@ -62,9 +62,35 @@ fn limits(s: &Scenario) -> Limits {
     metrics_context(s).bounds
 }
 
+/// The largest `lambda ts` (the unstable mode's growth per sample, as a logarithm) that
+/// [`warn_about`] lets pass without a warning.
+pub const MAX_UNSTABLE_GROWTH_PER_SAMPLE: f64 = 1.5;
+
 /// What is legal in a scenario but probably not meant, said on stderr before it runs: a
-/// pulse that starts after the run ends (a shortened copy of a scenario keeps its pulse).
+/// sample time long against the reference's unstable mode
+/// ([`crate::scenario_nmpc::reference_instability`]), a pulse that starts after the run ends
+/// (a shortened copy of a scenario keeps its pulse).
 pub fn warn_about(s: &Scenario) {
+    // Samples long against the reference's unstable mode: the Furuta pendulum (rate 9.65 /s
+    // upright) swings up and holds with ts = 0.15 s (lambda ts = 1.45), more slowly at each
+    // step up from 0.05 s, and at 0.2 s (1.93) its QPs fail from the first swing on.
+    if let Some((lambda, _)) = crate::scenario_nmpc::reference_instability(s) {
+        let ts = s.controller.ts;
+        if lambda * ts > MAX_UNSTABLE_GROWTH_PER_SAMPLE {
+            eprintln!(
+                "{}: warning: key `controller.ts`: at the reference the controller model's \
+                 unstable mode grows by {:.1}x per sample (rate {:.2} /s, ts = {} s): a sampled \
+                 controller can hardly hold it, expect failed steps; ts <= {:.3} s keeps the \
+                 growth below {:.1}x",
+                s.file.display(),
+                (lambda * ts).exp(),
+                lambda,
+                ts,
+                MAX_UNSTABLE_GROWTH_PER_SAMPLE / lambda,
+                MAX_UNSTABLE_GROWTH_PER_SAMPLE.exp()
+            );
+        }
+    }
     if let Some(p) = s.disturbance.pulse {
         if p.start >= s.duration {
             eprintln!(

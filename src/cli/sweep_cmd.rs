@@ -86,6 +86,7 @@ pub fn run(a: &SweepArgs<'_>) -> i32 {
 
 fn inner(a: &SweepArgs<'_>) -> Result<(), String> {
     let base = Scenario::load(a.scenario).map_err(|e| e.to_string())?;
+    super::sim_cmd::warn_about(&base);
     let s = settings(&base, a).map_err(|e| e.to_string())?;
     if let Some(k) = a.only_run {
         if k >= s.runs {
