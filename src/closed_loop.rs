@@ -110,6 +110,17 @@ pub enum ClosedLoopError {
     Identification(String),
 }
 
+impl ClosedLoopError {
+    /// The message, said about the scenario file `file`: a scenario error names its file (and
+    /// its line and key) already; the others get the file in front.
+    pub fn in_file(&self, file: &std::path::Path) -> String {
+        match self {
+            ClosedLoopError::Scenario(e) => e.to_string(),
+            e => format!("{}: {e}", file.display()),
+        }
+    }
+}
+
 /// The plant a scenario describes on `model` (the scenario's plant model with its
 /// parameters): RK4 step, disturbance (applied to every disturbance input), noise, initial
 /// state.
@@ -357,6 +368,34 @@ where
 {
     let ts = scenario.controller.ts;
     let n = scenario.samples();
+    // The log of the whole run, allocated before anything runs: a size the limits let through
+    // but the machine cannot hold is an error, not an abort. (A duration set in the program
+    // rather than read is held to the limits here too.)
+    let log_error = |message: String| {
+        ClosedLoopError::Scenario(ScenarioError {
+            file: scenario.file.clone(),
+            line: None,
+            column: None,
+            key: Some("duration".into()),
+            kind: crate::scenario::ScenarioErrorKind::Invalid,
+            message,
+        })
+    };
+    if n > scenario.limits.max_samples {
+        return Err(log_error(format!(
+            "{} s at ts = {ts} s is {n} controller samples, more than the limit of {} (raise \
+             it with `max_samples` in a `[limits]` table)",
+            scenario.duration, scenario.limits.max_samples
+        )));
+    }
+    let mut rows = Vec::new();
+    rows.try_reserve_exact(n).map_err(|e| {
+        log_error(format!(
+            "cannot allocate the log of {n} samples ({} s at ts = {ts} s; `max_samples` = {} \
+             in `[limits]`): {e}",
+            scenario.duration, scenario.limits.max_samples
+        ))
+    })?;
     let mut plant = plant_from_scenario(scenario, plant_model)?;
     let delay = scenario.plant.delay;
     let mut history = StateHistory::new(plant.state());
@@ -371,7 +410,7 @@ where
     let mut log = ClosedLoopLog {
         ts,
         layout: log_layout(scenario),
-        rows: Vec::with_capacity(n),
+        rows,
     };
     let mut u_prev = [0.0; NU];
     for k in 0..n {

@@ -446,6 +446,77 @@ pub struct Scenario {
     /// The state index of the pendulum the swing-up metrics watch (`[metrics] pendulum`,
     /// default the controller model's last angle coordinate).
     pub pendulum: usize,
+    /// The limits on the work of a run (`[limits]`, or the defaults of [`limits`]): a
+    /// duration given later (`furuta sweep --duration`) is checked against them too
+    /// ([`Scenario::with_duration`]).
+    pub limits: WorkLimits,
+}
+
+/// The limits on the work one run of a scenario may ask for (`[limits]`; defaults in
+/// [`limits`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WorkLimits {
+    /// Controller samples, `duration / ts` (`max_samples`).
+    pub max_samples: usize,
+    /// Plant RK4 steps, `duration / dt` (`max_plant_steps`).
+    pub max_plant_steps: usize,
+    /// RK4 steps along the prediction, `hp * rk4_substeps` (`max_horizon_steps`).
+    pub max_horizon_steps: usize,
+}
+
+impl Default for WorkLimits {
+    fn default() -> Self {
+        WorkLimits {
+            max_samples: limits::MAX_SAMPLES,
+            max_plant_steps: limits::MAX_PLANT_STEPS,
+            max_horizon_steps: limits::MAX_HORIZON_STEPS,
+        }
+    }
+}
+
+/// Which size of a run is above its limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum DurationExcess {
+    /// `duration / ts` above `max_samples`.
+    Samples,
+    /// `duration / dt` above `max_plant_steps`.
+    PlantSteps,
+}
+
+impl WorkLimits {
+    /// Whether a run of `duration` at sample time `ts` and plant step `dt` fits the limits;
+    /// otherwise which limit it passes and the message (the same for a file and a flag).
+    fn check_duration(
+        &self,
+        duration: f64,
+        ts: f64,
+        dt: f64,
+    ) -> Result<(), (DurationExcess, String)> {
+        let samples = duration / ts;
+        if samples.is_nan() || samples > self.max_samples as f64 {
+            return Err((
+                DurationExcess::Samples,
+                format!(
+                    "{duration} s at ts = {ts} s is {samples:.3e} controller samples, more than \
+                     the limit of {} (raise it with `max_samples` in a `[limits]` table)",
+                    self.max_samples
+                ),
+            ));
+        }
+        let steps = duration / dt;
+        if steps.is_nan() || steps > self.max_plant_steps as f64 {
+            return Err((
+                DurationExcess::PlantSteps,
+                format!(
+                    "{duration} s of simulated time at dt = {dt} s is {steps:.3e} plant steps, \
+                     more than the limit of {} (raise it with `max_plant_steps` in a \
+                     `[limits]` table)",
+                    self.max_plant_steps
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Scenario {
@@ -1170,7 +1241,7 @@ impl Scenario {
             estimator.disturbance_noise = e.positive("disturbance_noise")?;
             e.finish()?;
         }
-        check_work_limits(
+        let limits = check_work_limits(
             &mut top,
             WorkAsked {
                 duration,
@@ -1198,6 +1269,7 @@ impl Scenario {
             noise,
             estimator,
             pendulum,
+            limits,
         })
     }
 
@@ -1268,6 +1340,23 @@ impl Scenario {
     /// The bound on the state called `name`, if the scenario has one.
     pub fn state_bound(&self, name: &str) -> Option<&StateBoundConfig> {
         self.controller.state_bounds.iter().find(|b| b.name == name)
+    }
+
+    /// The same scenario running for `duration` seconds instead, checked as the file's
+    /// `duration` is (finite, > 0, within [`Scenario::limits`]); `flag` (e.g. `--duration`)
+    /// names where the value came from in the message.
+    pub fn with_duration(&self, duration: f64, flag: &str) -> Result<Scenario, String> {
+        if !(duration.is_finite() && duration > 0.0) {
+            return Err(format!(
+                "{flag} {duration}: must be finite and > 0 (a time in seconds)"
+            ));
+        }
+        self.limits
+            .check_duration(duration, self.controller.ts, self.plant.dt)
+            .map_err(|(_, why)| format!("{}: {flag} {duration}: {why}", self.file.display()))?;
+        let mut s = self.clone();
+        s.duration = duration;
+        Ok(s)
     }
 
     /// The number of controller samples in the run: `round(duration / ts)`.
@@ -1445,15 +1534,16 @@ struct WorkAsked<'a> {
 /// Refuses, before anything is allocated or run, a scenario whose run would take absurdly many
 /// samples, plant steps or prediction steps; the limits come from `[limits]` (optional) or
 /// [`limits`].
-fn check_work_limits(top: &mut Table<'_, '_>, w: WorkAsked<'_>) -> Result<(), ScenarioError> {
-    let mut max_samples = limits::MAX_SAMPLES;
-    let mut max_plant_steps = limits::MAX_PLANT_STEPS;
-    let mut max_horizon_steps = limits::MAX_HORIZON_STEPS;
+fn check_work_limits(
+    top: &mut Table<'_, '_>,
+    w: WorkAsked<'_>,
+) -> Result<WorkLimits, ScenarioError> {
+    let mut limits = WorkLimits::default();
     if let Some(mut l) = top.table("limits")? {
         for (key, slot) in [
-            ("max_samples", &mut max_samples),
-            ("max_plant_steps", &mut max_plant_steps),
-            ("max_horizon_steps", &mut max_horizon_steps),
+            ("max_samples", &mut limits.max_samples),
+            ("max_plant_steps", &mut limits.max_plant_steps),
+            ("max_horizon_steps", &mut limits.max_horizon_steps),
         ] {
             if let Some((n, span)) = l.usize(key)? {
                 l.check(n >= 1, key, &span, || "must be >= 1".into())?;
@@ -1462,32 +1552,20 @@ fn check_work_limits(top: &mut Table<'_, '_>, w: WorkAsked<'_>) -> Result<(), Sc
         }
         l.finish()?;
     }
-    let samples = w.duration / w.ts;
-    top.check(
-        samples <= max_samples as f64,
-        "duration",
-        w.duration_span,
-        || {
-            format!(
-                "{} s at ts = {} s is {samples:.3e} controller samples, more than the limit of \
-                 {max_samples} (raise it with `max_samples` in a `[limits]` table)",
-                w.duration, w.ts
-            )
-        },
-    )?;
-    let steps = w.duration / w.dt;
-    if steps > max_plant_steps as f64 {
-        return Err(top.src.error(
-            w.dt_span.clone(),
-            Some("plant.dt".into()),
-            ScenarioErrorKind::Invalid,
-            format!(
-                "{} s of simulated time at dt = {} s is {steps:.3e} plant steps, more than the \
-                 limit of {max_plant_steps} (raise it with `max_plant_steps` in a `[limits]` \
-                 table)",
-                w.duration, w.dt
-            ),
-        ));
+    let max_horizon_steps = limits.max_horizon_steps;
+    match limits.check_duration(w.duration, w.ts, w.dt) {
+        Ok(()) => {}
+        Err((DurationExcess::Samples, why)) => {
+            return Err(top.invalid("duration", w.duration_span, why))
+        }
+        Err((DurationExcess::PlantSteps, why)) => {
+            return Err(top.src.error(
+                w.dt_span.clone(),
+                Some("plant.dt".into()),
+                ScenarioErrorKind::Invalid,
+                why,
+            ))
+        }
     }
     let substeps = w.rk4_substeps.unwrap_or(1);
     let horizon = (w.hp as f64) * (substeps as f64);
@@ -1509,7 +1587,7 @@ fn check_work_limits(top: &mut Table<'_, '_>, w: WorkAsked<'_>) -> Result<(), Sc
             ),
         ));
     }
-    Ok(())
+    Ok(limits)
 }
 
 /// The text being read, for turning spans into lines.

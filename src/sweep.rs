@@ -36,6 +36,10 @@ use crate::plot::{png_bytes, svg_text, PlotError, FONT};
 /// The state names, in state order, as ranges name them.
 pub const STATE_NAMES: [&str; 4] = ["theta0", "theta0_dot", "theta1", "theta1_dot"];
 
+/// The most runs of one sweep (`--runs`): a million runs of a few seconds each is days of
+/// work on a machine's cores, and the table of them already about a gigabyte of memory.
+pub const MAX_RUNS: usize = 1_000_000;
+
 /// How long a run must stay settled before its end to count as a success \[s\].
 pub const HOLD: f64 = 2.0;
 
@@ -210,6 +214,12 @@ fn check(base: &Scenario, s: &SweepSettings) -> Result<Vec<usize>, SweepError> {
     if s.runs == 0 {
         return Err(SweepError("--runs: must be at least 1".into()));
     }
+    if s.runs > MAX_RUNS {
+        return Err(SweepError(format!(
+            "--runs {}: more than the limit of {MAX_RUNS} runs",
+            s.runs
+        )));
+    }
     if !(s.mismatch.is_finite() && (0.0..1.0).contains(&s.mismatch)) {
         return Err(SweepError(format!(
             "--mismatch {}: must be in [0, 1) (factors from U(1 - a, 1 + a) stay positive)",
@@ -217,11 +227,8 @@ fn check(base: &Scenario, s: &SweepSettings) -> Result<Vec<usize>, SweepError> {
         )));
     }
     if let Some(d) = s.duration {
-        if !(d.is_finite() && d > 0.0) {
-            return Err(SweepError(format!(
-                "--duration {d}: must be a positive time"
-            )));
-        }
+        // The same checks as the file's `duration`, its `[limits]` included.
+        base.with_duration(d, "--duration").map_err(SweepError)?;
     }
     for (k, r) in s.starts.iter().enumerate() {
         if r.state >= base.initial_state.len()
@@ -424,15 +431,21 @@ pub fn run_sweep(
 ) -> Result<Vec<SweepRow>, SweepError> {
     let scaled = check(base, settings)?;
     // The base scenario's controller must build: otherwise every run fails the same way.
-    controller_for(base, None).map_err(|e| SweepError(format!("{}: {e}", base.file.display())))?;
-    Ok((0..settings.runs)
-        .into_par_iter()
-        .map(|i| {
-            let r = one_run(base, settings, &scaled, i);
-            progress();
-            r
-        })
-        .collect())
+    controller_for(base, None).map_err(|e| SweepError(e.in_file(&base.file)))?;
+    // The table of rows, allocated up front: a failure is an error, not an abort.
+    let mut rows: Vec<SweepRow> = Vec::new();
+    rows.try_reserve_exact(settings.runs).map_err(|e| {
+        SweepError(format!(
+            "--runs {}: cannot allocate the table of {} runs: {e}",
+            settings.runs, settings.runs
+        ))
+    })?;
+    rows.par_extend((0..settings.runs).into_par_iter().map(|i| {
+        let r = one_run(base, settings, &scaled, i);
+        progress();
+        r
+    }));
+    Ok(rows)
 }
 
 fn opt(v: Option<f64>) -> String {

@@ -135,6 +135,44 @@ fn a_bad_scenario_is_refused_before_anything_runs() {
 }
 
 #[test]
+fn a_log_too_big_to_allocate_is_an_error_naming_the_key() {
+    // Limits raised far beyond any machine: 1e13 samples of log cannot be allocated, and that
+    // is said (the file, the key), not an abort.
+    let dir = temp_dir("huge");
+    let text = std::fs::read_to_string(scenario("6.2-input-bounds.toml"))
+        .unwrap()
+        .replace("duration = 20.0", "duration = 5e11");
+    let file = dir.join("huge.toml");
+    std::fs::write(
+        &file,
+        format!("{text}\n[limits]\nmax_samples = 1000000000000000\nmax_plant_steps = 1000000000000000000\n"),
+    )
+    .unwrap();
+    let o = furuta()
+        .arg("simulate")
+        .arg(&file)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .env("RUST_BACKTRACE", "1")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(
+            "huge.toml: key `duration`: cannot allocate the log of 10000000000000 samples"
+        ),
+        "{err}"
+    );
+    assert!(err.contains("`max_samples`"), "{err}");
+    assert!(
+        !err.contains("memory allocation of") && !err.contains("panicked"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn run_all_writes_every_run_and_the_summary() {
     let dir = temp_dir("runall");
     let scenarios = dir.join("scenarios");

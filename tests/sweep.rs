@@ -258,3 +258,73 @@ fn write_sweep_lists_failures() {
     assert!(md.contains("## Failures"), "{md}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_duration_override_is_held_to_the_scenario_limits() {
+    // 20000 s at ts = 0.05 s is 400,000 samples: the limit a file's `duration` is held to.
+    for d in ["20000", "1e9"] {
+        let out = furuta(&[
+            "sweep",
+            "scenarios/6.2-input-bounds.toml",
+            "--runs",
+            "3",
+            "--duration",
+            d,
+            "--out",
+            "/nonexistent/never-written",
+        ]);
+        assert_eq!(out.status.code(), Some(1), "--duration {d}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(&format!("--duration {}", d.parse::<f64>().unwrap()))
+                && err.contains("controller samples, more than the limit of 200000")
+                && err.contains("`max_samples` in a `[limits]` table"),
+            "{err}"
+        );
+        assert!(err.contains("6.2-input-bounds.toml"), "{err}");
+        assert!(!err.contains("memory allocation"), "{err}");
+    }
+    // The same check in the library, against the file's own `[limits]`: raised samples let
+    // 30000 s through the sample count, and the plant steps (3e7 at dt = 1 ms) stop it.
+    let text = std::fs::read_to_string(root().join("scenarios/6.2-input-bounds.toml")).unwrap();
+    let raised = format!("{text}\n[limits]\nmax_samples = 1000000\n");
+    let base = Scenario::parse(&raised, "raised.toml").unwrap();
+    assert_eq!(base.limits.max_samples, 1_000_000);
+    assert_eq!(
+        base.with_duration(15000.0, "--duration").unwrap().duration,
+        15000.0
+    );
+    let e = base.with_duration(30000.0, "--duration").unwrap_err();
+    assert!(
+        e.contains("--duration 30000") && e.contains("`max_plant_steps`"),
+        "{e}"
+    );
+    let mut s = settings();
+    s.duration = Some(20000.0);
+    let e = run_sweep(&scenario(), &s, &|| {}).unwrap_err().to_string();
+    assert!(e.contains("--duration 20000"), "{e}");
+}
+
+#[test]
+fn more_runs_than_the_limit_are_refused() {
+    let out = furuta(&[
+        "sweep",
+        "scenarios/6.2-input-bounds.toml",
+        "--runs",
+        "10000000000",
+        "--duration",
+        "0.1",
+        "--out",
+        "/nonexistent/never-written",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--runs 10000000000: more than the limit of 1000000 runs"),
+        "{err}"
+    );
+    let mut s = settings();
+    s.runs = furuta::sweep::MAX_RUNS + 1;
+    let e = run_sweep(&scenario(), &s, &|| {}).unwrap_err().to_string();
+    assert!(e.contains(&format!("--runs {}", s.runs)), "{e}");
+}

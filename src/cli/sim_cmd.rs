@@ -25,8 +25,7 @@ pub struct Run {
 /// Runs one scenario's closed loop (no files written), showing progress on stderr when
 /// `progress` is set.
 pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, String> {
-    let mut controller =
-        controller_for(scenario, None).map_err(|e| format!("{}: {e}", scenario.file.display()))?;
+    let mut controller = controller_for(scenario, None).map_err(|e| e.in_file(&scenario.file))?;
     let started = Instant::now();
     let name = scenario.name.clone();
     let mut on_progress_line = false;
@@ -48,7 +47,7 @@ pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, Str
         if on_progress_line {
             eprintln!();
         }
-        format!("{}: {e}", scenario.file.display())
+        e.in_file(&scenario.file)
     })?;
     let metrics = crate::metrics::compute(&log, &metrics_context(scenario));
     Ok(Run {
@@ -368,7 +367,7 @@ where
     let mut controller = match controller_for(scenario, None) {
         Ok(c) => c,
         Err(e) => {
-            let _ = writeln!(err, "{}: {e}", scenario.file.display());
+            let _ = writeln!(err, "{}", e.in_file(&scenario.file));
             return 1;
         }
     };
