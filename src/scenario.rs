@@ -22,7 +22,7 @@
 //! hc = 10                   # control horizon: free moves, 1 <= hc <= hp (blocks 1, ..., 1,
 //!                           # hp - hc + 1), or block lengths, each >= 1, summing to hp: [5, 5]
 //! q = [4.0, 0.9, 9.0, 1.0]  # diag(Q), each >= 0
-//! r = 0.01                  # weight R on du, >= 0
+//! r = 0.01                  # weight R on du, > 0 (the QP needs R positive definite)
 //! du_reading = "weight"     # how the seed's "du = 0.01" is read: "weight" (R) or "hard-bound" (du_max)
 //! du_max = 0.01             # optional: hard bound |u(k) - u(k-1)| <= du_max [N m], > 0
 //! terminal_cost = "lqr-plus-stage"  # "lqr-plus-stage" (discrete LQR cost-to-go at the upright
@@ -450,6 +450,57 @@ pub struct Scenario {
     /// duration given later (`furuta sweep --duration`) is checked against them too
     /// ([`Scenario::with_duration`]).
     pub limits: WorkLimits,
+    /// Where each key was written in the file (for refusals found after reading it, e.g.
+    /// when the controller is built).
+    pub places: KeyPlaces,
+}
+
+/// The line and column (1-based) of every key of a scenario file, by full dotted key
+/// (`controller.ts`); empty for a scenario not read from a file.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct KeyPlaces(Vec<(String, (usize, usize))>);
+
+impl KeyPlaces {
+    /// The line and column of `key` in the file, if it was written there.
+    pub fn of(&self, key: &str) -> Option<(usize, usize)> {
+        self.0.iter().find(|(k, _)| k == key).map(|(_, p)| *p)
+    }
+}
+
+impl Scenario {
+    /// A refusal of this scenario found after it was read (e.g. when its controller is
+    /// built), about `keys` (full dotted keys, the first the main one): placed at the first
+    /// of them the file has, naming the others with their lines, then `hint` (what to try).
+    pub fn refusal(&self, keys: &[&str], message: String, hint: Option<&str>) -> ScenarioError {
+        let main = keys
+            .iter()
+            .find(|k| self.places.of(k).is_some())
+            .or(keys.first());
+        let place = main.and_then(|k| self.places.of(k));
+        let others: Vec<String> = keys
+            .iter()
+            .filter(|k| Some(*k) != main)
+            .map(|k| match self.places.of(k) {
+                Some((line, _)) => format!("`{k}` (line {line})"),
+                None => format!("`{k}` (not in the file: its default)"),
+            })
+            .collect();
+        let mut message = message;
+        if !others.is_empty() {
+            message.push_str(&format!(" (with {})", others.join(", ")));
+        }
+        if let Some(hint) = hint {
+            message.push_str(&format!(": {hint}"));
+        }
+        ScenarioError {
+            file: self.file.clone(),
+            line: place.map(|p| p.0),
+            column: place.map(|p| p.1),
+            key: main.map(|k| k.to_string()),
+            kind: ScenarioErrorKind::Invalid,
+            message,
+        }
+    }
 }
 
 /// The limits on the work one run of a scenario may ask for (`[limits]`; defaults in
@@ -539,6 +590,7 @@ impl Scenario {
         let src = Source {
             file: file.as_ref(),
             text,
+            places: Default::default(),
         };
         let doc = DeTable::parse(text).map_err(|e| {
             let span = e.span().unwrap_or(0..0);
@@ -661,8 +713,11 @@ impl Scenario {
             || format!("weights must be finite and >= 0, found {q:?}"),
         )?;
         let (r, r_span) = c.required_f64("r")?;
-        c.check(r >= 0.0 && r.is_finite(), "r", &r_span, || {
-            format!("the weight must be finite and >= 0, found {r}")
+        c.check(r > 0.0 && r.is_finite(), "r", &r_span, || {
+            format!(
+                "the weight R on du must be finite and > 0 (the controller's QP needs R \
+                 positive definite), found {r}"
+            )
         })?;
         let du_max = c.positive("du_max")?;
         let (du_reading_text, du_reading_span) = c.required_string("du_reading")?;
@@ -1270,6 +1325,13 @@ impl Scenario {
             estimator,
             pendulum,
             limits,
+            places: KeyPlaces(
+                src.places
+                    .take()
+                    .into_iter()
+                    .map(|(key, offset)| (key, src.line_col(offset)))
+                    .collect(),
+            ),
         })
     }
 
@@ -1590,10 +1652,11 @@ fn check_work_limits(
     Ok(limits)
 }
 
-/// The text being read, for turning spans into lines.
+/// The text being read, for turning spans into lines; records where each key read was found.
 struct Source<'a> {
     file: &'a Path,
     text: &'a str,
+    places: std::cell::RefCell<Vec<(String, usize)>>,
 }
 
 impl Source<'_> {
@@ -1665,10 +1728,15 @@ impl<'s, 'i> Table<'s, 'i> {
 
     fn get(&mut self, key: &str) -> Option<&'s Value<'i>> {
         self.known.push(key.to_string());
-        self.table
-            .iter()
-            .find(|(k, _)| k.get_ref().as_ref() == key)
-            .map(|(_, v)| v)
+        let found = self.table.iter().find(|(k, _)| k.get_ref().as_ref() == key);
+        if let Some((_, v)) = found {
+            // Where the value starts, as the parser's own refusals place a key.
+            self.src
+                .places
+                .borrow_mut()
+                .push((self.full_key(key), v.span().start));
+        }
+        found.map(|(_, v)| v)
     }
 
     fn invalid(&self, key: &str, span: &Range<usize>, message: String) -> ScenarioError {

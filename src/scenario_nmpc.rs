@@ -331,9 +331,92 @@ pub struct ScenarioNmpc<M, const NX: usize, const NU: usize, const ND: usize> {
     fit_pending: Option<[f64; NX]>,
 }
 
+/// The scenario keys an error of the controller's construction is about (the main one
+/// first), and what to try.
+pub fn keys_of(e: &NmpcError) -> (Vec<&'static str>, Option<&'static str>) {
+    use runtime::error::OcpError as O;
+    let keys: Vec<&'static str> = match e {
+        NmpcError::Ocp(o) => match o {
+            O::SamplingTime(_) => vec!["controller.ts"],
+            O::Substeps => vec!["controller.rk4_substeps"],
+            O::OutputBoundPoints => vec!["controller.output_bound_points"],
+            O::Horizons { .. } | O::Blocks { .. } => vec!["controller.hc", "controller.hp"],
+            O::FeedbackLayout { .. } => vec!["controller.prediction_feedback", "controller.hc"],
+            O::Weight(w) => match *w {
+                "state_weight Q" => vec!["controller.q"],
+                "input_rate_weight R" => vec!["controller.r"],
+                "terminal_cost" => vec!["controller.terminal_scale", "controller.terminal_cost"],
+                "prediction_feedback region" => vec!["controller.prediction_feedback_region"],
+                "output cost weight" => vec!["controller.output_costs"],
+                "soft bound penalty" => vec![
+                    "controller.soft_penalty",
+                    "controller.state_bounds",
+                    "controller.output_bounds",
+                ],
+                _ => vec![],
+            },
+            O::EnergyPump(_) => vec!["controller.prediction_feedback_pump"],
+            O::Bounds(b) => match *b {
+                "input_bounds" => vec!["controller.u_max"],
+                "input_rate_bounds" => vec!["controller.du_max"],
+                "output_bounds" => vec!["controller.output_bounds"],
+                "state_bounds" => vec!["controller.state_bounds", "controller.theta1_dot_max"],
+                _ => vec![],
+            },
+            O::NonFinite("reference") => vec!["controller.reference"],
+            O::NonFinite(_) => vec!["controller.output_costs"],
+            O::Lqr(_) => vec![
+                "controller.terminal_cost",
+                "controller.ts",
+                "controller.q",
+                "controller.r",
+            ],
+            _ => vec![],
+        },
+        NmpcError::Setting { name: "delay", .. } => vec!["controller.delay"],
+        NmpcError::NeedsClarabel(_) => vec!["controller.state_bounds", "controller.output_bounds"],
+        _ => vec![],
+    };
+    let hint = match e {
+        NmpcError::Ocp(runtime::error::OcpError::Lqr(_)) => Some(
+            "the LQR cost-to-go at the reference does not exist for this model, sample time \
+             and weights; try `terminal_cost = \"none\"` or another `ts`",
+        ),
+        _ => None,
+    };
+    (keys, hint)
+}
+
+/// A failure to build the controller of `scenario`, said as a refusal of the scenario: the
+/// keys involved with their lines (see [`keys_of`]).
+fn explain(scenario: &Scenario, e: ClosedLoopError) -> ClosedLoopError {
+    match e {
+        ClosedLoopError::Controller(inner) => {
+            let (mut keys, hint) = keys_of(&inner);
+            if keys.is_empty() {
+                keys.push("controller");
+            }
+            ClosedLoopError::Scenario(scenario.refusal(
+                &keys,
+                format!("the controller cannot be built: {inner}"),
+                hint,
+            ))
+        }
+        e => e,
+    }
+}
+
 /// Builds the NMPC of `scenario` on its controller model, chosen by name, as a boxed
-/// [`Controller`] (with `settings`, or the scenario's when `None`).
+/// [`Controller`] (with `settings`, or the scenario's when `None`). A failure names the
+/// scenario keys involved ([`keys_of`]).
 pub fn controller_for(
+    scenario: &Scenario,
+    settings: Option<ControllerSettings>,
+) -> Result<Box<dyn Controller + Send>, ClosedLoopError> {
+    controller_for_inner(scenario, settings).map_err(|e| explain(scenario, e))
+}
+
+fn controller_for_inner(
     scenario: &Scenario,
     settings: Option<ControllerSettings>,
 ) -> Result<Box<dyn Controller + Send>, ClosedLoopError> {

@@ -306,14 +306,65 @@ fn negative_weight_is_refused() {
         8,
         "weights must be finite and >= 0",
     );
-    let e = refuse(&with("r = 0.01", "r = -0.01"));
+    // R weighs du in a QP that needs it positive definite: 0 is refused with the negatives,
+    // where the file says it, not later by the controller.
+    for bad in ["r = -0.01", "r = 0.0", "r = 0", "r = nan"] {
+        let e = refuse(&with("r = 0.01", bad));
+        assert_names(
+            &e,
+            ScenarioErrorKind::Invalid,
+            "controller.r",
+            9,
+            "the weight R on du must be finite and > 0",
+        );
+        assert_eq!(e.column, Some(5), "{e}");
+    }
+}
+
+#[test]
+fn a_controller_that_cannot_be_built_names_the_keys_involved() {
+    // ts = 1e-5: the Riccati iteration of the LQR terminal cost does not converge. The
+    // refusal names the terminal cost where the file sets it, the keys it depends on with
+    // their lines, and what to try.
+    let text = with("ts = 0.05", "ts = 1e-5")
+        .replace(
+            "terminal_cost = \"none\"",
+            "terminal_cost = \"lqr-plus-stage\"",
+        )
+        .replace("dt = 0.001", "dt = 1e-6")
+        .replace("duration = 5.0", "duration = 0.5");
+    let s = Scenario::parse(&text, "scenarios/bad.toml").unwrap();
+    let e = match furuta::scenario_nmpc::controller_for(&s, None) {
+        Ok(_) => panic!("built a controller with ts = 1e-5"),
+        Err(furuta::closed_loop::ClosedLoopError::Scenario(e)) => e,
+        Err(e) => panic!("not a scenario refusal: {e}"),
+    };
     assert_names(
         &e,
         ScenarioErrorKind::Invalid,
-        "controller.r",
-        9,
-        "must be finite and >= 0",
+        "controller.terminal_cost",
+        11,
+        "Riccati iteration did not converge",
     );
+    assert_eq!(e.column, Some(17), "{e}");
+    let msg = e.to_string();
+    for says in [
+        "`controller.ts` (line 5)",
+        "`controller.q` (line 8)",
+        "`controller.r` (line 9)",
+        "try `terminal_cost = \"none\"`",
+    ] {
+        assert!(msg.contains(says), "{says}: {msg}");
+    }
+    // The same file with no terminal cost builds.
+    let none = Scenario::parse(
+        &with("ts = 0.05", "ts = 1e-5")
+            .replace("dt = 0.001", "dt = 1e-6")
+            .replace("duration = 5.0", "duration = 0.5"),
+        "scenarios/bad.toml",
+    )
+    .unwrap();
+    assert!(furuta::scenario_nmpc::controller_for(&none, None).is_ok());
 }
 
 #[test]
