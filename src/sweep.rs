@@ -26,7 +26,7 @@ use std::path::{Path, PathBuf};
 use crate::closed_loop::{metrics_context, run_nmpc};
 use crate::log::write_atomic;
 use crate::metrics::{compute, Metrics};
-use crate::scenario::{ParamOverride, Scenario};
+use crate::scenario::{ParamOverride, Scenario, PLAUSIBLE_STATE};
 use crate::scenario_nmpc::controller_for;
 use plotters::prelude::*;
 use rayon::prelude::*;
@@ -97,7 +97,19 @@ impl StartRange {
                 .filter(|v| v.is_finite())
                 .ok_or_else(|| bad(format!("`{}` is not a finite number", s.trim())))
         };
-        let (lo, hi) = (num(lo)?, num(hi)?);
+        let ends = [lo.trim(), hi.trim()];
+        let (lo, hi) = (num(ends[0])?, num(ends[1])?);
+        if let Some(typed) = ends
+            .iter()
+            .zip([lo, hi])
+            .find(|(_, v)| v.abs() > PLAUSIBLE_STATE)
+            .map(|(t, _)| t)
+        {
+            return Err(bad(format!(
+                "`{typed}` is not a plausible state; each end must be within \
+                 +-{PLAUSIBLE_STATE} (rad, rad/s), as in a scenario's initial_state"
+            )));
+        }
         if lo > hi {
             return Err(bad(format!(
                 "the lower end {lo} is above the upper end {hi}"
@@ -237,6 +249,15 @@ fn check(base: &Scenario, s: &SweepSettings) -> Result<Vec<usize>, SweepError> {
         {
             return Err(SweepError(format!(
                 "start range {k}: {r:?} is not a range of a state"
+            )));
+        }
+        if r.lo.abs() > PLAUSIBLE_STATE || r.hi.abs() > PLAUSIBLE_STATE {
+            return Err(SweepError(format!(
+                "start range of {}: [{}, {}] goes beyond +-{PLAUSIBLE_STATE} (rad, rad/s), the \
+                 bound of a scenario's initial_state",
+                STATE_NAMES.get(r.state).copied().unwrap_or("a state"),
+                r.lo,
+                r.hi
             )));
         }
         if s.starts[..k].iter().any(|o| o.state == r.state) {

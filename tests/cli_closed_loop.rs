@@ -173,6 +173,62 @@ fn a_log_too_big_to_allocate_is_an_error_naming_the_key() {
 }
 
 #[test]
+fn control_answers_an_absurd_measurement_as_a_bad_line() {
+    // y = 1e20 is no rig's measurement: a bad input line (the previous plan's next input,
+    // bounded), not a plan made from it; the next good line is planned from again.
+    let bound = furuta::cli::sim_cmd::MAX_MEASUREMENT;
+    let mut child = furuta()
+        .arg("control")
+        .arg(scenario("6.4-disturbance.toml"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let input = format!(
+        "{{\"t\":0.0,\"y\":[0,0,0,0]}}\n{{\"t\":0.05,\"y\":[0,0,1e20,0]}}\n\
+         {{\"t\":0.1,\"y\":[0,0,{},0]}}\n{{\"t\":0.15,\"y\":[0,0,{bound},0.01]}}\n\
+         {{\"t\":0.2,\"y\":[0,0,0.01,0]}}\n",
+        -2.0 * bound
+    );
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(input.as_bytes())
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let answers: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(answers.len(), 5);
+    let status = |i: usize| answers[i]["status"].as_str().unwrap().to_string();
+    for i in [1usize, 2] {
+        assert!(
+            status(i).starts_with(&format!("bad_input_line_{}: `y[2]`", i + 1))
+                && status(i).contains(&format!("beyond +-{bound:e}")),
+            "{}",
+            status(i)
+        );
+        let u = answers[i]["u"].as_f64().unwrap();
+        assert!(u.abs() <= 0.35, "{u}");
+    }
+    // At the bound it is a measurement (the EKF may call it an outlier, but it is planned on).
+    for i in [0usize, 3, 4] {
+        assert!(
+            !status(i).contains("bad_input"),
+            "line {}: {}",
+            i + 1,
+            status(i)
+        );
+    }
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("line 2: `y[2]` = 1e20 is beyond"), "{err}");
+}
+
+#[test]
 fn run_all_writes_every_run_and_the_summary() {
     let dir = temp_dir("runall");
     let scenarios = dir.join("scenarios");

@@ -100,6 +100,22 @@ fn plant_refuses_bad_arguments_and_tables_with_clear_messages() {
         err.contains("--x0 `0,0,0`: expected 4 numbers, found 3"),
         "{err}"
     );
+    // The bound of a scenario's initial_state (scenario::PLAUSIBLE_STATE), not a copy of it.
+    let bound = furuta::scenario::PLAUSIBLE_STATE;
+    let (code, err) = run("0,0,1e308,0", &input);
+    assert_eq!(code, Some(1));
+    assert!(
+        err.contains("--x0 `0,0,1e308,0`: value 3 (`1e308`) is not a plausible state")
+            && err.contains(&format!("within +-{bound}")),
+        "{err}"
+    );
+    let (code, err) = run(&format!("0,{},0,0", -1.5 * bound), &input);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("value 2"), "{err}");
+    // At the bound it runs (and the bad table row is what stops it).
+    let (code, err) = run(&format!("0,0,{bound},0"), &input);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("input.csv:3:"), "{err}");
     let (code, err) = run("0,0,0,0", &dir.join("missing.csv"));
     assert_eq!(code, Some(1));
     assert!(

@@ -88,11 +88,33 @@ fn bad_ranges_are_refused_with_a_clear_message() {
         ("theta1", "no `=`"),
         ("theta1=a:1", "`a` is not a finite number"),
         ("theta1=-inf:1", "is not a finite number"),
+        // Beyond the bound of a scenario's initial_state (scenario::PLAUSIBLE_STATE).
+        ("theta1=-1000:1000", "`-1000` is not a plausible state"),
+        ("theta0_dot=0:100.5", "`100.5` is not a plausible state"),
     ] {
         let e = StartRange::parse(text).unwrap_err().to_string();
         assert!(e.contains(says), "{text}: {e}");
         assert!(e.contains("theta0, theta0_dot, theta1, theta1_dot"), "{e}");
     }
+}
+
+#[test]
+fn start_ranges_are_held_to_the_initial_state_bound() {
+    let bound = furuta::scenario::PLAUSIBLE_STATE;
+    let r = StartRange::parse(&format!("theta1=-{bound}:{bound}")).unwrap();
+    assert_eq!((r.lo, r.hi), (-bound, bound));
+    // A range built in the program is checked too, before anything runs.
+    let mut s = settings();
+    s.starts = vec![StartRange {
+        state: 2,
+        lo: -10.0 * bound,
+        hi: 10.0 * bound,
+    }];
+    let e = run_sweep(&scenario(), &s, &|| {}).unwrap_err().to_string();
+    assert!(
+        e.contains("start range of theta1") && e.contains(&format!("+-{bound}")),
+        "{e}"
+    );
 }
 
 #[test]

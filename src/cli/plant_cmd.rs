@@ -6,15 +6,29 @@ use std::path::Path;
 
 use crate::log::write_atomic;
 use crate::open_loop::{open_loop, open_loop_csv, InputTable};
+use crate::scenario::PLAUSIBLE_STATE;
 use generated::furuta_full;
 
-/// Parses `a,b,c,d` into a state.
+/// Parses `a,b,c,d` into a state, each value within the bound a scenario's `initial_state`
+/// is held to ([`PLAUSIBLE_STATE`]).
 pub fn parse_x0(text: &str) -> Result<[f64; 4], String> {
     let values: Vec<f64> = text
         .split(',')
         .map(|f| f.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
         .collect::<Option<Vec<f64>>>()
         .ok_or_else(|| format!("--x0 `{text}`: expected 4 comma-separated finite numbers"))?;
+    if let Some((k, _)) = values
+        .iter()
+        .enumerate()
+        .find(|(_, v)| v.abs() > PLAUSIBLE_STATE)
+    {
+        let typed = text.split(',').nth(k).unwrap_or("").trim();
+        return Err(format!(
+            "--x0 `{text}`: value {} (`{typed}`) is not a plausible state; each value must be \
+             within +-{PLAUSIBLE_STATE} (rad, rad/s), as in a scenario's initial_state",
+            k + 1
+        ));
+    }
     values
         .try_into()
         .map_err(|v: Vec<f64>| format!("--x0 `{text}`: expected 4 numbers, found {}", v.len()))

@@ -571,6 +571,11 @@ pub const CLOCK_RESET_AFTER: usize = 3;
 /// predicts over with the last input; after a longer gap it restarts at the measurement.
 pub const MAX_PREDICTED_GAP: f64 = 20.0;
 
+/// `furuta control`: the largest magnitude of a measured value (rad, rad/s, or the model's
+/// units); a line with a larger one (an arm wound up 160 000 turns, a sensor's overflow
+/// value) is a bad input line, answered with the previous plan's next input.
+pub const MAX_MEASUREMENT: f64 = 1e6;
+
 /// An input as JSON: a number for a single input (the seed's pendulum), else an array.
 fn one_or_many(u: &[f64]) -> Value {
     match u {
@@ -598,6 +603,12 @@ fn parse_sample<const NX: usize>(line: &str) -> Result<(f64, [f64; NX]), String>
             .as_f64()
             .filter(|v| v.is_finite())
             .ok_or(format!("`y[{k}]` is not a finite number"))?;
+        if out[k].abs() > MAX_MEASUREMENT {
+            return Err(format!(
+                "`y[{k}]` = {:e} is beyond +-{MAX_MEASUREMENT:e}: not a measurement of the rig",
+                out[k]
+            ));
+        }
     }
     if !t.is_finite() {
         return Err("`t` is not finite".into());
