@@ -172,6 +172,78 @@ fn a_log_too_big_to_allocate_is_an_error_naming_the_key() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Every field README lists for `control`'s answers, of its type (`xhat`, `dhat`: arrays of
+/// the model's lengths, or null for a bad line before the first estimate).
+fn assert_documented_fields(a: &serde_json::Value, line: usize) {
+    let o = a.as_object().unwrap_or_else(|| panic!("line {line}: {a}"));
+    let mut keys: Vec<&str> = o.keys().map(String::as_str).collect();
+    keys.sort_unstable();
+    assert_eq!(
+        keys,
+        [
+            "deadline_missed",
+            "dhat",
+            "estimator",
+            "solve_us",
+            "status",
+            "u",
+            "xhat"
+        ],
+        "line {line}: {a}"
+    );
+    assert!(a["u"].is_number(), "line {line}: {a}");
+    assert!(
+        a["status"].is_string() && a["estimator"].is_string(),
+        "line {line}: {a}"
+    );
+    assert!(
+        a["solve_us"].is_number() && a["deadline_missed"].is_boolean(),
+        "line {line}: {a}"
+    );
+    for (field, n) in [("xhat", 4), ("dhat", 1)] {
+        let v = &a[field];
+        assert!(
+            v.is_null()
+                || v.as_array()
+                    .is_some_and(|v| v.len() == n && v.iter().all(|e| e.is_number())),
+            "line {line}: {field} = {v}"
+        );
+    }
+}
+
+#[test]
+fn control_answers_a_bad_first_line_with_every_field() {
+    let mut child = furuta()
+        .arg("control")
+        .arg(scenario("6.3-q3.toml"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(b"\xff not utf-8\n{\"t\":0.0,\"y\":[0,0,0,0]}\n")
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let answers: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(answers.len(), 2);
+    for (i, a) in answers.iter().enumerate() {
+        assert_documented_fields(a, i + 1);
+    }
+    // No estimate yet: null, and the estimator did not run.
+    assert!(answers[0]["xhat"].is_null() && answers[0]["dhat"].is_null());
+    assert_eq!(answers[0]["estimator"], "not_run");
+    assert!(answers[1]["xhat"].is_array());
+    assert_ne!(answers[1]["estimator"], "not_run");
+}
+
 #[test]
 fn control_answers_an_absurd_measurement_as_a_bad_line() {
     // y = 1e20 is no rig's measurement: a bad input line (the previous plan's next input,
@@ -204,6 +276,9 @@ fn control_answers_an_absurd_measurement_as_a_bad_line() {
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     assert_eq!(answers.len(), 5);
+    for (i, a) in answers.iter().enumerate() {
+        assert_documented_fields(a, i + 1);
+    }
     let status = |i: usize| answers[i]["status"].as_str().unwrap().to_string();
     for i in [1usize, 2] {
         assert!(
@@ -293,6 +368,14 @@ fn control_answers_every_line_and_survives_bad_ones() {
         let u = a["u"].as_f64().unwrap();
         assert!(u.is_finite() && u.abs() <= 0.35, "line {}: u = {u}", i + 1);
         assert!(a["solve_us"].as_f64().unwrap() >= 0.0);
+        assert_documented_fields(a, i + 1);
+    }
+    // A bad line's answer carries the last estimate (that of line 2) and says the estimator
+    // did not run.
+    for i in [2usize, 3, 4] {
+        assert_eq!(answers[i]["xhat"], answers[1]["xhat"], "line {}", i + 1);
+        assert_eq!(answers[i]["dhat"], answers[1]["dhat"], "line {}", i + 1);
+        assert_eq!(answers[i]["estimator"], "not_run", "line {}", i + 1);
     }
     for (i, what) in [
         (2usize, "not valid JSON"),

@@ -389,6 +389,8 @@ where
     // An answer later than the sample time misses the next sample.
     let deadline_us = scenario.controller.ts * 1e6;
     let mut u_prev = [0.0f64; NU];
+    // The last estimate the controller used, for the answers to bad lines.
+    let mut last_estimate: Option<([f64; NX], [f64; ND])> = None;
     let u_max = scenario.controller.u_max.unwrap_or(f64::INFINITY);
     for (i, line) in crate::cli::lines(input).enumerate() {
         let lineno = i + 1;
@@ -489,6 +491,7 @@ where
                         None => (y, [0.0; ND], e.to_string()),
                     },
                 };
+                last_estimate = Some((x, d));
                 if first {
                     // The first plan, before the first answer (as the simulator's warm-up).
                     controller.warm_up(&x, &d);
@@ -533,11 +536,20 @@ where
                     }
                 });
                 let solve_us = started.elapsed().as_secs_f64() * 1e6;
+                // Every documented field: the last estimate (null before the first good
+                // line); the estimator did not run on this line.
+                let (xhat, dhat) = match &last_estimate {
+                    Some((x, d)) => (json!(x.to_vec()), json!(d.to_vec())),
+                    None => (Value::Null, Value::Null),
+                };
                 json!({
                     "u": one_or_many(&u),
                     "status": format!("bad_input_line_{lineno}: {msg}"),
                     "solve_us": solve_us,
                     "deadline_missed": solve_us > deadline_us,
+                    "xhat": xhat,
+                    "dhat": dhat,
+                    "estimator": BAD_LINE_ESTIMATOR,
                 })
             }
         };
@@ -570,6 +582,10 @@ pub const CLOCK_RESET_AFTER: usize = 3;
 /// `furuta control`: the most samples missed in a row (a gap in `t`) that the estimator
 /// predicts over with the last input; after a longer gap it restarts at the measurement.
 pub const MAX_PREDICTED_GAP: f64 = 20.0;
+
+/// `furuta control`: the `estimator` field of the answer to a bad input line (the estimator
+/// was not given it; `xhat` and `dhat` are the last estimate, null before the first).
+pub const BAD_LINE_ESTIMATOR: &str = "not_run";
 
 /// `furuta control`: the largest magnitude of a measured value (rad, rad/s, or the model's
 /// units); a line with a larger one (an arm wound up 160 000 turns, a sensor's overflow
