@@ -16,9 +16,10 @@ pub struct InputTable {
     pub rows: Vec<(f64, f64, f64)>,
 }
 
-/// A refused input table: file, line and what is wrong.
+/// A refused input table: file, line and what is wrong (`FILE:LINE: ...`, or `FILE: ...`
+/// for the file as a whole: it cannot be read, it has no rows).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{}:{line}: {message}", file.display())]
+#[error("{}{}: {message}", file.display(), line_suffix(*line))]
 pub struct InputTableError {
     /// The file.
     pub file: PathBuf,
@@ -26,6 +27,15 @@ pub struct InputTableError {
     pub line: usize,
     /// What is wrong.
     pub message: String,
+}
+
+/// `:LINE`, or nothing for line 0 (the file as a whole).
+fn line_suffix(line: usize) -> String {
+    if line == 0 {
+        String::new()
+    } else {
+        format!(":{line}")
+    }
 }
 
 impl InputTable {
@@ -243,7 +253,7 @@ mod tests {
                 "0,1,0\n0.5,1,0\n0.5,2,0\n",
                 "in.csv:3: column `t`: times must increase strictly",
             ),
-            ("t,tau1,tau2\n", "in.csv:0: the input table has no rows"),
+            ("t,tau1,tau2\n", "in.csv: the input table has no rows"),
         ];
         for (text, expected) in cases {
             let e = InputTable::parse_csv(text, "in.csv")
@@ -254,6 +264,6 @@ mod tests {
         let e = InputTable::load("no/such/input.csv")
             .unwrap_err()
             .to_string();
-        assert!(e.starts_with("no/such/input.csv:0: cannot read"), "{e}");
+        assert!(e.starts_with("no/such/input.csv: cannot read"), "{e}");
     }
 }

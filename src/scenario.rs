@@ -702,8 +702,7 @@ impl Scenario {
         c.check(ts > 0.0 && ts.is_finite(), "ts", &ts_span, || {
             format!("the sample time must be finite and > 0, found {ts}")
         })?;
-        let (hp, hp_span) = c.required_usize("hp")?;
-        c.check(hp >= 1, "hp", &hp_span, || "must be >= 1".into())?;
+        let (hp, hp_span) = c.required_usize("hp", 1..=usize::MAX)?;
         let hc = c.required_control_horizon("hc", hp)?;
         let (q, q_span) = c.required_f64_vec("q", nx)?;
         c.check(
@@ -980,23 +979,14 @@ impl Scenario {
             }
         };
         let mut rk4_span = None;
-        let rk4_substeps = match c.usize("rk4_substeps")? {
+        let rk4_substeps = match c.usize("rk4_substeps", 1..=usize::MAX)? {
             None => None,
             Some((n, span)) => {
-                c.check(n >= 1, "rk4_substeps", &span, || "must be >= 1".into())?;
                 rk4_span = Some(span);
                 Some(n)
             }
         };
-        let output_bound_points = match c.usize("output_bound_points")? {
-            None => 1,
-            Some((n, span)) => {
-                c.check((1..=100).contains(&n), "output_bound_points", &span, || {
-                    format!("must be in 1..=100, found {n}")
-                })?;
-                n
-            }
-        };
+        let output_bound_points = c.usize("output_bound_points", 1..=100)?.map_or(1, |v| v.0);
         let identify = match c.table("identify")? {
             None => None,
             Some(mut t) => {
@@ -1543,22 +1533,13 @@ fn parse_identify(
     if let Some(v) = t.positive("robust_scale")? {
         s.robust_scale = v;
     }
-    if let Some((v, span)) = t.usize("substeps")? {
-        t.check((1..=100).contains(&v), "substeps", &span, || {
-            format!("must be 1..=100, found {v}")
-        })?;
+    if let Some((v, _)) = t.usize("substeps", 1..=100)? {
         s.substeps = v;
     }
-    if let Some((v, span)) = t.usize("iterations")? {
-        t.check((1..=20).contains(&v), "iterations", &span, || {
-            format!("must be 1..=20, found {v}")
-        })?;
+    if let Some((v, _)) = t.usize("iterations", 1..=20)? {
         s.iterations = v;
     }
-    if let Some((v, span)) = t.usize("stop_after")? {
-        t.check(v <= 1000, "stop_after", &span, || {
-            format!("must be <= 1000, found {v}")
-        })?;
+    if let Some((v, _)) = t.usize("stop_after", 0..=1000)? {
         s.stop_after = v;
     }
     if let Some((v, span)) = t.f64("significance")? {
@@ -1607,8 +1588,7 @@ fn check_work_limits(
             ("max_plant_steps", &mut limits.max_plant_steps),
             ("max_horizon_steps", &mut limits.max_horizon_steps),
         ] {
-            if let Some((n, span)) = l.usize(key)? {
-                l.check(n >= 1, key, &span, || "must be >= 1".into())?;
+            if let Some((n, _)) = l.usize(key, 1..=usize::MAX)? {
                 *slot = n;
             }
         }
@@ -1851,21 +1831,42 @@ impl<'s, 'i> Table<'s, 'i> {
         }
     }
 
-    fn usize(&mut self, key: &str) -> Result<Option<(usize, Range<usize>)>, ScenarioError> {
+    /// An optional integer in `allowed`; one message for every value outside it, negative or
+    /// not (`must be an integer >= 1, found 0`).
+    fn usize(
+        &mut self,
+        key: &str,
+        allowed: std::ops::RangeInclusive<usize>,
+    ) -> Result<Option<(usize, Range<usize>)>, ScenarioError> {
         match self.get(key) {
             None => Ok(None),
             Some(v) => {
                 let n = self.integer(key, v)?;
-                let n = usize::try_from(n).map_err(|_| {
-                    self.invalid(key, &v.span(), format!("must be >= 0, found {n}"))
-                })?;
-                Ok(Some((n, v.span())))
+                match usize::try_from(n) {
+                    Ok(u) if allowed.contains(&u) => Ok(Some((u, v.span()))),
+                    _ => {
+                        let range = if *allowed.end() == usize::MAX {
+                            format!(">= {}", allowed.start())
+                        } else {
+                            format!("in {}..={}", allowed.start(), allowed.end())
+                        };
+                        Err(self.invalid(
+                            key,
+                            &v.span(),
+                            format!("must be an integer {range}, found {n}"),
+                        ))
+                    }
+                }
             }
         }
     }
 
-    fn required_usize(&mut self, key: &str) -> Result<(usize, Range<usize>), ScenarioError> {
-        self.usize(key)?.ok_or_else(|| self.missing(key))
+    fn required_usize(
+        &mut self,
+        key: &str,
+        allowed: std::ops::RangeInclusive<usize>,
+    ) -> Result<(usize, Range<usize>), ScenarioError> {
+        self.usize(key, allowed)?.ok_or_else(|| self.missing(key))
     }
 
     /// A control horizon: an integer `1 <= hc <= hp` (free moves) or an array of block lengths,
@@ -1886,8 +1887,7 @@ impl<'s, 'i> Table<'s, 'i> {
                     "an integer (free moves) or an array of block lengths",
                 ));
             }
-            let (hc, span) = self.required_usize(key)?;
-            self.check(hc >= 1, key, &span, || "must be >= 1".into())?;
+            let (hc, span) = self.required_usize(key, 1..=usize::MAX)?;
             self.check(hc <= hp, key, &span, || {
                 format!("the control horizon Hc = {hc} exceeds the prediction horizon Hp = {hp}")
             })?;
@@ -1904,7 +1904,7 @@ impl<'s, 'i> Table<'s, 'i> {
             }
             let n = self.integer(key, item)?;
             self.check(n >= 1, key, &item.span(), || {
-                format!("each block length must be >= 1, found {n}")
+                format!("each block length must be an integer >= 1, found {n}")
             })?;
             blocks.push(usize::try_from(n).unwrap_or(usize::MAX));
         }

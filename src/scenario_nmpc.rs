@@ -185,14 +185,24 @@ pub fn settings_from_config(c: &ControllerConfig) -> ControllerSettings {
     s
 }
 
-/// A one-word status of a step report (no commas, for the CSV).
+/// A one-word status of a step report (no commas, for the CSV): lower-case words joined by
+/// single underscores, e.g. `rtistep`, `fallback_qpfailed_numericalerror`.
 pub fn status_word<const NU: usize>(r: &StepReport<NU>) -> String {
-    match r.outcome {
-        StepOutcome::Solved => format!("{:?}", r.sqp_status).to_lowercase(),
-        StepOutcome::Fallback(why) => format!("fallback_{why:?}")
-            .to_lowercase()
-            .replace([' ', '(', ')', ','], "_"),
-    }
+    let text = match r.outcome {
+        StepOutcome::Solved => format!("{:?}", r.sqp_status),
+        StepOutcome::Fallback(why) => format!("fallback_{why:?}"),
+    };
+    one_word(&text)
+}
+
+/// `text` lower-cased with every run of other characters than letters and digits (the
+/// brackets and commas of a `Debug` form) made one underscore, none at the ends.
+fn one_word(text: &str) -> String {
+    text.to_lowercase()
+        .split(|c: char| !c.is_ascii_alphanumeric())
+        .filter(|w| !w.is_empty())
+        .collect::<Vec<_>>()
+        .join("_")
 }
 
 /// Time constant \[s\] of the first-order filter between the EKF's disturbance estimate and the

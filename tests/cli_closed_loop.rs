@@ -359,11 +359,22 @@ fn control_answers_every_line_and_survives_bad_ones() {
         .unwrap();
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let answers: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let answers: Vec<serde_json::Value> = stdout
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     assert_eq!(answers.len(), 6, "one answer per line");
+    // solve_us is printed rounded to 0.1 us: at most one digit after the point.
+    for line in stdout.lines() {
+        let text = line.split("\"solve_us\":").nth(1).unwrap();
+        let number: String = text
+            .chars()
+            .take_while(|c| c.is_ascii_digit() || *c == '.')
+            .collect();
+        let decimals = number.split('.').nth(1).map_or(0, str::len);
+        assert!(decimals <= 1, "solve_us printed as {number}: {line}");
+    }
     for (i, a) in answers.iter().enumerate() {
         let u = a["u"].as_f64().unwrap();
         assert!(u.is_finite() && u.abs() <= 0.35, "line {}: u = {u}", i + 1);

@@ -119,7 +119,7 @@ fn plant_refuses_bad_arguments_and_tables_with_clear_messages() {
     let (code, err) = run("0,0,0,0", &dir.join("missing.csv"));
     assert_eq!(code, Some(1));
     assert!(
-        err.contains("missing.csv:0: cannot read the input table"),
+        err.contains("missing.csv: cannot read the input table") && !err.contains(":0:"),
         "{err}"
     );
     assert!(!err.contains("panicked"));

@@ -247,3 +247,44 @@ fn the_work_after_the_input_runs_after_each_step_and_is_timed_apart() {
     let m = compute(&log, &furuta::closed_loop::metrics_context(&s));
     assert!(m.after_step_us_max >= 300.0);
 }
+
+#[test]
+fn status_words_are_lower_case_words_joined_by_single_underscores() {
+    use runtime::controller::{FallbackReason, StepOutcome, StepReport};
+    use runtime::{QpStatus, SqpStatus};
+    let report = |outcome, sqp_status| StepReport::<1> {
+        input: [0.0],
+        outcome,
+        sqp_status,
+        sqp_iterations: 1,
+        qp_iterations: 1,
+        kkt_residual: 0.0,
+        cost: 0.0,
+        feedback_time: std::time::Duration::ZERO,
+        prepare_time: std::time::Duration::ZERO,
+        consecutive_fallbacks: 0,
+    };
+    let word = |outcome, sqp| furuta::scenario_nmpc::status_word(&report(outcome, sqp));
+    let failed = SqpStatus::QpFailed(QpStatus::NumericalError);
+    assert_eq!(
+        word(
+            StepOutcome::Fallback(FallbackReason::QpFailed(QpStatus::NumericalError)),
+            failed
+        ),
+        "fallback_qpfailed_numericalerror"
+    );
+    assert_eq!(word(StepOutcome::Solved, failed), "qpfailed_numericalerror");
+    assert_eq!(word(StepOutcome::Solved, SqpStatus::RtiStep), "rtistep");
+    for why in [
+        FallbackReason::NonFiniteMeasurement,
+        FallbackReason::NonFiniteSolution,
+        FallbackReason::QpFailed(QpStatus::Infeasible),
+    ] {
+        let w = word(StepOutcome::Fallback(why), SqpStatus::NonFinite);
+        assert!(w.starts_with("fallback_"), "{w}");
+        assert!(
+            !w.ends_with('_') && !w.contains("__") && !w.contains(['(', ')', ',', ' ']),
+            "{w}"
+        );
+    }
+}

@@ -542,9 +542,18 @@ fn eval_command_answers_each_line_and_flags_bad_ones() {
             .map(|l| serde_json::from_str(l).unwrap())
             .collect()
     };
-    let (a, b) = (parse(&builtin), parse(&interpreted));
-    assert_eq!(a.len(), 2);
-    assert_eq!(b.len(), 2);
+    // One output line per input line: lines 2 and 3 answered in their place with their error.
+    let (all_a, all_b) = (parse(&builtin), parse(&interpreted));
+    for all in [&all_a, &all_b] {
+        assert_eq!(all.len(), 4);
+        for (i, line) in [(1usize, 2), (2, 3)] {
+            assert_eq!(all[i]["line"], line, "{}", all[i]);
+            assert!(all[i]["error"].is_string() && all[i].get("xdot").is_none());
+        }
+    }
+    let good = |all: &[serde_json::Value]| vec![all[0].clone(), all[3].clone()];
+    let (a, b) = (good(&all_a), good(&all_b));
+    assert!(a.iter().chain(&b).all(|v| v["xdot"].is_array()));
     let flat = |v: &serde_json::Value| -> Vec<f64> {
         let mut out = Vec::new();
         fn walk(v: &serde_json::Value, out: &mut Vec<f64>) {

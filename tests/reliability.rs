@@ -72,8 +72,16 @@ fn control_answers_every_line_after_a_non_utf8_byte() {
         }
         assert!(a["u"].as_f64().unwrap().is_finite());
     }
-    assert!(err.contains("line 2: not valid UTF-8"), "{err}");
-    assert!(err.contains("line 4: not valid UTF-8"), "{err}");
+    // The bad byte's place, counted from 1 as lines and columns are: line 2 has 24 good bytes
+    // before its 0xFF, line 4 is one lone 0xC3.
+    assert!(
+        err.contains("line 2: not valid UTF-8 (byte 25 of the line, counting from 1, is 0xFF)"),
+        "{err}"
+    );
+    assert!(
+        err.contains("line 4: not valid UTF-8 (byte 1 of the line, counting from 1, is 0xC3)"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -85,10 +93,20 @@ fn eval_answers_every_line_after_a_non_utf8_byte() {
     let o = run_with_stdin(furuta().arg("eval"), &input);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(1), "{err}");
+    // One output line per input line: the bad one answered in its place with its error, so
+    // that a consumer reading the answers in step with its inputs stays in step.
     let answers = json_lines(&o);
-    assert_eq!(answers.len(), 2, "the two good lines are answered");
-    assert_ne!(answers[0]["xdot"], answers[1]["xdot"]);
-    assert!(err.contains("line 2: not valid UTF-8"), "{err}");
+    assert_eq!(answers.len(), 3, "every line is answered: {answers:?}");
+    assert!(answers[0]["xdot"].is_array() && answers[2]["xdot"].is_array());
+    assert_ne!(answers[0]["xdot"], answers[2]["xdot"]);
+    assert_eq!(answers[1]["line"], 2, "{}", answers[1]);
+    assert!(answers[1].get("xdot").is_none());
+    let error = answers[1]["error"].as_str().unwrap();
+    assert!(
+        error.starts_with("not valid UTF-8 (byte 15 of the line"),
+        "{error}"
+    );
+    assert!(err.contains(&format!("line 2: {error}")), "{err}");
 }
 
 // ---- 2. Escapes in spec strings: no panic, and columns are the file's ----------------------
@@ -828,7 +846,18 @@ fn eval_reports_a_non_finite_result_with_its_line_and_exits_1() {
     );
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(!out.contains("null"), "{out}");
-    assert_eq!(json_lines(&o).len(), 2, "lines 1 and 3 are answered");
+    let answers = json_lines(&o);
+    assert_eq!(
+        answers.len(),
+        3,
+        "lines 1 and 3 answered, line 2 with its error"
+    );
+    assert!(answers[0]["xdot"].is_array() && answers[2]["xdot"].is_array());
+    assert_eq!(answers[1]["line"], 2);
+    assert!(answers[1]["error"]
+        .as_str()
+        .unwrap()
+        .starts_with("the model is not finite at this point: "));
 }
 
 // ---- 9. A closed or full standard output: a message and exit 1, never a panic ------------

@@ -195,6 +195,23 @@ fn wrong_type_is_refused_with_file_key_and_line() {
 }
 
 #[test]
+fn a_horizon_below_one_gets_one_message_negative_or_zero() {
+    // hp = -1 and hp = 0 are the same mistake: one message, at the value.
+    for (key, from, line) in [("hp", "hp = 10", 6), ("hc", "hc = 2", 7)] {
+        for bad in ["0", "-1"] {
+            let e = refuse(&with(from, &format!("{key} = {bad}")));
+            assert_names(
+                &e,
+                ScenarioErrorKind::Invalid,
+                &format!("controller.{key}"),
+                line,
+                &format!("must be an integer >= 1, found {bad}"),
+            );
+        }
+    }
+}
+
+#[test]
 fn control_horizon_longer_than_prediction_horizon_is_refused() {
     let e = refuse(&with("hc = 2", "hc = 12"));
     assert_names(
@@ -241,7 +258,7 @@ fn control_horizon_block_lengths_are_read_and_checked() {
         ScenarioErrorKind::Invalid,
         "controller.hc",
         7,
-        "each block length must be >= 1, found 0",
+        "each block length must be an integer >= 1, found 0",
     );
     assert_eq!(e.column, Some(10), "{e}");
     let e = refuse(&with("hc = 2", "hc = [5, -5, 10]"));
@@ -647,8 +664,9 @@ fn output_bound_points_are_read_and_bad_values_refused() {
     let ocp = furuta::scenario_nmpc::ocp_from_config::<4, 1>(&s.controller);
     assert_eq!(ocp.output_bound_points, 25);
     for (value, says) in [
-        ("0", "must be in 1..=100, found 0"),
-        ("101", "must be in 1..=100, found 101"),
+        ("0", "must be an integer in 1..=100, found 0"),
+        ("101", "must be an integer in 1..=100, found 101"),
+        ("-3", "must be an integer in 1..=100, found -3"),
     ] {
         let e = refuse(&with(
             "hc = 2",

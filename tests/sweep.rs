@@ -350,3 +350,66 @@ fn more_runs_than_the_limit_are_refused() {
     let e = run_sweep(&scenario(), &s, &|| {}).unwrap_err().to_string();
     assert!(e.contains(&format!("--runs {}", s.runs)), "{e}");
 }
+
+#[test]
+fn a_bad_out_folder_is_refused_before_anything_runs_with_simulates_words() {
+    let dir = std::env::temp_dir().join(format!("furuta-sweep-out-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("a-file");
+    std::fs::write(&file, "").unwrap();
+    let f = file.to_string_lossy().to_string();
+    for (out, says) in [
+        (f.as_str(), format!("--out {f}: is a file, not a directory")),
+        (
+            "/proc/furuta-x",
+            "--out /proc/furuta-x: cannot create the directory".to_string(),
+        ),
+    ] {
+        let o = furuta(&[
+            "sweep",
+            "scenarios/6.2-input-bounds.toml",
+            "--runs",
+            "1",
+            "--duration",
+            "0.1",
+            "--out",
+            out,
+        ]);
+        assert_eq!(o.status.code(), Some(1), "{out}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(&says), "{err}");
+        // `simulate` says the same of the same folder.
+        let sim = furuta(&["simulate", "scenarios/6.2-input-bounds.toml", "--out", out]);
+        let sim_err = String::from_utf8_lossy(&sim.stderr);
+        assert!(sim_err.contains(&says), "{sim_err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn no_more_threads_than_runs_are_started() {
+    use furuta::cli::sweep_cmd::threads;
+    assert_eq!(threads(Some(1000), 3), 3);
+    assert_eq!(threads(Some(2), 3), 2);
+    assert!(threads(None, 1) == 1 && threads(None, 1000) >= 1);
+    let dir = std::env::temp_dir().join(format!("furuta-sweep-threads-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_string_lossy().to_string();
+    let o = furuta(&[
+        "sweep",
+        "scenarios/6.2-input-bounds.toml",
+        "--runs",
+        "2",
+        "--duration",
+        "0.5",
+        "--threads",
+        "1000",
+        "--out",
+        &d,
+    ]);
+    assert!(o.status.success(), "{o:?}");
+    let md = std::fs::read_to_string(dir.join("sweep.md")).unwrap();
+    assert!(md.contains(" on 2 threads."), "{md}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

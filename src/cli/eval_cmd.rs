@@ -35,36 +35,29 @@ pub fn run<R: BufRead, W: Write, E: Write>(
     let mut bad = false;
     for (i, line) in crate::cli::lines(input).enumerate() {
         let lineno = i + 1;
-        let line = match line {
-            Ok(crate::cli::Line::Text(l)) => l,
-            Ok(crate::cli::Line::NotUtf8(msg)) => {
-                let _ = writeln!(err, "line {lineno}: {msg}");
-                bad = true;
-                continue;
-            }
+        let answered = match line {
+            Ok(crate::cli::Line::Text(l)) if l.trim().is_empty() => continue,
+            Ok(crate::cli::Line::Text(l)) => answer(&evaluable, &l),
+            Ok(crate::cli::Line::NotUtf8(msg)) => Err(msg),
             Err(e) => {
                 let _ = writeln!(err, "line {lineno}: cannot read standard input: {e}");
                 bad = true;
                 break;
             }
         };
-        if line.trim().is_empty() {
-            continue;
-        }
-        match answer(&evaluable, &line) {
-            Ok(v) => {
-                if let Err(e) = writeln!(out, "{v}").and_then(|_| out.flush()) {
-                    let _ = writeln!(
-                        err,
-                        "furuta eval: cannot write the answer to line {lineno} to standard output: {e}"
-                    );
-                    return 1;
-                }
-            }
-            Err(msg) => {
-                let _ = writeln!(err, "line {lineno}: {msg}");
-                bad = true;
-            }
+        // A bad line is answered in its place too (`{"line":N,"error":"..."}`), so that the
+        // output lines stay in step with the input lines; the message also goes to stderr.
+        let v = answered.unwrap_or_else(|msg| {
+            let _ = writeln!(err, "line {lineno}: {msg}");
+            bad = true;
+            json!({ "line": lineno, "error": msg })
+        });
+        if let Err(e) = writeln!(out, "{v}").and_then(|_| out.flush()) {
+            let _ = writeln!(
+                err,
+                "furuta eval: cannot write the answer to line {lineno} to standard output: {e}"
+            );
+            return 1;
         }
     }
     i32::from(bad)

@@ -30,7 +30,9 @@ enum Command {
         #[arg(long)]
         no_std: bool,
     },
-    /// Evaluate a model at points read as JSON lines on stdin: {"x":[..],"u":number,"d":number}.
+    /// Evaluate a model at points read as JSON lines on stdin: {"x":[..],"u":number,"d":number};
+    /// one JSON line out per input line, {"line":N,"error":"..."} for a bad one (blank lines
+    /// are skipped).
     Eval {
         /// A built-in model: full, simplified or cartpole.
         #[arg(long, default_value = "full", conflicts_with = "spec")]
@@ -122,7 +124,7 @@ enum Command {
         /// Simulated time per run [s] (default: the scenario's).
         #[arg(long, value_name = "T")]
         duration: Option<f64>,
-        /// Worker threads (default: all cores).
+        /// Worker threads (default: all cores; never more than --runs).
         #[arg(long, value_name = "N")]
         threads: Option<usize>,
         /// Output directory.
@@ -301,10 +303,15 @@ pub fn lines<R: BufRead>(mut r: R) -> impl Iterator<Item = std::io::Result<Line>
         }
         Some(Ok(match String::from_utf8(buf) {
             Ok(s) => Line::Text(s),
-            Err(e) => Line::NotUtf8(format!(
-                "not valid UTF-8 (invalid byte at byte {} of the line)",
-                e.utf8_error().valid_up_to() + 1
-            )),
+            Err(e) => {
+                // Bytes counted from 1, as lines and columns are.
+                let at = e.utf8_error().valid_up_to();
+                let byte = e.as_bytes().get(at).copied().unwrap_or(0);
+                Line::NotUtf8(format!(
+                    "not valid UTF-8 (byte {} of the line, counting from 1, is 0x{byte:02X})",
+                    at + 1
+                ))
+            }
         }))
     })
 }

@@ -508,7 +508,7 @@ where
                 json!({
                     "u": one_or_many(&u),
                     "status": o.status,
-                    "solve_us": solve_us,
+                    "solve_us": round_us(solve_us),
                     "deadline_missed": solve_us > deadline_us,
                     "xhat": x.to_vec(),
                     "dhat": d.to_vec(),
@@ -545,7 +545,7 @@ where
                 json!({
                     "u": one_or_many(&u),
                     "status": format!("bad_input_line_{lineno}: {msg}"),
-                    "solve_us": solve_us,
+                    "solve_us": round_us(solve_us),
                     "deadline_missed": solve_us > deadline_us,
                     "xhat": xhat,
                     "dhat": dhat,
@@ -591,6 +591,12 @@ pub const BAD_LINE_ESTIMATOR: &str = "not_run";
 /// units); a line with a larger one (an arm wound up 160 000 turns, a sensor's overflow
 /// value) is a bad input line, answered with the previous plan's next input.
 pub const MAX_MEASUREMENT: f64 = 1e6;
+
+/// A time in microseconds rounded to 0.1 us, as `control`'s answers print it (a clock read
+/// twice is not finer than that; `31.229000000000003` says nothing more than `31.2`).
+pub fn round_us(us: f64) -> f64 {
+    (us * 10.0).round() / 10.0
+}
 
 /// An input as JSON: a number for a single input (the seed's pendulum), else an array.
 fn one_or_many(u: &[f64]) -> Value {

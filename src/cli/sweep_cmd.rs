@@ -73,6 +73,13 @@ pub fn settings(base: &Scenario, a: &SweepArgs<'_>) -> Result<SweepSettings, Swe
     Ok(s)
 }
 
+/// The worker threads of a sweep of `runs` runs: `--threads` (default: every core), never
+/// more than the runs (a thread without a run to do is only started and stopped).
+pub fn threads(asked: Option<usize>, runs: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    asked.unwrap_or(cores).min(runs).max(1)
+}
+
 /// Runs `furuta sweep`; returns the exit code.
 pub fn run(a: &SweepArgs<'_>) -> i32 {
     match inner(a) {
@@ -87,6 +94,8 @@ pub fn run(a: &SweepArgs<'_>) -> i32 {
 fn inner(a: &SweepArgs<'_>) -> Result<(), String> {
     let base = Scenario::load(a.scenario).map_err(|e| e.to_string())?;
     let s = settings(&base, a).map_err(|e| e.to_string())?;
+    // The output folder is checked before anything runs, with `simulate`'s messages.
+    crate::report::check_out_dir(a.out)?;
     if let Some(k) = a.only_run {
         if k >= s.runs {
             return Err(format!(
@@ -112,8 +121,14 @@ fn inner(a: &SweepArgs<'_>) -> Result<(), String> {
     if a.threads == Some(0) {
         return Err("--threads: must be at least 1".into());
     }
+    std::fs::create_dir_all(a.out).map_err(|e| {
+        format!(
+            "--out {}: cannot create the directory: {e}",
+            a.out.display()
+        )
+    })?;
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(a.threads.unwrap_or(0))
+        .num_threads(threads(a.threads, s.runs))
         .build()
         .map_err(|e| format!("cannot start the worker threads: {e}"))?;
     let bar = ProgressBar::new(s.runs as u64);
