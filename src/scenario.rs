@@ -22,7 +22,7 @@
 //! hc = 10                   # control horizon: free moves, 1 <= hc <= hp (blocks 1, ..., 1,
 //!                           # hp - hc + 1), or block lengths, each >= 1, summing to hp: [5, 5]
 //! q = [4.0, 0.9, 9.0, 1.0]  # diag(Q), each >= 0
-//! r = 0.01                  # weight R on du, >= 0
+//! r = 0.01                  # weight R on du, > 0 (the QP needs R positive definite)
 //! du_reading = "weight"     # how the seed's "du = 0.01" is read: "weight" (R) or "hard-bound" (du_max)
 //! du_max = 0.01             # optional: hard bound |u(k) - u(k-1)| <= du_max [N m], > 0
 //! terminal_cost = "lqr-plus-stage"  # "lqr-plus-stage" (discrete LQR cost-to-go at the upright
@@ -446,6 +446,128 @@ pub struct Scenario {
     /// The state index of the pendulum the swing-up metrics watch (`[metrics] pendulum`,
     /// default the controller model's last angle coordinate).
     pub pendulum: usize,
+    /// The limits on the work of a run (`[limits]`, or the defaults of [`limits`]): a
+    /// duration given later (`furuta sweep --duration`) is checked against them too
+    /// ([`Scenario::with_duration`]).
+    pub limits: WorkLimits,
+    /// Where each key was written in the file (for refusals found after reading it, e.g.
+    /// when the controller is built).
+    pub places: KeyPlaces,
+}
+
+/// The line and column (1-based) of every key of a scenario file, by full dotted key
+/// (`controller.ts`); empty for a scenario not read from a file.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct KeyPlaces(Vec<(String, (usize, usize))>);
+
+impl KeyPlaces {
+    /// The line and column of `key` in the file, if it was written there.
+    pub fn of(&self, key: &str) -> Option<(usize, usize)> {
+        self.0.iter().find(|(k, _)| k == key).map(|(_, p)| *p)
+    }
+}
+
+impl Scenario {
+    /// A refusal of this scenario found after it was read (e.g. when its controller is
+    /// built), about `keys` (full dotted keys, the first the main one): placed at the first
+    /// of them the file has, naming the others with their lines, then `hint` (what to try).
+    pub fn refusal(&self, keys: &[&str], message: String, hint: Option<&str>) -> ScenarioError {
+        let main = keys
+            .iter()
+            .find(|k| self.places.of(k).is_some())
+            .or(keys.first());
+        let place = main.and_then(|k| self.places.of(k));
+        let others: Vec<String> = keys
+            .iter()
+            .filter(|k| Some(*k) != main)
+            .map(|k| match self.places.of(k) {
+                Some((line, _)) => format!("`{k}` (line {line})"),
+                None => format!("`{k}` (not in the file: its default)"),
+            })
+            .collect();
+        let mut message = message;
+        if !others.is_empty() {
+            message.push_str(&format!(" (with {})", others.join(", ")));
+        }
+        if let Some(hint) = hint {
+            message.push_str(&format!(": {hint}"));
+        }
+        ScenarioError {
+            file: self.file.clone(),
+            line: place.map(|p| p.0),
+            column: place.map(|p| p.1),
+            key: main.map(|k| k.to_string()),
+            kind: ScenarioErrorKind::Invalid,
+            message,
+        }
+    }
+}
+
+/// The limits on the work one run of a scenario may ask for (`[limits]`; defaults in
+/// [`limits`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WorkLimits {
+    /// Controller samples, `duration / ts` (`max_samples`).
+    pub max_samples: usize,
+    /// Plant RK4 steps, `duration / dt` (`max_plant_steps`).
+    pub max_plant_steps: usize,
+    /// RK4 steps along the prediction, `hp * rk4_substeps` (`max_horizon_steps`).
+    pub max_horizon_steps: usize,
+}
+
+impl Default for WorkLimits {
+    fn default() -> Self {
+        WorkLimits {
+            max_samples: limits::MAX_SAMPLES,
+            max_plant_steps: limits::MAX_PLANT_STEPS,
+            max_horizon_steps: limits::MAX_HORIZON_STEPS,
+        }
+    }
+}
+
+/// Which size of a run is above its limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum DurationExcess {
+    /// `duration / ts` above `max_samples`.
+    Samples,
+    /// `duration / dt` above `max_plant_steps`.
+    PlantSteps,
+}
+
+impl WorkLimits {
+    /// Whether a run of `duration` at sample time `ts` and plant step `dt` fits the limits;
+    /// otherwise which limit it passes and the message (the same for a file and a flag).
+    fn check_duration(
+        &self,
+        duration: f64,
+        ts: f64,
+        dt: f64,
+    ) -> Result<(), (DurationExcess, String)> {
+        let samples = duration / ts;
+        if samples.is_nan() || samples > self.max_samples as f64 {
+            return Err((
+                DurationExcess::Samples,
+                format!(
+                    "{duration} s at ts = {ts} s is {samples:.3e} controller samples, more than \
+                     the limit of {} (raise it with `max_samples` in a `[limits]` table)",
+                    self.max_samples
+                ),
+            ));
+        }
+        let steps = duration / dt;
+        if steps.is_nan() || steps > self.max_plant_steps as f64 {
+            return Err((
+                DurationExcess::PlantSteps,
+                format!(
+                    "{duration} s of simulated time at dt = {dt} s is {steps:.3e} plant steps, \
+                     more than the limit of {} (raise it with `max_plant_steps` in a \
+                     `[limits]` table)",
+                    self.max_plant_steps
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Scenario {
@@ -468,6 +590,7 @@ impl Scenario {
         let src = Source {
             file: file.as_ref(),
             text,
+            places: Default::default(),
         };
         let doc = DeTable::parse(text).map_err(|e| {
             let span = e.span().unwrap_or(0..0);
@@ -579,8 +702,7 @@ impl Scenario {
         c.check(ts > 0.0 && ts.is_finite(), "ts", &ts_span, || {
             format!("the sample time must be finite and > 0, found {ts}")
         })?;
-        let (hp, hp_span) = c.required_usize("hp")?;
-        c.check(hp >= 1, "hp", &hp_span, || "must be >= 1".into())?;
+        let (hp, hp_span) = c.required_usize("hp", 1..=usize::MAX)?;
         let hc = c.required_control_horizon("hc", hp)?;
         let (q, q_span) = c.required_f64_vec("q", nx)?;
         c.check(
@@ -590,8 +712,11 @@ impl Scenario {
             || format!("weights must be finite and >= 0, found {q:?}"),
         )?;
         let (r, r_span) = c.required_f64("r")?;
-        c.check(r >= 0.0 && r.is_finite(), "r", &r_span, || {
-            format!("the weight must be finite and >= 0, found {r}")
+        c.check(r > 0.0 && r.is_finite(), "r", &r_span, || {
+            format!(
+                "the weight R on du must be finite and > 0 (the controller's QP needs R \
+                 positive definite), found {r}"
+            )
         })?;
         let du_max = c.positive("du_max")?;
         let (du_reading_text, du_reading_span) = c.required_string("du_reading")?;
@@ -854,23 +979,14 @@ impl Scenario {
             }
         };
         let mut rk4_span = None;
-        let rk4_substeps = match c.usize("rk4_substeps")? {
+        let rk4_substeps = match c.usize("rk4_substeps", 1..=usize::MAX)? {
             None => None,
             Some((n, span)) => {
-                c.check(n >= 1, "rk4_substeps", &span, || "must be >= 1".into())?;
                 rk4_span = Some(span);
                 Some(n)
             }
         };
-        let output_bound_points = match c.usize("output_bound_points")? {
-            None => 1,
-            Some((n, span)) => {
-                c.check((1..=100).contains(&n), "output_bound_points", &span, || {
-                    format!("must be in 1..=100, found {n}")
-                })?;
-                n
-            }
-        };
+        let output_bound_points = c.usize("output_bound_points", 1..=100)?.map_or(1, |v| v.0);
         let identify = match c.table("identify")? {
             None => None,
             Some(mut t) => {
@@ -1170,7 +1286,7 @@ impl Scenario {
             estimator.disturbance_noise = e.positive("disturbance_noise")?;
             e.finish()?;
         }
-        check_work_limits(
+        let limits = check_work_limits(
             &mut top,
             WorkAsked {
                 duration,
@@ -1198,6 +1314,14 @@ impl Scenario {
             noise,
             estimator,
             pendulum,
+            limits,
+            places: KeyPlaces(
+                src.places
+                    .take()
+                    .into_iter()
+                    .map(|(key, offset)| (key, src.line_col(offset)))
+                    .collect(),
+            ),
         })
     }
 
@@ -1268,6 +1392,23 @@ impl Scenario {
     /// The bound on the state called `name`, if the scenario has one.
     pub fn state_bound(&self, name: &str) -> Option<&StateBoundConfig> {
         self.controller.state_bounds.iter().find(|b| b.name == name)
+    }
+
+    /// The same scenario running for `duration` seconds instead, checked as the file's
+    /// `duration` is (finite, > 0, within [`Scenario::limits`]); `flag` (e.g. `--duration`)
+    /// names where the value came from in the message.
+    pub fn with_duration(&self, duration: f64, flag: &str) -> Result<Scenario, String> {
+        if !(duration.is_finite() && duration > 0.0) {
+            return Err(format!(
+                "{flag} {duration}: must be finite and > 0 (a time in seconds)"
+            ));
+        }
+        self.limits
+            .check_duration(duration, self.controller.ts, self.plant.dt)
+            .map_err(|(_, why)| format!("{}: {flag} {duration}: {why}", self.file.display()))?;
+        let mut s = self.clone();
+        s.duration = duration;
+        Ok(s)
     }
 
     /// The number of controller samples in the run: `round(duration / ts)`.
@@ -1392,22 +1533,13 @@ fn parse_identify(
     if let Some(v) = t.positive("robust_scale")? {
         s.robust_scale = v;
     }
-    if let Some((v, span)) = t.usize("substeps")? {
-        t.check((1..=100).contains(&v), "substeps", &span, || {
-            format!("must be 1..=100, found {v}")
-        })?;
+    if let Some((v, _)) = t.usize("substeps", 1..=100)? {
         s.substeps = v;
     }
-    if let Some((v, span)) = t.usize("iterations")? {
-        t.check((1..=20).contains(&v), "iterations", &span, || {
-            format!("must be 1..=20, found {v}")
-        })?;
+    if let Some((v, _)) = t.usize("iterations", 1..=20)? {
         s.iterations = v;
     }
-    if let Some((v, span)) = t.usize("stop_after")? {
-        t.check(v <= 1000, "stop_after", &span, || {
-            format!("must be <= 1000, found {v}")
-        })?;
+    if let Some((v, _)) = t.usize("stop_after", 0..=1000)? {
         s.stop_after = v;
     }
     if let Some((v, span)) = t.f64("significance")? {
@@ -1445,49 +1577,37 @@ struct WorkAsked<'a> {
 /// Refuses, before anything is allocated or run, a scenario whose run would take absurdly many
 /// samples, plant steps or prediction steps; the limits come from `[limits]` (optional) or
 /// [`limits`].
-fn check_work_limits(top: &mut Table<'_, '_>, w: WorkAsked<'_>) -> Result<(), ScenarioError> {
-    let mut max_samples = limits::MAX_SAMPLES;
-    let mut max_plant_steps = limits::MAX_PLANT_STEPS;
-    let mut max_horizon_steps = limits::MAX_HORIZON_STEPS;
+fn check_work_limits(
+    top: &mut Table<'_, '_>,
+    w: WorkAsked<'_>,
+) -> Result<WorkLimits, ScenarioError> {
+    let mut limits = WorkLimits::default();
     if let Some(mut l) = top.table("limits")? {
         for (key, slot) in [
-            ("max_samples", &mut max_samples),
-            ("max_plant_steps", &mut max_plant_steps),
-            ("max_horizon_steps", &mut max_horizon_steps),
+            ("max_samples", &mut limits.max_samples),
+            ("max_plant_steps", &mut limits.max_plant_steps),
+            ("max_horizon_steps", &mut limits.max_horizon_steps),
         ] {
-            if let Some((n, span)) = l.usize(key)? {
-                l.check(n >= 1, key, &span, || "must be >= 1".into())?;
+            if let Some((n, _)) = l.usize(key, 1..=usize::MAX)? {
                 *slot = n;
             }
         }
         l.finish()?;
     }
-    let samples = w.duration / w.ts;
-    top.check(
-        samples <= max_samples as f64,
-        "duration",
-        w.duration_span,
-        || {
-            format!(
-                "{} s at ts = {} s is {samples:.3e} controller samples, more than the limit of \
-                 {max_samples} (raise it with `max_samples` in a `[limits]` table)",
-                w.duration, w.ts
-            )
-        },
-    )?;
-    let steps = w.duration / w.dt;
-    if steps > max_plant_steps as f64 {
-        return Err(top.src.error(
-            w.dt_span.clone(),
-            Some("plant.dt".into()),
-            ScenarioErrorKind::Invalid,
-            format!(
-                "{} s of simulated time at dt = {} s is {steps:.3e} plant steps, more than the \
-                 limit of {max_plant_steps} (raise it with `max_plant_steps` in a `[limits]` \
-                 table)",
-                w.duration, w.dt
-            ),
-        ));
+    let max_horizon_steps = limits.max_horizon_steps;
+    match limits.check_duration(w.duration, w.ts, w.dt) {
+        Ok(()) => {}
+        Err((DurationExcess::Samples, why)) => {
+            return Err(top.invalid("duration", w.duration_span, why))
+        }
+        Err((DurationExcess::PlantSteps, why)) => {
+            return Err(top.src.error(
+                w.dt_span.clone(),
+                Some("plant.dt".into()),
+                ScenarioErrorKind::Invalid,
+                why,
+            ))
+        }
     }
     let substeps = w.rk4_substeps.unwrap_or(1);
     let horizon = (w.hp as f64) * (substeps as f64);
@@ -1509,13 +1629,14 @@ fn check_work_limits(top: &mut Table<'_, '_>, w: WorkAsked<'_>) -> Result<(), Sc
             ),
         ));
     }
-    Ok(())
+    Ok(limits)
 }
 
-/// The text being read, for turning spans into lines.
+/// The text being read, for turning spans into lines; records where each key read was found.
 struct Source<'a> {
     file: &'a Path,
     text: &'a str,
+    places: std::cell::RefCell<Vec<(String, usize)>>,
 }
 
 impl Source<'_> {
@@ -1587,10 +1708,15 @@ impl<'s, 'i> Table<'s, 'i> {
 
     fn get(&mut self, key: &str) -> Option<&'s Value<'i>> {
         self.known.push(key.to_string());
-        self.table
-            .iter()
-            .find(|(k, _)| k.get_ref().as_ref() == key)
-            .map(|(_, v)| v)
+        let found = self.table.iter().find(|(k, _)| k.get_ref().as_ref() == key);
+        if let Some((_, v)) = found {
+            // Where the value starts, as the parser's own refusals place a key.
+            self.src
+                .places
+                .borrow_mut()
+                .push((self.full_key(key), v.span().start));
+        }
+        found.map(|(_, v)| v)
     }
 
     fn invalid(&self, key: &str, span: &Range<usize>, message: String) -> ScenarioError {
@@ -1705,21 +1831,42 @@ impl<'s, 'i> Table<'s, 'i> {
         }
     }
 
-    fn usize(&mut self, key: &str) -> Result<Option<(usize, Range<usize>)>, ScenarioError> {
+    /// An optional integer in `allowed`; one message for every value outside it, negative or
+    /// not (`must be an integer >= 1, found 0`).
+    fn usize(
+        &mut self,
+        key: &str,
+        allowed: std::ops::RangeInclusive<usize>,
+    ) -> Result<Option<(usize, Range<usize>)>, ScenarioError> {
         match self.get(key) {
             None => Ok(None),
             Some(v) => {
                 let n = self.integer(key, v)?;
-                let n = usize::try_from(n).map_err(|_| {
-                    self.invalid(key, &v.span(), format!("must be >= 0, found {n}"))
-                })?;
-                Ok(Some((n, v.span())))
+                match usize::try_from(n) {
+                    Ok(u) if allowed.contains(&u) => Ok(Some((u, v.span()))),
+                    _ => {
+                        let range = if *allowed.end() == usize::MAX {
+                            format!(">= {}", allowed.start())
+                        } else {
+                            format!("in {}..={}", allowed.start(), allowed.end())
+                        };
+                        Err(self.invalid(
+                            key,
+                            &v.span(),
+                            format!("must be an integer {range}, found {n}"),
+                        ))
+                    }
+                }
             }
         }
     }
 
-    fn required_usize(&mut self, key: &str) -> Result<(usize, Range<usize>), ScenarioError> {
-        self.usize(key)?.ok_or_else(|| self.missing(key))
+    fn required_usize(
+        &mut self,
+        key: &str,
+        allowed: std::ops::RangeInclusive<usize>,
+    ) -> Result<(usize, Range<usize>), ScenarioError> {
+        self.usize(key, allowed)?.ok_or_else(|| self.missing(key))
     }
 
     /// A control horizon: an integer `1 <= hc <= hp` (free moves) or an array of block lengths,
@@ -1740,8 +1887,7 @@ impl<'s, 'i> Table<'s, 'i> {
                     "an integer (free moves) or an array of block lengths",
                 ));
             }
-            let (hc, span) = self.required_usize(key)?;
-            self.check(hc >= 1, key, &span, || "must be >= 1".into())?;
+            let (hc, span) = self.required_usize(key, 1..=usize::MAX)?;
             self.check(hc <= hp, key, &span, || {
                 format!("the control horizon Hc = {hc} exceeds the prediction horizon Hp = {hp}")
             })?;
@@ -1758,7 +1904,7 @@ impl<'s, 'i> Table<'s, 'i> {
             }
             let n = self.integer(key, item)?;
             self.check(n >= 1, key, &item.span(), || {
-                format!("each block length must be >= 1, found {n}")
+                format!("each block length must be an integer >= 1, found {n}")
             })?;
             blocks.push(usize::try_from(n).unwrap_or(usize::MAX));
         }

@@ -185,14 +185,24 @@ pub fn settings_from_config(c: &ControllerConfig) -> ControllerSettings {
     s
 }
 
-/// A one-word status of a step report (no commas, for the CSV).
+/// A one-word status of a step report (no commas, for the CSV): lower-case words joined by
+/// single underscores, e.g. `rtistep`, `fallback_qpfailed_numericalerror`.
 pub fn status_word<const NU: usize>(r: &StepReport<NU>) -> String {
-    match r.outcome {
-        StepOutcome::Solved => format!("{:?}", r.sqp_status).to_lowercase(),
-        StepOutcome::Fallback(why) => format!("fallback_{why:?}")
-            .to_lowercase()
-            .replace([' ', '(', ')', ','], "_"),
-    }
+    let text = match r.outcome {
+        StepOutcome::Solved => format!("{:?}", r.sqp_status),
+        StepOutcome::Fallback(why) => format!("fallback_{why:?}"),
+    };
+    one_word(&text)
+}
+
+/// `text` lower-cased with every run of other characters than letters and digits (the
+/// brackets and commas of a `Debug` form) made one underscore, none at the ends.
+fn one_word(text: &str) -> String {
+    text.to_lowercase()
+        .split(|c: char| !c.is_ascii_alphanumeric())
+        .filter(|w| !w.is_empty())
+        .collect::<Vec<_>>()
+        .join("_")
 }
 
 /// Time constant \[s\] of the first-order filter between the EKF's disturbance estimate and the
@@ -394,9 +404,92 @@ pub fn reference_instability(scenario: &Scenario) -> Option<(f64, f64)> {
     crate::models::run_model(&scenario.controller.model, Job(scenario)).ok()?
 }
 
+/// The scenario keys an error of the controller's construction is about (the main one
+/// first), and what to try.
+pub fn keys_of(e: &NmpcError) -> (Vec<&'static str>, Option<&'static str>) {
+    use runtime::error::OcpError as O;
+    let keys: Vec<&'static str> = match e {
+        NmpcError::Ocp(o) => match o {
+            O::SamplingTime(_) => vec!["controller.ts"],
+            O::Substeps => vec!["controller.rk4_substeps"],
+            O::OutputBoundPoints => vec!["controller.output_bound_points"],
+            O::Horizons { .. } | O::Blocks { .. } => vec!["controller.hc", "controller.hp"],
+            O::FeedbackLayout { .. } => vec!["controller.prediction_feedback", "controller.hc"],
+            O::Weight(w) => match *w {
+                "state_weight Q" => vec!["controller.q"],
+                "input_rate_weight R" => vec!["controller.r"],
+                "terminal_cost" => vec!["controller.terminal_scale", "controller.terminal_cost"],
+                "prediction_feedback region" => vec!["controller.prediction_feedback_region"],
+                "output cost weight" => vec!["controller.output_costs"],
+                "soft bound penalty" => vec![
+                    "controller.soft_penalty",
+                    "controller.state_bounds",
+                    "controller.output_bounds",
+                ],
+                _ => vec![],
+            },
+            O::EnergyPump(_) => vec!["controller.prediction_feedback_pump"],
+            O::Bounds(b) => match *b {
+                "input_bounds" => vec!["controller.u_max"],
+                "input_rate_bounds" => vec!["controller.du_max"],
+                "output_bounds" => vec!["controller.output_bounds"],
+                "state_bounds" => vec!["controller.state_bounds", "controller.theta1_dot_max"],
+                _ => vec![],
+            },
+            O::NonFinite("reference") => vec!["controller.reference"],
+            O::NonFinite(_) => vec!["controller.output_costs"],
+            O::Lqr(_) => vec![
+                "controller.terminal_cost",
+                "controller.ts",
+                "controller.q",
+                "controller.r",
+            ],
+            _ => vec![],
+        },
+        NmpcError::Setting { name: "delay", .. } => vec!["controller.delay"],
+        NmpcError::NeedsClarabel(_) => vec!["controller.state_bounds", "controller.output_bounds"],
+        _ => vec![],
+    };
+    let hint = match e {
+        NmpcError::Ocp(runtime::error::OcpError::Lqr(_)) => Some(
+            "the LQR cost-to-go at the reference does not exist for this model, sample time \
+             and weights; try `terminal_cost = \"none\"` or another `ts`",
+        ),
+        _ => None,
+    };
+    (keys, hint)
+}
+
+/// A failure to build the controller of `scenario`, said as a refusal of the scenario: the
+/// keys involved with their lines (see [`keys_of`]).
+fn explain(scenario: &Scenario, e: ClosedLoopError) -> ClosedLoopError {
+    match e {
+        ClosedLoopError::Controller(inner) => {
+            let (mut keys, hint) = keys_of(&inner);
+            if keys.is_empty() {
+                keys.push("controller");
+            }
+            ClosedLoopError::Scenario(scenario.refusal(
+                &keys,
+                format!("the controller cannot be built: {inner}"),
+                hint,
+            ))
+        }
+        e => e,
+    }
+}
+
 /// Builds the NMPC of `scenario` on its controller model, chosen by name, as a boxed
-/// [`Controller`] (with `settings`, or the scenario's when `None`).
+/// [`Controller`] (with `settings`, or the scenario's when `None`). A failure names the
+/// scenario keys involved ([`keys_of`]).
 pub fn controller_for(
+    scenario: &Scenario,
+    settings: Option<ControllerSettings>,
+) -> Result<Box<dyn Controller + Send>, ClosedLoopError> {
+    controller_for_inner(scenario, settings).map_err(|e| explain(scenario, e))
+}
+
+fn controller_for_inner(
     scenario: &Scenario,
     settings: Option<ControllerSettings>,
 ) -> Result<Box<dyn Controller + Send>, ClosedLoopError> {

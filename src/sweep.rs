@@ -26,7 +26,7 @@ use std::path::{Path, PathBuf};
 use crate::closed_loop::{metrics_context, run_nmpc};
 use crate::log::write_atomic;
 use crate::metrics::{compute, Metrics};
-use crate::scenario::{ParamOverride, Scenario};
+use crate::scenario::{ParamOverride, Scenario, PLAUSIBLE_STATE};
 use crate::scenario_nmpc::controller_for;
 use plotters::prelude::*;
 use rayon::prelude::*;
@@ -35,6 +35,10 @@ use crate::plot::{png_bytes, svg_text, PlotError, FONT};
 
 /// The state names, in state order, as ranges name them.
 pub const STATE_NAMES: [&str; 4] = ["theta0", "theta0_dot", "theta1", "theta1_dot"];
+
+/// The most runs of one sweep (`--runs`): a million runs of a few seconds each is days of
+/// work on a machine's cores, and the table of them already about a gigabyte of memory.
+pub const MAX_RUNS: usize = 1_000_000;
 
 /// How long a run must stay settled before its end to count as a success \[s\].
 pub const HOLD: f64 = 2.0;
@@ -93,7 +97,19 @@ impl StartRange {
                 .filter(|v| v.is_finite())
                 .ok_or_else(|| bad(format!("`{}` is not a finite number", s.trim())))
         };
-        let (lo, hi) = (num(lo)?, num(hi)?);
+        let ends = [lo.trim(), hi.trim()];
+        let (lo, hi) = (num(ends[0])?, num(ends[1])?);
+        if let Some(typed) = ends
+            .iter()
+            .zip([lo, hi])
+            .find(|(_, v)| v.abs() > PLAUSIBLE_STATE)
+            .map(|(t, _)| t)
+        {
+            return Err(bad(format!(
+                "`{typed}` is not a plausible state; each end must be within \
+                 +-{PLAUSIBLE_STATE} (rad, rad/s), as in a scenario's initial_state"
+            )));
+        }
         if lo > hi {
             return Err(bad(format!(
                 "the lower end {lo} is above the upper end {hi}"
@@ -210,6 +226,12 @@ fn check(base: &Scenario, s: &SweepSettings) -> Result<Vec<usize>, SweepError> {
     if s.runs == 0 {
         return Err(SweepError("--runs: must be at least 1".into()));
     }
+    if s.runs > MAX_RUNS {
+        return Err(SweepError(format!(
+            "--runs {}: more than the limit of {MAX_RUNS} runs",
+            s.runs
+        )));
+    }
     if !(s.mismatch.is_finite() && (0.0..1.0).contains(&s.mismatch)) {
         return Err(SweepError(format!(
             "--mismatch {}: must be in [0, 1) (factors from U(1 - a, 1 + a) stay positive)",
@@ -217,11 +239,8 @@ fn check(base: &Scenario, s: &SweepSettings) -> Result<Vec<usize>, SweepError> {
         )));
     }
     if let Some(d) = s.duration {
-        if !(d.is_finite() && d > 0.0) {
-            return Err(SweepError(format!(
-                "--duration {d}: must be a positive time"
-            )));
-        }
+        // The same checks as the file's `duration`, its `[limits]` included.
+        base.with_duration(d, "--duration").map_err(SweepError)?;
     }
     for (k, r) in s.starts.iter().enumerate() {
         if r.state >= base.initial_state.len()
@@ -230,6 +249,15 @@ fn check(base: &Scenario, s: &SweepSettings) -> Result<Vec<usize>, SweepError> {
         {
             return Err(SweepError(format!(
                 "start range {k}: {r:?} is not a range of a state"
+            )));
+        }
+        if r.lo.abs() > PLAUSIBLE_STATE || r.hi.abs() > PLAUSIBLE_STATE {
+            return Err(SweepError(format!(
+                "start range of {}: [{}, {}] goes beyond +-{PLAUSIBLE_STATE} (rad, rad/s), the \
+                 bound of a scenario's initial_state",
+                STATE_NAMES.get(r.state).copied().unwrap_or("a state"),
+                r.lo,
+                r.hi
             )));
         }
         if s.starts[..k].iter().any(|o| o.state == r.state) {
@@ -424,15 +452,21 @@ pub fn run_sweep(
 ) -> Result<Vec<SweepRow>, SweepError> {
     let scaled = check(base, settings)?;
     // The base scenario's controller must build: otherwise every run fails the same way.
-    controller_for(base, None).map_err(|e| SweepError(format!("{}: {e}", base.file.display())))?;
-    Ok((0..settings.runs)
-        .into_par_iter()
-        .map(|i| {
-            let r = one_run(base, settings, &scaled, i);
-            progress();
-            r
-        })
-        .collect())
+    controller_for(base, None).map_err(|e| SweepError(e.in_file(&base.file)))?;
+    // The table of rows, allocated up front: a failure is an error, not an abort.
+    let mut rows: Vec<SweepRow> = Vec::new();
+    rows.try_reserve_exact(settings.runs).map_err(|e| {
+        SweepError(format!(
+            "--runs {}: cannot allocate the table of {} runs: {e}",
+            settings.runs, settings.runs
+        ))
+    })?;
+    rows.par_extend((0..settings.runs).into_par_iter().map(|i| {
+        let r = one_run(base, settings, &scaled, i);
+        progress();
+        r
+    }));
+    Ok(rows)
 }
 
 fn opt(v: Option<f64>) -> String {

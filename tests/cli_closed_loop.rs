@@ -135,6 +135,175 @@ fn a_bad_scenario_is_refused_before_anything_runs() {
 }
 
 #[test]
+fn a_log_too_big_to_allocate_is_an_error_naming_the_key() {
+    // Limits raised far beyond any machine: 1e13 samples of log cannot be allocated, and that
+    // is said (the file, the key), not an abort.
+    let dir = temp_dir("huge");
+    let text = std::fs::read_to_string(scenario("6.2-input-bounds.toml"))
+        .unwrap()
+        .replace("duration = 20.0", "duration = 5e11");
+    let file = dir.join("huge.toml");
+    std::fs::write(
+        &file,
+        format!("{text}\n[limits]\nmax_samples = 1000000000000000\nmax_plant_steps = 1000000000000000000\n"),
+    )
+    .unwrap();
+    let o = furuta()
+        .arg("simulate")
+        .arg(&file)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .env("RUST_BACKTRACE", "1")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(
+            "huge.toml: key `duration`: cannot allocate the log of 10000000000000 samples"
+        ),
+        "{err}"
+    );
+    assert!(err.contains("`max_samples`"), "{err}");
+    assert!(
+        !err.contains("memory allocation of") && !err.contains("panicked"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every field README lists for `control`'s answers, of its type (`xhat`, `dhat`: arrays of
+/// the model's lengths, or null for a bad line before the first estimate).
+fn assert_documented_fields(a: &serde_json::Value, line: usize) {
+    let o = a.as_object().unwrap_or_else(|| panic!("line {line}: {a}"));
+    let mut keys: Vec<&str> = o.keys().map(String::as_str).collect();
+    keys.sort_unstable();
+    assert_eq!(
+        keys,
+        [
+            "deadline_missed",
+            "dhat",
+            "estimator",
+            "solve_us",
+            "status",
+            "u",
+            "xhat"
+        ],
+        "line {line}: {a}"
+    );
+    assert!(a["u"].is_number(), "line {line}: {a}");
+    assert!(
+        a["status"].is_string() && a["estimator"].is_string(),
+        "line {line}: {a}"
+    );
+    assert!(
+        a["solve_us"].is_number() && a["deadline_missed"].is_boolean(),
+        "line {line}: {a}"
+    );
+    for (field, n) in [("xhat", 4), ("dhat", 1)] {
+        let v = &a[field];
+        assert!(
+            v.is_null()
+                || v.as_array()
+                    .is_some_and(|v| v.len() == n && v.iter().all(|e| e.is_number())),
+            "line {line}: {field} = {v}"
+        );
+    }
+}
+
+#[test]
+fn control_answers_a_bad_first_line_with_every_field() {
+    let mut child = furuta()
+        .arg("control")
+        .arg(scenario("6.3-q3.toml"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(b"\xff not utf-8\n{\"t\":0.0,\"y\":[0,0,0,0]}\n")
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let answers: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(answers.len(), 2);
+    for (i, a) in answers.iter().enumerate() {
+        assert_documented_fields(a, i + 1);
+    }
+    // No estimate yet: null, and the estimator did not run.
+    assert!(answers[0]["xhat"].is_null() && answers[0]["dhat"].is_null());
+    assert_eq!(answers[0]["estimator"], "not_run");
+    assert!(answers[1]["xhat"].is_array());
+    assert_ne!(answers[1]["estimator"], "not_run");
+}
+
+#[test]
+fn control_answers_an_absurd_measurement_as_a_bad_line() {
+    // y = 1e20 is no rig's measurement: a bad input line (the previous plan's next input,
+    // bounded), not a plan made from it; the next good line is planned from again.
+    let bound = furuta::cli::sim_cmd::MAX_MEASUREMENT;
+    let mut child = furuta()
+        .arg("control")
+        .arg(scenario("6.4-disturbance.toml"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let input = format!(
+        "{{\"t\":0.0,\"y\":[0,0,0,0]}}\n{{\"t\":0.05,\"y\":[0,0,1e20,0]}}\n\
+         {{\"t\":0.1,\"y\":[0,0,{},0]}}\n{{\"t\":0.15,\"y\":[0,0,{bound},0.01]}}\n\
+         {{\"t\":0.2,\"y\":[0,0,0.01,0]}}\n",
+        -2.0 * bound
+    );
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(input.as_bytes())
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let answers: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(answers.len(), 5);
+    for (i, a) in answers.iter().enumerate() {
+        assert_documented_fields(a, i + 1);
+    }
+    let status = |i: usize| answers[i]["status"].as_str().unwrap().to_string();
+    for i in [1usize, 2] {
+        assert!(
+            status(i).starts_with(&format!("bad_input_line_{}: `y[2]`", i + 1))
+                && status(i).contains(&format!("beyond +-{bound:e}")),
+            "{}",
+            status(i)
+        );
+        let u = answers[i]["u"].as_f64().unwrap();
+        assert!(u.abs() <= 0.35, "{u}");
+    }
+    // At the bound it is a measurement (the EKF may call it an outlier, but it is planned on).
+    for i in [0usize, 3, 4] {
+        assert!(
+            !status(i).contains("bad_input"),
+            "line {}: {}",
+            i + 1,
+            status(i)
+        );
+    }
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("line 2: `y[2]` = 1e20 is beyond"), "{err}");
+}
+
+#[test]
 fn run_all_writes_every_run_and_the_summary() {
     let dir = temp_dir("runall");
     let scenarios = dir.join("scenarios");
@@ -190,15 +359,34 @@ fn control_answers_every_line_and_survives_bad_ones() {
         .unwrap();
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let answers: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let answers: Vec<serde_json::Value> = stdout
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     assert_eq!(answers.len(), 6, "one answer per line");
+    // solve_us is printed rounded to 0.1 us: at most one digit after the point.
+    for line in stdout.lines() {
+        let text = line.split("\"solve_us\":").nth(1).unwrap();
+        let number: String = text
+            .chars()
+            .take_while(|c| c.is_ascii_digit() || *c == '.')
+            .collect();
+        let decimals = number.split('.').nth(1).map_or(0, str::len);
+        assert!(decimals <= 1, "solve_us printed as {number}: {line}");
+    }
     for (i, a) in answers.iter().enumerate() {
         let u = a["u"].as_f64().unwrap();
         assert!(u.is_finite() && u.abs() <= 0.35, "line {}: u = {u}", i + 1);
         assert!(a["solve_us"].as_f64().unwrap() >= 0.0);
+        assert_documented_fields(a, i + 1);
+    }
+    // A bad line's answer carries the last estimate (that of line 2) and says the estimator
+    // did not run.
+    for i in [2usize, 3, 4] {
+        assert_eq!(answers[i]["xhat"], answers[1]["xhat"], "line {}", i + 1);
+        assert_eq!(answers[i]["dhat"], answers[1]["dhat"], "line {}", i + 1);
+        assert_eq!(answers[i]["estimator"], "not_run", "line {}", i + 1);
     }
     for (i, what) in [
         (2usize, "not valid JSON"),

@@ -197,6 +197,23 @@ fn wrong_type_is_refused_with_file_key_and_line() {
 }
 
 #[test]
+fn a_horizon_below_one_gets_one_message_negative_or_zero() {
+    // hp = -1 and hp = 0 are the same mistake: one message, at the value.
+    for (key, from, line) in [("hp", "hp = 10", 6), ("hc", "hc = 2", 7)] {
+        for bad in ["0", "-1"] {
+            let e = refuse(&with(from, &format!("{key} = {bad}")));
+            assert_names(
+                &e,
+                ScenarioErrorKind::Invalid,
+                &format!("controller.{key}"),
+                line,
+                &format!("must be an integer >= 1, found {bad}"),
+            );
+        }
+    }
+}
+
+#[test]
 fn control_horizon_longer_than_prediction_horizon_is_refused() {
     let e = refuse(&with("hc = 2", "hc = 12"));
     assert_names(
@@ -243,7 +260,7 @@ fn control_horizon_block_lengths_are_read_and_checked() {
         ScenarioErrorKind::Invalid,
         "controller.hc",
         7,
-        "each block length must be >= 1, found 0",
+        "each block length must be an integer >= 1, found 0",
     );
     assert_eq!(e.column, Some(10), "{e}");
     let e = refuse(&with("hc = 2", "hc = [5, -5, 10]"));
@@ -308,14 +325,65 @@ fn negative_weight_is_refused() {
         8,
         "weights must be finite and >= 0",
     );
-    let e = refuse(&with("r = 0.01", "r = -0.01"));
+    // R weighs du in a QP that needs it positive definite: 0 is refused with the negatives,
+    // where the file says it, not later by the controller.
+    for bad in ["r = -0.01", "r = 0.0", "r = 0", "r = nan"] {
+        let e = refuse(&with("r = 0.01", bad));
+        assert_names(
+            &e,
+            ScenarioErrorKind::Invalid,
+            "controller.r",
+            9,
+            "the weight R on du must be finite and > 0",
+        );
+        assert_eq!(e.column, Some(5), "{e}");
+    }
+}
+
+#[test]
+fn a_controller_that_cannot_be_built_names_the_keys_involved() {
+    // ts = 1e-5: the Riccati iteration of the LQR terminal cost does not converge. The
+    // refusal names the terminal cost where the file sets it, the keys it depends on with
+    // their lines, and what to try.
+    let text = with("ts = 0.05", "ts = 1e-5")
+        .replace(
+            "terminal_cost = \"none\"",
+            "terminal_cost = \"lqr-plus-stage\"",
+        )
+        .replace("dt = 0.001", "dt = 1e-6")
+        .replace("duration = 5.0", "duration = 0.5");
+    let s = Scenario::parse(&text, "scenarios/bad.toml").unwrap();
+    let e = match furuta::scenario_nmpc::controller_for(&s, None) {
+        Ok(_) => panic!("built a controller with ts = 1e-5"),
+        Err(furuta::closed_loop::ClosedLoopError::Scenario(e)) => e,
+        Err(e) => panic!("not a scenario refusal: {e}"),
+    };
     assert_names(
         &e,
         ScenarioErrorKind::Invalid,
-        "controller.r",
-        9,
-        "must be finite and >= 0",
+        "controller.terminal_cost",
+        11,
+        "Riccati iteration did not converge",
     );
+    assert_eq!(e.column, Some(17), "{e}");
+    let msg = e.to_string();
+    for says in [
+        "`controller.ts` (line 5)",
+        "`controller.q` (line 8)",
+        "`controller.r` (line 9)",
+        "try `terminal_cost = \"none\"`",
+    ] {
+        assert!(msg.contains(says), "{says}: {msg}");
+    }
+    // The same file with no terminal cost builds.
+    let none = Scenario::parse(
+        &with("ts = 0.05", "ts = 1e-5")
+            .replace("dt = 0.001", "dt = 1e-6")
+            .replace("duration = 5.0", "duration = 0.5"),
+        "scenarios/bad.toml",
+    )
+    .unwrap();
+    assert!(furuta::scenario_nmpc::controller_for(&none, None).is_ok());
 }
 
 #[test]
@@ -598,8 +666,9 @@ fn output_bound_points_are_read_and_bad_values_refused() {
     let ocp = furuta::scenario_nmpc::ocp_from_config::<4, 1>(&s.controller);
     assert_eq!(ocp.output_bound_points, 25);
     for (value, says) in [
-        ("0", "must be in 1..=100, found 0"),
-        ("101", "must be in 1..=100, found 101"),
+        ("0", "must be an integer in 1..=100, found 0"),
+        ("101", "must be an integer in 1..=100, found 101"),
+        ("-3", "must be an integer in 1..=100, found -3"),
     ] {
         let e = refuse(&with(
             "hc = 2",

@@ -88,11 +88,33 @@ fn bad_ranges_are_refused_with_a_clear_message() {
         ("theta1", "no `=`"),
         ("theta1=a:1", "`a` is not a finite number"),
         ("theta1=-inf:1", "is not a finite number"),
+        // Beyond the bound of a scenario's initial_state (scenario::PLAUSIBLE_STATE).
+        ("theta1=-1000:1000", "`-1000` is not a plausible state"),
+        ("theta0_dot=0:100.5", "`100.5` is not a plausible state"),
     ] {
         let e = StartRange::parse(text).unwrap_err().to_string();
         assert!(e.contains(says), "{text}: {e}");
         assert!(e.contains("theta0, theta0_dot, theta1, theta1_dot"), "{e}");
     }
+}
+
+#[test]
+fn start_ranges_are_held_to_the_initial_state_bound() {
+    let bound = furuta::scenario::PLAUSIBLE_STATE;
+    let r = StartRange::parse(&format!("theta1=-{bound}:{bound}")).unwrap();
+    assert_eq!((r.lo, r.hi), (-bound, bound));
+    // A range built in the program is checked too, before anything runs.
+    let mut s = settings();
+    s.starts = vec![StartRange {
+        state: 2,
+        lo: -10.0 * bound,
+        hi: 10.0 * bound,
+    }];
+    let e = run_sweep(&scenario(), &s, &|| {}).unwrap_err().to_string();
+    assert!(
+        e.contains("start range of theta1") && e.contains(&format!("+-{bound}")),
+        "{e}"
+    );
 }
 
 #[test]
@@ -256,5 +278,138 @@ fn write_sweep_lists_failures() {
     let md = write_sweep(&dir, &base, &s, &rows, "").unwrap();
     assert!(md.contains("success: 0 of 3"), "{md}");
     assert!(md.contains("## Failures"), "{md}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_duration_override_is_held_to_the_scenario_limits() {
+    // 20000 s at ts = 0.05 s is 400,000 samples: the limit a file's `duration` is held to.
+    for d in ["20000", "1e9"] {
+        let out = furuta(&[
+            "sweep",
+            "scenarios/6.2-input-bounds.toml",
+            "--runs",
+            "3",
+            "--duration",
+            d,
+            "--out",
+            "/nonexistent/never-written",
+        ]);
+        assert_eq!(out.status.code(), Some(1), "--duration {d}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(&format!("--duration {}", d.parse::<f64>().unwrap()))
+                && err.contains("controller samples, more than the limit of 200000")
+                && err.contains("`max_samples` in a `[limits]` table"),
+            "{err}"
+        );
+        assert!(err.contains("6.2-input-bounds.toml"), "{err}");
+        assert!(!err.contains("memory allocation"), "{err}");
+    }
+    // The same check in the library, against the file's own `[limits]`: raised samples let
+    // 30000 s through the sample count, and the plant steps (3e7 at dt = 1 ms) stop it.
+    let text = std::fs::read_to_string(root().join("scenarios/6.2-input-bounds.toml")).unwrap();
+    let raised = format!("{text}\n[limits]\nmax_samples = 1000000\n");
+    let base = Scenario::parse(&raised, "raised.toml").unwrap();
+    assert_eq!(base.limits.max_samples, 1_000_000);
+    assert_eq!(
+        base.with_duration(15000.0, "--duration").unwrap().duration,
+        15000.0
+    );
+    let e = base.with_duration(30000.0, "--duration").unwrap_err();
+    assert!(
+        e.contains("--duration 30000") && e.contains("`max_plant_steps`"),
+        "{e}"
+    );
+    let mut s = settings();
+    s.duration = Some(20000.0);
+    let e = run_sweep(&scenario(), &s, &|| {}).unwrap_err().to_string();
+    assert!(e.contains("--duration 20000"), "{e}");
+}
+
+#[test]
+fn more_runs_than_the_limit_are_refused() {
+    let out = furuta(&[
+        "sweep",
+        "scenarios/6.2-input-bounds.toml",
+        "--runs",
+        "10000000000",
+        "--duration",
+        "0.1",
+        "--out",
+        "/nonexistent/never-written",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--runs 10000000000: more than the limit of 1000000 runs"),
+        "{err}"
+    );
+    let mut s = settings();
+    s.runs = furuta::sweep::MAX_RUNS + 1;
+    let e = run_sweep(&scenario(), &s, &|| {}).unwrap_err().to_string();
+    assert!(e.contains(&format!("--runs {}", s.runs)), "{e}");
+}
+
+#[test]
+fn a_bad_out_folder_is_refused_before_anything_runs_with_simulates_words() {
+    let dir = std::env::temp_dir().join(format!("furuta-sweep-out-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("a-file");
+    std::fs::write(&file, "").unwrap();
+    let f = file.to_string_lossy().to_string();
+    for (out, says) in [
+        (f.as_str(), format!("--out {f}: is a file, not a directory")),
+        (
+            "/proc/furuta-x",
+            "--out /proc/furuta-x: cannot create the directory".to_string(),
+        ),
+    ] {
+        let o = furuta(&[
+            "sweep",
+            "scenarios/6.2-input-bounds.toml",
+            "--runs",
+            "1",
+            "--duration",
+            "0.1",
+            "--out",
+            out,
+        ]);
+        assert_eq!(o.status.code(), Some(1), "{out}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(&says), "{err}");
+        // `simulate` says the same of the same folder.
+        let sim = furuta(&["simulate", "scenarios/6.2-input-bounds.toml", "--out", out]);
+        let sim_err = String::from_utf8_lossy(&sim.stderr);
+        assert!(sim_err.contains(&says), "{sim_err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn no_more_threads_than_runs_are_started() {
+    use furuta::cli::sweep_cmd::threads;
+    assert_eq!(threads(Some(1000), 3), 3);
+    assert_eq!(threads(Some(2), 3), 2);
+    assert!(threads(None, 1) == 1 && threads(None, 1000) >= 1);
+    let dir = std::env::temp_dir().join(format!("furuta-sweep-threads-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_string_lossy().to_string();
+    let o = furuta(&[
+        "sweep",
+        "scenarios/6.2-input-bounds.toml",
+        "--runs",
+        "2",
+        "--duration",
+        "0.5",
+        "--threads",
+        "1000",
+        "--out",
+        &d,
+    ]);
+    assert!(o.status.success(), "{o:?}");
+    let md = std::fs::read_to_string(dir.join("sweep.md")).unwrap();
+    assert!(md.contains(" on 2 threads."), "{md}");
     let _ = std::fs::remove_dir_all(&dir);
 }

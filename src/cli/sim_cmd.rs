@@ -25,8 +25,7 @@ pub struct Run {
 /// Runs one scenario's closed loop (no files written), showing progress on stderr when
 /// `progress` is set.
 pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, String> {
-    let mut controller =
-        controller_for(scenario, None).map_err(|e| format!("{}: {e}", scenario.file.display()))?;
+    let mut controller = controller_for(scenario, None).map_err(|e| e.in_file(&scenario.file))?;
     let started = Instant::now();
     let name = scenario.name.clone();
     let mut on_progress_line = false;
@@ -48,7 +47,7 @@ pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, Str
         if on_progress_line {
             eprintln!();
         }
-        format!("{}: {e}", scenario.file.display())
+        e.in_file(&scenario.file)
     })?;
     let metrics = crate::metrics::compute(&log, &metrics_context(scenario));
     Ok(Run {
@@ -394,7 +393,7 @@ where
     let mut controller = match controller_for(scenario, None) {
         Ok(c) => c,
         Err(e) => {
-            let _ = writeln!(err, "{}: {e}", scenario.file.display());
+            let _ = writeln!(err, "{}", e.in_file(&scenario.file));
             return 1;
         }
     };
@@ -416,6 +415,8 @@ where
     // An answer later than the sample time misses the next sample.
     let deadline_us = scenario.controller.ts * 1e6;
     let mut u_prev = [0.0f64; NU];
+    // The last estimate the controller used, for the answers to bad lines.
+    let mut last_estimate: Option<([f64; NX], [f64; ND])> = None;
     let u_max = scenario.controller.u_max.unwrap_or(f64::INFINITY);
     for (i, line) in crate::cli::lines(input).enumerate() {
         let lineno = i + 1;
@@ -516,6 +517,7 @@ where
                         None => (y, [0.0; ND], e.to_string()),
                     },
                 };
+                last_estimate = Some((x, d));
                 if first {
                     // The first plan, before the first answer (as the simulator's warm-up).
                     controller.warm_up(&x, &d);
@@ -532,7 +534,7 @@ where
                 json!({
                     "u": one_or_many(&u),
                     "status": o.status,
-                    "solve_us": solve_us,
+                    "solve_us": round_us(solve_us),
                     "deadline_missed": solve_us > deadline_us,
                     "xhat": x.to_vec(),
                     "dhat": d.to_vec(),
@@ -560,11 +562,20 @@ where
                     }
                 });
                 let solve_us = started.elapsed().as_secs_f64() * 1e6;
+                // Every documented field: the last estimate (null before the first good
+                // line); the estimator did not run on this line.
+                let (xhat, dhat) = match &last_estimate {
+                    Some((x, d)) => (json!(x.to_vec()), json!(d.to_vec())),
+                    None => (Value::Null, Value::Null),
+                };
                 json!({
                     "u": one_or_many(&u),
                     "status": format!("bad_input_line_{lineno}: {msg}"),
-                    "solve_us": solve_us,
+                    "solve_us": round_us(solve_us),
                     "deadline_missed": solve_us > deadline_us,
+                    "xhat": xhat,
+                    "dhat": dhat,
+                    "estimator": BAD_LINE_ESTIMATOR,
                 })
             }
         };
@@ -598,6 +609,21 @@ pub const CLOCK_RESET_AFTER: usize = 3;
 /// predicts over with the last input; after a longer gap it restarts at the measurement.
 pub const MAX_PREDICTED_GAP: f64 = 20.0;
 
+/// `furuta control`: the `estimator` field of the answer to a bad input line (the estimator
+/// was not given it; `xhat` and `dhat` are the last estimate, null before the first).
+pub const BAD_LINE_ESTIMATOR: &str = "not_run";
+
+/// `furuta control`: the largest magnitude of a measured value (rad, rad/s, or the model's
+/// units); a line with a larger one (an arm wound up 160 000 turns, a sensor's overflow
+/// value) is a bad input line, answered with the previous plan's next input.
+pub const MAX_MEASUREMENT: f64 = 1e6;
+
+/// A time in microseconds rounded to 0.1 us, as `control`'s answers print it (a clock read
+/// twice is not finer than that; `31.229000000000003` says nothing more than `31.2`).
+pub fn round_us(us: f64) -> f64 {
+    (us * 10.0).round() / 10.0
+}
+
 /// An input as JSON: a number for a single input (the seed's pendulum), else an array.
 fn one_or_many(u: &[f64]) -> Value {
     match u {
@@ -625,6 +651,12 @@ fn parse_sample<const NX: usize>(line: &str) -> Result<(f64, [f64; NX]), String>
             .as_f64()
             .filter(|v| v.is_finite())
             .ok_or(format!("`y[{k}]` is not a finite number"))?;
+        if out[k].abs() > MAX_MEASUREMENT {
+            return Err(format!(
+                "`y[{k}]` = {:e} is beyond +-{MAX_MEASUREMENT:e}: not a measurement of the rig",
+                out[k]
+            ));
+        }
     }
     if !t.is_finite() {
         return Err("`t` is not finite".into());
