@@ -4,7 +4,7 @@
 //! Everything downstream (closed loop, estimator, metrics, CSV columns, plot labels) is
 //! generic over the model's dimensions and takes its names and angle coordinates from the
 //! generated constants ([`Model::STATE_NAMES`], [`Model::ANGLES`], ...). Adding a model means
-//! one `generated_model!` line in `generated` and one entry here: [`MODELS`] and the arms of
+//! one `model!` line in `generated` (`generated/src/lib.rs`) and one entry here: [`MODELS`] and the arms of
 //! [`run_pair`] / [`run_model`] (the dimensions are const generics, fixed per pair at compile
 //! time).
 

@@ -88,9 +88,31 @@ impl Model {
     /// the velocities, every constant finite, and at sampled configurations `M(q)` positive
     /// definite and `V(q)` finite.
     pub fn check(&self) -> Result<(), SpecErrors> {
+        self.check_velocities_in_kinetic()?;
         self.check_quadratic_kinetic()?;
         self.check_finite_constants()?;
         self.check_sampled_configurations()
+    }
+
+    /// Every velocity must occur in `T`: a coordinate without inertia has a zero row and column
+    /// in `M` (it is no degree of freedom of the mechanism, or its mass was left out).
+    fn check_velocities_in_kinetic(&self) -> Result<(), SpecErrors> {
+        let d = &self.folded;
+        for k in 0..self.spec.coordinates.len() {
+            if !self.graph.depends_on(d.kinetic, d.state[2 * k + 1]) {
+                return Err(SpecErrors(vec![self.spec.error_at(
+                    &self.spec.kinetic,
+                    format!(
+                        "the velocity `{}` of coordinate `{}` does not occur in the kinetic \
+                         energy (with these parameter values): the mass matrix has a zero row \
+                         and column for it; every coordinate needs inertia",
+                        self.spec.velocity(k),
+                        self.spec.coordinates[k]
+                    ),
+                )]));
+            }
+        }
+        Ok(())
     }
 
     /// `T` must be quadratic in the velocities: `M = d2T/dqdot2` may depend on `q` only (the
@@ -138,36 +160,48 @@ impl Model {
         Ok(())
     }
 
-    /// The configurations the checks sample: a grid over `[-pi, pi]` per coordinate (5 values
-    /// each over the first 4 coordinates, at most 625 points, offset by 0.1 per coordinate),
-    /// and the special angles (multiples of pi/4, where `sin` and `cos` vanish or repeat) for
-    /// every coordinate at once and for each coordinate alone on 25 of the grid's points.
+    /// The configurations the checks sample: a grid over each coordinate's range (the spec's
+    /// `range`, else `[-pi, pi]`; 5 values each over the first 4 coordinates, at most 625
+    /// points, the default range's offset by 0.1 per coordinate), and the special angles
+    /// (multiples of pi/4, where `sin` and `cos` vanish or repeat, moved into a coordinate's
+    /// range when it has one) for every coordinate at once and for each coordinate alone on 25
+    /// of the grid's points.
     fn sample_configurations(&self) -> Vec<Vec<f64>> {
         use std::f64::consts::PI;
         let n = self.spec.coordinates.len();
+        let range = |i: usize| self.spec.ranges.get(i).copied().flatten();
+        let inside = |i: usize, v: f64| range(i).map_or(v, |(lo, hi)| v.clamp(lo, hi));
         let steps = 5usize;
         let total = steps.pow(n.min(4) as u32);
         let mut points = Vec::new();
         for k in 0..total {
             let mut rest = k;
             let mut q = vec![0.0; n];
-            for (i, qi) in q.iter_mut().enumerate().take(n.min(4)) {
-                let idx = rest % steps;
-                rest /= steps;
-                *qi = -PI + 2.0 * PI * idx as f64 / (steps - 1) as f64 + 0.1 * i as f64;
+            for (i, qi) in q.iter_mut().enumerate() {
+                // Past the fourth coordinate: 0, or the range's midpoint.
+                let t = (i < 4).then(|| {
+                    let idx = rest % steps;
+                    rest /= steps;
+                    idx as f64 / (steps - 1) as f64
+                });
+                *qi = match (range(i), t) {
+                    (Some((lo, hi)), t) => lo + (hi - lo) * t.unwrap_or(0.5),
+                    (None, Some(t)) => -PI + 2.0 * PI * t + 0.1 * i as f64,
+                    (None, None) => 0.0,
+                };
             }
             points.push(q);
         }
         let special: Vec<f64> = (-4..=4).map(|k| k as f64 * PI / 4.0).collect();
         for &s in &special {
-            points.push(vec![s; n]);
+            points.push((0..n).map(|i| inside(i, s)).collect());
         }
         let base: Vec<Vec<f64>> = points.iter().take(25).cloned().collect();
         for q in &base {
             for i in 0..n {
                 for &s in &special {
                     let mut p = q.clone();
-                    p[i] = s;
+                    p[i] = inside(i, s);
                     points.push(p);
                 }
             }
@@ -223,13 +257,30 @@ impl Model {
                 }
             }
         }
+        // A linear coordinate without a range is sampled over [-pi, pi], which a length may
+        // never reach (a radius at 0): say how to give it its range.
+        let range_hint = self
+            .kinds
+            .iter()
+            .zip(&self.spec.ranges)
+            .zip(&self.spec.coordinates)
+            .find(|((k, r), _)| **k == CoordinateKind::Linear && r.is_none())
+            .map(|(_, c)| {
+                format!(
+                    " (if the mechanism never reaches this configuration, give the coordinate \
+                     its range, e.g. {{ name = \"{c}\", kind = \"linear\", range = [0.1, 1.0] }}: \
+                     without one the check samples [-pi, pi])"
+                )
+            })
+            .unwrap_or_default();
         for (q, v) in points.iter().zip(&values) {
             if let Err(why) = ldl_check(&v[..n * n], n, &scale) {
                 return Err(SpecErrors(vec![self.spec.error_at(
                     &self.spec.kinetic,
                     format!(
-                        "the mass matrix d2T/dqdot2 is not positive definite at {}: {why}",
-                        at(q)
+                        "the mass matrix d2T/dqdot2 is not positive definite at {}: {why}{}",
+                        at(q),
+                        range_hint
                     ),
                 )]));
             }

@@ -47,6 +47,12 @@
 //! tell, and not wrapping is the safe side). Give the kind explicitly when the rule's answer is
 //! not the one meant.
 //!
+//! A table entry may also give the coordinate's range, `{ name = "r", kind = "linear", range =
+//! [0.05, 1.5] }` (two finite numbers, `lo < hi`): the configurations the mechanism can be in.
+//! The derivation checks the mass matrix and the potential energy at sampled configurations,
+//! over `[-pi, pi]` for a coordinate without a range; with one, over the range (a polar
+//! radius, whose mass matrix is singular only at `r = 0`, needs it). Nothing else reads it.
+//!
 //! Every error names the file, the line and column, and the field. The declarations' errors
 //! (this module) and the expressions' (the parse stage) are reported together; the few that
 //! only the derivation can find (a mass matrix that is not positive definite, a derived mass
@@ -388,6 +394,7 @@ enum RawCoordinate {
     Table {
         name: Option<Spanned<String>>,
         kind: Option<Spanned<String>>,
+        range: Option<Spanned<Vec<f64>>>,
     },
 }
 
@@ -397,7 +404,7 @@ impl<'de> Deserialize<'de> for RawCoordinate {
         impl<'de> serde::de::Visitor<'de> for V {
             type Value = RawCoordinate;
             fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-                f.write_str("a coordinate name or a table { name, kind }")
+                f.write_str("a coordinate name or a table { name, kind, range }")
             }
             fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<RawCoordinate, E> {
                 Ok(RawCoordinate::Name(v.to_string()))
@@ -406,17 +413,21 @@ impl<'de> Deserialize<'de> for RawCoordinate {
                 self,
                 mut map: A,
             ) -> Result<RawCoordinate, A::Error> {
-                let (mut name, mut kind) = (None, None);
+                let (mut name, mut kind, mut range) = (None, None, None);
                 while let Some(key) = map.next_key::<String>()? {
                     match key.as_str() {
                         "name" => name = Some(map.next_value::<Spanned<String>>()?),
                         "kind" => kind = Some(map.next_value::<Spanned<String>>()?),
+                        "range" => range = Some(map.next_value::<Spanned<Vec<f64>>>()?),
                         other => {
-                            return Err(serde::de::Error::unknown_field(other, &["name", "kind"]))
+                            return Err(serde::de::Error::unknown_field(
+                                other,
+                                &["name", "kind", "range"],
+                            ))
                         }
                     }
                 }
-                Ok(RawCoordinate::Table { name, kind })
+                Ok(RawCoordinate::Table { name, kind, range })
             }
         }
         de.deserialize_any(V)
@@ -437,6 +448,10 @@ pub struct Spec {
     /// Each coordinate's kind as the spec gives it (`None`: a plain name, whose kind the rule of
     /// the [module docs](self#coordinate-kinds) decides).
     pub kinds: Vec<Option<CoordinateKind>>,
+    /// Each coordinate's range `[lo, hi]` as the spec gives it (`range = [0.05, 2.0]`): the
+    /// configurations the mechanism can be in, where the derivation checks the mass matrix and
+    /// the potential energy (`None`: `[-pi, pi]`).
+    pub ranges: Vec<Option<(f64, f64)>>,
     /// Parameters given by value.
     pub parameters: Vec<Parameter>,
     /// Parameters given by expressions, in dependency order.
@@ -785,14 +800,16 @@ fn check(source: Source, raw: RawSpec) -> (Spec, Vec<SpecError>) {
         );
     }
     let mut kinds = Vec::new();
+    let mut ranges = Vec::new();
     for c in raw.coordinates.into_inner() {
         let span = c.span();
-        let (c, kind) = match c.into_inner() {
-            RawCoordinate::Name(n) => (Spanned::new(span, n), None),
+        let (c, kind, range) = match c.into_inner() {
+            RawCoordinate::Name(n) => (Spanned::new(span, n), None, None),
             RawCoordinate::Table {
                 name: Some(n),
                 kind,
-            } => (n, kind),
+                range,
+            } => (n, kind, range),
             RawCoordinate::Table { name: None, .. } => {
                 cx.err(
                     span.start,
@@ -803,6 +820,18 @@ fn check(source: Source, raw: RawSpec) -> (Spec, Vec<SpecError>) {
             }
         };
         let n = c.get_ref().clone();
+        ranges.push(range.and_then(|r| match r.get_ref().as_slice() {
+            &[lo, hi] if lo.is_finite() && hi.is_finite() && lo < hi => Some((lo, hi)),
+            _ => {
+                cx.err(
+                    r.span().start,
+                    &format!("coordinates.{n}.range"),
+                    "expected two finite numbers [lo, hi] with lo < hi (the configurations the \
+                     mechanism can be in, where the mass matrix is checked)",
+                );
+                None
+            }
+        }));
         kinds.push(kind.and_then(|k| {
             let known = CoordinateKind::from_name(k.get_ref());
             if known.is_none() {
@@ -995,6 +1024,7 @@ fn check(source: Source, raw: RawSpec) -> (Spec, Vec<SpecError>) {
         doc: raw.doc.unwrap_or_default(),
         coordinates,
         kinds,
+        ranges,
         parameters,
         derived,
         kinetic,
