@@ -206,7 +206,8 @@ fn spec_errors_name_the_place_and_the_problem() {
     // An unreadable file.
     let e = compile_file(Path::new("does/not/exist.toml")).unwrap_err();
     assert!(
-        e.to_string().contains("does/not/exist.toml") && e.to_string().contains("cannot read"),
+        e.to_string()
+            .starts_with("does/not/exist.toml: cannot read the spec file: "),
         "{e}"
     );
 }
@@ -451,6 +452,24 @@ fn codegen_reports_spec_errors_and_exits_nonzero() {
         err.contains("bad.toml:") && err.contains("unknown symbol `psi`"),
         "{err}"
     );
+}
+
+#[test]
+fn codegen_names_a_missing_spec_file_without_a_made_up_line_and_column() {
+    let dir = scratch("codegen_missing");
+    let missing = dir.join("nonexist.toml");
+    let o = Command::new(furuta_bin())
+        .arg("codegen")
+        .arg(&missing)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(o.stdout.is_empty());
+    let err = String::from_utf8_lossy(&o.stderr);
+    let want = format!("{}: cannot read the spec file: ", missing.display());
+    assert!(err.starts_with(&want), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(!err.contains(":0") && !err.contains("(file)"), "{err}");
 }
 
 #[test]

@@ -68,3 +68,57 @@ fn the_out_of_tree_example_builds_and_balances_its_own_mechanism() {
     assert!(stdout.contains("fallback steps: 0,"), "{stdout}");
     assert!(stdout.lines().any(|l| l == "stabilised"), "{stdout}");
 }
+
+/// A user's copy of the example whose spec has an error (an unknown symbol in the potential
+/// energy): the build fails with that one error, at the spec's line and column, and nothing
+/// else: the stubs `model!` emits beside a spec error have the sizes, names, parameter fields,
+/// `Params` methods and constants of a successful expansion, so that neither the example's
+/// code (`[f64; 4]` states, `Params { m_w: ... }`, `rk4(&plant, ...)`) nor the `Model` and
+/// `Outputs` impls of `generated::model!` add errors of their own.
+#[test]
+fn a_spec_error_in_a_copy_of_the_example_is_the_only_error_of_its_build() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let example = root.join("examples/own-mechanism");
+    let copy = Path::new(env!("CARGO_TARGET_TMPDIR")).join("own-mechanism-broken-spec");
+    let _ = std::fs::remove_dir_all(&copy);
+    std::fs::create_dir_all(copy.join("src")).unwrap();
+    for file in ["Cargo.lock", "src/main.rs"] {
+        std::fs::copy(example.join(file), copy.join(file)).unwrap();
+    }
+    let manifest = std::fs::read_to_string(example.join("Cargo.toml")).unwrap();
+    let manifest = manifest.replace("../../", &format!("{}/", root.display()));
+    assert_eq!(manifest.matches(&*root.display().to_string()).count(), 2);
+    std::fs::write(copy.join("Cargo.toml"), manifest).unwrap();
+    let spec = std::fs::read_to_string(example.join("reaction_wheel.toml")).unwrap();
+    let good = "potential = \"(m_b*l_b + m_w*l)*g*(1 - cos(theta))\"";
+    assert!(spec.contains(good));
+    let spec = spec.replace(good, &good.replace("*g*", "*gg*"));
+    std::fs::write(copy.join("reaction_wheel.toml"), &spec).unwrap();
+    let line = spec.lines().position(|l| l.contains("*gg*")).unwrap() + 1;
+    let column = spec.lines().nth(line - 1).unwrap().find("gg").unwrap() + 1;
+
+    // The target directory of the test above: the dependencies are built once for both.
+    let target = Path::new(env!("CARGO_TARGET_TMPDIR")).join("own-mechanism");
+    let out = Command::new(env!("CARGO"))
+        .args(["build", "--release", "--locked", "--color", "never"])
+        .arg("--manifest-path")
+        .arg(copy.join("Cargo.toml"))
+        .env("CARGO_TARGET_DIR", &target)
+        .output()
+        .expect("cargo runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the broken spec built:\n{stderr}");
+    let errors: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.starts_with("error"))
+        .filter(|l| !l.starts_with("error: could not compile"))
+        .collect();
+    assert_eq!(
+        errors,
+        [format!(
+            "error: reaction_wheel.toml:{line}:{column}: energy.potential: unknown symbol `gg`"
+        )],
+        "\n{stderr}"
+    );
+    assert!(stderr.contains("due to 1 previous error"), "{stderr}");
+}

@@ -5,8 +5,10 @@
 //! The path is relative to the calling crate's `CARGO_MANIFEST_DIR`. The expansion includes
 //! the spec with `include_bytes!`, so cargo rebuilds when the spec changes. A spec error
 //! becomes a `compile_error!` at the macro's argument that quotes the spec's `line:column`;
-//! every error of the file is reported, and stub items with the right signatures are emitted
-//! beside them so that the caller does not get a cascade of "cannot find" errors.
+//! every error of the file is reported, and stubs of every item of a successful expansion
+//! (with the sizes, names and parameter fields of the spec as far as its declarations could be
+//! read; zero sizes when it is not a spec at all) are emitted beside them, so that the spec's
+//! errors are the only errors of the calling crate.
 //!
 //! # Elementary functions
 //!
@@ -160,7 +162,9 @@ fn expand_with(args: &Args) -> proc_macro2::TokenStream {
         Ok(t) => t,
         Err(e) => {
             let msg = format!("{rel}: cannot read the spec file: {e}");
-            return syn::Error::new(lit.span(), msg).into_compile_error();
+            let mut out = syn::Error::new(lit.span(), msg).into_compile_error();
+            out.extend(fallback(&Shape::default()));
+            return out;
         }
     };
     let track = quote! {
@@ -183,39 +187,159 @@ fn expand_with(args: &Args) -> proc_macro2::TokenStream {
             for e in &errors.0 {
                 out.extend(syn::Error::new(lit.span(), e.to_string()).into_compile_error());
             }
-            out.extend(fallback());
+            out.extend(fallback(&Shape::of(&rel, &text)));
             out
         }
     }
 }
 
-/// Stubs with the model's usual signatures, emitted beside spec errors so that users of the
-/// module see the spec error and not a cascade of unresolved names.
-fn fallback() -> proc_macro2::TokenStream {
+/// What the stubs of [`fallback`] are shaped by: as much of the spec as could be read (its
+/// declarations), so that code using the model's sizes, names and parameter fields still
+/// type-checks while the spec has errors.
+#[derive(Default)]
+struct Shape {
+    name: String,
+    state_names: Vec<String>,
+    angles: Vec<bool>,
+    input_names: Vec<String>,
+    disturbance_names: Vec<String>,
+    output_names: Vec<String>,
+    /// `(field, value)`: the parameters whose names are identifiers.
+    parameters: Vec<(Ident, f64)>,
+}
+
+impl Shape {
+    /// The shape of the spec `text` as far as its declarations could be read; all empty (zero
+    /// sizes) when it is not a spec at all (a TOML error, a missing section).
+    fn of(rel: &str, text: &str) -> Shape {
+        let Ok((spec, _)) = model_spec::Spec::read(rel, text) else {
+            return Shape::default();
+        };
+        let mut parameters: Vec<(Ident, f64)> = Vec::new();
+        for p in &spec.parameters {
+            if let Ok(f) = syn::parse_str::<Ident>(&p.name) {
+                if !parameters.iter().any(|(g, _)| *g == f) {
+                    let v = if p.value.is_finite() { p.value } else { 0.0 };
+                    parameters.push((f, v));
+                }
+            }
+        }
+        Shape {
+            name: spec.name.clone(),
+            state_names: spec.state_names(),
+            angles: spec
+                .kinds
+                .iter()
+                .flat_map(|k| [*k == Some(model_spec::spec::CoordinateKind::Angle), false])
+                .collect(),
+            input_names: spec.inputs.iter().map(|(n, _)| n.clone()).collect(),
+            disturbance_names: spec.disturbances.iter().map(|(n, _)| n.clone()).collect(),
+            output_names: std::iter::once(model_spec::spec::ENERGY_OUTPUT.to_string())
+                .chain(spec.outputs.iter().map(|o| o.name.clone()))
+                .collect(),
+            parameters,
+        }
+    }
+}
+
+/// Stubs of every public item of a successful expansion (`model_spec::emit_items`: the sizes
+/// and names, `Params` with its fields, constants and methods, `Jacobians`, `OutputJacobians`,
+/// `DFDX_CONSTANTS` and the free functions, the `math` module), emitted beside spec errors so
+/// that the module's users, and the `Nominal` handle and the `Model`/`Outputs` impls that
+/// `generated::model!` adds, see the spec error and not a cascade of errors of their own. The
+/// sizes, names and parameter fields are the spec's as far as its declarations could be read
+/// (`shape`). The function bodies never run: the crate does not compile.
+fn fallback(shape: &Shape) -> proc_macro2::TokenStream {
+    let usize_lit = proc_macro2::Literal::usize_unsuffixed;
+    let nq = usize_lit(shape.state_names.len() / 2);
+    let nx = usize_lit(shape.state_names.len());
+    let nu = usize_lit(shape.input_names.len());
+    let nd = usize_lit(shape.disturbance_names.len());
+    let ny = usize_lit(shape.output_names.len());
+    let np = usize_lit(shape.parameters.len());
+    let name = &shape.name;
+    let states = &shape.state_names;
+    let angles = &shape.angles;
+    let inputs = &shape.input_names;
+    let disturbances = &shape.disturbance_names;
+    let outputs = &shape.output_names;
+    let fields: Vec<&Ident> = shape.parameters.iter().map(|(f, _)| f).collect();
+    let values: Vec<proc_macro2::TokenStream> = shape
+        .parameters
+        .iter()
+        .map(|(_, v)| {
+            let abs = proc_macro2::Literal::f64_suffixed(v.abs());
+            if *v < 0.0 {
+                quote!((-#abs))
+            } else {
+                quote!(#abs)
+            }
+        })
+        .collect();
+    let pnames: Vec<String> = fields.iter().map(|f| f.to_string()).collect();
+    let index: Vec<proc_macro2::Literal> = (0..fields.len()).map(usize_lit).collect();
+    let math: Vec<Ident> = model_spec::graph::Func::ALL
+        .iter()
+        .map(|f| Ident::new(f.name(), proc_macro2::Span::call_site()))
+        .collect();
+    let stub = quote!(unimplemented!("the spec has errors"));
+    let functions = |recv: proc_macro2::TokenStream| {
+        quote! {
+            pub fn dynamics(#recv _x: &[f64; NX], _u: &[f64; NU], _d: &[f64; ND]) -> [f64; NX] { #stub }
+            pub fn dynamics_jacobians(#recv _x: &[f64; NX], _u: &[f64; NU], _d: &[f64; ND]) -> Jacobians { #stub }
+            pub fn mass_matrix(#recv _q: &[f64; NQ]) -> [[f64; NQ]; NQ] { #stub }
+            pub fn energy(#recv _x: &[f64; NX]) -> f64 { #stub }
+            pub fn kinetic_energy(#recv _x: &[f64; NX]) -> f64 { #stub }
+            pub fn potential_energy(#recv _x: &[f64; NX]) -> f64 { #stub }
+            pub fn outputs(#recv _x: &[f64; NX], _u: &[f64; NU]) -> [f64; NY] { #stub }
+            pub fn outputs_jacobians(#recv _x: &[f64; NX], _u: &[f64; NU]) -> OutputJacobians { #stub }
+        }
+    };
+    let free = functions(quote!());
+    let methods = functions(quote!(&self,));
     quote! {
-        pub const NQ: usize = 0;
-        pub const NX: usize = 0;
-        pub const NU: usize = 0;
-        pub const ND: usize = 0;
-        pub const NY: usize = 0;
-        pub const OUTPUT_NAMES: [&str; NY] = [];
-        pub const MODEL_NAME: &str = "";
-        pub const STATE_NAMES: [&str; NX] = [];
-        pub const INPUT_NAMES: [&str; NU] = [];
-        pub const DISTURBANCE_NAMES: [&str; ND] = [];
-        pub const ANGLES: [bool; NX] = [];
-        #[derive(Clone, Copy, Debug, PartialEq, Default)]
-        pub struct Params {}
+        pub const NQ: usize = #nq;
+        pub const NX: usize = #nx;
+        pub const NU: usize = #nu;
+        pub const ND: usize = #nd;
+        pub const NP: usize = #np;
+        pub const MODEL_NAME: &str = #name;
+        pub const STATE_NAMES: [&str; NX] = [#(#states),*];
+        pub const ANGLES: [bool; NX] = [#(#angles),*];
+        pub const INPUT_NAMES: [&str; NU] = [#(#inputs),*];
+        pub const DISTURBANCE_NAMES: [&str; ND] = [#(#disturbances),*];
+        pub const PARAMETER_NAMES: [&str; NP] = [#(#pnames),*];
+        pub const NY: usize = #ny;
+        pub const OUTPUT_NAMES: [&str; NY] = [#(#outputs),*];
+        #[derive(Clone, Copy, Debug, PartialEq)]
+        pub struct Params { #(pub #fields: f64,)* }
+        impl Params {
+            pub const NOMINAL: Params = Params { #(#fields: #values,)* };
+            pub const DFDX_CONSTANTS: [[Option<f64>; NX]; NX] = [[None; NX]; NX];
+            #[must_use]
+            pub const fn to_array(&self) -> [f64; NP] { [#(self.#fields),*] }
+            #[must_use]
+            #[allow(unused_variables)]
+            pub const fn from_array(v: [f64; NP]) -> Params { Params { #(#fields: v[#index]),* } }
+            #methods
+        }
+        impl Default for Params {
+            fn default() -> Self { Self::NOMINAL }
+        }
         #[derive(Clone, Copy, Debug, PartialEq)]
         pub struct Jacobians { pub xdot: [f64; NX], pub dfdx: [[f64; NX]; NX], pub dfdu: [[f64; NU]; NX], pub dfdd: [[f64; ND]; NX] }
-        pub fn dynamics(_x: &[f64; NX], _u: &[f64; NU], _d: &[f64; ND]) -> [f64; NX] { unimplemented!("the spec has errors") }
-        pub fn dynamics_jacobians(_x: &[f64; NX], _u: &[f64; NU], _d: &[f64; ND]) -> Jacobians { unimplemented!("the spec has errors") }
-        pub fn mass_matrix(_q: &[f64; NQ]) -> [[f64; NQ]; NQ] { unimplemented!("the spec has errors") }
-        pub fn energy(_x: &[f64; NX]) -> f64 { unimplemented!("the spec has errors") }
         #[derive(Clone, Copy, Debug, PartialEq)]
         pub struct OutputJacobians { pub y: [f64; NY], pub dydx: [[f64; NX]; NY], pub dydu: [[f64; NU]; NY] }
-        pub fn outputs(_x: &[f64; NX], _u: &[f64; NU]) -> [f64; NY] { unimplemented!("the spec has errors") }
-        pub fn outputs_jacobians(_x: &[f64; NX], _u: &[f64; NU]) -> OutputJacobians { unimplemented!("the spec has errors") }
+        pub const DFDX_CONSTANTS: [[Option<f64>; NX]; NX] = [[None; NX]; NX];
+        #free
+        #[allow(dead_code)]
+        mod math {
+            #(pub fn #math(_x: f64) -> f64 { #stub })*
+            pub fn powi(_x: f64, _n: i32) -> f64 { #stub }
+            pub fn powf(_x: f64, _y: f64) -> f64 { #stub }
+        }
+        #[allow(unused_imports)]
+        use self::math::*;
     }
 }
 
@@ -248,6 +372,48 @@ mod tests {
         assert!(out.contains(&format!("bad.toml:{line}:")), "{out}");
         // Stubs keep the rest of the crate compiling against the usual names.
         assert!(out.contains("fn dynamics"));
+    }
+
+    #[test]
+    fn the_stubs_beside_a_spec_error_have_the_sizes_names_and_items_of_the_spec() {
+        let good = include_str!("../../model-spec/specs/cartpole.toml");
+        let bad = good.replace("mp*g*l*(1 - cos(phi))", "mp*g*l*(1 - cos(psi))");
+        let ok = expand_text(good, "shape-good.toml");
+        let out = expand_text(&bad, "shape-bad.toml");
+        assert!(out.contains("unknown symbol `psi`"), "{out}");
+        // Every item of a successful expansion has a stub, the sizes are the spec's ...
+        for item in [
+            "pub const NQ : usize = 2 ;",
+            "pub const NX : usize = 4 ;",
+            "pub const NU : usize = 1 ;",
+            "pub const ND : usize = 1 ;",
+            "pub const NOMINAL : Params",
+            "pub const DFDX_CONSTANTS : [[Option < f64 > ; NX] ; NX]",
+            "pub const fn to_array (& self)",
+            "pub const fn from_array (v : [f64 ; NP])",
+            "fn dynamics_jacobians (& self ,",
+            "fn outputs_jacobians (& self ,",
+            "fn kinetic_energy (& self ,",
+            "pub fn potential_energy (",
+            "impl Default for Params",
+            "pub struct OutputJacobians",
+            "mod math",
+        ] {
+            assert!(ok.contains(item), "the expansion has no {item}: {ok}");
+            assert!(out.contains(item), "the stubs have no {item}: {out}");
+        }
+        // ... and so are the names and the parameter fields.
+        for item in ["pub const", "pub mc : f64", "\"cartpole\"", "\"phi_dot\""] {
+            let n = ok.matches(item).count();
+            assert_eq!(out.matches(item).count(), n, "{item}: {out}");
+        }
+        // A text that is not a spec at all: the stubs are there, of size zero.
+        let out = expand_text("name = [", "shape-toml.toml");
+        assert!(out.contains("compile_error") && out.contains("pub const NX : usize = 0 ;"));
+        assert!(out.contains("pub struct Params { }"), "{out}");
+        let lit = LitStr::new("no/such/spec.toml", Span::call_site());
+        let out = expand(&lit).to_string();
+        assert!(out.contains("fn dynamics_jacobians (& self ,"), "{out}");
     }
 
     #[test]

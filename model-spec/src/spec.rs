@@ -64,7 +64,7 @@ use toml::Spanned;
 pub struct SpecError {
     /// The file as given (relative path or a label).
     pub file: String,
-    /// 1-based line.
+    /// 1-based line; 0 for the file as a whole (it could not be read).
     pub line: usize,
     /// 1-based column (in characters).
     pub column: usize,
@@ -75,7 +75,12 @@ pub struct SpecError {
 }
 
 impl fmt::Display for SpecError {
+    /// `file:line:column: field: message`, or `file: message` for an error of the file as a
+    /// whole (line 0: it could not be read), without a made-up place.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.line == 0 {
+            return write!(f, "{}: {}", self.file, self.message);
+        }
         write!(
             f,
             "{}:{}:{}: {}: {}",
