@@ -93,7 +93,6 @@ pub fn run(a: &SweepArgs<'_>) -> i32 {
 
 fn inner(a: &SweepArgs<'_>) -> Result<(), String> {
     let base = Scenario::load(a.scenario).map_err(|e| e.to_string())?;
-    super::sim_cmd::warn_about(&base);
     let s = settings(&base, a).map_err(|e| e.to_string())?;
     // The output folder is checked before anything runs, with `simulate`'s messages.
     crate::report::check_out_dir(a.out)?;
@@ -117,8 +116,10 @@ fn inner(a: &SweepArgs<'_>) -> Result<(), String> {
             if factors.is_empty() { "" } else { ", plant " },
             factors.join(", ")
         );
+        // It warns about the run's scenario itself, as `simulate` does.
         return crate::cli::sim_cmd::simulate_and_write(&scenario, a.out);
     }
+    super::sim_cmd::warn_about(&base);
     if a.threads == Some(0) {
         return Err("--threads: must be at least 1".into());
     }
