@@ -211,28 +211,38 @@ fn assert_documented_fields(a: &serde_json::Value, line: usize) {
     }
 }
 
-#[test]
-fn control_answers_a_bad_first_line_with_every_field() {
+/// Runs `furuta control` on the shipped scenario `name` with the whole `input` on stdin;
+/// checks that it exits 0 and returns its stdout, its stderr and the answers parsed as JSON.
+fn control(name: &str, input: &[u8]) -> (String, String, Vec<serde_json::Value>) {
     let mut child = furuta()
         .arg("control")
-        .arg(scenario("6.3-q3.toml"))
+        .arg(scenario(name))
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(b"\xff not utf-8\n{\"t\":0.0,\"y\":[0,0,0,0]}\n")
-        .unwrap();
+    child.stdin.take().unwrap().write_all(input).unwrap();
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let answers: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    let answers = stdout
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
+    (
+        stdout,
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+        answers,
+    )
+}
+
+#[test]
+fn control_answers_a_bad_first_line_with_every_field() {
+    let (_, _, answers) = control(
+        "6.3-q3.toml",
+        b"\xff not utf-8\n{\"t\":0.0,\"y\":[0,0,0,0]}\n",
+    );
     assert_eq!(answers.len(), 2);
     for (i, a) in answers.iter().enumerate() {
         assert_documented_fields(a, i + 1);
@@ -249,32 +259,13 @@ fn control_answers_an_absurd_measurement_as_a_bad_line() {
     // y = 1e20 is no rig's measurement: a bad input line (the previous plan's next input,
     // bounded), not a plan made from it; the next good line is planned from again.
     let bound = furuta::cli::sim_cmd::MAX_MEASUREMENT;
-    let mut child = furuta()
-        .arg("control")
-        .arg(scenario("6.4-disturbance.toml"))
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
     let input = format!(
         "{{\"t\":0.0,\"y\":[0,0,0,0]}}\n{{\"t\":0.05,\"y\":[0,0,1e20,0]}}\n\
          {{\"t\":0.1,\"y\":[0,0,{},0]}}\n{{\"t\":0.15,\"y\":[0,0,{bound},0.01]}}\n\
          {{\"t\":0.2,\"y\":[0,0,0.01,0]}}\n",
         -2.0 * bound
     );
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(input.as_bytes())
-        .unwrap();
-    let o = child.wait_with_output().unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let answers: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let (_, err, answers) = control("6.4-disturbance.toml", input.as_bytes());
     assert_eq!(answers.len(), 5);
     for (i, a) in answers.iter().enumerate() {
         assert_documented_fields(a, i + 1);
@@ -299,7 +290,6 @@ fn control_answers_an_absurd_measurement_as_a_bad_line() {
             status(i)
         );
     }
-    let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("line 2: `y[2]` = 1e20 is beyond"), "{err}");
 }
 
@@ -336,14 +326,6 @@ fn run_all_writes_every_run_and_the_summary() {
 
 #[test]
 fn control_answers_every_line_and_survives_bad_ones() {
-    let mut child = furuta()
-        .arg("control")
-        .arg(scenario("6.3-q3.toml"))
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
     let mut input = String::new();
     input.push_str("{\"t\":0.0,\"y\":[0,0,0,0]}\n");
     input.push_str("{\"t\":0.05,\"y\":[0,0.1,0.02,0.3]}\n");
@@ -351,19 +333,7 @@ fn control_answers_every_line_and_survives_bad_ones() {
     input.push_str("{\"t\":0.1,\"y\":[0,0.1]}\n");
     input.push_str("{\"t\":0.15,\"y\":[0,0.2,0.05,null]}\n");
     input.push_str("{\"t\":0.2,\"y\":[0.01,0.3,0.08,0.6]}\n");
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(input.as_bytes())
-        .unwrap();
-    let o = child.wait_with_output().unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    let answers: Vec<serde_json::Value> = stdout
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let (stdout, _, answers) = control("6.3-q3.toml", input.as_bytes());
     assert_eq!(answers.len(), 6, "one answer per line");
     // solve_us is printed rounded to 0.1 us: at most one digit after the point.
     for line in stdout.lines() {

@@ -270,6 +270,16 @@ impl<const NX: usize, const NU: usize> Layout<NX, NU> {
     pub fn s(&self, slack: usize) -> usize {
         (self.hp + 1) * NX + self.hc * NU + slack
     }
+    /// Column of entry `r` of the terminal cost's `[x(Hp); v(Hc - 1)]`.
+    #[inline]
+    pub fn terminal_column(&self, r: usize) -> usize {
+        if r < NX {
+            self.x(self.hp) + r
+        } else {
+            self.v(self.hc - 1) + r - NX
+        }
+    }
+
     pub fn n_slack(&self) -> usize {
         self.hp * self.n_soft
     }
@@ -990,14 +1000,8 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             if i == hp && self.terminal.is_some() {
                 continue;
             }
-            let off = l.x(i);
-            for r in 0..NX {
-                let mut g = 0.0;
-                for c in 0..NX {
-                    g += self.q_weight[r][c] * (data.xs[i][c] - data.reference[i][c]);
-                }
-                self.q[off + r] += 2.0 * g;
-            }
+            let e: [f64; NX] = core::array::from_fn(|c| data.xs[i][c] - data.reference[i][c]);
+            self.add_state_gradient(i, &e, 2.0);
         }
         if let Some(t) = &self.terminal {
             let nz = NX + NU;
@@ -1010,12 +1014,7 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 for c in 0..NU {
                     g += t[r * nz + NX + c] * (vl[c] - self.input_reference[c]);
                 }
-                let col = if r < NX {
-                    l.x(hp) + r
-                } else {
-                    l.v(hc - 1) + r - NX
-                };
-                self.q[col] += 2.0 * g;
+                self.q[l.terminal_column(r)] += 2.0 * g;
             }
         }
         for j in 0..hc {
@@ -1213,20 +1212,25 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 let nz = NX + NU;
                 for r in 0..nz {
                     let g: f64 = (0..NX).map(|c| t[r * nz + c] * delta[c]).sum();
-                    let col = if r < NX {
-                        l.x(hp) + r
-                    } else {
-                        l.v(l.hc - 1) + r - NX
-                    };
-                    self.q[col] -= 2.0 * g;
+                    self.q[l.terminal_column(r)] -= 2.0 * g;
                 }
                 return;
             }
         }
-        let off = l.x(i);
+        self.add_state_gradient(i, delta, -2.0);
+    }
+
+    /// Adds `factor Q e` to the gradient of stage `i`'s state (the stage cost
+    /// `(x - r)' Q (x - r)`: `factor = 2` with `e = x - r` writes it, `-2` with `e` a change of
+    /// `r` moves it).
+    fn add_state_gradient(&mut self, i: usize, e: &[f64; NX], factor: f64) {
+        let off = self.layout.x(i);
         for r in 0..NX {
-            let g: f64 = (0..NX).map(|c| self.q_weight[r][c] * delta[c]).sum();
-            self.q[off + r] -= 2.0 * g;
+            let mut g = 0.0;
+            for c in 0..NX {
+                g += self.q_weight[r][c] * e[c];
+            }
+            self.q[off + r] += factor * g;
         }
     }
 
