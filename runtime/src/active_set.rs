@@ -145,6 +145,30 @@ pub(crate) struct ActiveSet {
     pub z_in: Vec<f64>,
     /// Active-set iterations of the last solve.
     pub iterations: u32,
+    /// What [`Self::prepare`] computed from `H` and `A_in S` alone, for the condensation
+    /// [`Condensing::generation`] `gen`: `prepared` when it is the current one. `h_finite`;
+    /// `h_definite` (the box method's check that `H` is positive definite); the rows' `span`
+    /// and `span_nan` (an entry of `A_in S` not finite); `decoupled`.
+    gen: u64,
+    prepared: Option<u64>,
+    h_finite: bool,
+    h_definite: bool,
+    span_nan: bool,
+    /// The reduced QP's rows (`free`, `fpos`, `hred`, `cred`, `span_red`, `rmap`) were built
+    /// for condensation `red_gen` with the fixed variables `red_fixed`; `red_factored`: and
+    /// `red_chol`, `red_linv` are the Cholesky factor and `L^-T` of its `H_FF`.
+    /// `red_rows`: per row of the whole QP other than the fixed bounds, in order, (row, its
+    /// reduced row or `NONE` if no free variable is left in it, end of its entries in
+    /// `red_terms`), the fixed variables with a nonzero entry in it, whose terms move into `c0`.
+    red_gen: Option<u64>,
+    red_fixed: Vec<usize>,
+    red_factored: bool,
+    red_chol: Vec<f64>,
+    red_linv: Vec<f64>,
+    red_rows: Vec<(usize, usize, usize)>,
+    red_terms: Vec<usize>,
+    /// Whether the last solve used the preparation's data, and its factor of the reduced QP.
+    pub used_preparation: (bool, bool),
 }
 
 /// Outcome of the condensed solve.
@@ -199,6 +223,109 @@ impl ActiveSet {
             trial_d: vec![0.0; n],
             z_in: vec![0.0; n_in],
             iterations: 0,
+            gen: 0,
+            prepared: None,
+            h_finite: false,
+            h_definite: false,
+            span_nan: false,
+            red_gen: None,
+            red_fixed: vec![NONE; n],
+            red_factored: false,
+            red_chol: vec![0.0; n * n],
+            red_linv: vec![0.0; n * n],
+            red_rows: Vec::with_capacity(n_in),
+            red_terms: Vec::with_capacity(n_in * n),
+            used_preparation: (false, false),
+        }
+    }
+
+    /// Drops what [`Self::prepare`] computed, so that the next solve computes it itself.
+    pub fn forget_preparation(&mut self) {
+        self.prepared = None;
+        self.red_gen = None;
+        self.red_factored = false;
+    }
+
+    /// The work of [`Self::solve`] that depends on the linearisation only (`H` and `A_in S`
+    /// of `cond`), done in the RTI preparation right after [`Condensing::lhs`] so that the
+    /// feedback starts from it: whether `H` is finite; for the box method, whether it is
+    /// positive definite; for the general method, the rows' spans, the variables `H`
+    /// decouples, and the reduced QP of [`Self::reduced`] at the fixed bounds the iterate is
+    /// on (`b_in`: the sparse QP's inequality right-hand sides, as in [`Self::solve`]) with its
+    /// `H_FF` factorised. The solve uses each of them only if `cond` has not been condensed
+    /// again since and, for the reduced QP, if the feedback fixes the same variables;
+    /// otherwise it computes them itself. The results are the same bit for bit either way:
+    /// the same operations on the same data, in the same order.
+    pub fn prepare<const NX: usize, const NU: usize>(
+        &mut self,
+        cond: &Condensing<NX, NU>,
+        general: bool,
+        b_in: &[f64],
+    ) {
+        self.gen = cond.generation;
+        self.h_finite = cond.h.iter().all(|t| t.is_finite());
+        self.prepared = Some(self.gen);
+        if !self.h_finite {
+            return;
+        }
+        if !general {
+            self.h_definite = self.definite(&cond.h);
+            return;
+        }
+        self.row_spans(cond);
+        self.decouple(&cond.h);
+        if self.span_nan {
+            return;
+        }
+        // The slack rows' `c0` is `-b_in` (they have no state term): the fixed bounds the
+        // feedback will find unless that differs.
+        for (c0, b) in self.c0.iter_mut().zip(b_in) {
+            *c0 = -b;
+        }
+        if self.fix_bounds(&cond.h, &cond.ain_s) == 0 {
+            return;
+        }
+        self.reduced_rows(&cond.h, &cond.ain_s);
+        let nf = self.free.len();
+        let chol = &mut self.red_chol[..nf * nf];
+        chol.copy_from_slice(&self.hred[..nf * nf]);
+        if cholesky_factor(chol, nf) {
+            lower_inverse(chol, &mut self.red_linv[..nf * nf], nf);
+            self.red_factored = true;
+        }
+    }
+
+    /// Whether `H` is numerically positive definite (its Cholesky factorisation succeeds).
+    fn definite(&mut self, h: &[f64]) -> bool {
+        self.chol.copy_from_slice(h);
+        self.rhs.iter_mut().for_each(|t| *t = 0.0);
+        cholesky_solve(&mut self.chol, &mut self.rhs, self.n)
+    }
+
+    /// Each row's span of `A_in S` and whether an entry is not finite.
+    fn row_spans<const NX: usize, const NU: usize>(&mut self, cond: &Condensing<NX, NU>) {
+        let n = self.n;
+        match &cond.row_spans {
+            Some(spans) => {
+                for (r, (sp, &(lo, hi))) in self.span.iter_mut().zip(spans).enumerate() {
+                    *sp = span_within(&cond.ain_s[r * n..(r + 1) * n], lo, hi);
+                }
+            }
+            None => {
+                for (r, sp) in self.span.iter_mut().enumerate() {
+                    *sp = row_span(&cond.ain_s[r * n..(r + 1) * n]);
+                }
+            }
+        }
+        self.span_nan = self.span.iter().any(|sp| sp.2.is_nan());
+    }
+
+    /// Per variable, whether `H` couples it to no other.
+    fn decouple(&mut self, h: &[f64]) {
+        let n = self.n;
+        for (k, dk) in self.decoupled.iter_mut().enumerate() {
+            let row = &h[k * n..(k + 1) * n];
+            *dk = row[..k].iter().chain(&row[k + 1..]).all(|&t| t == 0.0);
         }
     }
 
@@ -215,7 +342,15 @@ impl ActiveSet {
         rows: &[(usize, i8)],
         b_in: &[f64],
     ) -> CondensedStatus {
-        if cond.h.iter().chain(&cond.g).any(|t| !t.is_finite()) {
+        self.gen = cond.generation;
+        let prepared = self.prepared == Some(self.gen);
+        self.used_preparation = (prepared, false);
+        let h_finite = if prepared {
+            self.h_finite
+        } else {
+            cond.h.iter().all(|t| t.is_finite())
+        };
+        if !h_finite || cond.g.iter().any(|t| !t.is_finite()) {
             return CondensedStatus::NumericalError;
         }
         self.z_in.iter_mut().for_each(|t| *t = 0.0);
@@ -244,9 +379,12 @@ impl ActiveSet {
         // The method assumes H positive definite (a unique minimiser); the warm start never
         // factorises all of H, so check it here: if H is not numerically positive definite
         // (an ill-conditioned long horizon), the QP layer solves this QP with Clarabel.
-        self.chol.copy_from_slice(&cond.h);
-        self.rhs.iter_mut().for_each(|t| *t = 0.0);
-        if !cholesky_solve(&mut self.chol, &mut self.rhs, self.n) {
+        let definite = if prepared {
+            self.h_definite
+        } else {
+            self.definite(&cond.h)
+        };
+        if !definite {
             return CondensedStatus::NumericalError;
         }
         // Warm-started first; should that fail (a free subset's factorisation breaks down on an
@@ -291,27 +429,15 @@ impl ActiveSet {
         let m_ineq = self.c0.len();
         // C = -(A_in S), c0 = -b_c: read from the condensing by the reduced QP, copied for
         // the whole QP's method.
-        match &cond.row_spans {
-            Some(spans) => {
-                for (r, (sp, &(lo, hi))) in self.span.iter_mut().zip(spans).enumerate() {
-                    *sp = span_within(&cond.ain_s[r * n..(r + 1) * n], lo, hi);
-                }
-            }
-            None => {
-                for (r, sp) in self.span.iter_mut().enumerate() {
-                    *sp = row_span(&cond.ain_s[r * n..(r + 1) * n]);
-                }
-            }
+        if self.prepared != Some(self.gen) {
+            self.row_spans(cond);
+            self.decouple(&cond.h);
         }
-        if self.span.iter().any(|sp| sp.2.is_nan()) || cond.b_c.iter().any(|t| !t.is_finite()) {
+        if self.span_nan || cond.b_c.iter().any(|t| !t.is_finite()) {
             return CondensedStatus::NumericalError;
         }
         for (c0, b) in self.c0.iter_mut().zip(&cond.b_c) {
             *c0 = -b;
-        }
-        for (k, dk) in self.decoupled.iter_mut().enumerate() {
-            let row = &cond.h[k * n..(k + 1) * n];
-            *dk = row[..k].iter().chain(&row[k + 1..]).all(|&t| t == 0.0);
         }
         self.iterations = 0;
         if let Some(status) = self.reduced(&cond.h, &cond.g, &cond.ain_s) {
@@ -322,7 +448,7 @@ impl ActiveSet {
             *c = -a;
         }
         let (c, c0) = (core::mem::take(&mut self.c), core::mem::take(&mut self.c0));
-        let status = self.dual(n, (&c, &c0), (&cond.h, &cond.g), true, false);
+        let status = self.dual(n, (&c, &c0), (&cond.h, &cond.g), true, (false, false));
         (self.c, self.c0) = (c, c0);
         if status == CondensedStatus::Solved {
             for (z, &u) in self.z_in.iter_mut().zip(&self.u[..m_ineq]) {
@@ -343,33 +469,14 @@ impl ActiveSet {
     /// the QP has no such variable, every one has been freed, or a reduced QP fails (the
     /// whole QP next).
     fn reduced(&mut self, h: &[f64], g: &[f64], a: &[f64]) -> Option<CondensedStatus> {
-        let n = self.n;
-        let m_ineq = self.c0.len();
-        // The fixed variables: `fixed_row[k]` the bound row, `trial[k]` the value.
-        self.fixed_row.iter_mut().for_each(|t| *t = NONE);
-        let mut n_fixed = 0;
-        for r in 0..m_ineq {
-            let (lo, hi, _) = self.span[r];
-            if hi != lo + 1 || self.fixed_row[lo] != NONE {
-                continue;
-            }
-            let (k, ck) = (lo, -a[r * n + lo]);
-            let decoupled = self.decoupled[k];
-            // The bound at the iterate (`c0 = 0`: the slack at zero, where an RTI step
-            // leaves most of them); a slack the iterate has positive stays free.
-            if ck > 0.0 && decoupled && h[k * n + k] > 0.0 && self.c0[r] == 0.0 {
-                self.fixed_row[k] = r;
-                self.trial[k] = 0.0;
-                n_fixed += 1;
-            }
-        }
+        let mut n_fixed = self.fix_bounds(h, a);
         while n_fixed > 0 {
             if !self.reduced_solve(h, g, a) {
                 return None;
             }
             // Free the variables of negative multipliers.
             let mut freed = 0;
-            for k in 0..n {
+            for k in 0..self.n {
                 let r = self.fixed_row[k];
                 if r != NONE && self.z_in[r] < 0.0 {
                     self.fixed_row[k] = NONE;
@@ -391,23 +498,46 @@ impl ActiveSet {
         None
     }
 
-    /// One reduced QP of [`Self::reduced`] with the variables of `fixed_row` fixed at
-    /// `trial`: the full solution into `trial`, the multipliers into `z_in` (a fixed bound's
-    /// negative, the others clipped at zero). False if the dual method fails.
-    fn reduced_solve(&mut self, h: &[f64], g: &[f64], a: &[f64]) -> bool {
+    /// The variables [`Self::reduced`] fixes first, into `fixed_row` (their bound row; `NONE`
+    /// for the others) with `trial` zero: each decoupled variable with a lower bound row of
+    /// its own that the iterate is on (`c0 = 0`: the slack at zero, where an RTI step leaves
+    /// most of them); a slack the iterate has positive stays free. Returns their number.
+    fn fix_bounds(&mut self, h: &[f64], a: &[f64]) -> usize {
+        let n = self.n;
+        self.fixed_row.iter_mut().for_each(|t| *t = NONE);
+        let mut n_fixed = 0;
+        for r in 0..self.c0.len() {
+            let (lo, hi, _) = self.span[r];
+            if hi != lo + 1 || self.fixed_row[lo] != NONE {
+                continue;
+            }
+            let (k, ck) = (lo, -a[r * n + lo]);
+            if ck > 0.0 && self.decoupled[k] && h[k * n + k] > 0.0 && self.c0[r] == 0.0 {
+                self.fixed_row[k] = r;
+                self.trial[k] = 0.0;
+                n_fixed += 1;
+            }
+        }
+        n_fixed
+    }
+
+    /// The matrices of the reduced QP with the variables of `fixed_row` fixed: `free`,
+    /// `fpos`, `H_FF` (`hred`), the rows over the free variables (`cred`, `span_red`, `rmap`)
+    /// and, for `c0`, `red_rows` and `red_terms`. Recorded for the current condensation and
+    /// this `fixed_row` (not yet factorised).
+    fn reduced_rows(&mut self, h: &[f64], a: &[f64]) {
         let n = self.n;
         let m_ineq = self.c0.len();
         self.free.clear();
         self.free
             .extend((0..n).filter(|&k| self.fixed_row[k] == NONE));
         let nf = self.free.len();
-        // H_FF and g_F (no coupling to the fixed variables), the rows over F with the fixed
-        // variables' terms moved into c0; a row left without free variables is checked here.
+        // H_FF (no coupling to the fixed variables), the rows over F; a row left without
+        // free variables is kept for its c0 check.
         for (a, &i) in self.free.iter().enumerate() {
             for (b, &j) in self.free.iter().enumerate() {
                 self.hred[a * nf + b] = h[i * n + j];
             }
-            self.gred[a] = g[i];
         }
         // fpos[k]: the number of free variables before k.
         let mut count = 0;
@@ -419,13 +549,14 @@ impl ActiveSet {
         }
         self.fpos[n] = count;
         self.rmap.clear();
+        self.red_rows.clear();
+        self.red_terms.clear();
         for r in 0..m_ineq {
             let (lo, hi, _) = self.span[r];
             if hi == lo + 1 && self.fixed_row[lo] == r {
                 continue;
             }
             let row = &a[r * n..(r + 1) * n];
-            let mut c0 = self.c0[r];
             let rr = self.rmap.len();
             let (flo, fhi) = (self.fpos[lo], self.fpos[hi]);
             let dst = &mut self.cred[rr * nf..(rr + 1) * nf];
@@ -433,7 +564,7 @@ impl ActiveSet {
             for (k, &t) in row.iter().enumerate().take(hi).skip(lo) {
                 if self.fixed_row[k] != NONE {
                     if t != 0.0 {
-                        c0 += t * self.trial[k];
+                        self.red_terms.push(k);
                     }
                 } else {
                     dst[self.fpos[k]] = -t;
@@ -441,15 +572,49 @@ impl ActiveSet {
                 }
             }
             if big == 0.0 {
+                self.red_rows.push((r, NONE, self.red_terms.len()));
+                continue;
+            }
+            self.span_red[rr] = (flo, fhi, big);
+            self.rmap.push(r);
+            self.red_rows.push((r, rr, self.red_terms.len()));
+        }
+        self.red_gen = Some(self.gen);
+        self.red_fixed.copy_from_slice(&self.fixed_row);
+        self.red_factored = false;
+    }
+
+    /// One reduced QP of [`Self::reduced`] with the variables of `fixed_row` fixed at
+    /// `trial`: the full solution into `trial`, the multipliers into `z_in` (a fixed bound's
+    /// negative, the others clipped at zero). False if the dual method fails. Its matrices
+    /// (and `H_FF`'s factor) are those of [`Self::prepare`] when it fixed the same variables
+    /// of the same condensation.
+    fn reduced_solve(&mut self, h: &[f64], g: &[f64], a: &[f64]) -> bool {
+        let n = self.n;
+        if self.red_gen != Some(self.gen) || self.red_fixed != self.fixed_row {
+            self.reduced_rows(h, a);
+        }
+        let nf = self.free.len();
+        for (a, &i) in self.free.iter().enumerate() {
+            self.gred[a] = g[i];
+        }
+        // The rows' c0 with the fixed variables' terms moved in; a row without free
+        // variables is checked here.
+        let mut t0 = 0;
+        for &(r, rr, t1) in &self.red_rows {
+            let mut c0 = self.c0[r];
+            for &k in &self.red_terms[t0..t1] {
+                c0 += a[r * n + k] * self.trial[k];
+            }
+            t0 = t1;
+            if rr == NONE {
                 if c0 > 1e-10 * (1.0 + c0.abs()) {
                     return false;
                 }
                 continue;
             }
-            self.span_red[rr] = (flo, fhi, big);
             self.c0red[rr] = c0;
             self.guess[rr] = self.at_bound[r];
-            self.rmap.push(r);
         }
         let mr = self.rmap.len();
         let (hr, gr) = (
@@ -465,7 +630,7 @@ impl ActiveSet {
             (&cr[..mr * nf], &c0r[..mr]),
             (&hr[..nf * nf], &gr[..nf]),
             false,
-            true,
+            (true, self.red_factored),
         );
         (self.hred, self.gred, self.cred, self.c0red) = (hr, gr, cr, c0r);
         if status != CondensedStatus::Solved {
@@ -511,14 +676,15 @@ impl ActiveSet {
     /// row-major with stride `nd`): the solution in `x[..nd]`, the multipliers in `u[..rows]`.
     /// `slack_start`: add the bounds on variables `h` does not couple, violated at the
     /// unconstrained minimiser, up front. `warm`: start from the rows of `guess` instead
-    /// ([`Self::warm_start`]).
+    /// ([`Self::warm_start`]). `factored`: `red_chol` and `red_linv` hold `h`'s Cholesky
+    /// factor and `L^-T` (the reduced QP's, from [`Self::prepare`]).
     fn dual(
         &mut self,
         nd: usize,
         (c, c0): (&[f64], &[f64]),
         (h, g): (&[f64], &[f64]),
         slack_start: bool,
-        warm: bool,
+        (warm, factored): (bool, bool),
     ) -> CondensedStatus {
         let n = nd;
         self.nd = nd;
@@ -532,32 +698,20 @@ impl ActiveSet {
             }
         }
         // Cholesky of H; unconstrained minimiser; J = L^-T (upper triangular, row-major).
-        let hchol = &mut self.hchol[..n * n];
-        hchol.copy_from_slice(h);
         for (t, g) in self.x.iter_mut().zip(g) {
             *t = -g;
         }
-        if !cholesky_solve(hchol, &mut self.x[..n], n) {
-            return CondensedStatus::NumericalError;
-        }
-        // J = L^-T, column-major: column i of J is row i of L^-1, and
-        // row i of L^-1 = (e_i - sum_{m<i} L[i][m] row m of L^-1) / L[i][i].
-        let (linv, l) = (&mut self.work_y[..n * n], &self.hchol[..n * n]);
-        linv.iter_mut().for_each(|t| *t = 0.0);
-        for i in 0..n {
-            let (done, rest) = linv.split_at_mut(i * n);
-            let row = &mut rest[..n];
-            row[i] = 1.0;
-            for m in 0..i {
-                let lim = l[i * n + m];
-                if lim != 0.0 {
-                    for (t, v) in row[..=m].iter_mut().zip(&done[m * n..m * n + m + 1]) {
-                        *t -= lim * v;
-                    }
-                }
+        if factored {
+            self.used_preparation.1 = true;
+            cholesky_substitute(&self.red_chol[..n * n], &mut self.x[..n], n);
+            self.work_y[..n * n].copy_from_slice(&self.red_linv[..n * n]);
+        } else {
+            let hchol = &mut self.hchol[..n * n];
+            hchol.copy_from_slice(h);
+            if !cholesky_solve(hchol, &mut self.x[..n], n) {
+                return CondensedStatus::NumericalError;
             }
-            let inv = 1.0 / l[i * n + i];
-            row[..=i].iter_mut().for_each(|t| *t *= inv);
+            lower_inverse(&self.hchol[..n * n], &mut self.work_y[..n * n], n);
         }
         self.u[..m_ineq].iter_mut().for_each(|t| *t = 0.0);
         self.act.clear();
@@ -986,6 +1140,28 @@ fn rotate(a: &mut [f64], b: &mut [f64], c: f64, s: f64) {
         let (xa, yb) = (*x, *y);
         *x = c * xa + s * yb;
         *y = -s * xa + c * yb;
+    }
+}
+
+/// `J = L^-T` (column-major `n x n`) for the Cholesky factor `L` (row-major, lower): column
+/// `i` of `J` is row `i` of `L^-1`, and row `i` of `L^-1` is
+/// `(e_i - sum_{m<i} L[i][m] row m of L^-1) / L[i][i]`.
+fn lower_inverse(l: &[f64], linv: &mut [f64], n: usize) {
+    linv.iter_mut().for_each(|t| *t = 0.0);
+    for i in 0..n {
+        let (done, rest) = linv.split_at_mut(i * n);
+        let row = &mut rest[..n];
+        row[i] = 1.0;
+        for m in 0..i {
+            let lim = l[i * n + m];
+            if lim != 0.0 {
+                for (t, v) in row[..=m].iter_mut().zip(&done[m * n..m * n + m + 1]) {
+                    *t -= lim * v;
+                }
+            }
+        }
+        let inv = 1.0 / l[i * n + i];
+        row[..=i].iter_mut().for_each(|t| *t *= inv);
     }
 }
 

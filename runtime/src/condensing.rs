@@ -117,6 +117,9 @@ pub(crate) struct Condensing<const NX: usize, const NU: usize> {
     pub row_spans: Option<Vec<(usize, usize)>>,
     /// Whether `H` and `A_in S` are those of the current linearisation.
     pub lhs_ready: bool,
+    /// Counts the condensations of `H` and `A_in S` ([`Self::lhs`]): what a back end computed
+    /// from them in the preparation is current while this is unchanged.
+    pub generation: u64,
     /// The sparse step `d` of the last [`Self::expand`].
     pub step: Vec<f64>,
     /// All multipliers of the sparse QP (equalities, then inequalities).
@@ -239,6 +242,7 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             ain_s: vec![0.0; n_in * n_y],
             b_c: vec![0.0; n_in],
             lhs_ready: false,
+            generation: 0,
             step: vec![0.0; n_var],
             z: vec![0.0; x_end + n_in],
             feedback,
@@ -402,6 +406,7 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             self.ain_s[ri * n_y + y] += v.a_nzval[idx];
         }
         self.lhs_ready = true;
+        self.generation = self.generation.wrapping_add(1);
     }
 
     /// `e`, `g` and `b_in - A_in [e; 0]` from `b` (initial state, defects, bounds) and `q`.
@@ -591,6 +596,7 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             }
         }
         self.lhs_ready = true;
+        self.generation = self.generation.wrapping_add(1);
     }
 
     /// [`Self::rhs`] with pre-stabilised predictions: `s0`, `g = S'(P s0 + q)`,

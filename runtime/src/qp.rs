@@ -1161,6 +1161,10 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
                 (&self.idx_a, &self.idx_b),
                 &self.gains,
             ));
+            // And what the active-set methods take from H and A_in S alone.
+            if let Some(dense) = &mut self.dense {
+                dense.prepare(c, self.box_rows.is_empty(), &self.b[self.n_eq..]);
+            }
         }
     }
 
@@ -1444,6 +1448,25 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             return &s.solution.x;
         }
         &[]
+    }
+
+    /// Drops what the active-set methods computed from the last condensation in the
+    /// preparation, so that the next solve computes it itself (the results are the same bit
+    /// for bit: `tests/prepared_active_set.rs`).
+    #[doc(hidden)]
+    pub fn forget_preparation(&mut self) {
+        if let Some(d) = &mut self.dense {
+            d.forget_preparation();
+        }
+    }
+
+    /// Whether the last active-set solve used the preparation's data (`H`'s checks, the rows'
+    /// spans), and its factorisation of the reduced QP.
+    #[doc(hidden)]
+    pub fn used_preparation(&self) -> (bool, bool) {
+        self.dense
+            .as_ref()
+            .map_or((false, false), |d| d.used_preparation)
     }
 
     /// The multipliers of the last solve (Clarabel's `z`: `P d + q + A' z = 0`).

@@ -341,6 +341,21 @@ where
         self.qp.backend
     }
 
+    /// For tests: drops what the condensed active-set methods took from `H` and `A_in S` in
+    /// the preparation (checks, row spans, the reduced QP's factorisation), so that the next
+    /// QP computes it in the feedback, as before the preparation did it.
+    #[doc(hidden)]
+    pub fn forget_qp_preparation(&mut self) {
+        self.qp.forget_preparation();
+    }
+
+    /// For tests: whether the last QP used the preparation's data and its factorisation of
+    /// the reduced QP (see [`Self::forget_qp_preparation`]).
+    #[doc(hidden)]
+    pub fn qp_used_preparation(&self) -> (bool, bool) {
+        self.qp.used_preparation()
+    }
+
     /// Slacks of the soft bounds, per stage `1..=Hp` then per soft bound.
     pub fn slacks(&self) -> &[f64] {
         &self.slacks
