@@ -128,6 +128,26 @@ pub(crate) struct Condensing<const NX: usize, const NU: usize> {
     feedback: Option<FeedbackMap>,
 }
 
+/// `dst += a src`, elementwise over the shorter length.
+#[inline(always)]
+fn axpy(dst: &mut [f64], a: f64, src: &[f64]) {
+    for (d, t) in dst.iter_mut().zip(src) {
+        *d += a * t;
+    }
+}
+
+/// Rows `src` and `dst` (distinct) of the row-major matrix `m` with `n` columns.
+#[inline(always)]
+fn two_rows(m: &mut [f64], n: usize, src: usize, dst: usize) -> (&[f64], &mut [f64]) {
+    if src < dst {
+        let (a, b) = m.split_at_mut(dst * n);
+        (&a[src * n..(src + 1) * n], &mut b[..n])
+    } else {
+        let (a, b) = m.split_at_mut(src * n);
+        (&b[..n], &mut a[dst * n..(dst + 1) * n])
+    }
+}
+
 /// `y += P x` for the symmetric `P` given by its upper triangle (CSC).
 fn p_times_add(v: &SparseView<'_>, x: &[f64], y: &mut [f64]) {
     for c in 0..x.len() {
@@ -516,14 +536,14 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
         s.iter_mut().for_each(|t| *t = 0.0);
         for i in 0..hp {
             let (xi, ui, xn) = (i * nx, x_end + i * nu, (i + 1) * nx);
-            // du(i) rows: K(i) G(i) + E(c(i)).
+            // du(i) rows: K(i) G(i) + E(c(i)). (Rows as slices: the loops over the few
+            // columns without index checks.)
             for m in 0..nu {
                 for l in 0..nx {
                     let kv = v.gains[(i * nu + m) * nx + l];
                     if kv != 0.0 {
-                        for c in 0..n_y {
-                            s[(ui + m) * n_y + c] += kv * s[(xi + l) * n_y + c];
-                        }
+                        let (src, dst) = two_rows(s, n_y, xi + l, ui + m);
+                        axpy(dst, kv, src);
                     }
                 }
                 s[(ui + m) * n_y + f.offsets[i] * nu + m] += 1.0;
@@ -532,15 +552,13 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             for k in 0..nx {
                 for l in 0..nx {
                     let av = self.a_dyn[(i * nx + k) * nx + l];
-                    for c in 0..n_y {
-                        s[(xn + k) * n_y + c] += av * s[(xi + l) * n_y + c];
-                    }
+                    let (src, dst) = two_rows(s, n_y, xi + l, xn + k);
+                    axpy(dst, av, src);
                 }
                 for m in 0..nu {
                     let bv = self.b_dyn[(i * nx + k) * nu + m];
-                    for c in 0..n_y {
-                        s[(xn + k) * n_y + c] += bv * s[(ui + m) * n_y + c];
-                    }
+                    let (src, dst) = two_rows(s, n_y, ui + m, xn + k);
+                    axpy(dst, bv, src);
                 }
             }
         }
@@ -554,13 +572,17 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
         for c in 0..n_var {
             for idx in v.p_colptr[c]..v.p_colptr[c + 1] {
                 let (r, val) = (v.p_rowval[idx], v.p_nzval[idx]);
-                for k in 0..n_y {
-                    ps[r * n_y + k] += val * s[c * n_y + k];
-                }
+                axpy(
+                    &mut ps[r * n_y..(r + 1) * n_y],
+                    val,
+                    &s[c * n_y..(c + 1) * n_y],
+                );
                 if r != c {
-                    for k in 0..n_y {
-                        ps[c * n_y + k] += val * s[r * n_y + k];
-                    }
+                    axpy(
+                        &mut ps[c * n_y..(c + 1) * n_y],
+                        val,
+                        &s[r * n_y..(r + 1) * n_y],
+                    );
                 }
             }
         }
@@ -571,9 +593,7 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             for a in 0..n_y {
                 let sa = srow[a];
                 if sa != 0.0 {
-                    for b in a..n_y {
-                        self.h[a * n_y + b] += sa * psrow[b];
-                    }
+                    axpy(&mut self.h[a * n_y + a..(a + 1) * n_y], sa, &psrow[a..]);
                 }
             }
         }
@@ -591,9 +611,11 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             .chain(self.in_ys.iter().map(|&(ri, y, idx)| (ri, x_end + y, idx)));
         for (ri, col, idx) in entries {
             let val = v.a_nzval[idx];
-            for k in 0..n_y {
-                self.ain_s[ri * n_y + k] += val * s[col * n_y + k];
-            }
+            axpy(
+                &mut self.ain_s[ri * n_y..(ri + 1) * n_y],
+                val,
+                &s[col * n_y..(col + 1) * n_y],
+            );
         }
         self.lhs_ready = true;
         self.generation = self.generation.wrapping_add(1);
