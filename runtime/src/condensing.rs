@@ -413,8 +413,15 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
                 self.h[c * n_y + r] = self.h[r * n_y + c];
             }
         }
-        // A_in S.
-        self.ain_s.iter_mut().for_each(|t| *t = 0.0);
+        // A_in S: only each row's span is ever written (zero beyond it from the allocation).
+        match &self.row_spans {
+            Some(spans) => {
+                for (row, &(lo, hi)) in self.ain_s.chunks_exact_mut(n_y).zip(spans) {
+                    row[lo..hi].fill(0.0);
+                }
+            }
+            None => self.ain_s.fill(0.0),
+        }
         for &(ri, x, idx) in &self.in_states {
             let (val, nc) = (v.a_nzval[idx], self.ncol[x / nx]);
             let row = &mut self.ain_s[ri * n_y..ri * n_y + nc];
