@@ -37,7 +37,9 @@
 //! each linearisation), so the QP Hessian is the cost's; only the dynamics are linearised, with exact RK4 sensitivities
 //! ([`discretisation`]) from the generated Jacobians. The QP ([`qp`]) is built once with its
 //! full sparsity pattern and updated in place. It is condensed (states eliminated, the
-//! Hessian in the preparation) and solved exactly by an active-set method (a primal one for
+//! Hessian and the condensed rows in the preparation, with what the active-set methods take
+//! from them alone: checks, row spans, the reduced QP of the soft bounds' slacks and its
+//! factorisation) and solved exactly by an active-set method (a primal one for
 //! input bounds only, Goldfarb-Idnani's dual one for rate, hard and soft state bounds, the
 //! slacks of soft bounds as condensed variables); Clarabel, sparse or condensed ([`QpForm`]),
 //! is the fallback for a degenerate active set and for soft bounds without a quadratic slack
