@@ -342,19 +342,16 @@ fn negative_weight_is_refused() {
 
 #[test]
 fn a_controller_that_cannot_be_built_names_the_keys_involved() {
-    // ts = 1e-5: the Riccati iteration of the LQR terminal cost does not converge. The
-    // refusal names the terminal cost where the file sets it, the keys it depends on with
+    // A weight of 1e308 on theta0: the Riccati iteration of the LQR terminal cost overflows.
+    // The refusal names the terminal cost where the file sets it, the keys it depends on with
     // their lines, and what to try.
-    let text = with("ts = 0.05", "ts = 1e-5")
-        .replace(
-            "terminal_cost = \"none\"",
-            "terminal_cost = \"lqr-plus-stage\"",
-        )
-        .replace("dt = 0.001", "dt = 1e-6")
-        .replace("duration = 5.0", "duration = 0.5");
+    let text = with("q = [0.1, 0.9, 7.0, 1.0]", "q = [1e308, 0.9, 7.0, 1.0]").replace(
+        "terminal_cost = \"none\"",
+        "terminal_cost = \"lqr-plus-stage\"",
+    );
     let s = Scenario::parse(&text, "scenarios/bad.toml").unwrap();
     let e = match furuta::scenario_nmpc::controller_for(&s, None) {
-        Ok(_) => panic!("built a controller with ts = 1e-5"),
+        Ok(_) => panic!("built a controller with q0 = 1e308"),
         Err(furuta::closed_loop::ClosedLoopError::Scenario(e)) => e,
         Err(e) => panic!("not a scenario refusal: {e}"),
     };
@@ -363,7 +360,7 @@ fn a_controller_that_cannot_be_built_names_the_keys_involved() {
         ScenarioErrorKind::Invalid,
         "controller.terminal_cost",
         11,
-        "Riccati iteration did not converge",
+        "non-finite value in the Riccati iteration",
     );
     assert_eq!(e.column, Some(17), "{e}");
     let msg = e.to_string();
@@ -377,13 +374,26 @@ fn a_controller_that_cannot_be_built_names_the_keys_involved() {
     }
     // The same file with no terminal cost builds.
     let none = Scenario::parse(
+        &with("q = [0.1, 0.9, 7.0, 1.0]", "q = [1e308, 0.9, 7.0, 1.0]"),
+        "scenarios/bad.toml",
+    )
+    .unwrap();
+    assert!(furuta::scenario_nmpc::controller_for(&none, None).is_ok());
+    // ts = 1e-5 puts every pole within 1e-4 of the unit circle: the fixed-point iteration
+    // does not converge in its 200 000 iterations, but the cost-to-go exists (the pair is
+    // stabilisable at any ts) and the doubling algorithm finds it.
+    let fast = Scenario::parse(
         &with("ts = 0.05", "ts = 1e-5")
+            .replace(
+                "terminal_cost = \"none\"",
+                "terminal_cost = \"lqr-plus-stage\"",
+            )
             .replace("dt = 0.001", "dt = 1e-6")
             .replace("duration = 5.0", "duration = 0.5"),
         "scenarios/bad.toml",
     )
     .unwrap();
-    assert!(furuta::scenario_nmpc::controller_for(&none, None).is_ok());
+    assert!(furuta::scenario_nmpc::controller_for(&fast, None).is_ok());
 }
 
 #[test]

@@ -19,6 +19,13 @@ use nalgebra::DMatrix;
 /// Solves `P = Q + A'PA - A'PB (R + B'PB)^{-1} B'PA` by fixed-point iteration from `P = Q`,
 /// until the largest change is below `tol * (1 + max|P|)`. Returns `P` and the gain `K` with
 /// `u = -K x`.
+///
+/// The fixed-point iteration converges linearly, by the square of the closed loop's slowest
+/// pole per iteration: a weight that leaves a mode nearly uncosted (`1e-7` on the Furuta
+/// arm's angle against `0.9` on its rate) puts that pole within `1e-5` of the unit circle, and
+/// `max_iterations` is not enough. Then the same stabilising solution is computed by the
+/// structure-preserving doubling algorithm ([`riccati_doubling`]), which converges
+/// quadratically; only when that fails too is the iteration reported as not converged.
 pub fn discrete_riccati(
     a: &DMatrix<f64>,
     b: &DMatrix<f64>,
@@ -40,7 +47,63 @@ pub fn discrete_riccati(
             return Ok((p, k));
         }
     }
-    Err(LqrError::NotConverged(max_iterations))
+    riccati_doubling(a, b, q, r, tol).ok_or(LqrError::NotConverged(max_iterations))
+}
+
+/// The most doubling steps of [`riccati_doubling`]: step `k` is the fixed-point iterate
+/// `2^k`, so 64 stand for more iterations than can ever be run.
+const MAX_DOUBLINGS: usize = 64;
+
+/// The stabilising solution of the same Riccati equation by the structure-preserving doubling
+/// algorithm (Chu, Fan and Lin, Linear Algebra Appl. 396, 2005), from `A0 = A`,
+/// `G0 = B R^-1 B'`, `H0 = Q`, with `W = I + G H`:
+/// `A+ = A W^-1 A`, `G+ = G + A W^-1 G A'`, `H+ = H + A' H W^-1 A`; `H` converges to `P`
+/// quadratically. The result is polished by one fixed-point step (which also gives `K`) and
+/// accepted only if that step changes it by less than `sqrt(tol)` relative: `None` for a pair
+/// that is not stabilisable (or not detectable) where the iteration does not settle.
+fn riccati_doubling(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    tol: f64,
+) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
+    let n = a.nrows();
+    let r_inv_bt = r.clone().cholesky()?.solve(&b.transpose());
+    let mut g = b * r_inv_bt;
+    let mut h = q.clone();
+    let mut ak = a.clone();
+    let identity = DMatrix::<f64>::identity(n, n);
+    let mut converged = false;
+    for _ in 0..MAX_DOUBLINGS {
+        let w = (&identity + &g * &h).lu();
+        // W^-1 A and W^-1 G (W is invertible: the eigenvalues of I + G H are >= 1 for
+        // positive semidefinite G and H).
+        let w_inv_a = w.solve(&ak)?;
+        let w_inv_g = w.solve(&g)?;
+        let next_h = &h + ak.transpose() * &h * &w_inv_a;
+        let next_g = &g + &ak * &w_inv_g * ak.transpose();
+        let next_a = &ak * &w_inv_a;
+        let change = (&next_h - &h).amax();
+        // Symmetrise against round-off drift, as the fixed-point step does.
+        h = (&next_h + next_h.transpose()) * 0.5;
+        g = (&next_g + next_g.transpose()) * 0.5;
+        ak = next_a;
+        if !change.is_finite() || !h.amax().is_finite() {
+            return None;
+        }
+        if change <= tol * h.amax() {
+            converged = true;
+            break;
+        }
+    }
+    if !converged {
+        return None;
+    }
+    let (p, k) = riccati_step(a, b, q, r, &h).ok()?;
+    let residual = (&p - &h).amax();
+    (residual.is_finite() && residual <= crate::math::sqrt(tol) * p.amax().max(f64::MIN_POSITIVE))
+        .then_some((p, k))
 }
 
 fn riccati_step(
