@@ -29,13 +29,15 @@
 //!                           # point added to the stage cost at Hp), "lqr" (the cost-to-go in
 //!                           # place of it) or "none"
 //! terminal_scale = 1.0      # optional: factor on the cost-to-go, > 0 (default 1 for
-//!                           # "lqr-plus-stage", OcpDefinition::TERMINAL_SCALE for "lqr")
+//!                           # "lqr-plus-stage", OcpDefinition::TERMINAL_SCALE for "lqr"; not
+//!                           # with "none")
 //! delay = 0.0               # optional: dead time [s] the controller compensates, from the
 //!                           # instant a measurement describes to the instant its input acts
 //! u_max = 0.35              # optional: |u| <= u_max [N m], > 0
 //! theta1_dot_max = 14.5     # optional (Furuta shorthand): |theta1_dot| <= bound [rad/s], > 0
 //! theta1_dot_bound = "hard" # "hard" or "soft" (slack with an exact penalty)
-//! soft_penalty = 1000.0     # optional: the soft bound's penalty weight, > 0
+//! soft_penalty = 1000.0     # optional: the soft bound's penalty weight, > 0 (only with
+//!                           # theta1_dot_bound = "soft"; theta1_dot_bound needs theta1_dot_max)
 //! reference = [0.0, 0.0, 3.141592653589793, 0.0]  # optional, default: the pendulum at pi, rest 0
 //! rk4_substeps = 1          # optional: RK4 substeps per interval in the prediction, >= 1
 //! mode = "rti"              # optional: "rti" (real-time iteration) or "sqp" (to convergence)
@@ -63,6 +65,7 @@
 //! [controller.state_bounds]  # optional: |x_i| <= max on any state, by name
 //! s = { max = 0.45, limit = 0.5, kind = "soft", penalty = 1000.0 }  # limit (>= max, default
 //!                           # max): the physical bound checked in the plant; kind hard | soft
+//!                           # (default hard); penalty only on a soft bound
 //!
 //! [[controller.output_costs]]  # optional, repeatable: weight * (y - reference)^2 on a model
 //! output = "energy"         # output (the model's output names; "energy" = T + V always exists)
@@ -750,7 +753,22 @@ impl Scenario {
                 ))
             }
         };
-        let terminal_scale = c.positive("terminal_scale")?;
+        let terminal_scale = match c.positive_spanned("terminal_scale")? {
+            None => None,
+            Some((v, span)) => {
+                c.check(
+                    terminal_cost != TerminalKind::None,
+                    "terminal_scale",
+                    &span,
+                    || {
+                        "scales the LQR cost-to-go, and `terminal_cost = \"none\"` has none: \
+                         remove it or choose \"lqr-plus-stage\" or \"lqr\""
+                            .into()
+                    },
+                )?;
+                Some(v)
+            }
+        };
         let max_delay = runtime::ControllerSettings::MAX_DELAY_SAMPLES * ts;
         let delay = match c.f64("delay")? {
             None => 0.0,
@@ -768,11 +786,35 @@ impl Scenario {
         let mut state_bounds = Vec::new();
         // The Furuta shorthand: a bound on the state called theta1_dot.
         let theta1_dot_max = c.positive_spanned("theta1_dot_max")?;
-        let soft_penalty = c.positive("soft_penalty")?;
+        let soft_penalty = c.positive_spanned("soft_penalty")?;
         let theta1_dot_bound = match c.string("theta1_dot_bound")? {
             None => BoundKind::Hard,
-            Some((s, span)) => c.bound_kind("theta1_dot_bound", &s, &span, soft_penalty)?,
+            Some((s, span)) => {
+                c.check(theta1_dot_max.is_some(), "theta1_dot_bound", &span, || {
+                    "needs `theta1_dot_max` in [controller] (the bound it makes hard or soft)"
+                        .into()
+                })?;
+                c.bound_kind(
+                    "theta1_dot_bound",
+                    &s,
+                    &span,
+                    soft_penalty.as_ref().map(|p| p.0),
+                )?
+            }
         };
+        if let Some((_, span)) = &soft_penalty {
+            c.check(
+                matches!(theta1_dot_bound, BoundKind::Soft { .. }),
+                "soft_penalty",
+                span,
+                || {
+                    "is the penalty of a soft bound, and there is none: it needs \
+                     `theta1_dot_max` with `theta1_dot_bound = \"soft\"` in [controller] (a \
+                     hard bound has no penalty)"
+                        .into()
+                },
+            )?;
+        }
         if let Some((max, span)) = theta1_dot_max {
             let Some(index) = info.state_index("theta1_dot") else {
                 return Err(c.invalid(
@@ -836,11 +878,14 @@ impl Scenario {
                         l
                     }
                 };
-                let penalty = b.positive("penalty")?;
+                let penalty = b.positive_spanned("penalty")?;
                 let kind = match b.string("kind")? {
                     None => BoundKind::Hard,
-                    Some((s, span)) => b.bound_kind("kind", &s, &span, penalty)?,
+                    Some((s, span)) => {
+                        b.bound_kind("kind", &s, &span, penalty.as_ref().map(|p| p.0))?
+                    }
                 };
+                b.penalty_needs_soft(&penalty, &kind)?;
                 b.finish()?;
                 state_bounds.push(StateBoundConfig {
                     name,
@@ -948,11 +993,14 @@ impl Scenario {
                         format!("min = {min} is above max = {max}"),
                     ));
                 }
-                let penalty = b.positive("penalty")?;
+                let penalty = b.positive_spanned("penalty")?;
                 let kind = match b.string("kind")? {
                     None => BoundKind::Hard,
-                    Some((s, span)) => b.bound_kind("kind", &s, &span, penalty)?,
+                    Some((s, span)) => {
+                        b.bound_kind("kind", &s, &span, penalty.as_ref().map(|p| p.0))?
+                    }
                 };
+                b.penalty_needs_soft(&penalty, &kind)?;
                 b.finish()?;
                 output_bounds.push(OutputBoundConfig {
                     name,
@@ -2022,6 +2070,28 @@ impl<'s, 'i> Table<'s, 'i> {
     }
 
     /// `"hard"` or `"soft"` (with the soft bound's penalty, if given).
+    /// A bound's `penalty` (with its place) belongs to a soft bound: refused on a hard one,
+    /// where it would do nothing (the kind's default is hard).
+    fn penalty_needs_soft(
+        &self,
+        penalty: &Found<f64>,
+        kind: &BoundKind,
+    ) -> Result<(), ScenarioError> {
+        match penalty {
+            Some((_, span)) => self.check(
+                matches!(kind, BoundKind::Soft { .. }),
+                "penalty",
+                span,
+                || {
+                    "is the penalty of a soft bound, and this bound is hard (`kind = \"hard\"` \
+                     is the default): add `kind = \"soft\"` or remove it"
+                        .into()
+                },
+            ),
+            None => Ok(()),
+        }
+    }
+
     fn bound_kind(
         &self,
         key: &str,

@@ -737,3 +737,100 @@ fn the_upright_modes_rate_is_the_linearised_pendulums_closed_form() {
         );
     }
 }
+
+#[test]
+fn a_penalty_or_scale_that_would_do_nothing_is_refused_and_the_soft_forms_are_read() {
+    // soft_penalty without a soft theta1_dot bound: no bound at all, then a hard one.
+    let e = refuse(&with("hc = 2\n", "hc = 2\nsoft_penalty = 5.0\n"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.soft_penalty",
+        8,
+        "theta1_dot_bound = \"soft\"",
+    );
+    let e = refuse(&with(
+        "hc = 2\n",
+        "hc = 2\ntheta1_dot_max = 10.0\nsoft_penalty = 5.0\n",
+    ));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.soft_penalty",
+        9,
+        "a hard bound has no penalty",
+    );
+    // The documented form: the penalty reaches the soft bound.
+    let s = Scenario::parse(
+        &with(
+            "hc = 2\n",
+            "hc = 2\ntheta1_dot_max = 10.0\ntheta1_dot_bound = \"soft\"\nsoft_penalty = 5.0\n",
+        ),
+        "good.toml",
+    )
+    .unwrap();
+    assert_eq!(s.controller.state_bounds.len(), 1);
+    assert_eq!(
+        s.controller.state_bounds[0].kind,
+        BoundKind::Soft { penalty: Some(5.0) }
+    );
+    // theta1_dot_bound without the bound it qualifies.
+    let e = refuse(&with("hc = 2\n", "hc = 2\ntheta1_dot_bound = \"soft\"\n"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.theta1_dot_bound",
+        8,
+        "needs `theta1_dot_max`",
+    );
+    // A state bound's penalty with the default (hard) kind, then with kind = "soft".
+    let bound = |b: &str| {
+        with(
+            "dt = 0.001\n",
+            &format!("dt = 0.001\n[controller.state_bounds]\ntheta0 = {{ {b} }}\n"),
+        )
+    };
+    let e = refuse(&bound("max = 1.0, penalty = 5.0"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.state_bounds.theta0.penalty",
+        17,
+        "add `kind = \"soft\"`",
+    );
+    let s = Scenario::parse(
+        &bound("max = 1.0, kind = \"soft\", penalty = 5.0"),
+        "good.toml",
+    )
+    .unwrap();
+    assert_eq!(
+        s.controller.state_bounds[0].kind,
+        BoundKind::Soft { penalty: Some(5.0) }
+    );
+    // An output bound's penalty on an explicitly hard bound.
+    let e = refuse(&with(
+        "dt = 0.001\n",
+        "dt = 0.001\n[controller.output_bounds]\n\
+         motor_power = { max = 1.0, kind = \"hard\", penalty = 5.0 }\n",
+    ));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.output_bounds.motor_power.penalty",
+        17,
+        "this bound is hard",
+    );
+    // terminal_scale with no cost-to-go to scale; with one it is read.
+    let e = refuse(&with("hc = 2\n", "hc = 2\nterminal_scale = 3.0\n"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.terminal_scale",
+        8,
+        "`terminal_cost = \"none\"` has none",
+    );
+    let text = with("hc = 2\n", "hc = 2\nterminal_scale = 3.0\n")
+        .replace("terminal_cost = \"none\"", "terminal_cost = \"lqr\"");
+    let s = Scenario::parse(&text, "good.toml").unwrap();
+    assert_eq!(s.controller.terminal_scale, Some(3.0));
+}
