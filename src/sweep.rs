@@ -6,7 +6,7 @@
 //!   independent `U(1 - a, 1 + a)` (applied as a `[plant.params]` override on top of the
 //!   scenario's own; the controller keeps its nominal model). By default every parameter of
 //!   the plant's model is scaled except gravity `g` and those that are zero (scaling them
-//!   changes nothing); [`SweepSettings::params`] picks others.
+//!   changes nothing); [`SweepSettings::params`] picks others (a zero one is refused).
 //! - **Random starts**: each state given a range `[lo, hi]` starts at a value drawn from
 //!   `U(lo, hi)`; the other states keep the scenario's initial value.
 //! - **Determinism**: run `i` draws from its own generator (splitmix64 seeded from
@@ -276,6 +276,7 @@ fn check(base: &Scenario, s: &SweepSettings) -> Result<Vec<usize>, SweepError> {
                 .collect())
         }
         Some(list) => {
+            let (_, values) = plant_params(base)?;
             let mut out = Vec::new();
             for p in list {
                 let i = names.iter().position(|n| n == p).ok_or_else(|| {
@@ -285,6 +286,14 @@ fn check(base: &Scenario, s: &SweepSettings) -> Result<Vec<usize>, SweepError> {
                         names.join(", ")
                     ))
                 })?;
+                // A factor on zero is zero: the sweep would report factors that change nothing.
+                if values[i] == 0.0 {
+                    return Err(SweepError(format!(
+                        "--params: `{p}` is 0 in the plant of {}, and a factor on 0 changes \
+                         nothing: give it a value in the scenario's [plant.params] first",
+                        base.file.display()
+                    )));
+                }
                 if !out.contains(&i) {
                     out.push(i);
                 }

@@ -155,6 +155,11 @@ fn the_command_refuses_a_bad_range_or_parameter_with_exit_code_1() {
             "lower end 1 is above the upper end -1",
         ),
         (vec!["--params", "m2,nope"], "`nope` is not a parameter"),
+        // b1 is 0 in the spec and 6.2 does not override it: a factor on it is no mismatch.
+        (
+            vec!["--params", "m2,b1", "--mismatch", "0.2"],
+            "`b1` is 0 in the plant",
+        ),
         (vec!["--mismatch", "-0.1"], "--mismatch -0.1"),
     ] {
         let mut all = vec!["sweep", "scenarios/6.2-input-bounds.toml", "--runs", "2"];

@@ -104,7 +104,7 @@ enum Command {
             allow_negative_numbers = true
         )]
         mismatch: f64,
-        /// Only these parameters (comma-separated names of the plant model's parameters).
+        /// Only these parameters (comma-separated names of the plant model's parameters, each non-zero in the plant).
         #[arg(long, value_name = "NAMES")]
         params: Option<String>,
         /// Random initial states: each state within +-0.5 of the scenario's (or the ranges
