@@ -342,19 +342,16 @@ fn negative_weight_is_refused() {
 
 #[test]
 fn a_controller_that_cannot_be_built_names_the_keys_involved() {
-    // ts = 1e-5: the Riccati iteration of the LQR terminal cost does not converge. The
-    // refusal names the terminal cost where the file sets it, the keys it depends on with
+    // A weight of 1e308 on theta0: the Riccati iteration of the LQR terminal cost overflows.
+    // The refusal names the terminal cost where the file sets it, the keys it depends on with
     // their lines, and what to try.
-    let text = with("ts = 0.05", "ts = 1e-5")
-        .replace(
-            "terminal_cost = \"none\"",
-            "terminal_cost = \"lqr-plus-stage\"",
-        )
-        .replace("dt = 0.001", "dt = 1e-6")
-        .replace("duration = 5.0", "duration = 0.5");
+    let text = with("q = [0.1, 0.9, 7.0, 1.0]", "q = [1e308, 0.9, 7.0, 1.0]").replace(
+        "terminal_cost = \"none\"",
+        "terminal_cost = \"lqr-plus-stage\"",
+    );
     let s = Scenario::parse(&text, "scenarios/bad.toml").unwrap();
     let e = match furuta::scenario_nmpc::controller_for(&s, None) {
-        Ok(_) => panic!("built a controller with ts = 1e-5"),
+        Ok(_) => panic!("built a controller with q0 = 1e308"),
         Err(furuta::closed_loop::ClosedLoopError::Scenario(e)) => e,
         Err(e) => panic!("not a scenario refusal: {e}"),
     };
@@ -363,7 +360,7 @@ fn a_controller_that_cannot_be_built_names_the_keys_involved() {
         ScenarioErrorKind::Invalid,
         "controller.terminal_cost",
         11,
-        "Riccati iteration did not converge",
+        "non-finite value in the Riccati iteration",
     );
     assert_eq!(e.column, Some(17), "{e}");
     let msg = e.to_string();
@@ -377,13 +374,26 @@ fn a_controller_that_cannot_be_built_names_the_keys_involved() {
     }
     // The same file with no terminal cost builds.
     let none = Scenario::parse(
+        &with("q = [0.1, 0.9, 7.0, 1.0]", "q = [1e308, 0.9, 7.0, 1.0]"),
+        "scenarios/bad.toml",
+    )
+    .unwrap();
+    assert!(furuta::scenario_nmpc::controller_for(&none, None).is_ok());
+    // ts = 1e-5 puts every pole within 1e-4 of the unit circle: the fixed-point iteration
+    // does not converge in its 200 000 iterations, but the cost-to-go exists (the pair is
+    // stabilisable at any ts) and the doubling algorithm finds it.
+    let fast = Scenario::parse(
         &with("ts = 0.05", "ts = 1e-5")
+            .replace(
+                "terminal_cost = \"none\"",
+                "terminal_cost = \"lqr-plus-stage\"",
+            )
             .replace("dt = 0.001", "dt = 1e-6")
             .replace("duration = 5.0", "duration = 0.5"),
         "scenarios/bad.toml",
     )
     .unwrap();
-    assert!(furuta::scenario_nmpc::controller_for(&none, None).is_ok());
+    assert!(furuta::scenario_nmpc::controller_for(&fast, None).is_ok());
 }
 
 #[test]
@@ -726,4 +736,101 @@ fn the_upright_modes_rate_is_the_linearised_pendulums_closed_form() {
             "{growth} {expected}"
         );
     }
+}
+
+#[test]
+fn a_penalty_or_scale_that_would_do_nothing_is_refused_and_the_soft_forms_are_read() {
+    // soft_penalty without a soft theta1_dot bound: no bound at all, then a hard one.
+    let e = refuse(&with("hc = 2\n", "hc = 2\nsoft_penalty = 5.0\n"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.soft_penalty",
+        8,
+        "theta1_dot_bound = \"soft\"",
+    );
+    let e = refuse(&with(
+        "hc = 2\n",
+        "hc = 2\ntheta1_dot_max = 10.0\nsoft_penalty = 5.0\n",
+    ));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.soft_penalty",
+        9,
+        "a hard bound has no penalty",
+    );
+    // The documented form: the penalty reaches the soft bound.
+    let s = Scenario::parse(
+        &with(
+            "hc = 2\n",
+            "hc = 2\ntheta1_dot_max = 10.0\ntheta1_dot_bound = \"soft\"\nsoft_penalty = 5.0\n",
+        ),
+        "good.toml",
+    )
+    .unwrap();
+    assert_eq!(s.controller.state_bounds.len(), 1);
+    assert_eq!(
+        s.controller.state_bounds[0].kind,
+        BoundKind::Soft { penalty: Some(5.0) }
+    );
+    // theta1_dot_bound without the bound it qualifies.
+    let e = refuse(&with("hc = 2\n", "hc = 2\ntheta1_dot_bound = \"soft\"\n"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.theta1_dot_bound",
+        8,
+        "needs `theta1_dot_max`",
+    );
+    // A state bound's penalty with the default (hard) kind, then with kind = "soft".
+    let bound = |b: &str| {
+        with(
+            "dt = 0.001\n",
+            &format!("dt = 0.001\n[controller.state_bounds]\ntheta0 = {{ {b} }}\n"),
+        )
+    };
+    let e = refuse(&bound("max = 1.0, penalty = 5.0"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.state_bounds.theta0.penalty",
+        17,
+        "add `kind = \"soft\"`",
+    );
+    let s = Scenario::parse(
+        &bound("max = 1.0, kind = \"soft\", penalty = 5.0"),
+        "good.toml",
+    )
+    .unwrap();
+    assert_eq!(
+        s.controller.state_bounds[0].kind,
+        BoundKind::Soft { penalty: Some(5.0) }
+    );
+    // An output bound's penalty on an explicitly hard bound.
+    let e = refuse(&with(
+        "dt = 0.001\n",
+        "dt = 0.001\n[controller.output_bounds]\n\
+         motor_power = { max = 1.0, kind = \"hard\", penalty = 5.0 }\n",
+    ));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.output_bounds.motor_power.penalty",
+        17,
+        "this bound is hard",
+    );
+    // terminal_scale with no cost-to-go to scale; with one it is read.
+    let e = refuse(&with("hc = 2\n", "hc = 2\nterminal_scale = 3.0\n"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.terminal_scale",
+        8,
+        "`terminal_cost = \"none\"` has none",
+    );
+    let text = with("hc = 2\n", "hc = 2\nterminal_scale = 3.0\n")
+        .replace("terminal_cost = \"none\"", "terminal_cost = \"lqr\"");
+    let s = Scenario::parse(&text, "good.toml").unwrap();
+    assert_eq!(s.controller.terminal_scale, Some(3.0));
 }
