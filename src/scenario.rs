@@ -2069,7 +2069,6 @@ impl<'s, 'i> Table<'s, 'i> {
         }
     }
 
-    /// `"hard"` or `"soft"` (with the soft bound's penalty, if given).
     /// A bound's `penalty` (with its place) belongs to a soft bound: refused on a hard one,
     /// where it would do nothing (the kind's default is hard).
     fn penalty_needs_soft(
@@ -2092,6 +2091,7 @@ impl<'s, 'i> Table<'s, 'i> {
         }
     }
 
+    /// `"hard"` or `"soft"` (with the soft bound's penalty, if given).
     fn bound_kind(
         &self,
         key: &str,
