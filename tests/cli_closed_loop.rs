@@ -412,3 +412,49 @@ fn a_sample_time_long_against_the_upright_mode_is_warned_about_and_a_usual_one_i
     let err = run(&fast);
     assert!(!err.contains("warning"), "{err}");
 }
+
+#[test]
+fn steps_that_fall_back_are_counted_on_stderr_as_in_the_csv() {
+    // A start outside a hard state bound (|theta0| <= 1 from theta0 = 1.5 at rest: |u| <= 0.35
+    // cannot bring it back in one sample): every QP is infeasible, every step falls back.
+    let dir = temp_dir("fallback-warning");
+    let path = dir.join("outside.toml");
+    std::fs::write(
+        &path,
+        "duration = 0.5\ninitial_state = [1.5, 0.0, 0.0, 0.0]\n[controller]\nts = 0.05\n\
+         hp = 10\nhc = 10\nterminal_cost = \"lqr-plus-stage\"\ndu_reading = \"weight\"\n\
+         r = 0.01\nq = [4.0, 0.9, 9.0, 1.0]\nu_max = 0.35\n[controller.state_bounds]\n\
+         theta0 = { max = 1.0, kind = \"hard\" }\n[plant]\nmodel = \"full\"\ndt = 0.001\n",
+    )
+    .unwrap();
+    let out = furuta()
+        .args(["simulate", path.to_str().unwrap(), "--out"])
+        .arg(dir.join("out"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(out.status.success(), "{err}");
+    let csv = std::fs::read_to_string(dir.join("out").join("outside.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "status").unwrap();
+    let statuses: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(col).unwrap())
+        .collect();
+    assert_eq!(statuses.len(), 10);
+    assert!(
+        statuses
+            .iter()
+            .all(|s| *s == "fallback_qpfailed_infeasible"),
+        "{statuses:?}"
+    );
+    assert!(
+        err.contains(
+            "outside.toml: warning: 10 of 10 steps fell back (no new plan: the input is the \
+             last plan's next one, or the input reference once that is used up), the first at \
+             t = 0.00 s: fallback_qpfailed_infeasible 10; see the CSV's status column"
+        ),
+        "{err}"
+    );
+}

@@ -143,6 +143,7 @@ pub fn simulate_and_write(scenario: &Scenario, out: &Path) -> Result<(), String>
         staging.commit()?;
         Ok(m)
     })?;
+    warn_about_fallbacks(scenario, &r.log);
     let text = format!(
         "{}\nwrote {}\n",
         crate::metrics::markdown_table(&[(r.scenario.name.clone(), limits(&r.scenario), m)]),
@@ -150,6 +151,34 @@ pub fn simulate_and_write(scenario: &Scenario, out: &Path) -> Result<(), String>
     );
     crate::cli::print_stdout(&text)
         .map_err(|e| format!("furuta simulate: {e} (the results are written)"))
+}
+
+/// A run whose controller fell back at some steps (its plan not used: a failed QP, a
+/// non-finite solution) says so on stderr, with the first time and the count of each status:
+/// the summary's "failed steps" column is easy to miss.
+pub fn warn_about_fallbacks(s: &Scenario, log: &crate::log::ClosedLoopLog) {
+    let failed: Vec<&crate::log::LogRow> = log.rows.iter().filter(|r| !r.ok).collect();
+    let Some(first) = failed.first() else {
+        return;
+    };
+    let mut counts: Vec<(&str, usize)> = Vec::new();
+    for r in &failed {
+        match counts.iter_mut().find(|(w, _)| *w == r.status) {
+            Some((_, n)) => *n += 1,
+            None => counts.push((&r.status, 1)),
+        }
+    }
+    let list: Vec<String> = counts.iter().map(|(w, n)| format!("{w} {n}")).collect();
+    eprintln!(
+        "{}: warning: {} of {} steps fell back (no new plan: the input is the last plan's \
+         next one, or the input reference once that is used up), the first at t = {:.2} s: \
+         {}; see the CSV's status column",
+        s.file.display(),
+        failed.len(),
+        log.rows.len(),
+        first.t,
+        list.join(", ")
+    );
 }
 
 /// The scenario files of a directory, sorted by name.
