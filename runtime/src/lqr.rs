@@ -24,7 +24,7 @@ use nalgebra::DMatrix;
 /// pole per iteration: a weight that leaves a mode nearly uncosted (`1e-7` on the Furuta
 /// arm's angle against `0.9` on its rate) puts that pole within `1e-5` of the unit circle, and
 /// `max_iterations` is not enough. Then the same stabilising solution is computed by the
-/// structure-preserving doubling algorithm ([`riccati_doubling`]), which converges
+/// structure-preserving doubling algorithm (`riccati_doubling`), which converges
 /// quadratically; only when that fails too is the iteration reported as not converged.
 pub fn discrete_riccati(
     a: &DMatrix<f64>,
