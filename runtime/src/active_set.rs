@@ -155,8 +155,8 @@ pub(crate) struct ActiveSet {
     h_definite: bool,
     span_nan: bool,
     /// The reduced QP's rows (`free`, `fpos`, `hred`, `cred`, `span_red`, `rmap`) were built
-    /// for condensation `red_gen` with the fixed variables `red_fixed`; `red_factored`: and
-    /// `red_chol`, `red_linv` are the Cholesky factor and `L^-T` of its `H_FF`.
+    /// for condensation `red_gen` with the fixed variables `red_fixed`; `red_factored`: whether
+    /// `red_chol`, `red_linv` hold the Cholesky factor and `L^-T` of that `H_FF`.
     /// `red_rows`: per row of the whole QP other than the fixed bounds, in order, (row, its
     /// reduced row or `NONE` if no free variable is left in it, end of its entries in
     /// `red_terms`), the fixed variables with a nonzero entry in it, whose terms move into `c0`.

@@ -254,6 +254,9 @@ pub struct FirstPlanReport {
     pub sqp_iterations: usize,
     /// The chosen plan's solve.
     pub report: crate::sqp::SqpReport,
+    /// Whether the candidates were solved again with the L1-merit line search, because none
+    /// gave a usable plan with full steps ([`ControllerSettings::initial_line_search`] off).
+    pub line_search_retry: bool,
     /// Time of the whole first plan.
     pub time: Duration,
 }
@@ -478,58 +481,81 @@ where
         if let Some(p) = shifted_at {
             guesses[..=p].rotate_right(1);
         }
-        for &guess in &guesses {
-            let left = budget.saturating_sub(iterations);
-            if left == 0 {
-                break;
-            }
-            self.solver.settings.max_iterations =
-                self.settings.initial_sqp_iterations.clamp(1, left);
-            match guess {
-                InitialGuess::HoldInput => self.solver.initialise(x, &self.u_prev),
-                InitialGuess::SaturatedLqr => {
-                    if !self.set_lqr_rollout(x) {
-                        continue;
-                    }
+        // Full Gauss-Newton steps first (unless the settings ask for the line search); if no
+        // candidate gives a usable plan that way (the full steps diverge: e.g. a large input
+        // weight against a tiny state weight, where the first QPs fail numerically), the same
+        // candidates again with the L1-merit line search, which keeps the iterate bounded.
+        // Only in the whole first plan: a re-initialisation within a step keeps its budget's
+        // time (the line search's trial rollouts make an iteration several times dearer).
+        let passes: &[bool] = if self.settings.initial_line_search {
+            &[true]
+        } else if budget == usize::MAX {
+            &[false, true]
+        } else {
+            &[false]
+        };
+        let mut line_search_retry = false;
+        for (pass, &line_search) in passes.iter().enumerate() {
+            if pass > 0 {
+                if best.is_some() {
+                    break;
                 }
-                InitialGuess::ShiftedPlan => {
-                    if !had_plan {
-                        continue;
+                line_search_retry = true;
+            }
+            self.solver.settings.line_search = line_search;
+            for &guess in &guesses {
+                let left = budget.saturating_sub(iterations);
+                if left == 0 {
+                    break;
+                }
+                self.solver.settings.max_iterations =
+                    self.settings.initial_sqp_iterations.clamp(1, left);
+                match guess {
+                    InitialGuess::HoldInput => self.solver.initialise(x, &self.u_prev),
+                    InitialGuess::SaturatedLqr => {
+                        if !self.set_lqr_rollout(x) {
+                            continue;
+                        }
                     }
-                    let (xs, vs) = (&self.saved_xs, &self.saved_vs);
-                    self.solver.set_iterate(xs, |j| vs[j]);
-                    // The plan's angles on the branch nearest the measurement.
-                    for &k in &self.settings.angle_states {
-                        let x0 = self.solver.states()[0][k];
-                        let delta = Self::nearest_branch(x0, x[k]) - x0;
-                        if delta != 0.0 {
-                            self.solver.shift_state_component(k, delta);
+                    InitialGuess::ShiftedPlan => {
+                        if !had_plan {
+                            continue;
+                        }
+                        let (xs, vs) = (&self.saved_xs, &self.saved_vs);
+                        self.solver.set_iterate(xs, |j| vs[j]);
+                        // The plan's angles on the branch nearest the measurement.
+                        for &k in &self.settings.angle_states {
+                            let x0 = self.solver.states()[0][k];
+                            let delta = Self::nearest_branch(x0, x[k]) - x0;
+                            if delta != 0.0 {
+                                self.solver.shift_state_component(k, delta);
+                            }
                         }
                     }
                 }
-            }
-            // The reference on the branch nearest the measurement.
-            self.update_reference_branches();
-            candidates += 1;
-            let report = self.solver.solve(x);
-            iterations += report.sqp_iterations;
-            let usable = report.status.is_usable() && self.solver.iterate_is_finite();
-            if !usable {
-                failure.get_or_insert(report);
-                continue;
-            }
-            let ok = matches!(report.status, SqpStatus::Converged | SqpStatus::SmallStep);
-            converged += usize::from(ok);
-            let better = match &best {
-                None => true,
-                Some((b_ok, b_cost, _, _)) => {
-                    (ok && !b_ok) || (ok == *b_ok && report.cost < *b_cost)
+                // The reference on the branch nearest the measurement.
+                self.update_reference_branches();
+                candidates += 1;
+                let report = self.solver.solve(x);
+                iterations += report.sqp_iterations;
+                let usable = report.status.is_usable() && self.solver.iterate_is_finite();
+                if !usable {
+                    failure.get_or_insert(report);
+                    continue;
                 }
-            };
-            if better {
-                best = Some((ok, report.cost, guess, report));
-                self.best_xs.copy_from_slice(self.solver.states());
-                self.best_vs.copy_from_slice(self.solver.moves());
+                let ok = matches!(report.status, SqpStatus::Converged | SqpStatus::SmallStep);
+                converged += usize::from(ok);
+                let better = match &best {
+                    None => true,
+                    Some((b_ok, b_cost, _, _)) => {
+                        (ok && !b_ok) || (ok == *b_ok && report.cost < *b_cost)
+                    }
+                };
+                if better {
+                    best = Some((ok, report.cost, guess, report));
+                    self.best_xs.copy_from_slice(self.solver.states());
+                    self.best_vs.copy_from_slice(self.solver.moves());
+                }
             }
         }
         if let Some(p) = shifted_at {
@@ -564,6 +590,7 @@ where
                 sqp_iterations: iterations,
                 ..report
             },
+            line_search_retry,
             time: t0.elapsed(),
         };
         self.last_first_plan = Some(out);

@@ -83,7 +83,9 @@
 //! `|u| <= 0.35 N m`, the LQR cost-to-go added to the stage cost at `Hp`
 //! ([`TerminalCost::LqrPlusStage`] with factor 1), 2 RK4 substeps per interval.
 //! [`ControllerSettings::furuta`]: a first plan ([`NmpcController::warm_up`]) by SQP to
-//! convergence with full Gauss-Newton steps from several initial guesses, then plain
+//! convergence with full Gauss-Newton steps from several initial guesses (again with the
+//! L1-merit line search if none gives a usable plan so: `FirstPlanReport::line_search_retry`),
+//! then plain
 //! real-time iteration (one QP per sample). [`OcpDefinition::seed_exact`]: the seed's `Hc = 2`
 //! without terminal cost.
 //!

@@ -241,3 +241,53 @@ fn a_re_initialisation_inside_a_step_keeps_to_its_iteration_budget() {
     let whole = fresh.warm_up(&hanging).unwrap();
     assert!(whole.sqp_iterations > budget, "{whole:?}");
 }
+
+/// A tuning whose full Gauss-Newton steps diverge from hanging at rest (a tester's: `r = 1000`
+/// on the input rate, `Q = 1e-4 I`): the first plan solves its candidates again with the
+/// L1-merit line search instead of giving no plan. Checked against the SQP alone from the
+/// hold-input guess: with full steps it gives no usable plan, with the line search a KKT
+/// point; the controller's plan is a KKT point too, and its first step uses it.
+#[test]
+fn a_first_plan_whose_full_steps_diverge_is_made_with_the_line_search() {
+    let def = OcpDefinition {
+        state_weight: {
+            let mut q = [[0.0; 4]; 4];
+            for (k, row) in q.iter_mut().enumerate() {
+                row[k] = 1e-4;
+            }
+            q
+        },
+        input_rate_weight: [[1000.0]],
+        ..OcpDefinition::furuta_default()
+    };
+    let settings = ControllerSettings::furuta();
+    let x = [0.0; 4];
+    let solve = |line_search: bool| {
+        let mut s = SqpSolver::new(model(), def.clone(), settings.sqp).unwrap();
+        s.settings.max_iterations = settings.initial_sqp_iterations;
+        s.settings.line_search = line_search;
+        s.initialise(&x, &[0.0]);
+        s.solve(&x)
+    };
+    let full = solve(false);
+    assert!(
+        !full.status.is_usable() || !full.kkt_residual.is_finite(),
+        "full steps were expected to fail here: {full:?}"
+    );
+    let searched = solve(true);
+    assert!(
+        searched.status.is_usable() && searched.kkt_residual < 1e-6,
+        "{searched:?}"
+    );
+    let mut c = NmpcController::new(model(), def.clone(), settings.clone()).unwrap();
+    let first = c.warm_up(&x).expect("a finite measurement");
+    assert!(first.line_search_retry, "{first:?}");
+    assert!(first.report.status.is_usable(), "{first:?}");
+    assert!(first.report.kkt_residual < 1e-6, "{first:?}");
+    // The first step uses that plan (no fallback).
+    let step = c.step(&x);
+    assert_eq!(step.outcome, StepOutcome::Solved, "{step:?}");
+    // The default tuning needs no retry.
+    let mut d = NmpcController::new(model(), OcpDefinition::furuta_default(), settings).unwrap();
+    assert!(!d.warm_up(&x).unwrap().line_search_retry);
+}
