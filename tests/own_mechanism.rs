@@ -82,11 +82,22 @@ fn a_spec_error_in_a_copy_of_the_example_is_the_only_error_of_its_build() {
     let copy = Path::new(env!("CARGO_TARGET_TMPDIR")).join("own-mechanism-broken-spec");
     let _ = std::fs::remove_dir_all(&copy);
     std::fs::create_dir_all(copy.join("src")).unwrap();
-    for file in ["Cargo.lock", "src/main.rs"] {
-        std::fs::copy(example.join(file), copy.join(file)).unwrap();
-    }
+    std::fs::copy(example.join("src/main.rs"), copy.join("src/main.rs")).unwrap();
+    // A package name of its own: cargo hashes a path package's units by its path relative to
+    // its workspace root, so under the example's name the copy's build would be the example's
+    // unit in the shared target directory, and fresh whenever the test above built the
+    // example after the copy was written (it was, once: the broken spec "built").
+    let rename = |text: String| {
+        assert_eq!(text.matches("name = \"own-mechanism\"").count(), 1);
+        text.replace(
+            "name = \"own-mechanism\"",
+            "name = \"own-mechanism-broken-spec\"",
+        )
+    };
+    let lock = std::fs::read_to_string(example.join("Cargo.lock")).unwrap();
+    std::fs::write(copy.join("Cargo.lock"), rename(lock)).unwrap();
     let manifest = std::fs::read_to_string(example.join("Cargo.toml")).unwrap();
-    let manifest = manifest.replace("../../", &format!("{}/", root.display()));
+    let manifest = rename(manifest.replace("../../", &format!("{}/", root.display())));
     assert_eq!(manifest.matches(&*root.display().to_string()).count(), 2);
     std::fs::write(copy.join("Cargo.toml"), manifest).unwrap();
     let spec = std::fs::read_to_string(example.join("reaction_wheel.toml")).unwrap();
