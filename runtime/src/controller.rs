@@ -457,6 +457,39 @@ where
         self.sent[0] = u;
     }
 
+    /// Sets the solver's iterate to the candidate `guess` for the first plan from `x` (the
+    /// saved plan for [`InitialGuess::ShiftedPlan`], when `had_plan`), with the reference on
+    /// the branch nearest the measurement. False when the guess does not apply (no plan to
+    /// shift, no LQR rollout).
+    fn start_candidate(&mut self, guess: InitialGuess, x: &[f64; NX], had_plan: bool) -> bool {
+        match guess {
+            InitialGuess::HoldInput => self.solver.initialise(x, &self.u_prev),
+            InitialGuess::SaturatedLqr => {
+                if !self.set_lqr_rollout(x) {
+                    return false;
+                }
+            }
+            InitialGuess::ShiftedPlan => {
+                if !had_plan {
+                    return false;
+                }
+                let (xs, vs) = (&self.saved_xs, &self.saved_vs);
+                self.solver.set_iterate(xs, |j| vs[j]);
+                // The plan's angles on the branch nearest the measurement.
+                for &k in &self.settings.angle_states {
+                    let x0 = self.solver.states()[0][k];
+                    let delta = Self::nearest_branch(x0, x[k]) - x0;
+                    if delta != 0.0 {
+                        self.solver.shift_state_component(k, delta);
+                    }
+                }
+            }
+        }
+        // The reference on the branch nearest the measurement.
+        self.update_reference_branches();
+        true
+    }
+
     /// The first plan: every candidate initial guess, SQP to convergence, best kept. At most
     /// `budget` SQP iterations over all candidates (a step that has to re-initialise), the
     /// shifted plan tried first then.
@@ -467,8 +500,6 @@ where
         self.saved_vs.copy_from_slice(self.solver.moves());
         self.solver.set_previous_input(&self.u_prev);
         let saved_settings = self.solver.settings;
-        self.solver.settings.max_iterations = self.settings.initial_sqp_iterations.max(1);
-        self.solver.settings.line_search = self.settings.initial_line_search;
         let mut best: Option<(bool, f64, InitialGuess, crate::sqp::SqpReport)> = None;
         let mut failure: Option<crate::sqp::SqpReport> = None;
         let (mut candidates, mut converged, mut iterations) = (0, 0, 0);
@@ -510,31 +541,9 @@ where
                 }
                 self.solver.settings.max_iterations =
                     self.settings.initial_sqp_iterations.clamp(1, left);
-                match guess {
-                    InitialGuess::HoldInput => self.solver.initialise(x, &self.u_prev),
-                    InitialGuess::SaturatedLqr => {
-                        if !self.set_lqr_rollout(x) {
-                            continue;
-                        }
-                    }
-                    InitialGuess::ShiftedPlan => {
-                        if !had_plan {
-                            continue;
-                        }
-                        let (xs, vs) = (&self.saved_xs, &self.saved_vs);
-                        self.solver.set_iterate(xs, |j| vs[j]);
-                        // The plan's angles on the branch nearest the measurement.
-                        for &k in &self.settings.angle_states {
-                            let x0 = self.solver.states()[0][k];
-                            let delta = Self::nearest_branch(x0, x[k]) - x0;
-                            if delta != 0.0 {
-                                self.solver.shift_state_component(k, delta);
-                            }
-                        }
-                    }
+                if !self.start_candidate(guess, x, had_plan) {
+                    continue;
                 }
-                // The reference on the branch nearest the measurement.
-                self.update_reference_branches();
                 candidates += 1;
                 let report = self.solver.solve(x);
                 iterations += report.sqp_iterations;
