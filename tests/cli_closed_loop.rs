@@ -23,6 +23,18 @@ fn short_copy(dir: &Path, name: &str, duration: f64) -> PathBuf {
 }
 
 /// Width and height from a PNG's IHDR, after checking the signature.
+/// `furuta simulate PATH --out OUT`, which must succeed: its stderr.
+fn simulate_ok(path: &Path, out: &Path) -> String {
+    let o = furuta()
+        .args(["simulate", path.to_str().unwrap(), "--out"])
+        .arg(out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8(o.stderr).unwrap();
+    assert!(o.status.success(), "{err}");
+    err
+}
+
 fn png_size(path: &Path) -> (u32, u32) {
     let b = std::fs::read(path).unwrap();
     assert_eq!(
@@ -389,19 +401,7 @@ fn a_sample_time_long_against_the_upright_mode_is_warned_about_and_a_usual_one_i
     std::fs::write(&fast, text(0.05)).unwrap();
     let slow = dir.join("slow.toml");
     std::fs::write(&slow, text(0.2)).unwrap();
-    let run = |path: &Path| {
-        let out = furuta()
-            .args(["simulate", path.to_str().unwrap(), "--out"])
-            .arg(dir.join("out"))
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8(out.stderr).unwrap()
-    };
+    let run = |path: &Path| simulate_ok(path, &dir.join("out"));
     let err = run(&slow);
     assert!(
         err.contains("slow.toml: warning: key `controller.ts`:")
@@ -427,13 +427,7 @@ fn steps_that_fall_back_are_counted_on_stderr_as_in_the_csv() {
          theta0 = { max = 1.0, kind = \"hard\" }\n[plant]\nmodel = \"full\"\ndt = 0.001\n",
     )
     .unwrap();
-    let out = furuta()
-        .args(["simulate", path.to_str().unwrap(), "--out"])
-        .arg(dir.join("out"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8(out.stderr).unwrap();
-    assert!(out.status.success(), "{err}");
+    let err = simulate_ok(&path, &dir.join("out"));
     let csv = std::fs::read_to_string(dir.join("out").join("outside.csv")).unwrap();
     let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
     let col = header.iter().position(|h| *h == "status").unwrap();

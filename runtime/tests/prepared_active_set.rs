@@ -9,6 +9,9 @@
 //! prepared solver does use its preparation (so the comparison is not of one path with
 //! itself).
 
+mod common;
+
+use common::cartpole_ocp;
 use generated::cartpole::Nominal as Cartpole;
 use generated::furuta_simplified::Nominal as Furuta;
 use generated::Model;
@@ -76,37 +79,17 @@ fn compare<M: Model<4, 1, 1> + Copy>(
     (samples, spans, factor)
 }
 
-/// The OCP of `scenarios/cartpole-swingup.toml` with horizon `hp` and a soft track bound.
-fn cartpole(hp: usize, track: f64) -> OcpDefinition<4, 1> {
-    let mut q = [[0.0; 4]; 4];
-    for (k, w) in [5.0, 0.1, 10.0, 0.1].into_iter().enumerate() {
-        q[k][k] = w;
-    }
-    OcpDefinition {
-        prediction_horizon: hp,
-        control_horizon: hp.into(),
-        state_weight: q,
-        input_rate_weight: [[0.001]],
-        input_bounds: Some(Bounds::symmetric([10.0])),
-        state_bounds: vec![StateBound {
-            index: 0,
-            lower: -track,
-            upper: track,
-            softening: Softening::Soft {
-                linear_weight: 1e3,
-                quadratic_weight: 1.0,
-            },
-        }],
-        ..OcpDefinition::furuta_default()
-    }
-}
-
 #[test]
 fn soft_bounds_give_the_same_plans_with_the_reduced_qp_prepared() {
     // The scenario (Hp = 40, the plan on the 0.45 m bound in the swing-up), and Hp = 10 with
     // a track of 0.2 m, where slacks come out positive (fixed slacks freed again).
     for (hp, track) in [(40, 0.45), (10, 0.2)] {
-        let (samples, spans, factor) = compare(Cartpole, &cartpole(hp, track), [0.0; 4], 4.0);
+        let (samples, spans, factor) = compare(
+            Cartpole,
+            &cartpole_ocp(hp, track, (1e3, 1.0)),
+            [0.0; 4],
+            4.0,
+        );
         assert_eq!(spans, samples, "Hp {hp}: every QP prepared");
         assert!(
             factor * 10 >= samples * 9,

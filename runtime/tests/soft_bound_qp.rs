@@ -6,38 +6,14 @@
 //! solved by Clarabel on the sparse QP, an independent solver, at a tight tolerance: the same
 //! moves, states and slacks, the same multipliers of every row and the same KKT residual.
 
+mod common;
+
+use common::cartpole_ocp;
 use generated::cartpole::Nominal as Cartpole;
 use runtime::qp::QpBackend;
-use runtime::{Bounds, OcpDefinition, Softening, SqpSettings, SqpSolver, StateBound};
+use runtime::{OcpDefinition, SqpSettings, SqpSolver};
 
 type Solver = SqpSolver<Cartpole, 4, 1, 1>;
-
-/// The OCP of `scenarios/cartpole-swingup.toml` with horizon `hp` and the track bound
-/// `|s| <= track`, soft with the penalty `(linear, quadratic)`.
-fn ocp(hp: usize, track: f64, (linear, quadratic): (f64, f64)) -> OcpDefinition<4, 1> {
-    let mut q = [[0.0; 4]; 4];
-    for (k, w) in [5.0, 0.1, 10.0, 0.1].into_iter().enumerate() {
-        q[k][k] = w;
-    }
-    OcpDefinition {
-        ts: 0.05,
-        prediction_horizon: hp,
-        control_horizon: hp.into(),
-        state_weight: q,
-        input_rate_weight: [[0.001]],
-        input_bounds: Some(Bounds::symmetric([10.0])),
-        state_bounds: vec![StateBound {
-            index: 0,
-            lower: -track,
-            upper: track,
-            softening: Softening::Soft {
-                linear_weight: linear,
-                quadratic_weight: quadratic,
-            },
-        }],
-        ..OcpDefinition::furuta_default()
-    }
-}
 
 fn solver(def: &OcpDefinition<4, 1>, active_set: bool) -> Solver {
     let mut settings = SqpSettings::default();
@@ -154,7 +130,7 @@ fn soft_track_bound_along_cartpole_swing_ups_equals_sparse_clarabel() {
     for (hp, track, penalty, seconds) in
         [(40, 0.45, (1.0e3, 1.0), 3.0), (10, 0.15, (1.0e3, 1.0), 3.0)]
     {
-        let (compared, track_active, _) = closed_loop(&ocp(hp, track, penalty), seconds);
+        let (compared, track_active, _) = closed_loop(&cartpole_ocp(hp, track, penalty), seconds);
         eprintln!("Hp {hp}: {compared} samples, track bound active at {track_active}");
         assert!(
             track_active >= 5,
@@ -168,7 +144,7 @@ fn soft_track_bound_along_cartpole_swing_ups_equals_sparse_clarabel() {
 #[test]
 fn positive_slacks_along_cartpole_swing_ups_equal_sparse_clarabel() {
     for (hp, track) in [(40, 0.3), (10, 0.1)] {
-        let (compared, _, slack_positive) = closed_loop(&ocp(hp, track, (2.0, 5.0)), 2.5);
+        let (compared, _, slack_positive) = closed_loop(&cartpole_ocp(hp, track, (2.0, 5.0)), 2.5);
         eprintln!("Hp {hp}: {compared} samples, positive slacks at {slack_positive}");
         assert!(
             slack_positive >= 5,

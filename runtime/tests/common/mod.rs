@@ -145,3 +145,34 @@ where
     assert_eq!(r.status, runtime::SqpStatus::Converged, "{r:?}");
     s.moves().iter().map(|v| v[0]).collect()
 }
+
+/// The OCP of `scenarios/cartpole-swingup.toml` (for `generated::cartpole`) with horizon `hp`
+/// and the track bound `|s| <= track`, soft with the penalty `(linear, quadratic)`.
+pub fn cartpole_ocp(
+    hp: usize,
+    track: f64,
+    (linear, quadratic): (f64, f64),
+) -> runtime::OcpDefinition<4, 1> {
+    let mut q = [[0.0; 4]; 4];
+    for (k, w) in [5.0, 0.1, 10.0, 0.1].into_iter().enumerate() {
+        q[k][k] = w;
+    }
+    runtime::OcpDefinition {
+        ts: 0.05,
+        prediction_horizon: hp,
+        control_horizon: hp.into(),
+        state_weight: q,
+        input_rate_weight: [[0.001]],
+        input_bounds: Some(runtime::Bounds::symmetric([10.0])),
+        state_bounds: vec![runtime::StateBound {
+            index: 0,
+            lower: -track,
+            upper: track,
+            softening: runtime::Softening::Soft {
+                linear_weight: linear,
+                quadratic_weight: quadratic,
+            },
+        }],
+        ..runtime::OcpDefinition::furuta_default()
+    }
+}
