@@ -202,7 +202,7 @@ macro_rules! __model_handles {
             fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
                 dynamics(x, u, d)
             }
-            #[inline]
+            #[inline(always)]
             fn jacobians(
                 &self,
                 x: &[f64; NX],
@@ -234,7 +234,7 @@ macro_rules! __model_handles {
             fn dynamics(&self, x: &[f64; NX], u: &[f64; NU], d: &[f64; ND]) -> [f64; NX] {
                 Params::dynamics(self, x, u, d)
             }
-            #[inline]
+            #[inline(always)]
             fn jacobians(
                 &self,
                 x: &[f64; NX],
