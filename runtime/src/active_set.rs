@@ -109,6 +109,10 @@ pub(crate) struct ActiveSet {
     act: Vec<usize>,
     /// Cholesky factor of `H` (row-major, lower).
     hchol: Vec<f64>,
+    /// The box method's Cholesky factor of the whole `H` (lower triangle, row-major), from its
+    /// positive-definiteness check ([`Self::definite`]): the first iteration of a solve with
+    /// every bound free solves with it instead of factorising `H` again.
+    box_factor: Vec<f64>,
     /// `J = L^-T Q` (column-major `n x n`) of the dual method.
     work_y: Vec<f64>,
     /// `R` (row-major `n x n`, upper triangular in its first `q` rows and columns).
@@ -200,6 +204,7 @@ impl ActiveSet {
             span: vec![(0, 0, 0.0); n_in],
             act: Vec::with_capacity(n + 1),
             hchol: vec![0.0; n * n],
+            box_factor: vec![0.0; n * n],
             work_y: vec![0.0; n * n],
             work_s: vec![0.0; n * n],
             work_h: vec![0.0; n],
@@ -249,7 +254,8 @@ impl ActiveSet {
     /// The work of [`Self::solve`] that depends on the linearisation only (`H` and `A_in S`
     /// of `cond`), done in the RTI preparation right after [`Condensing::lhs`] so that the
     /// feedback starts from it: whether `H` is finite; for the box method, whether it is
-    /// positive definite; for the general method, the rows' spans, the variables `H`
+    /// positive definite, with its Cholesky factor (an iteration with every bound free, the
+    /// usual one near the upright, then solves without a factorisation); for the general method, the rows' spans, the variables `H`
     /// decouples, and the reduced QP of [`Self::reduced`] at the fixed bounds the iterate is
     /// on (`b_in`: the sparse QP's inequality right-hand sides, as in [`Self::solve`]) with its
     /// `H_FF` factorised. The solve uses each of them only if `cond` has not been condensed
@@ -295,11 +301,11 @@ impl ActiveSet {
         }
     }
 
-    /// Whether `H` is numerically positive definite (its Cholesky factorisation succeeds).
+    /// Whether `H` is numerically positive definite (its Cholesky factorisation succeeds),
+    /// keeping the factor in `box_factor` for [`Self::active_set`].
     fn definite(&mut self, h: &[f64]) -> bool {
-        self.chol.copy_from_slice(h);
-        self.rhs.iter_mut().for_each(|t| *t = 0.0);
-        cholesky_solve(&mut self.chol, &mut self.rhs, self.n)
+        self.box_factor.copy_from_slice(h);
+        cholesky_factor(&mut self.box_factor, self.n)
     }
 
     /// Each row's span of `A_in S` and whether an entry is not finite.
@@ -1026,6 +1032,12 @@ impl ActiveSet {
     /// Primal active-set method from the feasible point `clamp(0)` (no change of the iterate's
     /// moves), warm-started with the bounds that point is on: after a full RTI step and a shift
     /// they are the previous solution's active bounds.
+    ///
+    /// `box_factor` must hold the Cholesky factor of `h` ([`Self::solve`] calls this only
+    /// after [`Self::definite`] succeeded on this `h`, in the preparation or in the solve): an
+    /// iteration with every variable free solves with it. That is the factorisation the
+    /// iteration would compute (`H_FF = H`, the same operations on the same data), so the
+    /// result is the same bit for bit.
     fn active_set(&mut self, h: &[f64], g: &[f64], warm: bool) -> CondensedStatus {
         let n = self.n;
         for i in 0..n {
@@ -1059,11 +1071,15 @@ impl ActiveSet {
                     }
                 }
                 self.rhs[a] = s;
-                for (b, &j) in self.free.iter().enumerate() {
-                    self.chol[a * nf + b] = h[i * n + j];
+                if nf < n {
+                    for (b, &j) in self.free.iter().enumerate() {
+                        self.chol[a * nf + b] = h[i * n + j];
+                    }
                 }
             }
-            if !cholesky_solve(&mut self.chol[..nf * nf], &mut self.rhs[..nf], nf) {
+            if nf == n {
+                cholesky_substitute(&self.box_factor, &mut self.rhs[..n], n);
+            } else if !cholesky_solve(&mut self.chol[..nf * nf], &mut self.rhs[..nf], nf) {
                 return CondensedStatus::NumericalError;
             }
             self.trial.copy_from_slice(&self.x);
