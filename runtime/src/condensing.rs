@@ -13,7 +13,9 @@
 //! depends on the linearisation only, run in the preparation) and [`Condensing::rhs`] (`e`, `g`
 //! and the condensed bounds, which depend on the measured state). `G(i)` is stored with only
 //! its nonzero columns touched (stage `i` depends on the moves of stages `0..i`), and `H` is
-//! accumulated stage by stage over those columns. After a back end has solved for `y` and the
+//! accumulated stage by stage over those columns (`O(Hp^3 NX)`), or from `Hp = 16` on by a
+//! backward recursion on the state blocks' cost-to-go (`O(Hp^2 NX + Hp NX^3)`,
+//! [`Condensing::stage_hessian_backward`]). After a back end has solved for `y` and the
 //! inequality multipliers, [`Condensing::expand`] gives the sparse step and recovers the
 //! equality multipliers (the costates) by the backward recursion of the sparse QP's
 //! stationarity in the states, in Clarabel's sign convention (`P d + q + A' z = 0`).
@@ -97,6 +99,14 @@ pub(crate) struct Condensing<const NX: usize, const NU: usize> {
     /// The columns of `G(i)` and of `Q(i) G(i)` of one stage (`n_y` each).
     gcol: Vec<[f64; NX]>,
     qgcol: Vec<[f64; NX]>,
+    /// Whether [`Self::lhs`] forms `sum_i G(i)' Q(i) G(i)` by the backward recursion
+    /// ([`Self::stage_hessian_backward`], from [`BACKWARD_MIN_HORIZON`] on) instead of stage
+    /// by stage.
+    pub backward: bool,
+    /// Per stage `t` and input `m`, `v = M(t+1) B(t) e_m` and `w = A(t)' v` of the backward
+    /// recursion (flat `t NU + m`).
+    v_cols: Vec<[f64; NX]>,
+    w_cols: Vec<[f64; NX]>,
     /// Work vector of `n_var`.
     w: Vec<f64>,
     /// `H = S' P S`, dense symmetric, row-major `n_y x n_y`.
@@ -127,6 +137,11 @@ pub(crate) struct Condensing<const NX: usize, const NU: usize> {
     /// Pre-stabilised predictions (none: the moves are the condensed variables).
     feedback: Option<FeedbackMap>,
 }
+
+/// From this prediction horizon on, [`Condensing::lhs`] forms `H` by the backward recursion
+/// ([`Condensing::stage_hessian_backward`]); below it stage by stage, whose column-wise
+/// `NX x NX` products in registers cost less while the horizon is short.
+pub(crate) const BACKWARD_MIN_HORIZON: usize = 16;
 
 /// `dst += a src`, elementwise over the shorter length.
 #[inline(always)]
@@ -243,6 +258,9 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
             h_const,
             gcol: vec![[0.0; NX]; n_y],
             qgcol: vec![[0.0; NX]; n_y],
+            backward: hp >= BACKWARD_MIN_HORIZON,
+            v_cols: vec![[0.0; NX]; hp * nu],
+            w_cols: vec![[0.0; NX]; hp * nu],
             nx,
             nu,
             hp,
@@ -357,9 +375,13 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
         }
         // H = P_yy + sum_i G(i)' Q(i) G(i) + the state-move and cross-stage terms of P: the
         // upper triangle, then mirrored. Per stage the columns of G(i) and Q(i) G(i) as
-        // NX-arrays, so that each entry of H is one NX-term dot product.
+        // NX-arrays, so that each entry of H is one NX-term dot product (O(Hp^3) in all);
+        // over long horizons by the backward recursion (O(Hp^2)).
         self.h.copy_from_slice(&self.h_const);
-        for i in 1..=hp {
+        if self.backward {
+            self.stage_hessian_backward();
+        }
+        for i in (1..=hp).filter(|_| !self.backward) {
             let nc = self.ncol[i];
             let qi = &self.q_blocks[i * nx * nx..(i + 1) * nx * nx];
             let q: [[f64; NX]; NX] =
@@ -434,6 +456,110 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
         }
         self.lhs_ready = true;
         self.generation = self.generation.wrapping_add(1);
+    }
+
+    /// Adds `sum_i G(i)' Q(i) G(i)` (the stage blocks `Q(i) = q_blocks`, `i = 1..=Hp`) to the
+    /// upper triangle of `h` by a backward recursion, with `G` from [`Self::lhs`].
+    ///
+    /// With `Phi(i, j) = A(i-1) ... A(j)` and the cost-to-go of the state blocks
+    /// `M(j) = sum_{i >= j} Phi(i, j)' Q(i) Phi(i, j)`, i.e. `M(Hp) = Q(Hp)`,
+    /// `M(j) = Q(j) + A(j)' M(j+1) A(j)`, and column `c` of `G` injected by `b_t = B(t) e_m` at
+    /// its stages `t` (one, or a block's several under move blocking), the double sum over
+    /// the injection stages `s` of `r` and `t` of `c` splits at `s <= t` and `s > t`:
+    ///
+    /// `H[r][c] = sum_{t inj c} G(t+1)[:, r] . M(t+1) b_t
+    ///          + sum_{s inj r} G(s)[:, c] . A(s)' M(s+1) b_s`
+    ///
+    /// (`G(t+1)[:, r]` sums `Phi(t+1, s+1) b_s` over `s <= t`, `A(s) G(s)[:, c]` the same over
+    /// `t < s`). Without blocking the second sum is zero (`c` is not yet in `G(s)`), and each
+    /// entry is one `NX`-term product: `O(Hp^2 NX)` for `H` and `O(Hp NX^3)` for `M`, where the
+    /// stage-by-stage sum is `O(Hp^3 NX)`. `tests/backward_condensing.rs` checks it against the
+    /// stage-by-stage sum.
+    fn stage_hessian_backward(&mut self) {
+        let (nx, nu, hp, n_y) = (NX, self.nu, self.hp, self.n_y);
+        let block = |blocks: &[f64], i: usize| -> [[f64; NX]; NX] {
+            let b = &blocks[i * nx * nx..(i + 1) * nx * nx];
+            core::array::from_fn(|k| core::array::from_fn(|l| b[k * NX + l]))
+        };
+        let mut m = block(&self.q_blocks, hp);
+        for t in (0..hp).rev() {
+            // `m` is M(t+1).
+            let a = block(&self.a_dyn, t);
+            for u in 0..nu {
+                let b: [f64; NX] = core::array::from_fn(|k| self.b_dyn[(t * nx + k) * nu + u]);
+                let v: [f64; NX] = core::array::from_fn(|k| {
+                    let mut s = 0.0;
+                    for l in 0..NX {
+                        s += m[k][l] * b[l];
+                    }
+                    s
+                });
+                self.w_cols[t * nu + u] = core::array::from_fn(|l| {
+                    let mut s = 0.0;
+                    for k in 0..NX {
+                        s += a[k][l] * v[k];
+                    }
+                    s
+                });
+                self.v_cols[t * nu + u] = v;
+            }
+            if t == 0 {
+                break;
+            }
+            // M(t) = Q(t) + A(t)' (M(t+1) A(t)), symmetric: the upper triangle, mirrored.
+            let ma: [[f64; NX]; NX] = core::array::from_fn(|k| {
+                core::array::from_fn(|l| {
+                    let mut s = 0.0;
+                    for j in 0..NX {
+                        s += m[k][j] * a[j][l];
+                    }
+                    s
+                })
+            });
+            let q = block(&self.q_blocks, t);
+            for k in 0..NX {
+                for l in k..NX {
+                    let mut s = q[k][l];
+                    for j in 0..NX {
+                        s += a[j][k] * ma[j][l];
+                    }
+                    m[k][l] = s;
+                }
+            }
+            for k in 0..NX {
+                for l in 0..k {
+                    m[k][l] = m[l][k];
+                }
+            }
+        }
+        for t in 0..hp {
+            let col0 = self.stage_moves[t] * nu;
+            let (before, after) = self.gm.split_at((t + 1) * nx * n_y);
+            let (g0, g1) = (&before[t * nx * n_y..], &after[..nx * n_y]);
+            let nc0 = self.ncol[t];
+            for u in 0..nu {
+                let col = col0 + u;
+                if col >= n_y {
+                    continue;
+                }
+                let v = &self.v_cols[t * nu + u];
+                for r in 0..=col {
+                    let mut d = 0.0;
+                    for k in 0..NX {
+                        d += g1[k * n_y + r] * v[k];
+                    }
+                    self.h[r * n_y + col] += d;
+                }
+                let w = &self.w_cols[t * nu + u];
+                for c in col..nc0 {
+                    let mut d = 0.0;
+                    for k in 0..NX {
+                        d += g0[k * n_y + c] * w[k];
+                    }
+                    self.h[col * n_y + c] += d;
+                }
+            }
+        }
     }
 
     /// `e`, `g` and `b_in - A_in [e; 0]` from `b` (initial state, defects, bounds) and `q`.

@@ -1460,6 +1460,23 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         }
     }
 
+    /// For tests: condenses `H` by the backward recursion (`true`) or stage by stage from the
+    /// next linearisation on (the default depends on the horizon).
+    #[doc(hidden)]
+    pub fn set_backward_condensing(&mut self, on: bool) {
+        if let Some(c) = &mut self.condensing {
+            c.backward = on;
+            c.lhs_ready = false;
+        }
+    }
+
+    /// For tests: the condensed Hessian `H` of the last condensation (row-major), if the QP
+    /// is condensed.
+    #[doc(hidden)]
+    pub fn condensed_hessian(&self) -> Option<&[f64]> {
+        self.condensing.as_ref().map(|c| &c.h[..])
+    }
+
     /// Whether the last active-set solve used the preparation's data (`H`'s checks, the rows'
     /// spans), and its factorisation of the reduced QP.
     #[doc(hidden)]

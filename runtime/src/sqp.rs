@@ -349,6 +349,21 @@ where
         self.qp.forget_preparation();
     }
 
+    /// For tests: condenses the QP's Hessian by the backward recursion (`true`) or stage by
+    /// stage, from the next linearisation on (by default the backward recursion from
+    /// `Hp = 16` on).
+    #[doc(hidden)]
+    pub fn set_backward_condensing(&mut self, on: bool) {
+        self.qp.set_backward_condensing(on);
+    }
+
+    /// For tests: the condensed QP's Hessian (row-major, moves and slacks), if the QP is
+    /// condensed.
+    #[doc(hidden)]
+    pub fn condensed_hessian(&self) -> Option<&[f64]> {
+        self.qp.condensed_hessian()
+    }
+
     /// For tests: whether the last QP used the preparation's data and its factorisation of
     /// the reduced QP (see [`Self::forget_qp_preparation`]).
     #[doc(hidden)]
