@@ -557,6 +557,9 @@ impl ActiveSet {
         self.rmap.clear();
         self.red_rows.clear();
         self.red_terms.clear();
+        // The usual case: the free variables are the first `nf` (the moves; the slacks
+        // fixed), so a row's free part is one contiguous run.
+        let prefix = self.fpos[nf] == nf;
         for r in 0..m_ineq {
             let (lo, hi, _) = self.span[r];
             if hi == lo + 1 && self.fixed_row[lo] == r {
@@ -567,14 +570,27 @@ impl ActiveSet {
             let (flo, fhi) = (self.fpos[lo], self.fpos[hi]);
             let dst = &mut self.cred[rr * nf..(rr + 1) * nf];
             let mut big = 0.0f64;
-            for (k, &t) in row.iter().enumerate().take(hi).skip(lo) {
-                if self.fixed_row[k] != NONE {
+            if prefix {
+                let mid = hi.min(nf).max(lo);
+                for (d, &t) in dst[lo.min(mid)..mid].iter_mut().zip(&row[lo..mid]) {
+                    *d = -t;
+                    big = big.max(t.abs());
+                }
+                for (k, &t) in row.iter().enumerate().take(hi).skip(mid) {
                     if t != 0.0 {
                         self.red_terms.push(k);
                     }
-                } else {
-                    dst[self.fpos[k]] = -t;
-                    big = big.max(t.abs());
+                }
+            } else {
+                for (k, &t) in row.iter().enumerate().take(hi).skip(lo) {
+                    if self.fixed_row[k] != NONE {
+                        if t != 0.0 {
+                            self.red_terms.push(k);
+                        }
+                    } else {
+                        dst[self.fpos[k]] = -t;
+                        big = big.max(t.abs());
+                    }
                 }
             }
             if big == 0.0 {
