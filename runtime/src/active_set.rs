@@ -35,6 +35,19 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
+/// `big.max(|t|)` for a `big` that is not NaN, as one compare-and-select (`maxsd`, paired
+/// in SIMD registers) where `f64::max`'s NaN handling takes four instructions: the same
+/// result, since `|t| > big` is false for a NaN `t` and `f64::max` ignores a NaN too.
+#[inline(always)]
+fn max_abs(big: f64, t: f64) -> f64 {
+    let a = t.abs();
+    if a > big {
+        a
+    } else {
+        big
+    }
+}
+
 /// A row's nonzero columns `lo..hi` and its largest entry (NaN if an entry is not finite).
 fn row_span(row: &[f64]) -> (usize, usize, f64) {
     let Some(lo) = row.iter().position(|&t| t != 0.0) else {
@@ -46,7 +59,7 @@ fn row_span(row: &[f64]) -> (usize, usize, f64) {
         if !t.is_finite() {
             return (lo, hi, f64::NAN);
         }
-        big = big.max(t.abs());
+        big = max_abs(big, t);
     }
     (lo, hi, big)
 }
@@ -64,7 +77,7 @@ fn span_within(row: &[f64], lo: usize, hi: usize) -> (usize, usize, f64) {
         if !t.is_finite() {
             return (lo + a, lo + b, f64::NAN);
         }
-        big = big.max(t.abs());
+        big = max_abs(big, t);
     }
     (lo + a, lo + b, big)
 }
@@ -574,7 +587,7 @@ impl ActiveSet {
                 let mid = hi.min(nf).max(lo);
                 for (d, &t) in dst[lo.min(mid)..mid].iter_mut().zip(&row[lo..mid]) {
                     *d = -t;
-                    big = big.max(t.abs());
+                    big = max_abs(big, t);
                 }
                 for (k, &t) in row.iter().enumerate().take(hi).skip(mid) {
                     if t != 0.0 {
@@ -589,7 +602,7 @@ impl ActiveSet {
                         }
                     } else {
                         dst[self.fpos[k]] = -t;
-                        big = big.max(t.abs());
+                        big = max_abs(big, t);
                     }
                 }
             }
