@@ -88,7 +88,9 @@ fn the_backward_recursion_gives_the_stage_by_stage_hessian() {
         }
     }
     for hp in [10, 40] {
-        for soft in [(1e3, 1.0), (1e3, 0.0)] {
+        // (Positive quadratic weights: without one the condensed Hessian is only semidefinite
+        // and the QP is Clarabel's, which `--no-default-features` leaves out.)
+        for soft in [(1e3, 1.0), (1e2, 10.0)] {
             let def = cartpole_ocp(hp, 0.45, soft);
             let (worst, differs) = compare(Cartpole, &def, &mut rng, [0.4, 1.0, 3.2, 4.0]);
             assert!(worst < 1e-12, "cart-pole Hp {hp} {soft:?}: {worst:e}");
