@@ -268,10 +268,10 @@ impl ActiveSet {
     /// of `cond`), done in the RTI preparation right after [`Condensing::lhs`] so that the
     /// feedback starts from it: whether `H` is finite; for the box method, whether it is
     /// positive definite, with its Cholesky factor (an iteration with every bound free, the
-    /// usual one near the upright, then solves without a factorisation); for the general method, the rows' spans, the variables `H`
-    /// decouples, and the reduced QP of [`Self::reduced`] at the fixed bounds the iterate is
-    /// on (`b_in`: the sparse QP's inequality right-hand sides, as in [`Self::solve`]) with its
-    /// `H_FF` factorised. The solve uses each of them only if `cond` has not been condensed
+    /// usual one near the upright, then solves without a factorisation); for the general
+    /// method, the rows' spans, the variables `H` decouples, and the reduced QP of
+    /// [`Self::reduced`] at the fixed bounds the iterate is on (`b_in`: the sparse QP's
+    /// inequality right-hand sides, as in [`Self::solve`]) with its `H_FF` factorised. The solve uses each of them only if `cond` has not been condensed
     /// again since and, for the reduced QP, if the feedback fixes the same variables;
     /// otherwise it computes them itself. The results are the same bit for bit either way:
     /// the same operations on the same data, in the same order.
@@ -585,7 +585,7 @@ impl ActiveSet {
             let mut big = 0.0f64;
             if prefix {
                 let mid = hi.min(nf).max(lo);
-                for (d, &t) in dst[lo.min(mid)..mid].iter_mut().zip(&row[lo..mid]) {
+                for (d, &t) in dst[lo..mid].iter_mut().zip(&row[lo..mid]) {
                     *d = -t;
                     big = max_abs(big, t);
                 }
