@@ -584,12 +584,15 @@ impl ActiveSet {
             let dst = &mut self.cred[rr * nf..(rr + 1) * nf];
             let mut big = 0.0f64;
             if prefix {
-                let mid = hi.min(nf).max(lo);
-                for (d, &t) in dst[lo..mid].iter_mut().zip(&row[lo..mid]) {
+                // The free run `lo..hi` below `nf` (empty for a row on fixed variables only),
+                // then the fixed columns.
+                let f_end = hi.min(nf);
+                let f_start = lo.min(f_end);
+                for (d, &t) in dst[f_start..f_end].iter_mut().zip(&row[f_start..f_end]) {
                     *d = -t;
                     big = max_abs(big, t);
                 }
-                for (k, &t) in row.iter().enumerate().take(hi).skip(mid) {
+                for (k, &t) in row.iter().enumerate().take(hi).skip(lo.max(f_end)) {
                     if t != 0.0 {
                         self.red_terms.push(k);
                     }
