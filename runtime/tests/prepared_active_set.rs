@@ -27,8 +27,21 @@ fn compare<M: Model<4, 1, 1> + Copy>(
     seconds: f64,
 ) -> (usize, usize, usize) {
     let settings = SqpSettings::default();
-    let mut a = SqpSolver::new(model, def.clone(), settings).unwrap();
-    let mut b = SqpSolver::new(model, def.clone(), settings).unwrap();
+    compare_solvers(model, def, x0, seconds, || {
+        SqpSolver::new(model, def.clone(), settings).unwrap()
+    })
+}
+
+/// [`compare`] for solvers made by `make` (a model with outputs).
+fn compare_solvers<M: Model<4, 1, 1> + Copy>(
+    model: M,
+    def: &OcpDefinition<4, 1>,
+    x0: [f64; 4],
+    seconds: f64,
+    make: impl Fn() -> SqpSolver<M, 4, 1, 1>,
+) -> (usize, usize, usize) {
+    let mut a = make();
+    let mut b = make();
     let mut x = x0;
     for s in [&mut a, &mut b] {
         s.initialise(&x, &[0.0]);
@@ -119,4 +132,41 @@ fn hard_rows_and_input_bounds_give_the_same_plans_prepared() {
         assert_eq!(spans, samples);
         assert_eq!(factor, 0, "no reduced QP without slacks");
     }
+}
+
+#[test]
+fn a_soft_output_bound_from_rest_gives_the_same_plans_prepared() {
+    // A soft bound on the motor's power tau1 theta0_dot at 25 points per interval, from
+    // rest: there the power's rows have only their slack's entry (tau1 = theta0_dot = 0), so
+    // the reduced QP has rows on fixed variables alone (a copy of 182e394 indexed past them).
+    let k =
+        <Furuta as generated::Outputs<4, 1, { generated::furuta_simplified::NY }>>::output_index(
+            "motor_power",
+        )
+        .unwrap();
+    let mut def = OcpDefinition {
+        output_bound_points: 25,
+        ..OcpDefinition::furuta_default()
+    };
+    def.outputs.bounds.push(runtime::OutputBound {
+        output: k,
+        lower: -1.2,
+        upper: 1.2,
+        softening: Softening::Soft {
+            linear_weight: 1.0e3,
+            quadratic_weight: 1.0,
+        },
+    });
+    let settings = SqpSettings::default();
+    let (samples, spans, factor) = compare_solvers(Furuta, &def, [0.0; 4], 2.0, || {
+        SqpSolver::with_outputs(
+            Furuta,
+            def.clone(),
+            settings,
+            runtime::OutputEval::new(&Furuta),
+        )
+        .unwrap()
+    });
+    assert_eq!(spans, samples);
+    assert!(factor > 0, "the prepared reduced QP never used");
 }
