@@ -143,6 +143,13 @@ pub(crate) struct Condensing<const NX: usize, const NU: usize> {
 /// `NX x NX` products in registers cost less while the horizon is short.
 pub(crate) const BACKWARD_MIN_HORIZON: usize = 16;
 
+/// Stage `i`'s `NX x NX` block of `blocks` (flat `(i NX + k) NX + l`: `a_dyn`, `q_blocks`).
+#[inline(always)]
+fn stage_block<const NX: usize>(blocks: &[f64], i: usize) -> [[f64; NX]; NX] {
+    let b = &blocks[i * NX * NX..(i + 1) * NX * NX];
+    core::array::from_fn(|k| core::array::from_fn(|l| b[k * NX + l]))
+}
+
 /// `dst += a src`, elementwise over the shorter length.
 #[inline(always)]
 fn axpy(dst: &mut [f64], a: f64, src: &[f64]) {
@@ -351,9 +358,7 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
         for i in 0..hp {
             let (nc, nc1) = (self.ncol[i], self.ncol[i + 1]);
             let bj = self.stage_moves[i];
-            let ai = &self.a_dyn[i * nx * nx..(i + 1) * nx * nx];
-            let a: [[f64; NX]; NX] =
-                core::array::from_fn(|k| core::array::from_fn(|l| ai[k * NX + l]));
+            let a = stage_block::<NX>(&self.a_dyn, i);
             let (done, next) = self.gm.split_at_mut((i + 1) * nx * n_y);
             let gi = &done[i * nx * n_y..];
             for c in 0..nc {
@@ -380,35 +385,8 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
         self.h.copy_from_slice(&self.h_const);
         if self.backward {
             self.stage_hessian_backward();
-        }
-        for i in (1..=hp).filter(|_| !self.backward) {
-            let nc = self.ncol[i];
-            let qi = &self.q_blocks[i * nx * nx..(i + 1) * nx * nx];
-            let q: [[f64; NX]; NX] =
-                core::array::from_fn(|k| core::array::from_fn(|l| qi[k * NX + l]));
-            let gi = &self.gm[i * nx * n_y..(i + 1) * nx * n_y];
-            for c in 0..nc {
-                let g: [f64; NX] = core::array::from_fn(|l| gi[l * n_y + c]);
-                self.gcol[c] = g;
-                self.qgcol[c] = core::array::from_fn(|k| {
-                    let mut t = 0.0;
-                    for l in 0..NX {
-                        t += q[k][l] * g[l];
-                    }
-                    t
-                });
-            }
-            for r in 0..nc {
-                let gr = &self.gcol[r];
-                let hrow = &mut self.h[r * n_y + r..r * n_y + nc];
-                for (t, qg) in hrow.iter_mut().zip(&self.qgcol[r..nc]) {
-                    let mut d = 0.0;
-                    for k in 0..NX {
-                        d += gr[k] * qg[k];
-                    }
-                    *t += d;
-                }
-            }
+        } else {
+            self.stage_hessian_by_stage();
         }
         // A state-move entry p of P (state x, condensed variable y) adds p G(x)[r] to H[r][y]
         // and H[y][r] (twice on the diagonal).
@@ -459,6 +437,40 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
     }
 
     /// Adds `sum_i G(i)' Q(i) G(i)` (the stage blocks `Q(i) = q_blocks`, `i = 1..=Hp`) to the
+    /// upper triangle of `h` stage by stage, with `G` from [`Self::lhs`]: per stage the columns
+    /// of `G(i)` and `Q(i) G(i)` as `NX`-arrays, so that each entry is one `NX`-term product.
+    fn stage_hessian_by_stage(&mut self) {
+        let (nx, n_y) = (NX, self.n_y);
+        for i in 1..=self.hp {
+            let nc = self.ncol[i];
+            let q = stage_block::<NX>(&self.q_blocks, i);
+            let gi = &self.gm[i * nx * n_y..(i + 1) * nx * n_y];
+            for c in 0..nc {
+                let g: [f64; NX] = core::array::from_fn(|l| gi[l * n_y + c]);
+                self.gcol[c] = g;
+                self.qgcol[c] = core::array::from_fn(|k| {
+                    let mut t = 0.0;
+                    for l in 0..NX {
+                        t += q[k][l] * g[l];
+                    }
+                    t
+                });
+            }
+            for r in 0..nc {
+                let gr = &self.gcol[r];
+                let hrow = &mut self.h[r * n_y + r..r * n_y + nc];
+                for (t, qg) in hrow.iter_mut().zip(&self.qgcol[r..nc]) {
+                    let mut d = 0.0;
+                    for k in 0..NX {
+                        d += gr[k] * qg[k];
+                    }
+                    *t += d;
+                }
+            }
+        }
+    }
+
+    /// Adds `sum_i G(i)' Q(i) G(i)` (the stage blocks `Q(i) = q_blocks`, `i = 1..=Hp`) to the
     /// upper triangle of `h` by a backward recursion, with `G` from [`Self::lhs`].
     ///
     /// With `Phi(i, j) = A(i-1) ... A(j)` and the cost-to-go of the state blocks
@@ -477,14 +489,10 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
     /// stage-by-stage sum.
     fn stage_hessian_backward(&mut self) {
         let (nx, nu, hp, n_y) = (NX, self.nu, self.hp, self.n_y);
-        let block = |blocks: &[f64], i: usize| -> [[f64; NX]; NX] {
-            let b = &blocks[i * nx * nx..(i + 1) * nx * nx];
-            core::array::from_fn(|k| core::array::from_fn(|l| b[k * NX + l]))
-        };
-        let mut m = block(&self.q_blocks, hp);
+        let mut m = stage_block::<NX>(&self.q_blocks, hp);
         for t in (0..hp).rev() {
             // `m` is M(t+1).
-            let a = block(&self.a_dyn, t);
+            let a = stage_block::<NX>(&self.a_dyn, t);
             for u in 0..nu {
                 let b: [f64; NX] = core::array::from_fn(|k| self.b_dyn[(t * nx + k) * nu + u]);
                 let v: [f64; NX] = core::array::from_fn(|k| {
@@ -516,7 +524,7 @@ impl<const NX: usize, const NU: usize> Condensing<NX, NU> {
                     s
                 })
             });
-            let q = block(&self.q_blocks, t);
+            let q = stage_block::<NX>(&self.q_blocks, t);
             for k in 0..NX {
                 for l in k..NX {
                     let mut s = q[k][l];
