@@ -22,7 +22,6 @@ fn short_copy(dir: &Path, name: &str, duration: f64) -> PathBuf {
     path
 }
 
-/// Width and height from a PNG's IHDR, after checking the signature.
 /// `furuta simulate PATH --out OUT`, which must succeed: its stderr.
 fn simulate_ok(path: &Path, out: &Path) -> String {
     let o = furuta()
@@ -35,6 +34,7 @@ fn simulate_ok(path: &Path, out: &Path) -> String {
     err
 }
 
+/// Width and height from a PNG's IHDR, after checking the signature.
 fn png_size(path: &Path) -> (u32, u32) {
     let b = std::fs::read(path).unwrap();
     assert_eq!(

@@ -271,9 +271,10 @@ impl ActiveSet {
     /// usual one near the upright, then solves without a factorisation); for the general
     /// method, the rows' spans, the variables `H` decouples, and the reduced QP of
     /// [`Self::reduced`] at the fixed bounds the iterate is on (`b_in`: the sparse QP's
-    /// inequality right-hand sides, as in [`Self::solve`]) with its `H_FF` factorised. The solve uses each of them only if `cond` has not been condensed
-    /// again since and, for the reduced QP, if the feedback fixes the same variables;
-    /// otherwise it computes them itself. The results are the same bit for bit either way:
+    /// inequality right-hand sides, as in [`Self::solve`]) with its `H_FF` factorised. The
+    /// solve uses each of them only if `cond` has not been condensed again since and, for
+    /// the reduced QP, if the feedback fixes the same variables; otherwise it computes them
+    /// itself. The results are the same bit for bit either way:
     /// the same operations on the same data, in the same order.
     pub fn prepare<const NX: usize, const NU: usize>(
         &mut self,
