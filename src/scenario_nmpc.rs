@@ -27,6 +27,7 @@ use runtime::problem::{
     Bounds, ControlHorizon, EnergyPump, OcpDefinition, OutputBound, OutputCost, OutputTerms,
     PredictionFeedback, Softening, StateBound, TerminalCost,
 };
+use runtime::sqp::SqpSolver;
 use runtime::OutputEval;
 
 /// The OCP a scenario's `[controller]` section describes, for a model with `NX` states and
@@ -300,6 +301,38 @@ where
         }
     }
     x[pendulum]
+}
+
+/// A filtered disturbance estimate on its way to the NMPC: the prediction's disturbance and/or
+/// the reference moved to the equilibrium it holds ([`DisturbancePath`]).
+#[derive(Clone, Copy, Debug)]
+struct DisturbanceUpdate<const NX: usize, const ND: usize> {
+    d: [f64; ND],
+    reference: [f64; NX],
+    pendulum: usize,
+    rate: usize,
+    path: DisturbancePath,
+}
+
+impl<const NX: usize, const ND: usize> DisturbanceUpdate<NX, ND> {
+    fn apply<M: Model<NX, NU, ND>, const NU: usize>(self, solver: &mut SqpSolver<M, NX, NU, ND>) {
+        if self.path.in_prediction {
+            solver.set_disturbance(&self.d);
+        }
+        if self.path.in_target {
+            let mut r = self.reference;
+            r[self.pendulum] = equilibrium_angle(
+                solver.model(),
+                &self.reference,
+                self.pendulum,
+                self.rate,
+                &[0.0; NU],
+                &self.d,
+            );
+            // A one-entry reference applies to every stage; it cannot fail.
+            let _ = solver.set_reference(&[r]);
+        }
+    }
 }
 
 /// The NMPC of a scenario on model `M`, as a closed-loop [`Controller`].
@@ -669,30 +702,28 @@ where
         &self.inner
     }
 
-    /// Hands the filtered disturbance estimate to the NMPC (prediction and/or target).
+    /// Hands the filtered disturbance estimate to the NMPC (prediction and/or target) now.
     fn apply_disturbance(&mut self) {
+        if let Some(update) = self.disturbance_update() {
+            update.apply(self.inner.solver_mut());
+        }
+    }
+
+    /// The filtered disturbance estimate for the NMPC, if it changed since the last one
+    /// handed over (which it then counts as).
+    fn disturbance_update(&mut self) -> Option<DisturbanceUpdate<NX, ND>> {
         let filtered = self.target_disturbance;
         if filtered == self.last_disturbance {
-            return;
+            return None;
         }
         self.last_disturbance = filtered;
-        let path = self.disturbance_path;
-        if path.in_prediction {
-            self.inner.solver_mut().set_disturbance(&filtered);
-        }
-        if path.in_target {
-            let mut r = self.reference;
-            r[self.pendulum] = equilibrium_angle(
-                self.inner.solver().model(),
-                &self.reference,
-                self.pendulum,
-                self.rate,
-                &[0.0; NU],
-                &filtered,
-            );
-            // A one-entry reference applies to every stage; it cannot fail.
-            let _ = self.inner.solver_mut().set_reference(&[r]);
-        }
+        Some(DisturbanceUpdate {
+            d: filtered,
+            reference: self.reference,
+            pendulum: self.pendulum,
+            rate: self.rate,
+            path: self.disturbance_path,
+        })
     }
 
     /// The filtered disturbance after the estimate `d` (gated, running median, low-pass).
@@ -746,13 +777,29 @@ where
 
     fn step(&mut self, _t: f64, x: &[f64], d: &[f64]) -> ControlOutput {
         let (x, d) = (array::<NX>(x), array::<ND>(d));
-        if self.use_disturbance && d.iter().all(|v| v.is_finite()) {
+        let update = if self.use_disturbance && d.iter().all(|v| v.is_finite()) {
             self.filter_disturbance(&x, d);
-            self.apply_disturbance();
-        }
+            self.disturbance_update()
+        } else {
+            None
+        };
         let measured = self.measurement.take().unwrap_or(x);
         self.record(&measured);
-        let report = self.inner.step(&x);
+        // Under prediction feedback a moved reference cannot move the prepared QP: given
+        // before the step, the feedback would linearise the whole horizon again (315 of the
+        // 400 steps of 6.4-disturbance-hc2, doubling its median step). There the filtered
+        // estimate (a 1 s median and a 0.25 s low-pass already) goes into the next
+        // preparation instead, one sample later. Without it the prepared QP moves exactly to
+        // first order and the estimate is used at once.
+        let defer = self.inner.solver().ocp().prediction_feedback.is_some();
+        let report = match update {
+            Some(u) if defer => self.inner.step_then(&x, |solver| u.apply(solver)),
+            Some(u) => {
+                u.apply(self.inner.solver_mut());
+                self.inner.step(&x)
+            }
+            None => self.inner.step(&x),
+        };
         self.last_report = Some(report);
         if self.identify.is_some() {
             self.prev_x = Some(measured);

@@ -748,6 +748,35 @@ where
     /// report says so and the input is the previous plan's next input (once the plan is used
     /// up, the input reference) clamped to the rate and input bounds.
     pub fn step(&mut self, x_meas: &[f64; NX]) -> StepReport<NU> {
+        self.step_then(x_meas, |_| {})
+    }
+
+    /// [`Self::step`], with `update` applied to the solver once this step's input is decided
+    /// and before the next step's preparation (in every outcome, exactly once): a new
+    /// disturbance estimate or reference for the next step that would otherwise cost this
+    /// step's feedback a preparation of its own. Under prediction feedback
+    /// ([`OcpDefinition::prediction_feedback`]) a reference change cannot move a prepared QP
+    /// (the feedback law's inputs, defects and bound rows all move with it), so
+    /// [`SqpSolver::set_reference`] before [`Self::step`] makes the feedback linearise the
+    /// whole horizon again; given here, it goes into the preparation, one sample later.
+    pub fn step_then(
+        &mut self,
+        x_meas: &[f64; NX],
+        update: impl FnOnce(&mut SqpSolver<M, NX, NU, ND>),
+    ) -> StepReport<NU> {
+        let mut update = Some(update);
+        let report = self.step_with(x_meas, &mut update);
+        if let Some(u) = update.take() {
+            u(&mut self.solver);
+        }
+        report
+    }
+
+    fn step_with<F: FnOnce(&mut SqpSolver<M, NX, NU, ND>)>(
+        &mut self,
+        x_meas: &[f64; NX],
+        update: &mut Option<F>,
+    ) -> StepReport<NU> {
         let t0 = Stopwatch::start(self.settings.clock);
         if x_meas.iter().any(|v| !v.is_finite()) {
             let report = self.fallback(FallbackReason::NonFiniteMeasurement, None, t0);
@@ -770,7 +799,7 @@ where
                 usize::MAX
             };
             let first = self.first_plan(&x, budget);
-            return self.finish(first.report, t0, true);
+            return self.finish(first.report, t0, true, update);
         }
         // Angles: the measurement on the branch nearest the prediction.
         let mut x = *x_meas;
@@ -783,14 +812,15 @@ where
             SolveMode::RealTimeIteration | SolveMode::AdvancedStep => self.solver.feedback(&x),
             SolveMode::SqpToConvergence => self.solver.solve(&x),
         };
-        self.finish(report, t0, false)
+        self.finish(report, t0, false, update)
     }
 
-    fn finish(
+    fn finish<F: FnOnce(&mut SqpSolver<M, NX, NU, ND>)>(
         &mut self,
         report: crate::sqp::SqpReport,
         t0: Stopwatch,
         first: bool,
+        update: &mut Option<F>,
     ) -> StepReport<NU> {
         if !report.status.is_usable() || !self.solver.iterate_is_finite() {
             let reason = match report.status {
@@ -808,6 +838,9 @@ where
                 self.initialised = false;
             } else {
                 let t1 = Stopwatch::start(self.settings.clock);
+                if let Some(u) = update.take() {
+                    u(&mut self.solver);
+                }
                 self.solver.set_previous_input(&out.input);
                 if self.settings.shift_warm_start {
                     self.solver.shift();
@@ -831,6 +864,9 @@ where
         self.record_sent(input);
         let feedback_time = t0.elapsed();
         let t1 = Stopwatch::start(self.settings.clock);
+        if let Some(u) = update.take() {
+            u(&mut self.solver);
+        }
         self.solver.set_previous_input(&input);
         if self.settings.shift_warm_start {
             self.solver.shift();
