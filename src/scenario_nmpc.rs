@@ -785,13 +785,17 @@ where
         };
         let measured = self.measurement.take().unwrap_or(x);
         self.record(&measured);
-        // Under prediction feedback a moved reference cannot move the prepared QP: given
-        // before the step, the feedback would linearise the whole horizon again (315 of the
-        // 400 steps of 6.4-disturbance-hc2, doubling its median step). There the filtered
-        // estimate (a 1 s median and a 0.25 s low-pass already) goes into the next
-        // preparation instead, one sample later. Without it the prepared QP moves exactly to
-        // first order and the estimate is used at once.
-        let defer = self.inner.solver().ocp().prediction_feedback.is_some();
+        // Where the update cannot move the prepared QP (a moved reference under prediction
+        // feedback or output cost terms, a disturbance with output bounds at interior points),
+        // given before the step it would make the feedback linearise the whole horizon again
+        // (315 of the 400 steps of 6.4-disturbance-hc2, doubling its median step). There the
+        // filtered estimate (a 1 s median and a 0.25 s low-pass already) goes into the next
+        // preparation instead, one sample later. Elsewhere the prepared QP moves (exactly, or
+        // to first order) and the estimate is used at once.
+        let solver = self.inner.solver();
+        let path = self.disturbance_path;
+        let defer = (path.in_target && !solver.reference_moves_prepared_qp())
+            || (path.in_prediction && !solver.disturbance_moves_prepared_qp());
         let report = match update {
             Some(u) if defer => self.inner.step_then(&x, |solver| u.apply(solver)),
             Some(u) => {

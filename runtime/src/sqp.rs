@@ -125,6 +125,8 @@ pub struct SqpSolver<M, const NX: usize, const NU: usize, const ND: usize> {
     stationarity: Vec<f64>,
     qp: SparseQp<NX, NU>,
     prepared: bool,
+    /// Linearisations since construction ([`Self::linearisations`]).
+    linearisations: u64,
     merit_weight: f64,
     /// The model's outputs, when the OCP has output terms.
     outputs: Option<OutputEval<M, NX, NU>>,
@@ -268,6 +270,7 @@ where
             stationarity: vec![0.0; n_var],
             qp,
             prepared: false,
+            linearisations: 0,
             merit_weight: 0.0,
             outputs,
             out_y: vec![0.0; n_out],
@@ -422,11 +425,26 @@ where
         if !self.prepared || delta.iter().all(|&v| v == 0.0) {
             return;
         }
-        if self.ocp.prediction_feedback.is_some() || !self.ocp.outputs.costs.is_empty() {
+        if !self.reference_moves_prepared_qp() {
             self.prepared = false;
             return;
         }
         self.qp.move_state_reference(i, delta);
+    }
+
+    /// Whether [`Self::set_reference`] moves a prepared QP (its gradient, exactly) rather than
+    /// marking it for a new preparation: not under prediction feedback, whose inputs read the
+    /// reference, nor with output cost terms, whose linearisation does.
+    pub fn reference_moves_prepared_qp(&self) -> bool {
+        self.ocp.prediction_feedback.is_none() && self.ocp.outputs.costs.is_empty()
+    }
+
+    /// Whether [`Self::set_disturbance`] moves a prepared QP (its defects, to first order)
+    /// rather than marking it for a new preparation: not with output bounds at interior points,
+    /// whose values move with the disturbance too. (The first disturbance after the solver's
+    /// construction always marks it: before it the linearisation leaves `Bd` out.)
+    pub fn disturbance_moves_prepared_qp(&self) -> bool {
+        self.interior == 0
     }
 
     /// Adds `delta` to state component `k` of the whole predicted trajectory.
@@ -461,7 +479,7 @@ where
         if delta.iter().all(|&v| v == 0.0) {
             return;
         }
-        if self.prepared && self.track_disturbance && self.interior == 0 {
+        if self.prepared && self.track_disturbance && self.disturbance_moves_prepared_qp() {
             for (i, bd) in self.bd.iter().enumerate() {
                 let shift: [f64; NX] =
                     core::array::from_fn(|k| (0..ND).map(|j| bd[k][j] * delta[j]).sum());
@@ -696,6 +714,7 @@ where
 
     /// Linearises at the iterate (RK4 with sensitivities on every interval) and writes the QP.
     fn linearise(&mut self) {
+        self.linearisations = self.linearisations.wrapping_add(1);
         self.project_on_policy();
         let interior = self.interior;
         for i in 0..self.ocp.prediction_horizon {
@@ -816,6 +835,13 @@ where
     /// Whether [`Self::prepare`] has run since the last change.
     pub fn is_prepared(&self) -> bool {
         self.prepared
+    }
+
+    /// Linearisations of the whole horizon since construction: one per [`Self::prepare`]
+    /// (also the one a [`Self::feedback`] makes when the QP is not prepared) and one per SQP
+    /// iteration. A real-time iteration that keeps its preparation makes one per step.
+    pub fn linearisations(&self) -> u64 {
+        self.linearisations
     }
 
     /// Solves the prepared QP for `x_hat` without changing the iterate (diagnostics and
