@@ -102,6 +102,20 @@ pub enum ClosedLoopError {
     /// The plant simulation failed (e.g. the state blew up).
     #[error("plant: {0}")]
     Plant(#[from] PlantError),
+    /// The closed loop diverged: the plant's state (or the input) became non-finite within
+    /// the sample of the log's last row. The log up to and including that sample is kept, so
+    /// that the run can still be looked at.
+    #[error(
+        "plant: {source} (the closed loop diverged; the log ends with the sample at t = {t} s)"
+    )]
+    Diverged {
+        /// What the plant reported.
+        source: PlantError,
+        /// The sample time of the log's last row \[s\].
+        t: f64,
+        /// The log up to the divergence.
+        log: Box<ClosedLoopLog>,
+    },
     /// The estimator's settings are invalid.
     #[error("estimator: {0}")]
     Estimator(#[from] runtime::estimator::EstimatorError),
@@ -459,14 +473,14 @@ where
         // Estimator prediction failing (non-finite) leaves it at its last estimate.
         let _ = applied.advance(&mut estimator, u);
         let mut peak = x_now.map(f64::abs);
-        plant.advance_with(&u, ts, |s| {
+        let advanced = plant.advance_with(&u, ts, |s| {
             for (p, v) in peak.iter_mut().zip(&s.x) {
                 *p = p.max(v.abs());
             }
             if delay > 0.0 {
                 history.push(s.t, s.x, t + ts - delay);
             }
-        })?;
+        });
         log.rows.push(LogRow {
             t,
             x: x_now.to_vec(),
@@ -482,6 +496,13 @@ where
             after_step_us,
             peak_abs: peak.to_vec(),
         });
+        if let Err(source) = advanced {
+            return Err(ClosedLoopError::Diverged {
+                source,
+                t,
+                log: Box::new(log),
+            });
+        }
         u_prev = u;
         progress(k + 1, n);
     }

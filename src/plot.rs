@@ -107,7 +107,13 @@ fn value_range(values: impl Iterator<Item = f64>, extra: &[f64]) -> (f64, f64) {
     if !lo.is_finite() {
         return (-1.0, 1.0);
     }
-    let span = (hi - lo).max(1e-6 * (1.0 + hi.abs()));
+    if hi - lo <= 1e-9 * (1.0 + hi.abs()) {
+        // A constant (a zero disturbance): a band around it, not a span of rounding errors
+        // labelled to five digits.
+        let pad = 0.1 * (1.0 + hi.abs());
+        return (lo - pad, hi + pad);
+    }
+    let span = hi - lo;
     (lo - 0.08 * span, hi + 0.08 * span)
 }
 
@@ -174,8 +180,20 @@ fn draw_panel<DB: DrawingBackend>(
         &hl,
     );
     let y_digits = tick_digits(hi - lo);
-    let x_digits = tick_digits(t_range.1 - t_range.0).min(1);
-    let y_fmt = move |v: &f64| tick_label(*v, y_digits);
+    // Below 1e-4 between ticks (an estimate near zero, zoomed) decimals would be cut to equal
+    // labels: two significant digits in scientific form then.
+    let y_scientific = (hi - lo) / 6.0 < 1e-4;
+    // Two digits at most: a run that ends early (a diverged loop) has ticks 0.05 s apart.
+    let x_digits = tick_digits(t_range.1 - t_range.0).min(2);
+    let y_fmt = move |v: &f64| {
+        if y_scientific && v.abs() > 1e-3 * (hi - lo) {
+            format!("{v:.1e}")
+        } else if y_scientific {
+            "0".to_string()
+        } else {
+            tick_label(*v, y_digits)
+        }
+    };
     let x_fmt = move |v: &f64| tick_label(*v, x_digits);
     let mut chart = ChartBuilder::on(area)
         .margin_left(10)
@@ -409,7 +427,7 @@ fn draw_columns<DB: DrawingBackend>(
             main,
             t_range,
             true,
-            format!("whole run ({:.0} s)", t_range.1),
+            format!("whole run ({} s)", (t_range.1 * 100.0).round() / 100.0),
         ),
         (
             zoom,

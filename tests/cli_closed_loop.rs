@@ -452,3 +452,44 @@ fn steps_that_fall_back_are_counted_on_stderr_as_in_the_csv() {
         "{err}"
     );
 }
+
+#[test]
+fn a_loop_that_diverges_is_an_error_with_its_files_up_to_there() {
+    // A pulse no controller can hold (350 N m, the largest a scenario takes, on the pendulum):
+    // the plant's 1 ms RK4 overflows within the pulse's first sample, the 21st, at t = 1 s.
+    let dir = temp_dir("diverged");
+    let text = std::fs::read_to_string(scenario("6.2-input-bounds.toml"))
+        .unwrap()
+        .replace("duration = 20.0", "duration = 3.0");
+    let text = format!(
+        "{text}\n[disturbance]\npulse = {{ start = 1.0, duration = 0.1, magnitude = 350.0 }}\n"
+    );
+    let sc = dir.join("blows-up.toml");
+    std::fs::write(&sc, text).unwrap();
+    let out = dir.join("out");
+    let o = furuta()
+        .args(["simulate", sc.to_str().unwrap(), "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8(o.stderr).unwrap();
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("blows-up.toml"), "{err}");
+    assert!(err.contains("non-finite state"), "{err}");
+    assert!(
+        err.contains("diverged; the log ends with the sample at t = 1 s"),
+        "{err}"
+    );
+    // The CSV: the header and the 21 samples from 0 to 1 s, every one whole.
+    let csv = std::fs::read_to_string(out.join("blows-up.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 22, "{csv}");
+    let columns = lines[0].split(',').count();
+    assert!(lines.iter().all(|l| l.split(',').count() == columns));
+    let t_last: f64 = lines[21].split(',').next().unwrap().parse().unwrap();
+    assert!((t_last - 1.0).abs() < 1e-9, "{}", lines[21]);
+    for f in ["blows-up-states.png", "blows-up-input.png"] {
+        assert!(png_size(&out.join(f)).0 > 0, "{f}");
+    }
+    assert!(out.join("blows-up-states.svg").is_file());
+}

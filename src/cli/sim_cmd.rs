@@ -1,6 +1,8 @@
 //! `furuta simulate`, `furuta run-all` (also `furuta` with no subcommand) and `furuta control`.
 
-use crate::closed_loop::{estimator_from_scenario, metrics_context, run, AppliedInputs};
+use crate::closed_loop::{
+    estimator_from_scenario, metrics_context, run, AppliedInputs, ClosedLoopError,
+};
 use crate::log::ClosedLoopLog;
 use crate::metrics::{Limits, Metrics};
 use crate::report::{write_comparison, write_run, write_summary_with, Staging};
@@ -25,7 +27,17 @@ pub struct Run {
 /// Runs one scenario's closed loop (no files written), showing progress on stderr when
 /// `progress` is set.
 pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, String> {
-    let mut controller = controller_for(scenario, None).map_err(|e| e.in_file(&scenario.file))?;
+    simulate_or_diverge(scenario, progress).map_err(|(e, _)| e)
+}
+
+/// [`simulate_scenario`], and on a closed loop that diverged (the plant's state non-finite)
+/// the run up to the divergence beside the message.
+fn simulate_or_diverge(
+    scenario: &Scenario,
+    progress: bool,
+) -> Result<Run, (String, Option<Box<Run>>)> {
+    let mut controller =
+        controller_for(scenario, None).map_err(|e| (e.in_file(&scenario.file), None))?;
     let started = Instant::now();
     let name = scenario.name.clone();
     let mut on_progress_line = false;
@@ -47,14 +59,24 @@ pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, Str
         if on_progress_line {
             eprintln!();
         }
-        e.in_file(&scenario.file)
+        let partial = match &e {
+            ClosedLoopError::Diverged { log, .. } => {
+                Some(Box::new(finished(scenario, *log.clone())))
+            }
+            _ => None,
+        };
+        (e.in_file(&scenario.file), partial)
     })?;
+    Ok(finished(scenario, log))
+}
+
+fn finished(scenario: &Scenario, log: ClosedLoopLog) -> Run {
     let metrics = crate::metrics::compute(&log, &metrics_context(scenario));
-    Ok(Run {
+    Run {
         scenario: scenario.clone(),
         log,
         metrics,
-    })
+    }
 }
 
 fn limits(s: &Scenario) -> Limits {
@@ -127,8 +149,35 @@ pub fn simulate(path: &Path, out: &Path, seed_settings: bool) -> i32 {
 pub fn simulate_and_write(scenario: &Scenario, out: &Path) -> Result<(), String> {
     crate::report::check_out_dir(out)?;
     warn_about(scenario);
-    let r = simulate_scenario(scenario, true)?;
-    let m = Staging::begin(out).and_then(|staging| {
+    let r = match simulate_or_diverge(scenario, true) {
+        Ok(r) => r,
+        // A diverged loop: its files up to the divergence, to see how it went.
+        Err((e, Some(partial))) => {
+            let written = write_files(&partial, out).map(|_| ());
+            return Err(match written {
+                Ok(()) => format!(
+                    "{e}; its CSV, plots and replay page up to there are in {}",
+                    out.display()
+                ),
+                Err(w) => format!("{e}; writing its files up to there failed too: {w}"),
+            });
+        }
+        Err((e, None)) => return Err(e),
+    };
+    let m = write_files(&r, out)?;
+    warn_about_fallbacks(scenario, &r.log);
+    let text = format!(
+        "{}\nwrote {}\n",
+        crate::metrics::markdown_table(&[(r.scenario.name.clone(), limits(&r.scenario), m)]),
+        out.join(format!("{}.csv", r.scenario.name)).display()
+    );
+    crate::cli::print_stdout(&text)
+        .map_err(|e| format!("furuta simulate: {e} (the results are written)"))
+}
+
+/// A run's CSV, plots and replay page into `out` (whole or not at all); its metrics.
+fn write_files(r: &Run, out: &Path) -> Result<Metrics, String> {
+    Staging::begin(out).and_then(|staging| {
         let m = write_run(staging.dir(), &r.scenario, &r.log).map_err(|e| e.to_string())?;
         let replay = crate::replay::ReplayRun {
             scenario: &r.scenario,
@@ -142,15 +191,7 @@ pub fn simulate_and_write(scenario: &Scenario, out: &Path) -> Result<(), String>
         }
         staging.commit()?;
         Ok(m)
-    })?;
-    warn_about_fallbacks(scenario, &r.log);
-    let text = format!(
-        "{}\nwrote {}\n",
-        crate::metrics::markdown_table(&[(r.scenario.name.clone(), limits(&r.scenario), m)]),
-        out.join(format!("{}.csv", r.scenario.name)).display()
-    );
-    crate::cli::print_stdout(&text)
-        .map_err(|e| format!("furuta simulate: {e} (the results are written)"))
+    })
 }
 
 /// A run whose controller fell back at some steps (its plan not used: a failed QP, a
