@@ -143,6 +143,16 @@
 //! }
 //! ```
 //!
+//! A reference or disturbance estimate that changes every sample: given to the solver before
+//! [`NmpcController::step`] ([`SqpSolver::set_reference`], [`SqpSolver::set_disturbance`]),
+//! it moves the prepared QP (the gradient exactly, the defects to first order), so the step
+//! stays one QP. Where it cannot ([`SqpSolver::reference_moves_prepared_qp`],
+//! [`SqpSolver::disturbance_moves_prepared_qp`]: prediction feedback or output cost terms for
+//! the reference, output bounds at interior points for the disturbance), give it with
+//! [`NmpcController::step_then`] instead: it goes into the step's preparation and acts from
+//! the next step, and the step does not linearise the horizon twice
+//! ([`SqpSolver::linearisations`] counts).
+//!
 //! # Features
 //!
 //! Both default; with neither the crate is `#![no_std]` and needs only `alloc` (a global
