@@ -22,15 +22,20 @@ fn short_copy(dir: &Path, name: &str, duration: f64) -> PathBuf {
     path
 }
 
-/// `furuta simulate PATH --out OUT`, which must succeed: its stderr.
-fn simulate_ok(path: &Path, out: &Path) -> String {
+/// `furuta simulate PATH --out OUT`: whether it succeeded, and its stderr.
+fn simulate(path: &Path, out: &Path) -> (bool, String) {
     let o = furuta()
         .args(["simulate", path.to_str().unwrap(), "--out"])
         .arg(out)
         .output()
         .unwrap();
-    let err = String::from_utf8(o.stderr).unwrap();
-    assert!(o.status.success(), "{err}");
+    (o.status.success(), String::from_utf8(o.stderr).unwrap())
+}
+
+/// `furuta simulate PATH --out OUT`, which must succeed: its stderr.
+fn simulate_ok(path: &Path, out: &Path) -> String {
+    let (ok, err) = simulate(path, out);
+    assert!(ok, "{err}");
     err
 }
 
@@ -467,13 +472,8 @@ fn a_loop_that_diverges_is_an_error_with_its_files_up_to_there() {
     let sc = dir.join("blows-up.toml");
     std::fs::write(&sc, text).unwrap();
     let out = dir.join("out");
-    let o = furuta()
-        .args(["simulate", sc.to_str().unwrap(), "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    let err = String::from_utf8(o.stderr).unwrap();
-    assert!(!o.status.success(), "{err}");
+    let (ok, err) = simulate(&sc, &out);
+    assert!(!ok, "{err}");
     assert!(err.contains("blows-up.toml"), "{err}");
     assert!(err.contains("non-finite state"), "{err}");
     assert!(

@@ -837,18 +837,9 @@ where
             {
                 self.initialised = false;
             } else {
-                let t1 = Stopwatch::start(self.settings.clock);
-                if let Some(u) = update.take() {
-                    u(&mut self.solver);
-                }
-                self.solver.set_previous_input(&out.input);
-                if self.settings.shift_warm_start {
-                    self.solver.shift();
-                }
-                self.update_reference_branches();
-                self.prepare_next();
+                let prepare_time = self.prepare_after(&out.input, update);
                 return StepReport {
-                    prepare_time: t1.elapsed(),
+                    prepare_time,
                     ..out
                 };
             }
@@ -863,16 +854,7 @@ where
         let input = self.clamp(self.plan[0]);
         self.record_sent(input);
         let feedback_time = t0.elapsed();
-        let t1 = Stopwatch::start(self.settings.clock);
-        if let Some(u) = update.take() {
-            u(&mut self.solver);
-        }
-        self.solver.set_previous_input(&input);
-        if self.settings.shift_warm_start {
-            self.solver.shift();
-        }
-        self.update_reference_branches();
-        self.prepare_next();
+        let prepare_time = self.prepare_after(&input, update);
         StepReport {
             input,
             outcome: StepOutcome::Solved,
@@ -882,8 +864,28 @@ where
             kkt_residual: report.kkt_residual,
             cost: report.cost,
             feedback_time,
-            prepare_time: t1.elapsed(),
+            prepare_time,
             consecutive_fallbacks: 0,
         }
+    }
+
+    /// After the step's `input` is sent: the caller's `update`, then the next step's
+    /// preparation (the warm start shifted, the reference branches chosen again); its time.
+    fn prepare_after<F: FnOnce(&mut SqpSolver<M, NX, NU, ND>)>(
+        &mut self,
+        input: &[f64; NU],
+        update: &mut Option<F>,
+    ) -> Duration {
+        let t1 = Stopwatch::start(self.settings.clock);
+        if let Some(u) = update.take() {
+            u(&mut self.solver);
+        }
+        self.solver.set_previous_input(input);
+        if self.settings.shift_warm_start {
+            self.solver.shift();
+        }
+        self.update_reference_branches();
+        self.prepare_next();
+        t1.elapsed()
     }
 }

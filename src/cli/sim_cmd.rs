@@ -31,11 +31,11 @@ pub fn simulate_scenario(scenario: &Scenario, progress: bool) -> Result<Run, Str
 }
 
 /// [`simulate_scenario`], and on a closed loop that diverged (the plant's state non-finite)
-/// the run up to the divergence beside the message.
+/// its log up to the divergence beside the message.
 fn simulate_or_diverge(
     scenario: &Scenario,
     progress: bool,
-) -> Result<Run, (String, Option<Box<Run>>)> {
+) -> Result<Run, (String, Option<Box<ClosedLoopLog>>)> {
     let mut controller =
         controller_for(scenario, None).map_err(|e| (e.in_file(&scenario.file), None))?;
     let started = Instant::now();
@@ -59,24 +59,18 @@ fn simulate_or_diverge(
         if on_progress_line {
             eprintln!();
         }
-        let partial = match &e {
-            ClosedLoopError::Diverged { log, .. } => {
-                Some(Box::new(finished(scenario, *log.clone())))
-            }
-            _ => None,
-        };
-        (e.in_file(&scenario.file), partial)
+        let message = e.in_file(&scenario.file);
+        match e {
+            ClosedLoopError::Diverged { log, .. } => (message, Some(log)),
+            _ => (message, None),
+        }
     })?;
-    Ok(finished(scenario, log))
-}
-
-fn finished(scenario: &Scenario, log: ClosedLoopLog) -> Run {
     let metrics = crate::metrics::compute(&log, &metrics_context(scenario));
-    Run {
+    Ok(Run {
         scenario: scenario.clone(),
         log,
         metrics,
-    }
+    })
 }
 
 fn limits(s: &Scenario) -> Limits {
@@ -153,7 +147,7 @@ pub fn simulate_and_write(scenario: &Scenario, out: &Path) -> Result<(), String>
         Ok(r) => r,
         // A diverged loop: its files up to the divergence, to see how it went.
         Err((e, Some(partial))) => {
-            let written = write_files(&partial, out).map(|_| ());
+            let written = write_files(scenario, &partial, out).map(|_| ());
             return Err(match written {
                 Ok(()) => format!(
                     "{e}; its CSV, plots and replay page up to there are in {}",
@@ -164,7 +158,7 @@ pub fn simulate_and_write(scenario: &Scenario, out: &Path) -> Result<(), String>
         }
         Err((e, None)) => return Err(e),
     };
-    let m = write_files(&r, out)?;
+    let m = write_files(&r.scenario, &r.log, out)?;
     warn_about_fallbacks(scenario, &r.log);
     let text = format!(
         "{}\nwrote {}\n",
@@ -176,17 +170,17 @@ pub fn simulate_and_write(scenario: &Scenario, out: &Path) -> Result<(), String>
 }
 
 /// A run's CSV, plots and replay page into `out` (whole or not at all); its metrics.
-fn write_files(r: &Run, out: &Path) -> Result<Metrics, String> {
+fn write_files(scenario: &Scenario, log: &ClosedLoopLog, out: &Path) -> Result<Metrics, String> {
     Staging::begin(out).and_then(|staging| {
-        let m = write_run(staging.dir(), &r.scenario, &r.log).map_err(|e| e.to_string())?;
+        let m = write_run(staging.dir(), scenario, log).map_err(|e| e.to_string())?;
         let replay = crate::replay::ReplayRun {
-            scenario: &r.scenario,
-            log: &r.log,
+            scenario,
+            log,
             metrics: &m,
         };
         // The page of the output folder, with this run added, written with the run's files
         // (the page draws the Furuta rig: other mechanisms are left out of it).
-        if r.scenario.is_furuta() {
+        if scenario.is_furuta() {
             crate::replay::update_index(out, staging.dir(), &replay).map_err(|e| e.to_string())?;
         }
         staging.commit()?;
