@@ -54,7 +54,7 @@
 //! the same backward recursion as [`crate::condensing::Condensing::expand`], so the SQP sees
 //! no difference from the other back ends.
 
-use crate::active_set::{cholesky_factor, cholesky_substitute};
+use crate::active_set::cholesky_substitute;
 use crate::condensing::SparseView;
 use crate::qp_status::QpStatus;
 use alloc::vec;
@@ -124,7 +124,11 @@ pub(crate) struct Riccati {
     lm: Vec<f64>,
     pv: Vec<f64>,
     kv: Vec<f64>,
-    /// Scratch: `M` (`nz_max^2`), `P F` (`nxa x nz_max`), vectors.
+    /// Per stage `0..Hp`, the columns of `F(i)` that can be nonzero (`nxa` of them: the
+    /// state's, then the input's), the only ones its factorisation reads; the structural
+    /// zeros of `F` (the slacks', and the move in force at a block start) are left out.
+    fcols: Vec<usize>,
+    /// Scratch: `M` (`nz_max^2`), `F` on those columns and `P F` (`nxa x nxa` each), vectors.
     mm: Vec<f64>,
     pf: Vec<f64>,
     wv: Vec<f64>,
@@ -351,6 +355,14 @@ impl Riccati {
         let nb = box_vars.len();
         let nz_max = (0..=hp).map(nz).max().unwrap_or(nxa);
         let n_z = zoff[hp + 1];
+        // `F(i)`'s columns that `load` can make nonzero: `dx(i)`'s and the stage's move (`m(i)`
+        // off a block start, the new move at one).
+        let fcols: Vec<usize> = (0..hp)
+            .flat_map(|i| {
+                let ucol = if starts[i] { nxa } else { nx };
+                (0..nx).chain(ucol..ucol + nu)
+            })
+            .collect();
         Some(Riccati {
             nx,
             nu,
@@ -385,7 +397,8 @@ impl Riccati {
             pv: vec![0.0; (hp + 1) * nxa],
             kv: vec![0.0; n_z],
             mm: vec![0.0; nz_max * nz_max],
-            pf: vec![0.0; nxa * nz_max],
+            fcols,
+            pf: vec![0.0; 2 * nxa * nxa],
             wv: vec![0.0; nz_max],
             mv: vec![0.0; nz_max],
             z: vec![0.0; n_z],
@@ -556,8 +569,13 @@ impl Riccati {
                     &[]
                 },
                 p_next,
+                fcols: if i < hp {
+                    &self.fcols[i * nxa..(i + 1) * nxa]
+                } else {
+                    &[]
+                },
                 mm: &mut self.mm[..n * n],
-                pf: &mut self.pf[..nxa * n],
+                pf: &mut self.pf[..2 * nxa * nxa],
                 l: &mut self.lm[self.loff[i]..self.loff[i] + nc * nc],
                 k: &mut self.km[self.koff[i]..self.koff[i] + nc * nxa],
                 col: &mut self.wv[..nc],
@@ -709,8 +727,8 @@ impl Riccati {
     fn solve_ipm(&mut self, v: &SparseView<'_>, tol: f64, max_iter: u32) -> QpStatus {
         self.iterations = 0;
         let m = self.n_in;
-        // Start: the LQ solution with unit row weights, t from its margins (at least 1),
-        // lambda = 1.
+        // Start: the LQ solution with unit row weights, then t and lambda from its margins
+        // (below).
         self.rw.iter_mut().for_each(|t| *t = 1.0);
         self.rg.iter_mut().for_each(|t| *t = 0.0);
         self.newton_hessian();
@@ -726,14 +744,35 @@ impl Riccati {
         self.x0.iter_mut().for_each(|t| *t = 0.0);
         if m == 0 {
             self.iterations = 1;
-            return self.finish(v);
+            return self.finish(v, true);
         }
         let zz = core::mem::take(&mut self.z);
         self.rows_times(&zz, false);
         self.z = zz;
+        // The initial point of CVXOPT's `coneqp` (Vandenberghe): with the margins
+        // `th = b - C z` of that solution (negative on a violated row), `t = th` and
+        // `lambda = -th`, each shifted by `1 + its largest negative entry` where it has one.
+        // Then `t` is small and `lambda` large on the rows the LQ solution violates or nearly
+        // meets, the other way round on the slack ones: a start near the central path, where
+        // `t = max(th, 1)` with `lambda = 1` took Mehrotra's first 5 to 7 steps with step
+        // lengths of 1e-3 to 1e-1 on the cart-pole's swing-up QPs (17 iterations a QP against
+        // 10 to 11 from here).
+        let (mut t_shift, mut lam_shift) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
         for r in 0..m {
-            self.t[r] = (self.bb[r] - self.cz[r]).max(1.0);
-            self.lam[r] = 1.0;
+            let th = self.bb[r] - self.cz[r];
+            t_shift = t_shift.max(-th);
+            lam_shift = lam_shift.max(th);
+        }
+        let t_shift = if t_shift >= 0.0 { 1.0 + t_shift } else { 0.0 };
+        let lam_shift = if lam_shift >= 0.0 {
+            1.0 + lam_shift
+        } else {
+            0.0
+        };
+        for r in 0..m {
+            let th = self.bb[r] - self.cz[r];
+            self.t[r] = th + t_shift;
+            self.lam[r] = -th + lam_shift;
         }
         let scale = 1.0
             + self
@@ -759,7 +798,7 @@ impl Riccati {
                 return QpStatus::NumericalError;
             }
             if mu <= tol && rp_norm <= tol * scale && rd <= tol * scale {
-                return self.finish(v);
+                return self.finish(v, true);
             }
             // Mehrotra's method takes 10 to 25 iterations on these QPs; far past that it is
             // not converging (an ill-posed linearisation): stop and let the caller decide.
@@ -949,12 +988,16 @@ impl StageKernel for StageForward<'_> {
 }
 
 /// One stage of the Riccati factorisation: `M = H + F' P(i+1) F`, `chol(M_cc)`,
-/// `K = -M_cc^-1 M_cx`, `P(i) = M_xx + M_xc K` (symmetrised). The body is written once and
-/// inlined by [`run_stage`] for the common sizes, where the constant dimensions remove the
-/// bounds checks and let the loops unroll (the same arithmetic in the same order).
+/// `K = -M_cc^-1 M_cx`, `P(i) = M_xx + M_xc K`. `F' P F` is formed on `F`'s `nxa` columns that
+/// can be nonzero (`fcols`: a slack's column and the move in force at a block start are zero
+/// in `F`, and so are their rows and columns of `F' P F`), and `F' P F` and `P(i)` on their
+/// upper triangles, mirrored (symmetric by construction). The body is written once and inlined
+/// by [`run_stage`] for the common sizes, where the constant dimensions remove the bounds
+/// checks and let the loops unroll.
 struct StageFactor<'a> {
     h: &'a [f64],
     f: &'a [f64],
+    fcols: &'a [usize],
     p_next: Option<&'a [f64]>,
     mm: &'a mut [f64],
     pf: &'a mut [f64],
@@ -973,68 +1016,89 @@ impl StageKernel for StageFactor<'_> {
         let mm = &mut self.mm[..n * n];
         mm.copy_from_slice(&self.h[..n * n]);
         if let Some(p) = self.p_next {
-            // PF = P(i+1) F(i), M += F' PF (dense: the structural zeros of F add zeros).
+            // Ft = F on its columns `fcols` (nxa x nxa), PF = P(i+1) Ft, M += Ft' PF there.
             let p = &p[..nxa * nxa];
             let f = &self.f[..nxa * n];
-            let pf = &mut self.pf[..nxa * n];
-            pf.iter_mut().for_each(|t| *t = 0.0);
+            let cols = &self.fcols[..nxa];
+            let (ft, pf) = self.pf.split_at_mut(nxa * nxa);
+            let pf = &mut pf[..nxa * nxa];
             for r in 0..nxa {
-                let pfr = &mut pf[r * n..(r + 1) * n];
-                for k in 0..nxa {
-                    let prk = p[r * nxa + k];
-                    let fk = &f[k * n..(k + 1) * n];
-                    for c in 0..n {
-                        pfr[c] += prk * fk[c];
-                    }
+                for (j, &c) in cols.iter().enumerate() {
+                    ft[r * nxa + j] = f[r * n + c];
                 }
             }
-            for k in 0..nxa {
-                let frow = &f[k * n..(k + 1) * n];
-                let pfrow = &pf[k * n..(k + 1) * n];
-                for a in 0..n {
-                    let fa = frow[a];
-                    let mrow = &mut mm[a * n..(a + 1) * n];
-                    for b in 0..n {
-                        mrow[b] += fa * pfrow[b];
+            for r in 0..nxa {
+                for c in 0..nxa {
+                    let mut s = 0.0;
+                    for k in 0..nxa {
+                        s += p[r * nxa + k] * ft[k * nxa + c];
+                    }
+                    pf[r * nxa + c] = s;
+                }
+            }
+            for a in 0..nxa {
+                for b in a..nxa {
+                    let mut s = 0.0;
+                    for k in 0..nxa {
+                        s += ft[k * nxa + a] * pf[k * nxa + b];
+                    }
+                    let (ca, cb) = (cols[a], cols[b]);
+                    mm[ca * n + cb] += s;
+                    if a != b {
+                        mm[cb * n + ca] += s;
                     }
                 }
             }
         }
-        // chol(M_cc); K = -M_cc^-1 M_cx (column by column of M_cx); P(i) = M_xx + M_xc K.
+        // chol(M_cc) (inlined: `nc` is a constant here); K = -M_cc^-1 M_cx by a forward and
+        // a backward substitution on all of M_cx's columns at once, with the diagonal's
+        // inverses; P(i) = M_xx + M_xc K.
         let l = &mut self.l[..nc * nc];
-        for a in 0..nc {
-            for b in 0..nc {
-                l[a * nc + b] = mm[(nxa + a) * n + nxa + b];
+        let dinv = &mut self.col[..nc];
+        for i in 0..nc {
+            for j in 0..=i {
+                let mut t = mm[(nxa + i) * n + nxa + j];
+                for q in 0..j {
+                    t -= l[i * nc + q] * l[j * nc + q];
+                }
+                if j < i {
+                    l[i * nc + j] = t * dinv[j];
+                } else {
+                    if !(t > 0.0 && t.is_finite()) {
+                        return false;
+                    }
+                    let d = crate::math::sqrt(t);
+                    l[i * nc + i] = d;
+                    dinv[i] = 1.0 / d;
+                }
             }
-        }
-        if !cholesky_factor(l, nc) {
-            return false;
         }
         let k = &mut self.k[..nc * nxa];
-        let col = &mut self.col[..nc];
-        for x in 0..nxa {
-            for a in 0..nc {
-                col[a] = -mm[(nxa + a) * n + x];
+        for a in 0..nc {
+            for x in 0..nxa {
+                let mut t = -mm[(nxa + a) * n + x];
+                for b in 0..a {
+                    t -= l[a * nc + b] * k[b * nxa + x];
+                }
+                k[a * nxa + x] = t * dinv[a];
             }
-            cholesky_substitute(l, col, nc);
-            for a in 0..nc {
-                k[a * nxa + x] = col[a];
+        }
+        for a in (0..nc).rev() {
+            for x in 0..nxa {
+                let mut t = k[a * nxa + x];
+                for b in a + 1..nc {
+                    t -= l[b * nc + a] * k[b * nxa + x];
+                }
+                k[a * nxa + x] = t * dinv[a];
             }
         }
         let p = &mut self.p_out[..nxa * nxa];
         for r in 0..nxa {
-            for c in 0..nxa {
+            for c in r..nxa {
                 let mut s = mm[r * n + c];
                 for a in 0..nc {
                     s += mm[r * n + nxa + a] * k[a * nxa + c];
                 }
-                p[r * nxa + c] = s;
-            }
-        }
-        // Symmetrise (rounding).
-        for r in 0..nxa {
-            for c in r + 1..nxa {
-                let s = 0.5 * (p[r * nxa + c] + p[c * nxa + r]);
                 p[r * nxa + c] = s;
                 p[c * nxa + r] = s;
             }
@@ -1084,8 +1148,17 @@ impl Riccati {
     }
 
     /// The sparse step from `z`, the inequality multipliers from `lambda`, the equality
-    /// multipliers by the backward recursion of the sparse stationarity in the states.
-    fn finish(&mut self, v: &SparseView<'_>) -> QpStatus {
+    /// multipliers of the continuity rows from the costates `pi` (`costates`: the
+    /// interior-point method's, which take its steps) or else by the backward recursion of
+    /// the sparse stationarity in the states, and those of the initial-state rows from the
+    /// stationarity in `x(0)`.
+    ///
+    /// The recursion runs through `A(i)'` from the end of the horizon, so over a long horizon
+    /// of an unstable system it amplifies the rounding in the stationarity of the late
+    /// stages: at Hp = 80 on the Furuta pendulum its multipliers differed from Clarabel's by up
+    /// to 1.1e-5 of the largest (`tests/riccati.rs` allows 1e-5), the interior-point method's
+    /// own costates by 1.2e-7.
+    fn finish(&mut self, v: &SparseView<'_>, costates: bool) -> QpStatus {
         let (nx, hp, n_eq) = (self.nx, self.hp, self.n_eq);
         for (var, &h) in self.home.iter().enumerate() {
             self.step[var] = self.z[h];
@@ -1113,17 +1186,36 @@ impl Riccati {
         }
         // Continuity block i (rows nx + i nx ..) has +I on x(i+1) and -A(i) on x(i). Column
         // x(i+1): w + z_c(i) - A(i+1)' z_c(i+1) = 0; column x(0): w + z_init - A(0)' z_c(0) = 0.
-        for l in 0..nx {
-            self.mult[nx + (hp - 1) * nx + l] = -self.w[hp * nx + l];
-        }
-        for i in (0..hp).rev() {
-            let target = if i == 0 { 0 } else { nx + (i - 1) * nx };
-            for l in 0..nx {
-                let mut acc = -self.w[i * nx + l];
-                for k in 0..nx {
-                    acc -= v.a_nzval[v.idx_a[(i * nx + k) * nx + l]] * self.mult[nx + i * nx + k];
+        // The stage form's stationarity in x(i+1) has `- pi(i) + A(i+1)' pi(i+1)` there:
+        // `z_c(i) = -pi(i)` on the state part.
+        if costates {
+            let nxa = self.nxa;
+            for i in 0..hp {
+                for l in 0..nx {
+                    self.mult[nx + i * nx + l] = -self.pi[i * nxa + l];
                 }
-                self.mult[target + l] = acc;
+            }
+            for l in 0..nx {
+                let mut acc = -self.w[l];
+                for k in 0..nx {
+                    acc -= v.a_nzval[v.idx_a[k * nx + l]] * self.mult[nx + k];
+                }
+                self.mult[l] = acc;
+            }
+        } else {
+            for l in 0..nx {
+                self.mult[nx + (hp - 1) * nx + l] = -self.w[hp * nx + l];
+            }
+            for i in (0..hp).rev() {
+                let target = if i == 0 { 0 } else { nx + (i - 1) * nx };
+                for l in 0..nx {
+                    let mut acc = -self.w[i * nx + l];
+                    for k in 0..nx {
+                        acc -=
+                            v.a_nzval[v.idx_a[(i * nx + k) * nx + l]] * self.mult[nx + i * nx + k];
+                    }
+                    self.mult[target + l] = acc;
+                }
             }
         }
         if self.step.iter().chain(&self.mult).all(|t| t.is_finite()) {
@@ -1339,7 +1431,7 @@ impl Riccati {
                 }
             };
         }
-        Some(self.finish(v))
+        Some(self.finish(v, false))
     }
 
     /// The LQ solution (into `zn`, costates into `dpi`) with the active bounded moves (`all`:
