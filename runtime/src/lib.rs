@@ -52,10 +52,11 @@
 //!
 //! # Long horizons: the Riccati path
 //!
-//! From `Hp >= 25` ([`QpSettings::riccati_min_horizon`]) a QP whose only inequalities are input
-//! bounds is not condensed: a stagewise method on the sparse QP solves it (a QP with other rows
-//! keeps the condensed active set first and has the stagewise method as its fallback, before
-//! Clarabel; [`QpSettings::riccati_all_rows`] puts it first for those too), the states kept as variables and the Newton systems
+//! From `Hp >= 25` ([`QpSettings::riccati_min_horizon`]) a QP is not condensed: a stagewise
+//! method on the sparse QP solves it (with [`QpSettings::riccati_all_rows`] off, only a QP
+//! whose only inequalities are input bounds; one with other rows then keeps the condensed
+//! active set first and has the stagewise method as its fallback, before Clarabel), the
+//! states kept as variables and the Newton systems
 //! solved by a Riccati recursion over the stages (HPIPM's approach), `O(Hp)` per iteration:
 //! first a primal active-set method on the input bounds with every slack at zero (warm-started
 //! from the bounds the shifted iterate is on: one Riccati factorisation per RTI step along a
@@ -64,10 +65,15 @@
 //! the inequality rows of each stage in that stage's Newton block. Every feature of the OCP runs on it (move blocking, terminal cost,
 //! output terms, soft bounds with or without a quadratic slack weight); a QP it cannot solve
 //! goes to Clarabel on the sparse QP (without the `clarabel` feature: its status is the
-//! step's). Why the condensed active set stays first for QPs with state bounds: the cart-pole
-//! scenario (Hp = 40, soft track bound) gives step times median / p99 / max 145 / 1300 /
-//! 1450 us with it and 60 / 2000-5200 / 3700-9300 us with the interior-point method first
-//! (10 to 25 Riccati passes per QP while the bound is active; load about 6, two cores). The threshold is where the two cost the same: instructions per RTI controller
+//! step's). Why the stagewise methods come first for QPs with state bounds too: the cart-pole
+//! scenario (Hp = 40, soft track bound) gives closed-loop step times median / p99 / max
+//! 44-70 / 505-598 / 538-647 us with them first and 82-85 / 507-548 / 703-732 us with the
+//! condensed active set first (`furuta simulate`, one pinned core, load about 1.7, the same
+//! swing-up at 2.60 s), and 6.6 at Hp = Hc = 30 and 40 with a hard or a soft theta1_dot
+//! bound 44-97 / 65-129 / 124-345 us against 75-120 / 99-179 / 122-259 us. (Before the
+//! interior-point method started from CVXOPT's shifted margins it took 15 to 25 iterations
+//! on those QPs, and the condensed active set was first: 145 / 1300 / 1450 us against
+//! 60 / 2000-5200 / 3700-9300 us on a loaded machine.) The threshold is where the two cost the same: instructions per RTI controller
 //! step with `Hp = Hc` on the Furuta swing-up (`examples/icount_probe.rs rti_hp{H}_{path}`)
 //! are 169 k / 221 k (condensed / Riccati) at `Hp = 10`, 376 k / 392 k at 20, 685 k / 572 k
 //! at 30, and 765 k at 40, 1.50 M at 80 on the Riccati path (linear); the condensed path grows

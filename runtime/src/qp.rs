@@ -78,8 +78,10 @@ pub struct QpSettings {
     /// every horizon. See the crate docs for the measurements behind the default.
     pub riccati_min_horizon: usize,
     /// From `riccati_min_horizon` on, the Riccati method is tried first for QPs whose only
-    /// inequalities are input bounds, and after the condensed active set (as its fallback,
-    /// before Clarabel) for the others; with this on it is tried first for every QP.
+    /// inequalities are input bounds; with this on (the default) for every QP, with it off
+    /// after the condensed active set (as its fallback, before Clarabel) for QPs with other
+    /// rows (rate, state, output bounds). See the crate docs for the measurements behind the
+    /// default.
     pub riccati_all_rows: bool,
 }
 
@@ -97,7 +99,7 @@ impl Default for QpSettings {
             refinement_steps: 10,
             condensed_box: true,
             riccati_min_horizon: QpSettings::RICCATI_MIN_HORIZON,
-            riccati_all_rows: false,
+            riccati_all_rows: true,
         }
     }
 }

@@ -26,7 +26,10 @@ fn compare<M: Model<4, 1, 1> + Copy>(
     x0: [f64; 4],
     seconds: f64,
 ) -> (usize, usize, usize) {
-    let settings = SqpSettings::default();
+    // The condensed active set at every horizon (the Riccati methods come first from
+    // `riccati_min_horizon` on otherwise).
+    let mut settings = SqpSettings::default();
+    settings.qp.riccati_all_rows = false;
     compare_solvers(model, def, x0, seconds, || {
         SqpSolver::new(model, def.clone(), settings).unwrap()
     })
@@ -157,7 +160,10 @@ fn a_soft_output_bound_from_rest_gives_the_same_plans_prepared() {
             quadratic_weight: 1.0,
         },
     });
-    let settings = SqpSettings::default();
+    // The condensed active set at every horizon (the Riccati methods come first from
+    // `riccati_min_horizon` on otherwise).
+    let mut settings = SqpSettings::default();
+    settings.qp.riccati_all_rows = false;
     let (samples, spans, factor) = compare_solvers(Furuta, &def, [0.0; 4], 2.0, || {
         SqpSolver::with_outputs(
             Furuta,

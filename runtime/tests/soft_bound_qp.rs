@@ -2,9 +2,11 @@
 //! along RTI closed loops of the cart-pole (generated model, its scenario's OCP), Hp = 10 and
 //! 40: the dual method first on the moves with the slacks the iterate has at zero fixed at
 //! zero (freeing those whose bound's multiplier comes out negative), warm-started from the rows
-//! the shifted iterate is on. At every sample the same QP (same iterate, same measurement) is
-//! solved by Clarabel on the sparse QP, an independent solver, at a tight tolerance: the same
-//! moves, states and slacks, the same multipliers of every row and the same KKT residual.
+//! the shifted iterate is on; and at Hp = 40 the Riccati methods (the default there: the box
+//! method, then the interior-point method while the track row is active). At every sample
+//! the same QP (same iterate, same measurement) is solved by Clarabel on the sparse QP, an
+//! independent solver, at a tight tolerance: the same moves, states and slacks, the same
+//! multipliers of every row and the same KKT residual.
 
 mod common;
 
@@ -15,10 +17,16 @@ use runtime::{OcpDefinition, SqpSettings, SqpSolver};
 
 type Solver = SqpSolver<Cartpole, 4, 1, 1>;
 
-fn solver(def: &OcpDefinition<4, 1>, active_set: bool) -> Solver {
+/// `backend`: the one solving first, `ActiveSet` (the condensed active set, at every
+/// horizon), `Riccati` (the default from `riccati_min_horizon` on) or `ClarabelSparse`.
+fn solver(def: &OcpDefinition<4, 1>, backend: QpBackend) -> Solver {
     let mut settings = SqpSettings::default();
-    settings.qp.condensed_box = active_set;
-    if !active_set {
+    settings.qp.condensed_box = backend != QpBackend::ClarabelSparse;
+    settings.qp.riccati_all_rows = backend == QpBackend::Riccati;
+    if backend == QpBackend::Riccati {
+        assert!(def.prediction_horizon >= settings.qp.riccati_min_horizon);
+    }
+    if backend == QpBackend::ClarabelSparse {
         settings.qp.form = runtime::QpForm::Sparse;
         settings.qp.tolerance = 1e-11;
     }
@@ -27,11 +35,15 @@ fn solver(def: &OcpDefinition<4, 1>, active_set: bool) -> Solver {
 
 /// Per configuration: samples compared, samples with a track row's multiplier positive,
 /// samples with a positive slack.
-fn closed_loop(def: &OcpDefinition<4, 1>, seconds: f64) -> (usize, usize, usize) {
+fn closed_loop(
+    def: &OcpDefinition<4, 1>,
+    seconds: f64,
+    backend: QpBackend,
+) -> (usize, usize, usize) {
     let ts = def.ts;
     let hp = def.prediction_horizon;
     let n_eq = (hp + 1) * 4;
-    let (mut a, mut b) = (solver(def, true), solver(def, false));
+    let (mut a, mut b) = (solver(def, backend), solver(def, QpBackend::ClarabelSparse));
     let mut x = [0.0; 4];
     a.initialise(&x, &[0.0]);
     // The first plan to convergence, as the controller's warm-up makes it.
@@ -57,7 +69,7 @@ fn closed_loop(def: &OcpDefinition<4, 1>, seconds: f64) -> (usize, usize, usize)
             ra.status.is_usable() && rb.status.is_usable(),
             "Hp {hp}, sample {k}: {ra:?} {rb:?}"
         );
-        assert_eq!(a.qp_backend(), QpBackend::ActiveSet, "Hp {hp}, sample {k}");
+        assert_eq!(a.qp_backend(), backend, "Hp {hp}, sample {k}");
         assert_eq!(b.qp_backend(), QpBackend::ClarabelSparse);
         for (j, (va, vb)) in a.moves().iter().zip(b.moves()).enumerate() {
             assert!(
@@ -97,7 +109,7 @@ fn closed_loop(def: &OcpDefinition<4, 1>, seconds: f64) -> (usize, usize, usize)
         b.prepare();
         let (sa, sb) = (a.solve_qp(&x), b.solve_qp(&x));
         assert!(sa.is_usable() && sb.is_usable(), "Hp {hp}, sample {k}");
-        assert_eq!(a.qp_backend(), QpBackend::ActiveSet, "Hp {hp}, sample {k}");
+        assert_eq!(a.qp_backend(), backend, "Hp {hp}, sample {k}");
         let (za, zb) = (a.qp_multipliers(), b.qp_multipliers());
         assert_eq!(za.len(), zb.len());
         let scale = 1.0 + zb.iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -127,11 +139,15 @@ fn closed_loop(def: &OcpDefinition<4, 1>, seconds: f64) -> (usize, usize, usize)
 /// at most samples) and at Hp = 10 with a tighter track, so that the bound is active there too.
 #[test]
 fn soft_track_bound_along_cartpole_swing_ups_equals_sparse_clarabel() {
-    for (hp, track, penalty, seconds) in
-        [(40, 0.45, (1.0e3, 1.0), 3.0), (10, 0.15, (1.0e3, 1.0), 3.0)]
-    {
-        let (compared, track_active, _) = closed_loop(&cartpole_ocp(hp, track, penalty), seconds);
-        eprintln!("Hp {hp}: {compared} samples, track bound active at {track_active}");
+    use QpBackend::{ActiveSet, Riccati};
+    for (hp, track, penalty, seconds, backend) in [
+        (40, 0.45, (1.0e3, 1.0), 3.0, ActiveSet),
+        (40, 0.45, (1.0e3, 1.0), 3.0, Riccati),
+        (10, 0.15, (1.0e3, 1.0), 3.0, ActiveSet),
+    ] {
+        let (compared, track_active, _) =
+            closed_loop(&cartpole_ocp(hp, track, penalty), seconds, backend);
+        eprintln!("Hp {hp} {backend:?}: {compared} samples, track bound active at {track_active}");
         assert!(
             track_active >= 5,
             "Hp {hp}: the track bound active at {track_active} of {compared} samples"
@@ -143,9 +159,15 @@ fn soft_track_bound_along_cartpole_swing_ups_equals_sparse_clarabel() {
 /// that the method frees fixed slacks and the slacks the iterate has positive start free.
 #[test]
 fn positive_slacks_along_cartpole_swing_ups_equal_sparse_clarabel() {
-    for (hp, track) in [(40, 0.3), (10, 0.1)] {
-        let (compared, _, slack_positive) = closed_loop(&cartpole_ocp(hp, track, (2.0, 5.0)), 2.5);
-        eprintln!("Hp {hp}: {compared} samples, positive slacks at {slack_positive}");
+    use QpBackend::{ActiveSet, Riccati};
+    for (hp, track, backend) in [
+        (40, 0.3, ActiveSet),
+        (40, 0.3, Riccati),
+        (10, 0.1, ActiveSet),
+    ] {
+        let (compared, _, slack_positive) =
+            closed_loop(&cartpole_ocp(hp, track, (2.0, 5.0)), 2.5, backend);
+        eprintln!("Hp {hp} {backend:?}: {compared} samples, positive slacks at {slack_positive}");
         assert!(
             slack_positive >= 5,
             "Hp {hp}: positive slacks at {slack_positive} of {compared} samples"
