@@ -841,10 +841,11 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
             None
         };
         // The Riccati method first when every inequality is an input bound (its active set
-        // then needs one factorisation per warm-started step) or when asked for every QP;
-        // otherwise the condensed active set first and the Riccati method as its fallback (the
-        // interior-point method takes 10 to 25 Riccati passes where the dual active set on a
-        // well-conditioned condensed QP is cheaper: the cart-pole's soft track bound).
+        // then needs one factorisation per warm-started step) or for every QP with
+        // `riccati_all_rows` (the default: the interior-point method's 10 to 11 Riccati passes
+        // on the cart-pole's swing-up QPs cost less than the dual active set's changes on its
+        // 80 condensed variables); otherwise the condensed active set first and the Riccati
+        // method as its fallback.
         let all_input_bounds = rows
             .iter()
             .all(|r| matches!(r, IneqRow::InputUpper { .. } | IneqRow::InputLower { .. }));
