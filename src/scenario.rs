@@ -41,6 +41,10 @@
 //! reference = [0.0, 0.0, 3.141592653589793, 0.0]  # optional, default: the pendulum at pi, rest 0
 //! rk4_substeps = 1          # optional: RK4 substeps per interval in the prediction, >= 1
 //! mode = "rti"              # optional: "rti" (real-time iteration) or "sqp" (to convergence)
+//! qp_method = "auto"        # optional: which QP method comes first, "auto" (the default:
+//!                           # from Hp = 25 the Riccati methods for input bounds alone, the
+//!                           # condensed active set with rate, state or output rows),
+//!                           # "riccati" or "condensed" (that one for every QP and horizon)
 //! prediction_feedback = "tvlqr"  # optional: pre-stabilised predictions, "tvlqr" (Riccati along
 //!                           # the linearisation) or "lqr" (the upright gain): the input of stage
 //!                           # i is the plan's plus K(i) (x(i) - plan) plus the offset of its
@@ -196,6 +200,19 @@ pub enum IterationMode {
     Sqp,
 }
 
+/// Which QP method a long-horizon QP tries first (`qp_method`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QpMethod {
+    /// The runtime's default: from `runtime::QpSettings::riccati_min_horizon` on, the Riccati
+    /// methods first for a QP whose only inequalities are input bounds, the condensed active
+    /// set first for one with rate, state or output rows.
+    Auto,
+    /// The Riccati methods (sparse QP by stages) first for every QP at every horizon.
+    Riccati,
+    /// The condensed active set first for every QP at every horizon.
+    Condensed,
+}
+
 /// How the seed's "du = 0.01 N m" is read (ERRATA.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DuReading {
@@ -321,6 +338,8 @@ pub struct ControllerConfig {
     pub output_bound_points: usize,
     /// RTI or SQP to convergence (`None`: the controller's default).
     pub mode: Option<IterationMode>,
+    /// Which QP method comes first (`qp_method`, default `Auto`).
+    pub qp_method: QpMethod,
     /// Online identification of the controller model's parameters (`[controller.identify]`).
     pub identify: Option<crate::identification::IdentifySettings>,
     /// Pre-stabilised predictions with this gain, the `hc` blocks' offsets free
@@ -1055,6 +1074,19 @@ impl Scenario {
                 ))
             }
         };
+        let qp_method = match c.string("qp_method")? {
+            None => QpMethod::Auto,
+            Some((m, _)) if m == "auto" => QpMethod::Auto,
+            Some((m, _)) if m == "riccati" => QpMethod::Riccati,
+            Some((m, _)) if m == "condensed" => QpMethod::Condensed,
+            Some((other, span)) => {
+                return Err(c.invalid(
+                    "qp_method",
+                    &span,
+                    format!("expected \"auto\", \"riccati\" or \"condensed\", found \"{other}\""),
+                ))
+            }
+        };
         let prediction_feedback = match c.string("prediction_feedback")? {
             None => None,
             Some((m, _)) if m == "tvlqr" => Some(runtime::FeedbackGain::Tvlqr),
@@ -1152,6 +1184,7 @@ impl Scenario {
             rk4_substeps,
             output_bound_points,
             mode,
+            qp_method,
             identify,
             prediction_feedback,
             prediction_feedback_region,

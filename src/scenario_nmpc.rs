@@ -17,7 +17,7 @@ use generated::Model;
 use crate::closed_loop::{ClosedLoopError, ControlOutput, Controller};
 use crate::identification::{Adapt, IdentifySettings, ParameterFit, Tunable};
 use crate::scenario::{
-    BoundKind, ControllerConfig, IterationMode, OutputReference, Scenario, TerminalKind,
+    BoundKind, ControllerConfig, IterationMode, OutputReference, QpMethod, Scenario, TerminalKind,
 };
 use runtime::controller::{
     dead_time_split, ControllerSettings, NmpcController, SolveMode, StepOutcome, StepReport,
@@ -181,6 +181,14 @@ pub fn settings_from_config(c: &ControllerConfig) -> ControllerSettings {
         Some(IterationMode::Rti) => s.mode = SolveMode::RealTimeIteration,
         Some(IterationMode::Sqp) => s.mode = SolveMode::SqpToConvergence,
         None => {}
+    }
+    match c.qp_method {
+        QpMethod::Auto => {}
+        QpMethod::Riccati => {
+            s.sqp.qp.riccati_min_horizon = 0;
+            s.sqp.qp.riccati_all_rows = true;
+        }
+        QpMethod::Condensed => s.sqp.qp.riccati_min_horizon = usize::MAX,
     }
     s.delay = c.delay;
     s

@@ -834,3 +834,69 @@ fn a_penalty_or_scale_that_would_do_nothing_is_refused_and_the_soft_forms_are_re
     let s = Scenario::parse(&text, "good.toml").unwrap();
     assert_eq!(s.controller.terminal_scale, Some(3.0));
 }
+
+/// `qp_method` chooses the QP method that comes first: refused with its line when unknown,
+/// read into the controller settings, and the QP layer's backend follows it along the
+/// cart-pole's swing-up (whose scenario asks for the Riccati methods; the default would put
+/// the condensed active set first for its soft track bound).
+#[test]
+fn qp_method_is_read_refused_when_unknown_and_chooses_the_qp_backend() {
+    use furuta::closed_loop::Controller;
+    use furuta::scenario::QpMethod;
+    use furuta::scenario_nmpc::{settings_from_config, ScenarioNmpc};
+    use runtime::qp::QpBackend;
+    let e = refuse(&with("hc = 2\n", "hc = 2\nqp_method = \"fast\"\n"));
+    assert_names(
+        &e,
+        ScenarioErrorKind::Invalid,
+        "controller.qp_method",
+        8,
+        "expected \"auto\", \"riccati\" or \"condensed\"",
+    );
+    let default = runtime::QpSettings::default();
+    for (word, method) in [
+        ("auto", QpMethod::Auto),
+        ("riccati", QpMethod::Riccati),
+        ("condensed", QpMethod::Condensed),
+    ] {
+        let text = with("hc = 2\n", &format!("hc = 2\nqp_method = \"{word}\"\n"));
+        let s = Scenario::parse(&text, "good.toml").unwrap();
+        assert_eq!(s.controller.qp_method, method, "{word}");
+        let qp = settings_from_config(&s.controller).sqp.qp;
+        let expected = match method {
+            QpMethod::Auto => (default.riccati_min_horizon, default.riccati_all_rows),
+            QpMethod::Riccati => (0, true),
+            QpMethod::Condensed => (usize::MAX, default.riccati_all_rows),
+        };
+        assert_eq!(
+            (qp.riccati_min_horizon, qp.riccati_all_rows),
+            expected,
+            "{word}"
+        );
+    }
+    let shipped = load("cartpole-swingup");
+    assert_eq!(shipped.controller.qp_method, QpMethod::Riccati);
+    let text = std::fs::read_to_string(format!("{DIR}/cartpole-swingup.toml")).unwrap();
+    let auto = Scenario::parse(
+        &text.replace("qp_method = \"riccati\"", "qp_method = \"auto\""),
+        "auto.toml",
+    )
+    .unwrap();
+    for (s, backend) in [
+        (&shipped, QpBackend::Riccati),
+        (&auto, QpBackend::ActiveSet),
+    ] {
+        use generated::cartpole::Nominal;
+        let settings = settings_from_config(&s.controller);
+        let mut c =
+            ScenarioNmpc::build(Nominal, runtime::OutputEval::new(&Nominal), s, settings).unwrap();
+        let mut x = [0.0; 4];
+        c.warm_up(&x, &[0.0]);
+        for k in 0..10 {
+            let out = c.step(k as f64 * 0.05, &x, &[0.0]);
+            assert!(out.ok, "{:?}: {}", backend, out.status);
+            assert_eq!(c.controller().solver().qp_backend(), backend, "sample {k}");
+            x = runtime::rk4(&Nominal, &x, &[out.u[0]], &[0.0], 0.05, 50);
+        }
+    }
+}

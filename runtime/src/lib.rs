@@ -52,10 +52,10 @@
 //!
 //! # Long horizons: the Riccati path
 //!
-//! From `Hp >= 25` ([`QpSettings::riccati_min_horizon`]) a QP is not condensed: a stagewise
-//! method on the sparse QP solves it (with [`QpSettings::riccati_all_rows`] off, only a QP
-//! whose only inequalities are input bounds; one with other rows then keeps the condensed
-//! active set first and has the stagewise method as its fallback, before Clarabel), the
+//! From `Hp >= 25` ([`QpSettings::riccati_min_horizon`]) a QP whose only inequalities are input
+//! bounds is not condensed: a stagewise method on the sparse QP solves it (a QP with other rows
+//! keeps the condensed active set first and has the stagewise method as its fallback, before
+//! Clarabel; [`QpSettings::riccati_all_rows`] puts it first for those too), the
 //! states kept as variables and the Newton systems
 //! solved by a Riccati recursion over the stages (HPIPM's approach), `O(Hp)` per iteration:
 //! first a primal active-set method on the input bounds with every slack at zero (warm-started
@@ -65,15 +65,16 @@
 //! the inequality rows of each stage in that stage's Newton block. Every feature of the OCP runs on it (move blocking, terminal cost,
 //! output terms, soft bounds with or without a quadratic slack weight); a QP it cannot solve
 //! goes to Clarabel on the sparse QP (without the `clarabel` feature: its status is the
-//! step's). Why the stagewise methods come first for QPs with state bounds too: the cart-pole
-//! scenario (Hp = 40, soft track bound) gives closed-loop step times median / p99 / max
-//! 44-70 / 505-598 / 538-647 us with them first and 82-85 / 507-548 / 703-732 us with the
-//! condensed active set first (`furuta simulate`, one pinned core, load about 1.7, the same
-//! swing-up at 2.60 s), and 6.6 at Hp = Hc = 30 and 40 with a hard or a soft theta1_dot
-//! bound 44-97 / 65-129 / 124-345 us against 75-120 / 99-179 / 122-259 us. (Before the
-//! interior-point method started from CVXOPT's shifted margins it took 15 to 25 iterations
-//! on those QPs, and the condensed active set was first: 145 / 1300 / 1450 us against
-//! 60 / 2000-5200 / 3700-9300 us on a loaded machine.) The threshold is where the two cost the same: instructions per RTI controller
+//! step's). Which comes first for QPs with rate, state or output rows depends on the QP
+//! (`furuta simulate`, one pinned core each, load 1.3-1.9, median / p99 / max): the cart-pole
+//! scenario (Hp = 40, soft track bound, 40 moves and 40 slacks) runs 44-70 / 505-598 /
+//! 538-647 us with the stagewise methods first and 82-85 / 507-548 / 703-732 us with the
+//! condensed active set first, the same swing-up; its scenario asks for them
+//! (`qp_method = "riccati"`). But 6.6 at Hp = Hc = 30 with a rate bound |du| <= 0.05 runs
+//! 68 / 3180 / 3573 us with them first against 94 / 218 / 239 us (the rate rows active along
+//! the swing-up: the interior-point method at every step, three steps of 3.2-3.6 ms),
+//! and at Hp = 40, Hc = 5 with a rate bound 270 / 405 / 473 against 48 / 100 / 176 us (five
+//! condensed moves), so the default keeps the condensed active set first there. The threshold is where the two cost the same: instructions per RTI controller
 //! step with `Hp = Hc` on the Furuta swing-up (`examples/icount_probe.rs rti_hp{H}_{path}`)
 //! are 169 k / 221 k (condensed / Riccati) at `Hp = 10`, 376 k / 392 k at 20, 685 k / 572 k
 //! at 30, and 765 k at 40, 1.50 M at 80 on the Riccati path (linear); the condensed path grows

@@ -78,10 +78,10 @@ pub struct QpSettings {
     /// every horizon. See the crate docs for the measurements behind the default.
     pub riccati_min_horizon: usize,
     /// From `riccati_min_horizon` on, the Riccati method is tried first for QPs whose only
-    /// inequalities are input bounds; with this on (the default) for every QP, with it off
-    /// after the condensed active set (as its fallback, before Clarabel) for QPs with other
-    /// rows (rate, state, output bounds). See the crate docs for the measurements behind the
-    /// default.
+    /// inequalities are input bounds, and after the condensed active set (as its fallback,
+    /// before Clarabel) for the others (rate, state, output bounds); with this on it is tried
+    /// first for every QP. Off by default: which is faster depends on the QP (see the crate
+    /// docs).
     pub riccati_all_rows: bool,
 }
 
@@ -99,7 +99,7 @@ impl Default for QpSettings {
             refinement_steps: 10,
             condensed_box: true,
             riccati_min_horizon: QpSettings::RICCATI_MIN_HORIZON,
-            riccati_all_rows: true,
+            riccati_all_rows: false,
         }
     }
 }
@@ -842,10 +842,10 @@ impl<const NX: usize, const NU: usize> SparseQp<NX, NU> {
         };
         // The Riccati method first when every inequality is an input bound (its active set
         // then needs one factorisation per warm-started step) or for every QP with
-        // `riccati_all_rows` (the default: the interior-point method's 10 to 11 Riccati passes
-        // on the cart-pole's swing-up QPs cost less than the dual active set's changes on its
-        // 80 condensed variables); otherwise the condensed active set first and the Riccati
-        // method as its fallback.
+        // `riccati_all_rows`; otherwise the condensed active set first and the Riccati method
+        // as its fallback (with rate or state rows active the interior-point method's 10 or
+        // more Riccati passes can cost more than the dual active set's changes, see the crate
+        // docs).
         let all_input_bounds = rows
             .iter()
             .all(|r| matches!(r, IneqRow::InputUpper { .. } | IneqRow::InputLower { .. }));
