@@ -50,9 +50,11 @@
 //! corrector share one factorisation. The LQ problem is solved by the Riccati recursion on
 //! `xa`: `M = H(i) + F' P(i+1) F`, `K = -M_cc^-1 M_cx`, `P(i) = M_xx + M_xc K`, one Cholesky of
 //! the small `M_cc` per stage. After convergence the step and multipliers are written in the
-//! sparse QP's layout and sign convention (`P d + q + A' z = 0`), the equality multipliers by
-//! the same backward recursion as [`crate::condensing::Condensing::expand`], so the SQP sees
-//! no difference from the other back ends.
+//! sparse QP's layout and sign convention (`P d + q + A' z = 0`), so the SQP sees no
+//! difference from the other back ends: the continuity rows' multipliers are those costates
+//! (for the same reason: a backward recursion through `A(i)'` would amplify the rounding of
+//! the late stages), the active-set method's come from the backward recursion of
+//! [`crate::condensing::Condensing::expand`].
 
 use crate::active_set::cholesky_substitute;
 use crate::condensing::SparseView;
