@@ -171,7 +171,7 @@ fn two_rows(m: &mut [f64], n: usize, src: usize, dst: usize) -> (&[f64], &mut [f
 }
 
 /// `y += P x` for the symmetric `P` given by its upper triangle (CSC).
-fn p_times_add(v: &SparseView<'_>, x: &[f64], y: &mut [f64]) {
+pub(crate) fn p_times_add(v: &SparseView<'_>, x: &[f64], y: &mut [f64]) {
     for c in 0..x.len() {
         for idx in v.p_colptr[c]..v.p_colptr[c + 1] {
             let (r, val) = (v.p_rowval[idx], v.p_nzval[idx]);

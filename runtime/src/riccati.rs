@@ -57,7 +57,7 @@
 //! [`crate::condensing::Condensing::expand`].
 
 use crate::active_set::cholesky_substitute;
-use crate::condensing::SparseView;
+use crate::condensing::{p_times_add, SparseView};
 use crate::qp_status::QpStatus;
 use alloc::vec;
 use alloc::vec::Vec;
@@ -80,7 +80,6 @@ pub(crate) struct Riccati {
     /// `NX + NU`: the augmented state.
     nxa: usize,
     hp: usize,
-    n_var: usize,
     n_eq: usize,
     n_in: usize,
     /// Stage controls per stage `0..=Hp`.
@@ -158,7 +157,7 @@ pub(crate) struct Riccati {
     /// The sparse step and all multipliers of the last solve (equalities, then inequalities).
     pub step: Vec<f64>,
     pub mult: Vec<f64>,
-    /// Work vector of `n_var` (the expansion of the multipliers).
+    /// Work vector of the sparse QP's size (the expansion of the multipliers).
     w: Vec<f64>,
     /// Interior-point (or active-set) iterations of the last solve.
     pub iterations: u32,
@@ -370,7 +369,6 @@ impl Riccati {
             nu,
             nxa,
             hp,
-            n_var,
             n_eq,
             n_in,
             starts,
@@ -1170,15 +1168,7 @@ impl Riccati {
         }
         // w = P d + q + A_in' z_in on the state columns.
         self.w.copy_from_slice(v.q);
-        for c in 0..self.n_var {
-            for idx in v.p_colptr[c]..v.p_colptr[c + 1] {
-                let (r, val) = (v.p_rowval[idx], v.p_nzval[idx]);
-                self.w[r] += val * self.step[c];
-                if r != c {
-                    self.w[c] += val * self.step[r];
-                }
-            }
-        }
+        p_times_add(v, &self.step, &mut self.w);
         for r in 0..self.n_in {
             let lam = self.mult[n_eq + r];
             for e in self.row_ptr[r]..self.row_ptr[r + 1] {
@@ -1190,34 +1180,29 @@ impl Riccati {
         // x(i+1): w + z_c(i) - A(i+1)' z_c(i+1) = 0; column x(0): w + z_init - A(0)' z_c(0) = 0.
         // The stage form's stationarity in x(i+1) has `- pi(i) + A(i+1)' pi(i+1)` there:
         // `z_c(i) = -pi(i)` on the state part.
-        if costates {
+        // With the costates the recursion runs for column x(0) only (i = 0).
+        let top = if costates {
             let nxa = self.nxa;
             for i in 0..hp {
                 for l in 0..nx {
                     self.mult[nx + i * nx + l] = -self.pi[i * nxa + l];
                 }
             }
-            for l in 0..nx {
-                let mut acc = -self.w[l];
-                for k in 0..nx {
-                    acc -= v.a_nzval[v.idx_a[k * nx + l]] * self.mult[nx + k];
-                }
-                self.mult[l] = acc;
-            }
+            1
         } else {
             for l in 0..nx {
                 self.mult[nx + (hp - 1) * nx + l] = -self.w[hp * nx + l];
             }
-            for i in (0..hp).rev() {
-                let target = if i == 0 { 0 } else { nx + (i - 1) * nx };
-                for l in 0..nx {
-                    let mut acc = -self.w[i * nx + l];
-                    for k in 0..nx {
-                        acc -=
-                            v.a_nzval[v.idx_a[(i * nx + k) * nx + l]] * self.mult[nx + i * nx + k];
-                    }
-                    self.mult[target + l] = acc;
+            hp
+        };
+        for i in (0..top).rev() {
+            let target = if i == 0 { 0 } else { nx + (i - 1) * nx };
+            for l in 0..nx {
+                let mut acc = -self.w[i * nx + l];
+                for k in 0..nx {
+                    acc -= v.a_nzval[v.idx_a[(i * nx + k) * nx + l]] * self.mult[nx + i * nx + k];
                 }
+                self.mult[target + l] = acc;
             }
         }
         if self.step.iter().chain(&self.mult).all(|t| t.is_finite()) {
